@@ -1,0 +1,246 @@
+//! `rayfarm render`: load a scene, render it with a progress bar, write EXR + PNG and
+//! optional statistics.
+
+use crate::cpu::process_cpu_seconds;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use glam::UVec2;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayfarm_render::build::{Overrides, load_scene};
+use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::imageio::{write_exr, write_png_srgb};
+use rayfarm_render::render::{Progress, render};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+/// Arguments of `rayfarm render`.
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// The pbrt-v4 scene file.
+    pub scene: PathBuf,
+    /// Output EXR (default: the scene's Film filename, as .exr, in the current directory).
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Samples per pixel (overrides the scene's Sampler).
+    #[arg(long)]
+    pub spp: Option<u32>,
+    /// Image size as WxH (overrides the scene's Film).
+    #[arg(long, value_parser = parse_resolution)]
+    pub resolution: Option<UVec2>,
+    /// Maximum number of bounces (overrides the scene's Integrator).
+    #[arg(long)]
+    pub max_depth: Option<u32>,
+    /// Sampler seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Write render statistics as JSON.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+    /// Do not show the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn parse_resolution(s: &str) -> Result<UVec2, String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("resolution '{s}' must be WxH, e.g. 640x480"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad width in '{s}'"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad height in '{s}'"))?;
+    if w == 0 || h == 0 || w > 65536 || h > 65536 {
+        return Err(format!("resolution '{s}' is out of range"));
+    }
+    Ok(UVec2::new(w, h))
+}
+
+/// The statistics file.
+#[derive(Serialize)]
+struct Stats {
+    scene: String,
+    output: String,
+    width: u32,
+    height: u32,
+    spp: u32,
+    threads: usize,
+    samples: u64,
+    paths: u64,
+    rays_traced: u64,
+    closest_hit_rays: u64,
+    shadow_rays: u64,
+    bad_samples: u64,
+    triangles: usize,
+    lights: usize,
+    parse_seconds: f64,
+    build_seconds: f64,
+    render_seconds: f64,
+    wall_seconds: f64,
+    cpu_seconds: f64,
+    msamples_per_second: f64,
+    mrays_per_second: f64,
+    warnings: usize,
+}
+
+fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
+    let base = args
+        .output
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(Path::new(film_name).file_name().unwrap_or_default()));
+    let exr = if base
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"))
+    {
+        base
+    } else {
+        base.with_extension("exr")
+    };
+    let png = exr.with_extension("png");
+    (exr, png)
+}
+
+/// Run `rayfarm render`.
+pub fn run(args: RenderArgs) -> Result<()> {
+    let wall = Instant::now();
+    let ov = Overrides {
+        spp: args.spp,
+        resolution: args.resolution,
+        max_depth: args.max_depth,
+        seed: args.seed,
+    };
+    if args.spp == Some(0) {
+        bail!("--spp must be at least 1");
+    }
+    let mut diag = Diagnostics::default();
+    let loaded = load_scene(&args.scene, &ov, &mut diag);
+    for w in diag.warnings() {
+        eprintln!("warning: {w}");
+    }
+    let (scene, info) = loaded.map_err(anyhow::Error::from)?;
+    let (exr_path, png_path) = output_paths(&args, &scene.film.filename);
+    let size = scene.film.bounds.size();
+    if !args.quiet {
+        eprintln!(
+            "{}: {}x{} px, {} spp, {} triangles, {} lights (parsed in {:.2}s, built in {:.2}s)",
+            args.scene.display(),
+            size.x,
+            size.y,
+            scene.settings.spp,
+            info.triangles,
+            info.lights,
+            info.parse_seconds,
+            info.build_seconds
+        );
+    }
+    let progress = Arc::new(Progress::default());
+    let bar = (!args.quiet).then(|| spawn_progress_bar(progress.clone()));
+    let result = render(&scene, args.threads, &progress);
+    if let Some((pb, handle)) = bar {
+        progress.cancel.store(false, Ordering::Relaxed);
+        handle.0.store(true, Ordering::Relaxed);
+        let _ = handle.1.join();
+        pb.finish_and_clear();
+    }
+    let (image, st) = result.context("cannot start the render threads")?;
+    if let Some(dir) = exr_path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    write_exr(&exr_path, image.width, image.height, &image.rgb)
+        .with_context(|| format!("writing {}", exr_path.display()))?;
+    write_png_srgb(&png_path, image.width, image.height, &image.rgb)
+        .with_context(|| format!("writing {}", png_path.display()))?;
+    let rays = st.rays.closest + st.rays.shadow;
+    if !args.quiet {
+        eprintln!(
+            "rendered in {:.2}s: {:.2} Msamples/s, {:.2} Mrays/s -> {} (+ {})",
+            st.seconds,
+            st.samples as f64 / st.seconds / 1e6,
+            rays as f64 / st.seconds / 1e6,
+            exr_path.display(),
+            png_path.display()
+        );
+    }
+    if st.bad_samples > 0 {
+        eprintln!(
+            "warning: {} samples had NaN or infinite radiance and were discarded",
+            st.bad_samples
+        );
+    }
+    if let Some(path) = &args.stats {
+        let stats = Stats {
+            scene: args.scene.display().to_string(),
+            output: exr_path.display().to_string(),
+            width: image.width,
+            height: image.height,
+            spp: scene.settings.spp,
+            threads: if args.threads == 0 {
+                rayon_threads()
+            } else {
+                args.threads
+            },
+            samples: st.samples,
+            paths: st.paths,
+            rays_traced: rays,
+            closest_hit_rays: st.rays.closest,
+            shadow_rays: st.rays.shadow,
+            bad_samples: st.bad_samples,
+            triangles: info.triangles,
+            lights: info.lights,
+            parse_seconds: info.parse_seconds,
+            build_seconds: info.build_seconds,
+            render_seconds: st.seconds,
+            wall_seconds: wall.elapsed().as_secs_f64(),
+            cpu_seconds: process_cpu_seconds(),
+            msamples_per_second: st.samples as f64 / st.seconds / 1e6,
+            mrays_per_second: rays as f64 / st.seconds / 1e6,
+            warnings: diag.warnings().len(),
+        };
+        let json = serde_json::to_string_pretty(&stats)?;
+        std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+type BarHandle = (
+    Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<()>,
+);
+
+fn spawn_progress_bar(progress: Arc<Progress>) -> (ProgressBar, BarHandle) {
+    let pb = ProgressBar::new(100);
+    pb.set_style(
+        ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg} ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (pb2, stop2) = (pb.clone(), stop.clone());
+    let handle = std::thread::spawn(move || {
+        let start = Instant::now();
+        while !stop2.load(Ordering::Relaxed) {
+            let total = progress.samples_total.load(Ordering::Relaxed).max(1);
+            let done = progress.samples_done.load(Ordering::Relaxed);
+            pb2.set_length(total);
+            pb2.set_position(done);
+            let secs = start.elapsed().as_secs_f64().max(1e-3);
+            pb2.set_message(format!("{:.2} Msamples/s", done as f64 / secs / 1e6));
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    });
+    (pb, (stop, handle))
+}

@@ -1,0 +1,269 @@
+//! Ray–triangle acceleration structure: the hot path of the path tracer.
+//!
+//! Build: `obvhs` builds an 8-wide compressed BVH (CwBvh, 80-byte nodes with 8-bit
+//! quantised child boxes); we copy its nodes and re-pack each node's leaf triangles into
+//! SoA blocks of 8 ([`TriBlock`]). Traversal is our own: an AVX2+FMA kernel (8-wide box
+//! test, 8-wide Möller–Trumbore) chosen at run time, with a scalar kernel that returns
+//! bit-identical results on CPUs without AVX2/FMA and on other architectures.
+//!
+//! Determinism: boxes are padded so they never cull a triangle the triangle test would
+//! report, and ties in `t` are broken by the smaller input index, so the closest hit is
+//! a pure function of the ray (independent of thread, kernel and traversal order).
+
+pub mod traverse;
+#[cfg(target_arch = "x86_64")]
+mod traverse_avx2;
+mod traverse_scalar;
+mod tri_bvh;
+
+#[cfg(test)]
+mod tests;
+
+pub use tri_bvh::{BLOCK_LANES, BuildQuality, BvhNode, EMPTY_PRIM, TriBlock};
+
+use glam::Vec3;
+use traverse::{Filtered, Plain, Query, RawHit, tri_test, tri_uv};
+use tri_bvh::Storage;
+
+/// Errors when reassembling a BVH from stored parts (e.g. deserialised treelets).
+#[derive(Debug, thiserror::Error)]
+pub enum BvhError {
+    /// The node/block arrays are inconsistent; the message names the node and slot.
+    #[error("invalid BVH data: {0}")]
+    Invalid(String),
+    /// A byte buffer has the wrong length or alignment for the requested element type.
+    #[error("BVH {what}: {len} bytes is not a whole number of {size}-byte elements")]
+    BadBytes {
+        /// Which array (`nodes` or `blocks`).
+        what: &'static str,
+        /// Length of the buffer.
+        len: usize,
+        /// Element size.
+        size: usize,
+    },
+}
+
+/// A ray segment to intersect; `t` is measured in units of `dir` (which need not be
+/// normalised). Hits are only reported for `tmin < t < tmax`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    /// Start point.
+    pub origin: Vec3,
+    /// Direction (any non-zero length).
+    pub dir: Vec3,
+    /// Exclusive lower bound of the hit distance.
+    pub tmin: f32,
+    /// Exclusive upper bound of the hit distance (may be `f32::INFINITY`).
+    pub tmax: f32,
+}
+
+/// The closest intersection found by a query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TriHit {
+    /// Hit distance in units of `Ray::dir`.
+    pub t: f32,
+    /// Index of the triangle in the slice given to [`TriBvh::build`].
+    pub prim: u32,
+    /// Barycentric weight of the triangle's second vertex.
+    pub u: f32,
+    /// Barycentric weight of the triangle's third vertex.
+    pub v: f32,
+}
+
+/// Triangle BVH owning its nodes and triangle blocks (flat `Pod` arrays).
+#[derive(Clone, Debug, Default)]
+pub struct TriBvh {
+    s: Storage,
+    simd: bool,
+}
+
+/// Borrowed storage of a [`TriBvh`], for serialisation.
+#[derive(Clone, Copy, Debug)]
+pub struct TriBvhParts<'a> {
+    /// Node array; node 0 is the root.
+    pub nodes: &'a [BvhNode],
+    /// Triangle blocks referenced by `BvhNode::tri_block_base`.
+    pub blocks: &'a [TriBlock],
+}
+
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        traverse_avx2::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+impl TriBvh {
+    /// Build with the default quality ([`BuildQuality::Medium`]).
+    ///
+    /// Degenerate triangles (zero area, non-finite coordinates) are dropped; empty input
+    /// gives a BVH that never hits.
+    pub fn build(tris: &[[Vec3; 3]]) -> TriBvh {
+        Self::build_with(tris, BuildQuality::default())
+    }
+
+    /// Build choosing the obvhs builder preset.
+    pub fn build_with(tris: &[[Vec3; 3]], quality: BuildQuality) -> TriBvh {
+        TriBvh {
+            s: tri_bvh::build_storage(tris, quality),
+            simd: simd_available(),
+        }
+    }
+
+    /// Reassemble from stored arrays (as returned by [`TriBvh::parts`]), validating every
+    /// index so that corrupt data gives an error instead of undefined behaviour.
+    pub fn from_parts(nodes: Vec<BvhNode>, blocks: Vec<TriBlock>) -> Result<TriBvh, BvhError> {
+        Ok(TriBvh {
+            s: tri_bvh::finish_storage(nodes, blocks)?,
+            simd: simd_available(),
+        })
+    }
+
+    /// Reassemble from byte buffers as produced by [`TriBvh::node_bytes`] and
+    /// [`TriBvh::block_bytes`] (copied, so any alignment of the input is accepted).
+    pub fn from_bytes(nodes: &[u8], blocks: &[u8]) -> Result<TriBvh, BvhError> {
+        fn cast<T: bytemuck::Pod>(what: &'static str, b: &[u8]) -> Result<Vec<T>, BvhError> {
+            let size = std::mem::size_of::<T>();
+            if b.len() % size != 0 {
+                return Err(BvhError::BadBytes {
+                    what,
+                    len: b.len(),
+                    size,
+                });
+            }
+            let mut v = vec![T::zeroed(); b.len() / size];
+            bytemuck::cast_slice_mut::<T, u8>(&mut v).copy_from_slice(b);
+            Ok(v)
+        }
+        Self::from_parts(cast("nodes", nodes)?, cast("blocks", blocks)?)
+    }
+
+    /// The node and block arrays.
+    pub fn parts(&self) -> TriBvhParts<'_> {
+        TriBvhParts {
+            nodes: &self.s.nodes,
+            blocks: &self.s.blocks,
+        }
+    }
+
+    /// Node array as bytes (80 bytes per node, native endianness).
+    pub fn node_bytes(&self) -> &[u8] {
+        bytemuck::cast_slice(&self.s.nodes)
+    }
+
+    /// Triangle block array as bytes (320 bytes per block, native endianness).
+    pub fn block_bytes(&self) -> &[u8] {
+        bytemuck::cast_slice(&self.s.blocks)
+    }
+
+    /// Use (or stop using) the portable scalar kernel even where AVX2 is available;
+    /// results are identical, this exists to test and benchmark the fallback.
+    /// Requests for SIMD on CPUs without AVX2+FMA are ignored.
+    pub fn set_force_scalar(&mut self, scalar: bool) {
+        self.simd = !scalar && simd_available();
+    }
+
+    /// Whether queries run the AVX2 kernel.
+    pub fn uses_simd(&self) -> bool {
+        self.simd
+    }
+
+    /// Bounds of all stored triangles (`(0, 0)` when empty).
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        (self.s.bounds_min, self.s.bounds_max)
+    }
+
+    /// Number of BVH nodes.
+    pub fn node_count(&self) -> usize {
+        self.s.nodes.len()
+    }
+
+    /// Number of triangle blocks (8 lanes each, some possibly unused).
+    pub fn block_count(&self) -> usize {
+        self.s.blocks.len()
+    }
+
+    /// Heap memory used by nodes and triangle blocks.
+    pub fn memory_bytes(&self) -> usize {
+        self.s.nodes.capacity() * std::mem::size_of::<BvhNode>()
+            + self.s.blocks.capacity() * std::mem::size_of::<TriBlock>()
+    }
+
+    #[inline]
+    fn run<Q: Query>(&self, ray: &Ray, q: &mut Q) -> Option<RawHit> {
+        if self.s.nodes.is_empty() {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is only set when the CPU features were detected; storage is
+            // validated.
+            return unsafe { traverse_avx2::run(&self.s, ray, q) };
+        }
+        // SAFETY: the scalar kernel needs no CPU features; storage is validated.
+        unsafe { traverse::traverse::<traverse_scalar::Scalar, Q>(&self.s, ray, q) }
+    }
+
+    #[inline]
+    fn finish(&self, h: RawHit, ray: &Ray) -> TriHit {
+        let b = &self.s.blocks[h.block as usize];
+        let (u, v) = tri_uv(&b.tri(h.lane as usize), ray.origin, ray.dir);
+        TriHit {
+            t: h.t,
+            prim: b.prim[h.lane as usize],
+            u,
+            v,
+        }
+    }
+
+    /// Closest hit with `tmin < t < tmax`; equal distances resolve to the smaller `prim`.
+    pub fn intersect(&self, ray: &Ray) -> Option<TriHit> {
+        self.run(ray, &mut Plain::<false>)
+            .map(|h| self.finish(h, ray))
+    }
+
+    /// Whether anything is hit with `tmin < t < tmax`; stops at the first hit found.
+    pub fn occluded(&self, ray: &Ray) -> bool {
+        self.run(ray, &mut Plain::<true>).is_some()
+    }
+
+    /// Closest hit among candidates that `accept(prim, u, v)` confirms (alpha masking).
+    /// `accept` may be called for candidates farther than the final hit, in any order.
+    pub fn intersect_filtered(
+        &self,
+        ray: &Ray,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> Option<TriHit> {
+        self.run(ray, &mut Filtered::<false> { f: accept })
+            .map(|h| self.finish(h, ray))
+    }
+
+    /// Whether any candidate confirmed by `accept(prim, u, v)` lies in `(tmin, tmax)`.
+    pub fn occluded_filtered(
+        &self,
+        ray: &Ray,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> bool {
+        self.run(ray, &mut Filtered::<true> { f: accept }).is_some()
+    }
+}
+
+/// Reference single-triangle test used by the BVH (exposed for brute-force checks and
+/// for callers that intersect a known triangle): `Some((t, u, v))` when `tmin < t < tmax`.
+pub fn intersect_triangle(tri: &[Vec3; 3], ray: &Ray) -> Option<(f32, f32, f32)> {
+    let p = tri_bvh::PreTri::new(tri);
+    if !p.is_valid(tri) {
+        return None;
+    }
+    let (t, ok) = tri_test(&p, ray.origin, ray.dir);
+    if ok && t > ray.tmin && t < ray.tmax {
+        let (u, v) = tri_uv(&p, ray.origin, ray.dir);
+        Some((t, u, v))
+    } else {
+        None
+    }
+}

@@ -1,0 +1,486 @@
+//! Tests of the BVH against brute force, edge cases and kernel equivalence.
+
+use super::*;
+
+/// Small deterministic RNG (SplitMix64) so tests need no dependency.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn f(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    fn range(&mut self, a: f32, b: f32) -> f32 {
+        a + (b - a) * self.f()
+    }
+    fn v3(&mut self, lo: Vec3, hi: Vec3) -> Vec3 {
+        Vec3::new(
+            self.range(lo.x, hi.x),
+            self.range(lo.y, hi.y),
+            self.range(lo.z, hi.z),
+        )
+    }
+    fn dir(&mut self) -> Vec3 {
+        let z = self.range(-1.0, 1.0);
+        let phi = self.range(0.0, std::f32::consts::TAU);
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        Vec3::new(r * phi.cos(), r * phi.sin(), z)
+    }
+}
+
+/// Brute-force closest hit with the same tie rule as the BVH.
+fn brute(
+    tris: &[[Vec3; 3]],
+    ray: &Ray,
+    accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+) -> Option<TriHit> {
+    let mut best: Option<TriHit> = None;
+    for (i, t) in tris.iter().enumerate() {
+        if let Some((tt, u, v)) = intersect_triangle(t, ray) {
+            let better = match best {
+                None => true,
+                Some(b) => tt < b.t || (tt == b.t && (i as u32) < b.prim),
+            };
+            if better && accept(i as u32, u, v) {
+                best = Some(TriHit {
+                    t: tt,
+                    prim: i as u32,
+                    u,
+                    v,
+                });
+            }
+        }
+    }
+    best
+}
+
+fn random_soup(rng: &mut Rng, n: usize) -> Vec<[Vec3; 3]> {
+    (0..n)
+        .map(|_| {
+            let c = rng.v3(Vec3::splat(-10.0), Vec3::splat(10.0));
+            let s = 0.05 + 2.0 * rng.f() * rng.f();
+            [c + rng.dir() * s, c + rng.dir() * s, c + rng.dir() * s]
+        })
+        .collect()
+}
+
+/// Axis-aligned grid of quads on z = 0 and x = 3 (shared edges, flat boxes).
+fn grid(n: usize) -> Vec<[Vec3; 3]> {
+    let mut v = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            let (x, y) = (i as f32 - n as f32 / 2.0, j as f32 - n as f32 / 2.0);
+            let p = |a: f32, b: f32| Vec3::new(x + a, y + b, 0.0);
+            v.push([p(0.0, 0.0), p(1.0, 0.0), p(1.0, 1.0)]);
+            v.push([p(0.0, 0.0), p(1.0, 1.0), p(0.0, 1.0)]);
+            let q = |a: f32, b: f32| Vec3::new(3.0, x + a, y + b);
+            v.push([q(0.0, 0.0), q(1.0, 0.0), q(1.0, 1.0)]);
+            v.push([q(0.0, 0.0), q(1.0, 1.0), q(0.0, 1.0)]);
+        }
+    }
+    v
+}
+
+/// Rays of several kinds: random, axis-aligned (zero direction components), from inside.
+fn rays(rng: &mut Rng, n: usize, lo: Vec3, hi: Vec3) -> Vec<Ray> {
+    let ext = hi - lo;
+    (0..n)
+        .map(|i| {
+            let origin = rng.v3(lo - ext * 0.1, hi + ext * 0.1);
+            let mut dir = rng.dir() * rng.range(0.1, 10.0);
+            match i % 5 {
+                1 => {
+                    let k = (rng.next_u64() % 3) as usize;
+                    dir[k] = 0.0;
+                }
+                2 => {
+                    let k = (rng.next_u64() % 3) as usize;
+                    dir = Vec3::ZERO;
+                    dir[k] = if rng.f() < 0.5 { -1.0 } else { 1.0 };
+                }
+                _ => {}
+            }
+            let (tmin, tmax) = match i % 7 {
+                3 => (rng.range(0.0, 1.0), rng.range(1.0, 5.0)),
+                5 => (-1.0, f32::INFINITY),
+                _ => (0.0, f32::INFINITY),
+            };
+            Ray {
+                origin,
+                dir,
+                tmin,
+                tmax,
+            }
+        })
+        .collect()
+}
+
+#[derive(Default, Debug)]
+struct Mismatch {
+    t: usize,
+    prim: usize,
+    occ: usize,
+    ties: usize,
+}
+
+/// Compare BVH against brute force; also checks both kernels agree bit for bit.
+fn check(tris: &[[Vec3; 3]], rays: &[Ray]) -> Mismatch {
+    let bvh = TriBvh::build(tris);
+    let mut scalar = bvh.clone();
+    scalar.set_force_scalar(true);
+    let mut m = Mismatch::default();
+    for ray in rays {
+        let got = bvh.intersect(ray);
+        assert_eq!(got, scalar.intersect(ray), "kernels differ for {ray:?}");
+        let occ = bvh.occluded(ray);
+        assert_eq!(
+            occ,
+            scalar.occluded(ray),
+            "kernels differ (occluded) for {ray:?}"
+        );
+        assert_eq!(
+            occ,
+            got.is_some() || occ,
+            "occluded must be true when a hit exists"
+        );
+        let want = brute(tris, ray, &mut |_, _, _| true);
+        if occ != want.is_some() {
+            m.occ += 1;
+        }
+        match (got, want) {
+            (Some(g), Some(w)) => {
+                assert!(g.t > ray.tmin && g.t < ray.tmax);
+                if (g.t - w.t).abs() > 1e-6 * w.t.abs() {
+                    m.t += 1;
+                } else if g.prim != w.prim {
+                    if g.t == w.t {
+                        m.ties += 1;
+                    } else {
+                        m.prim += 1;
+                    }
+                }
+            }
+            (None, None) => {}
+            _ => m.t += 1,
+        }
+    }
+    m
+}
+
+#[test]
+fn empty_and_degenerate() {
+    let ray = Ray {
+        origin: Vec3::ZERO,
+        dir: Vec3::X,
+        tmin: 0.0,
+        tmax: f32::INFINITY,
+    };
+    for tris in [
+        vec![],
+        vec![[Vec3::ZERO; 3], [Vec3::ZERO, Vec3::X, Vec3::X * 2.0]],
+        vec![[Vec3::splat(f32::NAN), Vec3::X, Vec3::Y]],
+    ] {
+        let bvh = TriBvh::build(&tris);
+        assert_eq!(bvh.node_count(), 0);
+        assert_eq!(bvh.intersect(&ray), None);
+        assert!(!bvh.occluded(&ray));
+        assert_eq!(bvh.bounds(), (Vec3::ZERO, Vec3::ZERO));
+    }
+}
+
+#[test]
+fn single_triangle_exact_values_and_strict_range() {
+    let tri = [
+        Vec3::new(2.0, -1.0, -1.0),
+        Vec3::new(2.0, 1.0, -1.0),
+        Vec3::new(2.0, -1.0, 1.0),
+    ];
+    for scalar in [false, true] {
+        let mut bvh = TriBvh::build(&[tri]);
+        bvh.set_force_scalar(scalar);
+        assert_eq!(
+            bvh.bounds(),
+            (Vec3::new(2.0, -1.0, -1.0), Vec3::new(2.0, 1.0, 1.0))
+        );
+        let mut ray = Ray {
+            origin: Vec3::new(0.0, -0.5, 0.0),
+            dir: Vec3::X * 2.0,
+            tmin: 0.0,
+            tmax: f32::INFINITY,
+        };
+        let h = bvh.intersect(&ray).expect("hit");
+        assert_eq!(h.t, 1.0);
+        assert_eq!(h.prim, 0);
+        assert!(
+            (h.u - 0.25).abs() < 1e-6 && (h.v - 0.5).abs() < 1e-6,
+            "{h:?}"
+        );
+        // tmax and tmin are exclusive.
+        ray.tmax = 1.0;
+        assert_eq!(bvh.intersect(&ray), None);
+        assert!(!bvh.occluded(&ray));
+        ray.tmax = 1.0f32.next_up();
+        assert!(bvh.intersect(&ray).is_some());
+        assert!(bvh.occluded(&ray));
+        ray.tmin = 1.0;
+        ray.tmax = f32::INFINITY;
+        assert_eq!(bvh.intersect(&ray), None);
+        ray.tmin = 1.0f32.next_down();
+        assert!(bvh.occluded(&ray));
+        // Pointing away, zero direction and NaN rays miss.
+        ray.tmin = 0.0;
+        ray.dir = -Vec3::X;
+        assert!(!bvh.occluded(&ray));
+        ray.dir = Vec3::ZERO;
+        assert_eq!(bvh.intersect(&ray), None);
+        ray.dir = Vec3::new(f32::NAN, 0.0, 0.0);
+        assert_eq!(bvh.intersect(&ray), None);
+        // Edge and vertex hits are inclusive.
+        for o in [
+            Vec3::new(0.0, -1.0, 0.0),
+            Vec3::new(0.0, -1.0, -1.0),
+            Vec3::new(0.0, 0.0, 0.0),
+        ] {
+            let r = Ray {
+                origin: o,
+                dir: Vec3::X,
+                tmin: 0.0,
+                tmax: f32::INFINITY,
+            };
+            assert_eq!(bvh.intersect(&r).map(|h| h.t), Some(2.0), "{o}");
+        }
+    }
+}
+
+#[test]
+fn ties_resolve_to_smaller_index() {
+    let a = [
+        Vec3::new(0.0, 0.0, 1.0),
+        Vec3::new(1.0, 0.0, 1.0),
+        Vec3::new(0.0, 1.0, 1.0),
+    ];
+    let mut tris = vec![
+        [
+            Vec3::splat(5.0),
+            Vec3::new(6.0, 5.0, 5.0),
+            Vec3::new(5.0, 6.0, 5.0)
+        ];
+        40
+    ];
+    tris[7] = a;
+    tris[31] = a;
+    tris[12] = a;
+    let bvh = TriBvh::build(&tris);
+    let ray = Ray {
+        origin: Vec3::new(0.2, 0.2, 0.0),
+        dir: Vec3::Z,
+        tmin: 0.0,
+        tmax: f32::INFINITY,
+    };
+    assert_eq!(bvh.intersect(&ray).unwrap().prim, 7);
+    // Filter rejecting 7 gives the next smallest at the same t.
+    let h = bvh.intersect_filtered(&ray, &mut |p, _, _| p != 7).unwrap();
+    assert_eq!((h.prim, h.t), (12, 1.0));
+    assert!(!bvh.occluded_filtered(&ray, &mut |p, _, _| p > 40));
+}
+
+#[test]
+fn random_soup_matches_brute_force() {
+    let mut rng = Rng(1);
+    let tris = random_soup(&mut rng, 3000);
+    let rs = rays(&mut rng, 100_000, Vec3::splat(-10.0), Vec3::splat(10.0));
+    let m = check(&tris, &rs);
+    eprintln!("soup: {m:?}");
+    assert_eq!((m.t, m.prim, m.occ), (0, 0, 0), "{m:?}");
+}
+
+#[test]
+fn grid_with_shared_edges_matches_brute_force() {
+    let mut rng = Rng(2);
+    let tris = grid(24);
+    let bvh = TriBvh::build(&tris);
+    let (lo, hi) = bvh.bounds();
+    let mut rs = rays(&mut rng, 50_000, lo, hi);
+    // Rays through grid vertices and along edges.
+    for i in 0..2000 {
+        let x = (i % 24) as f32 - 12.0;
+        let y = (i / 24 % 24) as f32 - 12.0;
+        rs.push(Ray {
+            origin: Vec3::new(x, y, 5.0),
+            dir: -Vec3::Z,
+            tmin: 0.0,
+            tmax: f32::INFINITY,
+        });
+        rs.push(Ray {
+            origin: Vec3::new(x + 0.5, y, 1e-3),
+            dir: Vec3::Y,
+            tmin: 0.0,
+            tmax: f32::INFINITY,
+        });
+        rs.push(Ray {
+            origin: Vec3::new(-20.0, x, y),
+            dir: Vec3::X,
+            tmin: 0.0,
+            tmax: f32::INFINITY,
+        });
+    }
+    let m = check(&tris, &rs);
+    eprintln!("grid: {m:?}");
+    assert_eq!((m.t, m.prim, m.occ), (0, 0, 0), "{m:?}");
+}
+
+#[test]
+fn filtered_queries_match_brute_force() {
+    let mut rng = Rng(3);
+    let tris = random_soup(&mut rng, 2000);
+    let bvh = TriBvh::build(&tris);
+    let rs = rays(&mut rng, 20_000, Vec3::splat(-10.0), Vec3::splat(10.0));
+    // Accept depends on prim and barycentrics (like an alpha texture).
+    let acc = |p: u32, u: f32, v: f32| p % 3 != 0 && (u + 2.0 * v).fract() < 0.7;
+    let mut hits = 0;
+    for ray in &rs {
+        let got = bvh.intersect_filtered(ray, &mut |p, u, v| acc(p, u, v));
+        let want = brute(&tris, ray, &mut |p, u, v| acc(p, u, v));
+        assert_eq!(got, want, "{ray:?}");
+        let occ = bvh.occluded_filtered(ray, &mut |p, u, v| acc(p, u, v));
+        assert_eq!(occ, want.is_some(), "{ray:?}");
+        hits += want.is_some() as usize;
+    }
+    assert!(hits > 1000, "test must exercise hits: {hits}");
+}
+
+#[test]
+fn bytes_round_trip_and_corruption() {
+    let mut rng = Rng(4);
+    let tris = random_soup(&mut rng, 1000);
+    let bvh = TriBvh::build(&tris);
+    let back = TriBvh::from_bytes(bvh.node_bytes(), bvh.block_bytes()).unwrap();
+    assert_eq!(back.bounds(), bvh.bounds());
+    for ray in rays(&mut rng, 2000, Vec3::splat(-10.0), Vec3::splat(10.0)) {
+        assert_eq!(back.intersect(&ray), bvh.intersect(&ray));
+    }
+    assert!(matches!(
+        TriBvh::from_bytes(&bvh.node_bytes()[1..], bvh.block_bytes()),
+        Err(BvhError::BadBytes { .. })
+    ));
+    let mut nodes = bvh.parts().nodes.to_vec();
+    nodes[0].tri_block_base = u32::MAX / 2;
+    nodes[0].child_meta[0] = 0b0010_0000;
+    nodes[0].imask &= !1;
+    assert!(TriBvh::from_parts(nodes, bvh.parts().blocks.to_vec()).is_err());
+}
+
+#[test]
+fn same_answers_on_all_threads() {
+    let mut rng = Rng(5);
+    let tris = random_soup(&mut rng, 2000);
+    let bvh = TriBvh::build(&tris);
+    let rs = rays(&mut rng, 4000, Vec3::splat(-10.0), Vec3::splat(10.0));
+    let serial: Vec<_> = rs.iter().map(|r| bvh.intersect(r)).collect();
+    let bvh = &bvh;
+    let par: Vec<Vec<_>> = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..4)
+            .map(|_| s.spawn(|| rs.iter().map(|r| bvh.intersect(r)).collect::<Vec<_>>()))
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for p in par {
+        assert_eq!(p, serial);
+    }
+}
+
+/// Minimal reader for the bmw-m6 PLY meshes (binary little endian, float xyz + extra
+/// float properties, uint8 counts + int indices); test-only.
+fn read_ply(path: &std::path::Path) -> Option<Vec<[Vec3; 3]>> {
+    let data = std::fs::read(path).ok()?;
+    let end = data.windows(11).position(|w| w == b"end_header\n")? + 11;
+    let header = std::str::from_utf8(&data[..end]).ok()?;
+    let (mut nv, mut nf, mut nprops, mut in_vertex) = (0usize, 0usize, 0usize, false);
+    for line in header.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        match w.as_slice() {
+            ["element", "vertex", n] => {
+                nv = n.parse().ok()?;
+                in_vertex = true;
+            }
+            ["element", "face", n] => {
+                nf = n.parse().ok()?;
+                in_vertex = false;
+            }
+            ["property", "float", _] if in_vertex => nprops += 1,
+            _ => {}
+        }
+    }
+    let f = |o: usize| f32::from_le_bytes(data[o..o + 4].try_into().unwrap());
+    let verts: Vec<Vec3> = (0..nv)
+        .map(|i| {
+            let o = end + i * nprops * 4;
+            Vec3::new(f(o), f(o + 4), f(o + 8))
+        })
+        .collect();
+    let mut o = end + nv * nprops * 4;
+    let mut tris = Vec::new();
+    for _ in 0..nf {
+        let c = data[o] as usize;
+        o += 1;
+        let idx: Vec<usize> = (0..c)
+            .map(|k| {
+                i32::from_le_bytes(data[o + 4 * k..o + 4 * k + 4].try_into().unwrap()) as usize
+            })
+            .collect();
+        o += 4 * c;
+        for k in 1..c.saturating_sub(1) {
+            tris.push([verts[idx[0]], verts[idx[k]], verts[idx[k + 1]]]);
+        }
+    }
+    Some(tris)
+}
+
+#[test]
+fn bmw_subset_matches_brute_force() {
+    let dir = std::path::Path::new("/work/shared/scenes/bmw-m6/geometry");
+    if !dir.exists() {
+        eprintln!("bmw-m6 scene not available; skipped");
+        return;
+    }
+    let mut tris = Vec::new();
+    for i in [2, 12, 20] {
+        tris.extend(read_ply(&dir.join(format!("mesh_{i:05}.ply"))).expect("bmw ply"));
+    }
+    assert!(tris.len() > 3000, "{}", tris.len());
+    let mut rng = Rng(6);
+    let bvh = TriBvh::build(&tris);
+    let (lo, hi) = bvh.bounds();
+    let mut rs = rays(&mut rng, 10_000, lo, hi);
+    // Path-tracing-like rays leaving surfaces.
+    for _ in 0..10_000 {
+        let t = tris[(rng.next_u64() % tris.len() as u64) as usize];
+        let (a, b) = (rng.f(), rng.f());
+        let (a, b) = if a + b > 1.0 {
+            (1.0 - a, 1.0 - b)
+        } else {
+            (a, b)
+        };
+        let p = t[0] + (t[1] - t[0]) * a + (t[2] - t[0]) * b;
+        let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero();
+        let mut d = rng.dir();
+        if d.dot(n) < 0.0 {
+            d = -d;
+        }
+        rs.push(Ray {
+            origin: p + n * 1e-4 * (hi - lo).length(),
+            dir: d,
+            tmin: 0.0,
+            tmax: f32::INFINITY,
+        });
+    }
+    let m = check(&tris, &rs);
+    eprintln!("bmw subset ({} tris): {m:?}", tris.len());
+    assert_eq!((m.t, m.prim, m.occ), (0, 0, 0), "{m:?}");
+}

@@ -1,0 +1,505 @@
+//! Traversal loop shared by the AVX2 and the scalar kernels.
+//!
+//! Only the 8-wide node test and the 8-wide triangle-block test differ between the
+//! kernels ([`Kernel`]); ordering, stack handling, leaf selection and hit bookkeeping are
+//! this one generic function. Both kernels compute bit-identical entry distances (the
+//! scalar one uses `mul_add` where AVX2 uses FMA) and bit-identical triangle results, so
+//! every query returns exactly the same answer whichever kernel runs it.
+
+use glam::{Vec3, Vec3A};
+
+use super::Ray;
+use super::tri_bvh::{BvhNode, PreTri, Storage, TriBlock, cross, dot};
+
+/// Relative padding of box tests, in units of f32 epsilon times the coordinate scale.
+/// Covers rounding of the slab distances (incl. the `(p - o) * inv_d` decomposition),
+/// the box quantisation and the triangle test, so boxes never cull a triangle hit.
+const PAD_ULPS: f32 = 64.0;
+
+/// Ratio below which a direction component is treated as `±|d|max * 2^-30` in box tests
+/// (keeps `inv_d` finite, so no `0 * inf = NaN`; the error is covered by the padding).
+const TINY_DIR: f32 = 1.0 / (1u64 << 30) as f32;
+
+/// A ray prepared for traversal.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct RayPre {
+    pub o: Vec3,
+    pub d: Vec3,
+    pub inv_d: Vec3,
+    pub pad_t: Vec3,
+    /// 1 where the (clamped) direction component is negative.
+    pub neg: [usize; 3],
+    pub tmin: f32,
+    pub tmax: f32,
+}
+
+impl RayPre {
+    /// `None` for rays that cannot hit anything (non-finite, zero direction, empty range).
+    #[inline(always)]
+    pub fn new(o: Vec3, d: Vec3, tmin: f32, tmax: f32, abs_max: f32) -> Option<RayPre> {
+        let (oa, da) = (Vec3A::from(o), Vec3A::from(d));
+        let ad = da.abs();
+        let dmax = ad.max_element();
+        // inf - inf and NaN - NaN are NaN: one test for all six components.
+        let finite = ((oa - oa) + (da - da)).cmpeq(Vec3A::ZERO).all();
+        if !(finite && dmax > 0.0 && tmax > tmin) {
+            return None;
+        }
+        let tiny = Vec3A::splat(dmax * TINY_DIR);
+        let dc = Vec3A::select(ad.cmplt(tiny), tiny.copysign(da), da);
+        let inv_d = Vec3A::ONE / dc;
+        let pad = PAD_ULPS * f32::EPSILON * (abs_max + oa.abs().max_element());
+        let neg = dc.is_negative_bitmask() as usize;
+        Some(RayPre {
+            o,
+            d,
+            inv_d: inv_d.into(),
+            pad_t: (inv_d.abs() * pad).into(),
+            neg: [neg & 1, (neg >> 1) & 1, neg >> 2],
+            tmin,
+            tmax,
+        })
+    }
+}
+
+/// Result of the reference triangle test: `t` and whether the barycentric test passed.
+///
+/// Möller–Trumbore with the division deferred to `t` only; barycentric signs are tested
+/// on the undivided values (edges inclusive). The SIMD kernel performs exactly these
+/// operations in the same order (no FMA), so results are bit-identical.
+#[inline(always)]
+pub(super) fn tri_test(tri: &PreTri, o: Vec3, d: Vec3) -> (f32, bool) {
+    let c = tri.v0 - o;
+    let r = cross(d, c);
+    let n = cross(tri.e1, tri.e2);
+    let det = dot(n, d);
+    let un = dot(r, tri.e2);
+    let vn = dot(r, tri.e1);
+    let tn = dot(n, c);
+    let sgn = det.to_bits() & 0x8000_0000;
+    let u = f32::from_bits(un.to_bits() ^ sgn);
+    let v = f32::from_bits(vn.to_bits() ^ sgn);
+    let ad = det.abs();
+    let ok = u >= 0.0 && v >= 0.0 && u + v <= ad && det != 0.0;
+    (tn / det, ok)
+}
+
+/// Barycentrics `(u, v)` of `v1`, `v2` for a ray known to hit `tri`.
+#[inline(always)]
+pub(super) fn tri_uv(tri: &PreTri, o: Vec3, d: Vec3) -> (f32, f32) {
+    let c = tri.v0 - o;
+    let r = cross(d, c);
+    let n = cross(tri.e1, tri.e2);
+    let det = dot(n, d);
+    (dot(r, tri.e2) / det, dot(r, tri.e1) / det)
+}
+
+/// Output of a node test: hit internal children and the leaf triangles to test.
+pub(super) struct NodeHits {
+    /// Hit internal children in ascending slot order (first `nk` valid), packed as
+    /// [`entry`] keys: `(sort_key(t_entry) << 32) | node_index`.
+    pub kids: [u64; 8],
+    /// Number of hit internal children.
+    pub nk: u32,
+    /// Triangles of all hit leaf slots: bit `i` = triangle `i` (0..24) of the node,
+    /// i.e. lane `i % 8` of block `tri_block_base + i / 8`.
+    pub tri_mask: u32,
+}
+
+/// Monotone map of f32 to u32 (for non-NaN values): `a < b` iff `key(a) < key(b)`.
+#[inline(always)]
+pub(super) fn sort_key(t: f32) -> u32 {
+    let b = t.to_bits();
+    b ^ (((b as i32 >> 31) as u32) | 0x8000_0000)
+}
+
+/// Inverse of [`sort_key`].
+#[inline(always)]
+pub(super) fn key_to_t(k: u32) -> f32 {
+    let m = if k & 0x8000_0000 != 0 {
+        0x8000_0000
+    } else {
+        u32::MAX
+    };
+    f32::from_bits(k ^ m)
+}
+
+/// Stack entry: sort key of the entry distance in the high half, node index low.
+#[inline(always)]
+pub(super) fn entry(t: f32, node: u32) -> u64 {
+    ((sort_key(t) as u64) << 32) | node as u64
+}
+
+/// Prefix popcounts of `imask` below each slot, one byte per slot.
+pub(super) static PREFIX_LUT: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut m = 0;
+    while m < 256 {
+        let mut v = 0u64;
+        let mut s = 0;
+        while s < 8 {
+            v |= ((m & ((1 << s) - 1)) as u32).count_ones() as u64 * (1 << (8 * s));
+            s += 1;
+        }
+        t[m] = v;
+        m += 1;
+    }
+    t
+};
+
+/// Positions of the set bits of a mask in ascending order, one byte each.
+pub(super) static COMPRESS_LUT: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut m = 0;
+    while m < 256 {
+        let mut v = 0u64;
+        let mut k = 0;
+        let mut s = 0;
+        while s < 8 {
+            if m & (1 << s) != 0 {
+                v |= (s as u64) << (8 * k);
+                k += 1;
+            }
+            s += 1;
+        }
+        t[m] = v;
+        m += 1;
+    }
+    t
+};
+
+/// The SIMD-width-specific parts of traversal.
+pub(super) trait Kernel {
+    /// Per-ray state precomputed once (broadcast registers etc.).
+    type RayK;
+    /// # Safety
+    /// The CPU must support the kernel's target features.
+    unsafe fn setup(r: &RayPre) -> Self::RayK;
+    /// Box test of the 8 children (hit when `max(entry, tmin) <= min(exit, best_t)`;
+    /// empty slots never hit), with internal children compacted and leaf triangles
+    /// gathered into a mask.
+    ///
+    /// # Safety
+    /// CPU features as for `setup`.
+    unsafe fn node(n: &BvhNode, rk: &Self::RayK, best_t: f32, out: &mut NodeHits);
+    /// Triangle test of (at least) the lanes in `lanes`; returns lanes passing
+    /// [`tri_test`] with `tmin < t <= best_t` and writes their `t`.
+    ///
+    /// # Safety
+    /// CPU features as for `setup`.
+    unsafe fn block(
+        b: &TriBlock,
+        rk: &Self::RayK,
+        best_t: f32,
+        lanes: u32,
+        t: &mut [f32; 8],
+    ) -> u32;
+    /// Hint that the node at `p` will be read soon.
+    fn prefetch(p: *const u8);
+    /// Hint that the triangle block at `p` will be read soon.
+    fn prefetch_block(p: *const u8);
+}
+
+/// What a traversal looks for.
+pub(super) trait Query {
+    /// Stop at the first accepted hit (occlusion).
+    const ANY_HIT: bool;
+    /// Whether candidates must be confirmed by [`Query::accept`].
+    const FILTERED: bool;
+    /// Confirms a candidate hit (alpha masks); only called when `FILTERED`.
+    fn accept(&mut self, prim: u32, u: f32, v: f32) -> bool;
+}
+
+/// Closest or any hit without filtering.
+pub(super) struct Plain<const ANY: bool>;
+
+impl<const ANY: bool> Query for Plain<ANY> {
+    const ANY_HIT: bool = ANY;
+    const FILTERED: bool = false;
+    #[inline(always)]
+    fn accept(&mut self, _: u32, _: f32, _: f32) -> bool {
+        true
+    }
+}
+
+/// Filtered query wrapping a caller closure.
+pub(super) struct Filtered<'a, const ANY: bool> {
+    pub f: &'a mut dyn FnMut(u32, f32, f32) -> bool,
+}
+
+impl<const ANY: bool> Query for Filtered<'_, ANY> {
+    const ANY_HIT: bool = ANY;
+    const FILTERED: bool = true;
+    #[inline(always)]
+    fn accept(&mut self, prim: u32, u: f32, v: f32) -> bool {
+        (self.f)(prim, u, v)
+    }
+}
+
+/// Found hit: distance and location of the triangle in the block array.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct RawHit {
+    pub t: f32,
+    pub block: u32,
+    pub lane: u32,
+}
+
+/// Fixed stack size used without heap allocation; deeper trees use a `Vec`.
+pub(super) const INLINE_STACK: usize = 256;
+
+/// Traverse `s` with kernel `K` for query `Q`.
+///
+/// # Safety
+/// The CPU must support `K`'s features; `s` must come from `finish_storage` (validated
+/// indices) and be non-empty.
+#[inline(always)]
+pub(super) unsafe fn traverse<K: Kernel, Q: Query>(
+    s: &Storage,
+    ray: &Ray,
+    q: &mut Q,
+) -> Option<RawHit> {
+    let r = &RayPre::new(ray.origin, ray.dir, ray.tmin, ray.tmax, s.abs_max)?;
+    if s.stack_need <= INLINE_STACK {
+        let mut st = [const { std::mem::MaybeUninit::<u64>::uninit() }; INLINE_STACK];
+        unsafe { traverse_with::<K, Q>(s, r, q, st.as_mut_ptr() as *mut u64) }
+    } else {
+        unsafe { traverse_deep::<K, Q>(s, r, q) }
+    }
+}
+
+/// Heap-stack variant for pathologically deep trees (kept out of line).
+///
+/// # Safety
+/// As for [`traverse`].
+#[inline(never)]
+unsafe fn traverse_deep<K: Kernel, Q: Query>(s: &Storage, r: &RayPre, q: &mut Q) -> Option<RawHit> {
+    let mut st = vec![0u64; s.stack_need];
+    unsafe { traverse_with::<K, Q>(s, r, q, st.as_mut_ptr()) }
+}
+
+/// Compare-exchange so that `a >= b` afterwards.
+#[inline(always)]
+fn cx(a: &mut u64, b: &mut u64) {
+    let (x, y) = (*a, *b);
+    *a = x.max(y);
+    *b = x.min(y);
+}
+
+#[inline(always)]
+unsafe fn traverse_with<K: Kernel, Q: Query>(
+    s: &Storage,
+    r: &RayPre,
+    q: &mut Q,
+    st: *mut u64,
+) -> Option<RawHit> {
+    let rk = unsafe { K::setup(r) };
+    let nodes = s.nodes.as_ptr();
+    let blocks = s.blocks.as_ptr();
+    let mut sp = 0usize;
+    // `t <= best_t` is the candidate test, so start just below tmax (exclusive bound).
+    // Ties on equal t go to the smaller prim id; real prims are < u32::MAX.
+    let mut best_t = r.tmax.next_down();
+    let mut best_prim = u32::MAX;
+    let mut best: Option<RawHit> = None;
+    let mut cur = 0u32;
+    let mut tt = [0f32; 8];
+    let mut h = NodeHits {
+        kids: [0; 8],
+        nk: 0,
+        tri_mask: 0,
+    };
+    loop {
+        // SAFETY: node indices were validated by finish_storage.
+        let node = unsafe { &*nodes.add(cur as usize) };
+        if STATS_ON {
+            STATS.with(|c| c.set((c.get().0 + 1, c.get().1)));
+        }
+        unsafe { K::node(node, &rk, best_t, &mut h) };
+        let nk = h.nk as usize;
+        let mut tri_mask = h.tri_mask;
+        if tri_mask != 0 {
+            let b0 = unsafe { blocks.add(node.tri_block_base as usize) } as *const u8;
+            K::prefetch_block(b0);
+            if tri_mask > 0xff {
+                K::prefetch_block(b0.wrapping_add(320));
+                if tri_mask > 0xffff {
+                    K::prefetch_block(b0.wrapping_add(640));
+                }
+            }
+        }
+        for &k in &h.kids[..nk] {
+            K::prefetch(unsafe { nodes.add(k as u32 as usize) } as *const u8);
+        }
+
+        if tri_mask != 0 {
+            let mut g = 0u32;
+            while tri_mask != 0 {
+                let lanes = tri_mask & 0xff;
+                tri_mask >>= 8;
+                if lanes != 0 {
+                    let bi = node.tri_block_base + g;
+                    // SAFETY: leaf ranges were validated against the block count.
+                    let b = unsafe { &*blocks.add(bi as usize) };
+                    if STATS_ON {
+                        STATS.with(|c| {
+                            c.set((
+                                c.get().0,
+                                c.get().1 + 1 + ((lanes.count_ones() as u64) << 32),
+                            ))
+                        });
+                    }
+                    let mut ok = unsafe { K::block(b, &rk, best_t, lanes, &mut tt) } & lanes;
+                    if ok != 0 {
+                        if Q::ANY_HIT && !Q::FILTERED {
+                            let lane = ok.trailing_zeros();
+                            return Some(RawHit {
+                                t: tt[lane as usize],
+                                block: bi,
+                                lane,
+                            });
+                        }
+                        if !Q::FILTERED {
+                            while ok != 0 {
+                                let lane = ok.trailing_zeros();
+                                ok &= ok - 1;
+                                let t = tt[lane as usize];
+                                let p = b.prim[lane as usize];
+                                if t < best_t || (t == best_t && p < best_prim) {
+                                    best_t = t;
+                                    best_prim = p;
+                                    best = Some(RawHit { t, block: bi, lane });
+                                }
+                            }
+                        } else {
+                            // Candidates in ascending (t, prim) order until one is accepted.
+                            loop {
+                                let mut pick = u32::MAX;
+                                let mut pt = f32::INFINITY;
+                                let mut pp = u32::MAX;
+                                let mut m = ok;
+                                while m != 0 {
+                                    let lane = m.trailing_zeros();
+                                    m &= m - 1;
+                                    let t = tt[lane as usize];
+                                    let p = b.prim[lane as usize];
+                                    let better_than_best =
+                                        t < best_t || (t == best_t && p < best_prim);
+                                    if better_than_best
+                                        && (pick == u32::MAX || t < pt || (t == pt && p < pp))
+                                    {
+                                        pick = lane;
+                                        pt = t;
+                                        pp = p;
+                                    }
+                                }
+                                if pick == u32::MAX {
+                                    break;
+                                }
+                                ok &= !(1 << pick);
+                                let (u, v) = tri_uv(&b.tri(pick as usize), r.o, r.d);
+                                if q.accept(pp, u, v) {
+                                    let hit = RawHit {
+                                        t: pt,
+                                        block: bi,
+                                        lane: pick,
+                                    };
+                                    if Q::ANY_HIT {
+                                        return Some(hit);
+                                    }
+                                    best_t = pt;
+                                    best_prim = pp;
+                                    best = Some(hit);
+                                    break;
+                                }
+                            }
+                        }
+                    }
+                }
+                g += 1;
+            }
+        }
+
+        // Choose the next node. Closest hit: nearest child next, others pushed so the
+        // nearest is popped first. Any hit: farthest child next (measured to find
+        // occluders sooner on path-tracing rays), others in slot order.
+        let k = &mut h.kids;
+        let next_e = match nk {
+            0 => None,
+            1 => Some(k[0]),
+            _ if Q::ANY_HIT => {
+                let mut m = 0;
+                for i in 1..nk {
+                    if k[i] > k[m] {
+                        m = i;
+                    }
+                }
+                k.swap(m, nk - 1);
+                for &e in &k[..nk - 1] {
+                    // SAFETY: stack_need bounds pushes (7 per level).
+                    unsafe { st.add(sp).write(e) };
+                    sp += 1;
+                }
+                Some(k[nk - 1])
+            }
+            2 => {
+                let (a, b) = (k[0].max(k[1]), k[0].min(k[1]));
+                unsafe { st.add(sp).write(a) };
+                sp += 1;
+                Some(b)
+            }
+            3 => {
+                let (mut a, mut b, mut c) = (k[0], k[1], k[2]);
+                cx(&mut a, &mut b);
+                cx(&mut b, &mut c);
+                cx(&mut a, &mut b);
+                unsafe {
+                    st.add(sp).write(a);
+                    st.add(sp + 1).write(b);
+                }
+                sp += 2;
+                Some(c)
+            }
+            _ => {
+                // Insertion sort, descending.
+                for i in 1..nk {
+                    let e = k[i];
+                    let mut j = i;
+                    while j > 0 && k[j - 1] < e {
+                        k[j] = k[j - 1];
+                        j -= 1;
+                    }
+                    k[j] = e;
+                }
+                for &e in &k[..nk - 1] {
+                    unsafe { st.add(sp).write(e) };
+                    sp += 1;
+                }
+                Some(k[nk - 1])
+            }
+        };
+        let next = match next_e {
+            Some(e) if key_to_t((e >> 32) as u32) <= best_t => Some(e as u32),
+            _ => None,
+        };
+        cur = match next {
+            Some(n) => n,
+            None => loop {
+                if sp == 0 {
+                    return best;
+                }
+                sp -= 1;
+                let e = unsafe { st.add(sp).read() };
+                if key_to_t((e >> 32) as u32) <= best_t {
+                    break e as u32;
+                }
+            },
+        };
+    }
+}
+
+/// TEMP
+pub const STATS_ON: bool = false;
+thread_local! {
+    /// TEMP stats: (nodes visited, blocks tested).
+    pub static STATS: std::cell::Cell<(u64, u64)> = const { std::cell::Cell::new((0, 0)) };
+}

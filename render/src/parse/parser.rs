@@ -1,0 +1,776 @@
+//! The pbrt-v4 directive parser: turns token streams (with `Include`/`Import`) into a
+//! [`SceneDesc`], keeping the graphics state (transforms, materials, area lights,
+//! attributes) the way pbrt-v4 does.
+
+use super::desc::*;
+use super::loc::{Loc, ParseError, syntax};
+use super::params::{Param, ParamSet, Values};
+use super::tokenizer::{Tok, Tokenizer};
+use crate::diag::Diagnostics;
+use glam::{Mat4, Vec3, Vec4};
+use std::collections::HashMap;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+#[derive(Clone)]
+struct GraphicsState {
+    ctm: Mat4,
+    reverse_orientation: bool,
+    material: MaterialRef,
+    area_light: Option<usize>,
+    /// Which of pbrt's two transforms (shutter open / close) the transform directives
+    /// change; only the first is used for rendering.
+    active_start: bool,
+    active_end: bool,
+}
+
+/// Read a file whole, gunzipping it if it starts with the gzip magic bytes.
+pub fn read_maybe_gz(path: &Path) -> std::io::Result<Vec<u8>> {
+    let raw = std::fs::read(path)?;
+    if raw.len() >= 2 && raw[0] == 0x1f && raw[1] == 0x8b {
+        let mut out = Vec::with_capacity(raw.len() * 4);
+        flate2::read::MultiGzDecoder::new(&raw[..]).read_to_end(&mut out)?;
+        Ok(out)
+    } else {
+        Ok(raw)
+    }
+}
+
+/// Parse the scene file at `path` (and everything it includes).
+pub fn parse_file(path: &Path, diag: &mut Diagnostics) -> Result<SceneDesc, ParseError> {
+    let data = read_maybe_gz(path).map_err(|e| ParseError::Io {
+        loc: Loc::none(),
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    parse_bytes(Arc::from(path), data, base_dir, diag)
+}
+
+/// Parse scene text held in memory; `name` is used in locations and `base_dir` resolves
+/// relative file names.
+pub fn parse_str(
+    name: &str,
+    text: &str,
+    base_dir: &Path,
+    diag: &mut Diagnostics,
+) -> Result<SceneDesc, ParseError> {
+    parse_bytes(
+        Arc::from(Path::new(name)),
+        text.as_bytes().to_vec(),
+        base_dir.to_path_buf(),
+        diag,
+    )
+}
+
+fn parse_bytes(
+    file: Arc<Path>,
+    data: Vec<u8>,
+    base_dir: PathBuf,
+    diag: &mut Diagnostics,
+) -> Result<SceneDesc, ParseError> {
+    let mut desc = SceneDesc {
+        base_dir,
+        ..Default::default()
+    };
+    desc.materials.push(Entity {
+        ty: "diffuse".into(),
+        params: ParamSet::default(),
+        loc: Loc::none(),
+    });
+    let mut p = Parser {
+        stack: vec![Tokenizer::new(file, data)],
+        desc,
+        diag,
+        gs: GraphicsState {
+            ctm: Mat4::IDENTITY,
+            reverse_orientation: false,
+            material: MaterialRef::Index(0),
+            area_light: None,
+            active_start: true,
+            active_end: true,
+        },
+        gs_stack: Vec::new(),
+        named_cs: HashMap::new(),
+        in_world: false,
+        current_object: None,
+        attr_defaults: HashMap::new(),
+    };
+    p.run()?;
+    Ok(p.desc)
+}
+
+struct Parser<'d> {
+    stack: Vec<Tokenizer>,
+    desc: SceneDesc,
+    diag: &'d mut Diagnostics,
+    gs: GraphicsState,
+    gs_stack: Vec<(GraphicsState, HashMap<String, ParamSet>, Loc, &'static str)>,
+    named_cs: HashMap<String, Mat4>,
+    in_world: bool,
+    current_object: Option<ObjectDesc>,
+    /// `Attribute "shape" ...` defaults, per target.
+    attr_defaults: HashMap<String, ParamSet>,
+}
+
+impl Parser<'_> {
+    fn next(&mut self) -> Result<Option<(Tok, Loc)>, ParseError> {
+        loop {
+            let Some(top) = self.stack.last_mut() else {
+                return Ok(None);
+            };
+            match top.next_token()? {
+                Some(t) => return Ok(Some(t)),
+                None => {
+                    if self.stack.len() == 1 {
+                        return Ok(None);
+                    }
+                    self.stack.pop();
+                }
+            }
+        }
+    }
+
+    /// Peek in the current file only: a directive's arguments never span files.
+    fn peek(&mut self) -> Result<Option<&(Tok, Loc)>, ParseError> {
+        match self.stack.last_mut() {
+            Some(t) => t.peek(),
+            None => Ok(None),
+        }
+    }
+
+    fn expect_string(&mut self, what: &str, dloc: &Loc) -> Result<(String, Loc), ParseError> {
+        match self.peek()? {
+            Some((Tok::Str(_), _)) => match self.next()? {
+                Some((Tok::Str(s), l)) => Ok((s, l)),
+                _ => unreachable!(),
+            },
+            Some((t, l)) => Err(syntax(
+                l,
+                format!("expected {what} (a quoted string), found {}", t.describe()),
+            )),
+            None => Err(syntax(
+                dloc,
+                format!("expected {what} (a quoted string) before end of file"),
+            )),
+        }
+    }
+
+    fn expect_nums(
+        &mut self,
+        n: usize,
+        directive: &str,
+        dloc: &Loc,
+    ) -> Result<Vec<f32>, ParseError> {
+        let mut out = Vec::with_capacity(n);
+        // pbrt allows the numbers of Transform/ConcatTransform inside brackets.
+        let bracketed = matches!(self.peek()?, Some((Tok::Open, _)));
+        if bracketed {
+            self.next()?;
+        }
+        while out.len() < n {
+            match self.peek()? {
+                Some((Tok::Num(_), _)) => {
+                    if let Some((Tok::Num(v), _)) = self.next()? {
+                        out.push(v as f32);
+                    }
+                }
+                Some((t, l)) => {
+                    return Err(syntax(
+                        l,
+                        format!(
+                            "{directive} needs {n} numbers, found {} after {}",
+                            t.describe(),
+                            out.len()
+                        ),
+                    ));
+                }
+                None => {
+                    return Err(syntax(
+                        dloc,
+                        format!(
+                            "{directive} needs {n} numbers, the file ends after {}",
+                            out.len()
+                        ),
+                    ));
+                }
+            }
+        }
+        if bracketed {
+            match self.next()? {
+                Some((Tok::Close, _)) => {}
+                Some((t, l)) => {
+                    return Err(syntax(
+                        &l,
+                        format!(
+                            "expected ']' after {n} numbers of {directive}, found {}",
+                            t.describe()
+                        ),
+                    ));
+                }
+                None => return Err(syntax(dloc, format!("missing ']' in {directive}"))),
+            }
+        }
+        Ok(out)
+    }
+
+    /// Read the `"type name" value` pairs that follow a directive.
+    fn params(&mut self) -> Result<ParamSet, ParseError> {
+        let mut ps = ParamSet::default();
+        while let Some((Tok::Str(_), _)) = self.peek()? {
+            let Some((Tok::Str(decl), dloc)) = self.next()? else {
+                unreachable!()
+            };
+            let values = self.param_values(&decl, &dloc)?;
+            ps.push(Param::new(&decl, values, dloc)?);
+        }
+        Ok(ps)
+    }
+
+    fn param_values(&mut self, decl: &str, dloc: &Loc) -> Result<Values, ParseError> {
+        let single = |t: Tok, l: &Loc| -> Result<Values, ParseError> {
+            Ok(match t {
+                Tok::Num(v) => Values::Nums(vec![v]),
+                Tok::Str(s) => Values::Strs(vec![s]),
+                Tok::Ident(s) if s == "true" => Values::Bools(vec![true]),
+                Tok::Ident(s) if s == "false" => Values::Bools(vec![false]),
+                t => {
+                    return Err(syntax(
+                        l,
+                        format!(
+                            "expected a value for parameter \"{decl}\", found {}",
+                            t.describe()
+                        ),
+                    ));
+                }
+            })
+        };
+        match self.next()? {
+            None => Err(syntax(
+                dloc,
+                format!("parameter \"{decl}\" has no value before end of file"),
+            )),
+            Some((Tok::Open, _)) => {
+                let mut nums = Vec::new();
+                let mut strs = Vec::new();
+                let mut bools = Vec::new();
+                loop {
+                    match self.next()? {
+                        None => {
+                            return Err(syntax(
+                                dloc,
+                                format!("unterminated '[' in parameter \"{decl}\""),
+                            ));
+                        }
+                        Some((Tok::Close, _)) => break,
+                        Some((Tok::Num(v), _)) => nums.push(v),
+                        Some((Tok::Str(s), _)) => strs.push(s),
+                        Some((Tok::Ident(s), _)) if s == "true" => bools.push(true),
+                        Some((Tok::Ident(s), _)) if s == "false" => bools.push(false),
+                        Some((t, l)) => {
+                            return Err(syntax(
+                                &l,
+                                format!(
+                                    "unexpected {} in the values of \"{decl}\" (missing ']'?)",
+                                    t.describe()
+                                ),
+                            ));
+                        }
+                    }
+                }
+                let kinds =
+                    (!nums.is_empty()) as u8 + (!strs.is_empty()) as u8 + (!bools.is_empty()) as u8;
+                if kinds > 1 {
+                    return Err(syntax(
+                        dloc,
+                        format!("parameter \"{decl}\" mixes numbers, strings and booleans"),
+                    ));
+                }
+                if kinds == 0 {
+                    return Err(syntax(dloc, format!("parameter \"{decl}\" has no values")));
+                }
+                Ok(if !nums.is_empty() {
+                    Values::Nums(nums)
+                } else if !strs.is_empty() {
+                    Values::Strs(strs)
+                } else {
+                    Values::Bools(bools)
+                })
+            }
+            Some((t, l)) => single(t, &l),
+        }
+    }
+
+    fn entity(&mut self, ty: String, loc: Loc, target: &str) -> Result<Entity, ParseError> {
+        let mut params = self.params()?;
+        if let Some(defaults) = self.attr_defaults.get(target) {
+            for d in &defaults.params {
+                if !params.has(&d.name) {
+                    params.push(Param::new(
+                        &format!("{} {}", d.ty.name(), d.name),
+                        d.values.clone(),
+                        d.loc.clone(),
+                    )?);
+                }
+            }
+        }
+        Ok(Entity { ty, params, loc })
+    }
+
+    fn apply_transform(&mut self, m: Mat4) {
+        if self.gs.active_start {
+            self.gs.ctm *= m;
+        }
+    }
+
+    fn set_transform(&mut self, m: Mat4) {
+        if self.gs.active_start {
+            self.gs.ctm = m;
+        }
+    }
+
+    fn require_world(&self, what: &str, loc: &Loc, inside: bool) -> Result<(), ParseError> {
+        if inside && !self.in_world {
+            return Err(syntax(
+                loc,
+                format!("{what} is only allowed after WorldBegin"),
+            ));
+        }
+        if !inside && self.in_world {
+            return Err(syntax(
+                loc,
+                format!("{what} is only allowed before WorldBegin"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn run(&mut self) -> Result<(), ParseError> {
+        while let Some((tok, loc)) = self.next()? {
+            let name = match tok {
+                Tok::Ident(s) => s,
+                t => {
+                    return Err(syntax(
+                        &loc,
+                        format!("expected a directive, found {}", t.describe()),
+                    ));
+                }
+            };
+            self.directive(&name, loc)?;
+        }
+        if let Some((_, _, loc, what)) = self.gs_stack.last() {
+            return Err(syntax(
+                loc,
+                format!("{what} without a matching end before the end of the scene"),
+            ));
+        }
+        if let Some(obj) = &self.current_object {
+            return Err(syntax(&obj.loc, "ObjectBegin without ObjectEnd"));
+        }
+        Ok(())
+    }
+
+    fn push_state(&mut self, loc: Loc, what: &'static str) {
+        self.gs_stack
+            .push((self.gs.clone(), self.attr_defaults.clone(), loc, what));
+    }
+
+    fn pop_state(&mut self, loc: &Loc, what: &str, opener: &str) -> Result<(), ParseError> {
+        match self.gs_stack.pop() {
+            Some((gs, attrs, _, open)) => {
+                if open != opener && !(opener == "AttributeBegin" && open == "TransformBegin") {
+                    self.diag.warn(
+                        format!("mismatched-{what}"),
+                        loc,
+                        format!("{what} closes a {open} block"),
+                    );
+                }
+                if open == "TransformBegin" {
+                    // TransformBegin/End only saves the transform.
+                    self.gs.ctm = gs.ctm;
+                } else {
+                    self.gs = gs;
+                    self.attr_defaults = attrs;
+                }
+                Ok(())
+            }
+            None => Err(syntax(loc, format!("{what} without a matching {opener}"))),
+        }
+    }
+
+    fn directive(&mut self, name: &str, loc: Loc) -> Result<(), ParseError> {
+        match name {
+            "Translate" => {
+                let v = self.expect_nums(3, name, &loc)?;
+                self.apply_transform(Mat4::from_translation(Vec3::new(v[0], v[1], v[2])));
+            }
+            "Scale" => {
+                let v = self.expect_nums(3, name, &loc)?;
+                self.apply_transform(Mat4::from_scale(Vec3::new(v[0], v[1], v[2])));
+            }
+            "Rotate" => {
+                let v = self.expect_nums(4, name, &loc)?;
+                let axis = Vec3::new(v[1], v[2], v[3]);
+                if axis.length_squared() == 0.0 {
+                    return Err(syntax(&loc, "Rotate axis is the zero vector"));
+                }
+                self.apply_transform(Mat4::from_axis_angle(axis.normalize(), v[0].to_radians()));
+            }
+            "LookAt" => {
+                let v = self.expect_nums(9, name, &loc)?;
+                let m = look_at(
+                    Vec3::new(v[0], v[1], v[2]),
+                    Vec3::new(v[3], v[4], v[5]),
+                    Vec3::new(v[6], v[7], v[8]),
+                )
+                .ok_or_else(|| syntax(&loc, "LookAt: the up vector is parallel to the viewing direction (or eye == look)"))?;
+                self.apply_transform(m);
+            }
+            "Transform" => {
+                let v = self.expect_nums(16, name, &loc)?;
+                self.set_transform(Mat4::from_cols_array(&v.try_into().unwrap_or([0.0; 16])));
+            }
+            "ConcatTransform" => {
+                let v = self.expect_nums(16, name, &loc)?;
+                self.apply_transform(Mat4::from_cols_array(&v.try_into().unwrap_or([0.0; 16])));
+            }
+            "Identity" => self.set_transform(Mat4::IDENTITY),
+            "CoordinateSystem" => {
+                let (n, _) = self.expect_string("a coordinate system name", &loc)?;
+                self.named_cs.insert(n, self.gs.ctm);
+            }
+            "CoordSysTransform" => {
+                let (n, nloc) = self.expect_string("a coordinate system name", &loc)?;
+                match self.named_cs.get(&n) {
+                    Some(m) => {
+                        let m = *m;
+                        self.set_transform(m);
+                    }
+                    None => {
+                        self.diag.warn(
+                            format!("coordsys:{n}"),
+                            &nloc,
+                            format!("unknown coordinate system \"{n}\"; transform unchanged"),
+                        );
+                    }
+                }
+            }
+            "ReverseOrientation" => self.gs.reverse_orientation = !self.gs.reverse_orientation,
+            "ActiveTransform" => {
+                let which = match self.next()? {
+                    Some((Tok::Ident(s), _)) => s,
+                    Some((t, l)) => {
+                        return Err(syntax(
+                            &l,
+                            format!(
+                                "ActiveTransform expects StartTime, EndTime or All, found {}",
+                                t.describe()
+                            ),
+                        ));
+                    }
+                    None => {
+                        return Err(syntax(
+                            &loc,
+                            "ActiveTransform expects StartTime, EndTime or All",
+                        ));
+                    }
+                };
+                let (s, e) = match which.as_str() {
+                    "StartTime" => (true, false),
+                    "EndTime" => (false, true),
+                    "All" => (true, true),
+                    _ => {
+                        return Err(syntax(
+                            &loc,
+                            format!(
+                                "ActiveTransform expects StartTime, EndTime or All, found '{which}'"
+                            ),
+                        ));
+                    }
+                };
+                if !s {
+                    self.diag.warn("motion-blur", &loc, "motion blur is not supported: the end-time transform is ignored and shapes are rendered at shutter open");
+                }
+                self.gs.active_start = s;
+                self.gs.active_end = e;
+            }
+            "TransformTimes" => {
+                self.expect_nums(2, name, &loc)?;
+            }
+            "Option" => {
+                let ps = self.params()?;
+                for p in &ps.params {
+                    self.diag.warn(
+                        format!("option:{}", p.name),
+                        &p.loc,
+                        format!("Option \"{}\" is ignored", p.name),
+                    );
+                }
+            }
+            "ColorSpace" => {
+                let (n, nloc) = self.expect_string("a colour space name", &loc)?;
+                if n != "srgb" {
+                    self.diag.warn("colorspace", &nloc, format!("ColorSpace \"{n}\" is not supported; colours are interpreted as linear sRGB"));
+                }
+            }
+            "Camera" => {
+                self.require_world(name, &loc, false)?;
+                let (ty, _) = self.expect_string("a camera type", &loc)?;
+                let e = self.entity(ty, loc.clone(), "camera")?;
+                let camera_from_world = self.gs.ctm;
+                let world_from_camera = camera_from_world.inverse();
+                if !world_from_camera.is_finite() {
+                    return Err(syntax(&loc, "the camera transform is singular"));
+                }
+                self.named_cs.insert("camera".into(), world_from_camera);
+                self.desc.camera = Some(CameraDesc {
+                    entity: e,
+                    world_from_camera,
+                });
+            }
+            "Film" | "Sampler" | "Integrator" | "PixelFilter" | "Accelerator" => {
+                self.require_world(name, &loc, false)?;
+                let (ty, _) = self.expect_string(&format!("a {name} type"), &loc)?;
+                let e = self.entity(ty, loc, "")?;
+                match name {
+                    "Film" => self.desc.film = Some(e),
+                    "Sampler" => self.desc.sampler = Some(e),
+                    "Integrator" => self.desc.integrator = Some(e),
+                    "PixelFilter" => self.desc.filter = Some(e),
+                    _ => {} // Accelerator: rayfarm always builds its own BVH.
+                }
+            }
+            "MakeNamedMedium" => {
+                let (n, _) = self.expect_string("a medium name", &loc)?;
+                self.params()?;
+                self.diag.warn("media", &loc, format!("participating media are not supported: medium \"{n}\" is ignored (surfaces render as if in vacuum)"));
+            }
+            "MediumInterface" => {
+                self.expect_string("a medium name", &loc)?;
+                if let Some((Tok::Str(_), _)) = self.peek()? {
+                    self.next()?;
+                }
+                self.diag.warn(
+                    "media",
+                    &loc,
+                    "participating media are not supported: MediumInterface is ignored",
+                );
+            }
+            "WorldBegin" => {
+                self.require_world(name, &loc, false)?;
+                self.in_world = true;
+                self.gs.ctm = Mat4::IDENTITY;
+                self.named_cs.insert("world".into(), Mat4::IDENTITY);
+            }
+            "WorldEnd" => {
+                self.diag
+                    .warn("worldend", &loc, "WorldEnd is a pbrt-v3 directive; ignored");
+            }
+            "AttributeBegin" | "TransformBegin" => {
+                let what = if name == "AttributeBegin" {
+                    "AttributeBegin"
+                } else {
+                    "TransformBegin"
+                };
+                self.push_state(loc, what);
+            }
+            "AttributeEnd" => self.pop_state(&loc, name, "AttributeBegin")?,
+            "TransformEnd" => self.pop_state(&loc, name, "TransformBegin")?,
+            "Attribute" => {
+                let (target, tloc) = self.expect_string("an attribute target", &loc)?;
+                if !["shape", "light", "material", "medium", "texture"].contains(&target.as_str()) {
+                    return Err(syntax(
+                        &tloc,
+                        format!("unknown Attribute target \"{target}\""),
+                    ));
+                }
+                let ps = self.params()?;
+                let entry = self.attr_defaults.entry(target).or_default();
+                for p in ps.params {
+                    entry.push(p);
+                }
+            }
+            "Include" | "Import" => {
+                let (file, floc) = self.expect_string("a file name", &loc)?;
+                let path = self.desc.resolve(&file);
+                let path = if !path.exists() {
+                    // Fall back to the including file's directory.
+                    let here = self.stack.last().map(|t| t.file().clone());
+                    here.and_then(|h| h.parent().map(|d| d.join(&file)))
+                        .filter(|p| p.exists())
+                        .unwrap_or(path)
+                } else {
+                    path
+                };
+                if self.stack.len() > 64 {
+                    return Err(syntax(
+                        &floc,
+                        "Include nesting deeper than 64 (recursive include?)",
+                    ));
+                }
+                let data = read_maybe_gz(&path).map_err(|e| ParseError::Io {
+                    loc: floc.clone(),
+                    path: path.clone(),
+                    source: e,
+                })?;
+                self.stack
+                    .push(Tokenizer::new(Arc::from(path.as_path()), data));
+            }
+            "Shape" => {
+                self.require_world(name, &loc, true)?;
+                let (ty, _) = self.expect_string("a shape type", &loc)?;
+                let e = self.entity(ty, loc.clone(), "shape")?;
+                let mut area_light = self.gs.area_light;
+                if self.current_object.is_some() && area_light.is_some() {
+                    self.diag.warn("instanced-area-light", &loc, "area lights are not supported inside ObjectBegin (as in pbrt-v4); the shape is not emissive");
+                    area_light = None;
+                }
+                let s = ShapeDesc {
+                    entity: e,
+                    world_from_object: self.gs.ctm,
+                    reverse_orientation: self.gs.reverse_orientation,
+                    material: self.gs.material.clone(),
+                    area_light,
+                };
+                match &mut self.current_object {
+                    Some(o) => o.shapes.push(s),
+                    None => self.desc.shapes.push(s),
+                }
+            }
+            "ObjectBegin" => {
+                self.require_world(name, &loc, true)?;
+                let (n, _) = self.expect_string("an object name", &loc)?;
+                if self.current_object.is_some() {
+                    return Err(syntax(&loc, "ObjectBegin inside another ObjectBegin"));
+                }
+                self.push_state(loc.clone(), "ObjectBegin");
+                self.current_object = Some(ObjectDesc {
+                    name: n,
+                    shapes: Vec::new(),
+                    loc,
+                });
+            }
+            "ObjectEnd" => {
+                let Some(obj) = self.current_object.take() else {
+                    return Err(syntax(&loc, "ObjectEnd without ObjectBegin"));
+                };
+                if self.desc.objects.iter().any(|o| o.name == obj.name) {
+                    self.diag.warn(
+                        format!("object-redefined:{}", obj.name),
+                        &obj.loc,
+                        format!(
+                            "object \"{}\" redefined; the last definition is used",
+                            obj.name
+                        ),
+                    );
+                }
+                self.desc.objects.push(obj);
+                self.pop_state(&loc, name, "ObjectBegin")?;
+            }
+            "ObjectInstance" => {
+                self.require_world(name, &loc, true)?;
+                let (n, _) = self.expect_string("an object name", &loc)?;
+                if self.current_object.is_some() {
+                    return Err(syntax(
+                        &loc,
+                        "ObjectInstance inside ObjectBegin (nested instancing is not supported)",
+                    ));
+                }
+                self.desc.instances.push(InstanceDesc {
+                    object: n,
+                    world_from_instance: self.gs.ctm,
+                    loc,
+                });
+            }
+            "LightSource" => {
+                self.require_world(name, &loc, true)?;
+                let (ty, _) = self.expect_string("a light type", &loc)?;
+                let e = self.entity(ty, loc, "light")?;
+                self.desc.lights.push(LightDesc {
+                    entity: e,
+                    world_from_light: self.gs.ctm,
+                });
+            }
+            "AreaLightSource" => {
+                self.require_world(name, &loc, true)?;
+                let (ty, _) = self.expect_string("an area light type", &loc)?;
+                let e = self.entity(ty, loc, "light")?;
+                self.desc.area_lights.push(e);
+                self.gs.area_light = Some(self.desc.area_lights.len() - 1);
+            }
+            "Material" => {
+                self.require_world(name, &loc, true)?;
+                let (ty, _) = self.expect_string("a material type", &loc)?;
+                let e = self.entity(ty, loc, "material")?;
+                self.desc.materials.push(e);
+                self.gs.material = MaterialRef::Index(self.desc.materials.len() - 1);
+            }
+            "MakeNamedMaterial" => {
+                self.require_world(name, &loc, true)?;
+                let (n, _) = self.expect_string("a material name", &loc)?;
+                let e = self.entity(String::new(), loc.clone(), "material")?;
+                if self.desc.named_materials.iter().any(|(m, _)| *m == n) {
+                    self.diag.warn(
+                        format!("material-redefined:{n}"),
+                        &loc,
+                        format!("named material \"{n}\" redefined; the last definition is used"),
+                    );
+                }
+                self.desc.named_materials.push((n, e));
+            }
+            "NamedMaterial" => {
+                self.require_world(name, &loc, true)?;
+                let (n, nloc) = self.expect_string("a material name", &loc)?;
+                self.gs.material = MaterialRef::Named(n, nloc);
+            }
+            "Texture" => {
+                self.require_world(name, &loc, true)?;
+                let (n, _) = self.expect_string("a texture name", &loc)?;
+                let (kind_s, kloc) =
+                    self.expect_string("a texture type (\"float\" or \"spectrum\")", &loc)?;
+                let kind = match kind_s.as_str() {
+                    "float" => TextureKind::Float,
+                    "spectrum" | "color" => TextureKind::Spectrum,
+                    _ => {
+                        return Err(syntax(
+                            &kloc,
+                            format!(
+                                "texture type must be \"float\" or \"spectrum\", found \"{kind_s}\""
+                            ),
+                        ));
+                    }
+                };
+                let (class, _) = self.expect_string("a texture class", &loc)?;
+                let e = self.entity(class, loc, "texture")?;
+                self.desc.textures.push(TextureDesc {
+                    name: n,
+                    kind,
+                    entity: e,
+                    world_from_texture: self.gs.ctm,
+                });
+            }
+            _ => return Err(syntax(&loc, format!("unknown directive '{name}'"))),
+        }
+        Ok(())
+    }
+}
+
+/// pbrt's LookAt: the camera-from-world transform of a camera at `eye` looking at `look`.
+/// pbrt's camera space is left-handed (x right, y up, z forward).
+pub fn look_at(eye: Vec3, look: Vec3, up: Vec3) -> Option<Mat4> {
+    let dir = (look - eye).normalize_or_zero();
+    let right = up.normalize_or_zero().cross(dir);
+    if right.length_squared() == 0.0 || dir.length_squared() == 0.0 {
+        return None;
+    }
+    let right = right.normalize();
+    let new_up = dir.cross(right);
+    let world_from_camera = Mat4::from_cols(
+        right.extend(0.0),
+        new_up.extend(0.0),
+        dir.extend(0.0),
+        Vec4::new(eye.x, eye.y, eye.z, 1.0),
+    );
+    Some(world_from_camera.inverse())
+}

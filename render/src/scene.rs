@@ -1,0 +1,64 @@
+//! A scene ready to render: camera, film, sampling settings, geometry, materials and
+//! lights, built from a pbrt-v4 file by [`crate::build`].
+
+use crate::camera::PerspectiveCamera;
+use crate::film::{Filter, PixelBounds};
+use crate::light::{Light, LightSampler};
+use crate::material::Material;
+use crate::world::World;
+use glam::{UVec2, Vec3};
+
+/// Film settings.
+#[derive(Clone, Debug)]
+pub struct FilmSettings {
+    /// Full image resolution.
+    pub resolution: UVec2,
+    /// The pixels rendered (crop window).
+    pub bounds: PixelBounds,
+    /// Pixel reconstruction filter.
+    pub filter: Filter,
+    /// Exposure multiplier (pbrt's exposure time × ISO / 100).
+    pub imaging_ratio: f32,
+    /// Samples whose largest channel exceeds this are scaled down to it.
+    pub max_component: f32,
+    /// Output file name from the scene (`Film "string filename"`).
+    pub filename: String,
+}
+
+/// Sampling and integration settings.
+#[derive(Clone, Debug)]
+pub struct RenderSettings {
+    /// Samples per pixel.
+    pub spp: u32,
+    /// Maximum number of bounces.
+    pub max_depth: u32,
+    /// Roughen near-specular surfaces after the first diffuse bounce (pbrt's
+    /// `regularize`).
+    pub regularize: bool,
+    /// Seed of the sample generator.
+    pub seed: u64,
+}
+
+/// Everything needed to render.
+pub struct Scene {
+    /// The camera.
+    pub camera: PerspectiveCamera,
+    /// The film.
+    pub film: FilmSettings,
+    /// Sampling settings.
+    pub settings: RenderSettings,
+    /// Geometry.
+    pub world: World,
+    /// Materials, indexed by the primitives' material ids.
+    pub materials: Vec<Material>,
+    /// Lights.
+    pub lights: Vec<Light>,
+    /// Chooses lights for next-event estimation.
+    pub light_sampler: LightSampler,
+    /// Indices of the lights at infinity.
+    pub infinite_lights: Vec<u32>,
+    /// Centre of the scene's bounding sphere.
+    pub center: Vec3,
+    /// Radius of the scene's bounding sphere.
+    pub radius: f32,
+}
