@@ -205,7 +205,7 @@ pub fn build_scene(
     if lights.is_empty() {
         ctx.diag.warn(
             "no-lights",
-            &Loc::none(),
+            &ctx.desc.file_loc,
             "the scene has no lights: the image will be black",
         );
     }
@@ -239,7 +239,7 @@ fn film_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<FilmSettings, SceneErr
     let default = Entity {
         ty: "rgb".into(),
         params: Default::default(),
-        loc: Loc::none(),
+        loc: ctx.desc.file_loc.clone(),
     };
     let e = ctx.desc.film.as_ref().unwrap_or(&default);
     match e.ty.as_str() {
@@ -382,7 +382,7 @@ fn filter(ctx: &mut Ctx) -> Result<Filter, SceneError> {
 
 fn camera(ctx: &mut Ctx, film: &FilmSettings) -> Result<(PerspectiveCamera, f32), SceneError> {
     let Some(c) = ctx.desc.camera.as_ref() else {
-        return Err(invalid(&Loc::none(), "the scene has no Camera directive"));
+        return Err(invalid(&ctx.desc.file_loc, "the scene has no Camera directive"));
     };
     let e = &c.entity;
     if e.ty != "perspective" {
@@ -444,7 +444,7 @@ fn render_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<RenderSettings, Scen
                 .sampler
                 .as_ref()
                 .map(|e| e.loc.clone())
-                .unwrap_or_else(Loc::none),
+                .unwrap_or_else(|| ctx.desc.file_loc.clone()),
             "pixelsamples must be positive",
         ));
     }
@@ -479,7 +479,7 @@ fn render_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<RenderSettings, Scen
                 .integrator
                 .as_ref()
                 .map(|e| e.loc.clone())
-                .unwrap_or_else(Loc::none),
+                .unwrap_or_else(|| ctx.desc.file_loc.clone()),
             "maxdepth must not be negative",
         ));
     }

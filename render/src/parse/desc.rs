@@ -104,7 +104,7 @@ pub struct InstanceDesc {
 }
 
 /// A whole parsed scene.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct SceneDesc {
     /// `Camera`, if given.
     pub camera: Option<CameraDesc>,
@@ -134,6 +134,8 @@ pub struct SceneDesc {
     pub instances: Vec<InstanceDesc>,
     /// The directory relative file names are resolved against (the main file's).
     pub base_dir: PathBuf,
+    /// The main file, for problems that concern the scene as a whole.
+    pub file_loc: Loc,
 }
 
 impl SceneDesc {

@@ -27,9 +27,32 @@ impl Loc {
     }
 }
 
+impl Loc {
+    /// The location of a whole file (for problems that belong to no line of it).
+    pub fn file(path: &Path) -> Loc {
+        Loc {
+            file: Arc::from(path),
+            line: 0,
+            col: 0,
+        }
+    }
+}
+
 impl fmt::Display for Loc {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}:{}:{}", self.file.display(), self.line, self.col)
+        if self.line == 0 {
+            write!(f, "{}", self.file.display())
+        } else {
+            write!(f, "{}:{}:{}", self.file.display(), self.line, self.col)
+        }
+    }
+}
+
+fn io_message(loc: &Loc, path: &Path, source: &std::io::Error) -> String {
+    if loc.line == 0 {
+        format!("cannot read '{}': {source}", path.display())
+    } else {
+        format!("{loc}: cannot read '{}': {source}", path.display())
     }
 }
 
@@ -38,12 +61,13 @@ impl fmt::Display for Loc {
 #[derive(Debug, thiserror::Error)]
 pub enum ParseError {
     /// A file could not be read (the scene itself or an `Include`d file).
-    #[error("{loc}: cannot read '{path}': {source}")]
+    #[error("{}", io_message(loc, path, source))]
     Io {
         /// Where the file was referenced from.
         loc: Loc,
         /// The file that could not be read.
         path: PathBuf,
+        #[source]
         /// The underlying error.
         source: std::io::Error,
     },

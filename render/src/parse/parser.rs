@@ -40,7 +40,7 @@ pub fn read_maybe_gz(path: &Path) -> std::io::Result<Vec<u8>> {
 /// Parse the scene file at `path` (and everything it includes).
 pub fn parse_file(path: &Path, diag: &mut Diagnostics) -> Result<SceneDesc, ParseError> {
     let data = read_maybe_gz(path).map_err(|e| ParseError::Io {
-        loc: Loc::none(),
+        loc: Loc::file(path),
         path: path.to_path_buf(),
         source: e,
     })?;
@@ -71,13 +71,26 @@ fn parse_bytes(
     diag: &mut Diagnostics,
 ) -> Result<SceneDesc, ParseError> {
     let mut desc = SceneDesc {
+        camera: None,
+        film: None,
+        sampler: None,
+        integrator: None,
+        filter: None,
+        textures: Vec::new(),
+        materials: Vec::new(),
+        named_materials: Vec::new(),
+        area_lights: Vec::new(),
+        lights: Vec::new(),
+        shapes: Vec::new(),
+        objects: Vec::new(),
+        instances: Vec::new(),
         base_dir,
-        ..Default::default()
+        file_loc: Loc::file(&file),
     };
     desc.materials.push(Entity {
         ty: "diffuse".into(),
         params: ParamSet::default(),
-        loc: Loc::none(),
+        loc: Loc::file(&file),
     });
     let mut p = Parser {
         stack: vec![Tokenizer::new(file, data)],

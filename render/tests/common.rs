@@ -1,0 +1,55 @@
+//! Helpers shared by the render core's integration tests.
+
+#![allow(dead_code)]
+
+use rayfarm_render::build::{Overrides, build_scene, load_scene};
+use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::parse::parse_str;
+use rayfarm_render::render::{Image, Progress, RenderStats, render};
+use rayfarm_render::scene::Scene;
+use std::path::{Path, PathBuf};
+
+/// The shared pbrt-v4 scenes, if present (`$RAYFARM_SCENES` or `../shared/scenes`).
+pub fn scenes_root() -> Option<PathBuf> {
+    let p = match std::env::var_os("RAYFARM_SCENES") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenes"),
+    };
+    if p.is_dir() {
+        Some(p)
+    } else {
+        eprintln!("skipping: shared test scenes not found at {} (set RAYFARM_SCENES)", p.display());
+        None
+    }
+}
+
+/// Build a scene from inline text.
+pub fn scene_from_str(text: &str) -> Scene {
+    let mut diag = Diagnostics::default();
+    let desc = parse_str("test.pbrt", text, Path::new("."), &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    let (scene, _) = build_scene(&desc, &Overrides::default(), &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    for w in diag.warnings() {
+        eprintln!("warning: {w}");
+    }
+    scene
+}
+
+/// Load a scene file with overrides.
+pub fn scene_from_file(path: &Path, ov: &Overrides) -> Scene {
+    let mut diag = Diagnostics::default();
+    let (scene, _) = load_scene(path, ov, &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    for w in diag.warnings() {
+        eprintln!("warning: {w}");
+    }
+    scene
+}
+
+/// Render on `threads` threads (0: all).
+pub fn render_scene(scene: &Scene, threads: usize) -> (Image, RenderStats) {
+    render(scene, threads, &Progress::default()).expect("thread pool")
+}
+
+/// Rec.709 luminance.
+pub fn lum(c: &[f32]) -> f64 {
+    0.2126 * c[0] as f64 + 0.7152 * c[1] as f64 + 0.0722 * c[2] as f64
+}
