@@ -173,133 +173,102 @@ impl Checks {
     }
 }
 
-/// A float-valued texture.
-#[derive(Clone, Debug)]
-pub enum FloatTex {
-    /// A constant.
-    Constant(f32),
-    /// An image (channels averaged).
-    Image(ImageLookup),
-    /// tex × scale.
-    Scale(Arc<FloatTex>, Arc<FloatTex>),
-    /// (1 − amount)·tex1 + amount·tex2.
-    Mix(Arc<FloatTex>, Arc<FloatTex>, Arc<FloatTex>),
-    /// Blend by |n·dir|: tex1 where the normal is along `dir`.
-    DirectionMix(Arc<FloatTex>, Arc<FloatTex>, Vec3),
-    /// tex1 on even squares, tex2 on odd.
-    Checkerboard(Checks, Arc<FloatTex>, Arc<FloatTex>),
-    /// Bilinear interpolation of four values over (s, t).
-    Bilerp(Mapping, [f32; 4]),
+/// What a texture can produce: floats and colours share every texture class.
+pub trait TexValue:
+    Copy + std::ops::Add<Output = Self> + std::ops::Mul<f32, Output = Self>
+{
+    /// Zero.
+    const ZERO: Self;
+    /// The value of an image lookup (floats average the colour channels).
+    fn from_image(i: &ImageLookup, ctx: &TexCtx) -> Self;
 }
 
-impl FloatTex {
+impl TexValue for f32 {
+    const ZERO: f32 = 0.0;
+    fn from_image(i: &ImageLookup, ctx: &TexCtx) -> f32 {
+        i.float(ctx)
+    }
+}
+
+impl TexValue for Vec3 {
+    const ZERO: Vec3 = Vec3::ZERO;
+    fn from_image(i: &ImageLookup, ctx: &TexCtx) -> Vec3 {
+        i.rgb(ctx)
+    }
+}
+
+/// A texture producing `T` (see [`FloatTex`] and [`ColorTex`]).
+#[derive(Clone, Debug)]
+pub enum Tex<T> {
+    /// A constant.
+    Constant(T),
+    /// An image.
+    Image(ImageLookup),
+    /// tex × scale (a float texture).
+    Scale(Arc<Tex<T>>, Arc<Tex<f32>>),
+    /// (1 − amount)·tex1 + amount·tex2.
+    Mix(Arc<Tex<T>>, Arc<Tex<T>>, Arc<Tex<f32>>),
+    /// Blend by |n·dir|: tex1 where the normal is along `dir`.
+    DirectionMix(Arc<Tex<T>>, Arc<Tex<T>>, Vec3),
+    /// tex1 on even squares, tex2 on odd.
+    Checkerboard(Checks, Arc<Tex<T>>, Arc<Tex<T>>),
+    /// Bilinear interpolation of four values (v00, v10, v01, v11) over (s, t).
+    Bilerp(Mapping, [T; 4]),
+}
+
+/// A float-valued texture.
+pub type FloatTex = Tex<f32>;
+/// A colour-valued texture (linear sRGB).
+pub type ColorTex = Tex<Vec3>;
+
+impl<T: TexValue> Tex<T> {
     /// The value at `ctx`.
-    pub fn eval(&self, ctx: &TexCtx) -> f32 {
+    pub fn eval(&self, ctx: &TexCtx) -> T {
         match self {
-            FloatTex::Constant(v) => *v,
-            FloatTex::Image(i) => i.float(ctx),
-            FloatTex::Scale(t, s) => {
+            Tex::Constant(v) => *v,
+            Tex::Image(i) => T::from_image(i, ctx),
+            Tex::Scale(t, s) => {
                 let s = s.eval(ctx);
-                if s == 0.0 { 0.0 } else { t.eval(ctx) * s }
+                if s == 0.0 { T::ZERO } else { t.eval(ctx) * s }
             }
-            FloatTex::Mix(a, b, amount) => {
+            Tex::Mix(a, b, amount) => {
                 let m = amount.eval(ctx);
-                let va = if m != 1.0 { a.eval(ctx) } else { 0.0 };
-                let vb = if m != 0.0 { b.eval(ctx) } else { 0.0 };
-                (1.0 - m) * va + m * vb
+                let va = if m != 1.0 { a.eval(ctx) } else { T::ZERO };
+                let vb = if m != 0.0 { b.eval(ctx) } else { T::ZERO };
+                va * (1.0 - m) + vb * m
             }
-            FloatTex::DirectionMix(a, b, dir) => {
+            Tex::DirectionMix(a, b, dir) => {
                 let m = ctx.n.dot(*dir).abs();
-                m * a.eval(ctx) + (1.0 - m) * b.eval(ctx)
+                a.eval(ctx) * m + b.eval(ctx) * (1.0 - m)
             }
-            FloatTex::Checkerboard(c, a, b) => {
+            Tex::Checkerboard(c, a, b) => {
                 if c.weight(ctx) == 0.0 {
                     a.eval(ctx)
                 } else {
                     b.eval(ctx)
                 }
             }
-            FloatTex::Bilerp(m, v) => {
+            Tex::Bilerp(m, v) => {
                 let st = m.map(ctx);
                 let (s, t) = (st.x, st.y);
-                (1.0 - s) * (1.0 - t) * v[0]
-                    + (1.0 - s) * t * v[2]
-                    + s * (1.0 - t) * v[1]
-                    + s * t * v[3]
+                v[0] * ((1.0 - s) * (1.0 - t))
+                    + v[1] * (s * (1.0 - t))
+                    + v[2] * ((1.0 - s) * t)
+                    + v[3] * (s * t)
             }
         }
     }
 
     /// The constant value, if this texture is one.
-    pub fn as_constant(&self) -> Option<f32> {
+    pub fn as_constant(&self) -> Option<T> {
         match self {
-            FloatTex::Constant(v) => Some(*v),
+            Tex::Constant(v) => Some(*v),
             _ => None,
         }
     }
 }
 
-/// A colour-valued texture (linear sRGB).
-#[derive(Clone, Debug)]
-pub enum ColorTex {
-    /// A constant.
-    Constant(Vec3),
-    /// An image.
-    Image(ImageLookup),
-    /// tex × scale (a float texture).
-    Scale(Arc<ColorTex>, Arc<FloatTex>),
-    /// (1 − amount)·tex1 + amount·tex2.
-    Mix(Arc<ColorTex>, Arc<ColorTex>, Arc<FloatTex>),
-    /// Blend by |n·dir|.
-    DirectionMix(Arc<ColorTex>, Arc<ColorTex>, Vec3),
-    /// tex1 on even squares, tex2 on odd.
-    Checkerboard(Checks, Arc<ColorTex>, Arc<ColorTex>),
-    /// Bilinear interpolation of four colours.
-    Bilerp(Mapping, [Vec3; 4]),
-}
-
 impl ColorTex {
-    /// The value at `ctx`, unclamped.
-    pub fn eval(&self, ctx: &TexCtx) -> Vec3 {
-        match self {
-            ColorTex::Constant(v) => *v,
-            ColorTex::Image(i) => i.rgb(ctx),
-            ColorTex::Scale(t, s) => {
-                let s = s.eval(ctx);
-                if s == 0.0 {
-                    Vec3::ZERO
-                } else {
-                    t.eval(ctx) * s
-                }
-            }
-            ColorTex::Mix(a, b, amount) => {
-                let m = amount.eval(ctx);
-                let va = if m != 1.0 { a.eval(ctx) } else { Vec3::ZERO };
-                let vb = if m != 0.0 { b.eval(ctx) } else { Vec3::ZERO };
-                (1.0 - m) * va + m * vb
-            }
-            ColorTex::DirectionMix(a, b, dir) => {
-                let m = ctx.n.dot(*dir).abs();
-                m * a.eval(ctx) + (1.0 - m) * b.eval(ctx)
-            }
-            ColorTex::Checkerboard(c, a, b) => {
-                if c.weight(ctx) == 0.0 {
-                    a.eval(ctx)
-                } else {
-                    b.eval(ctx)
-                }
-            }
-            ColorTex::Bilerp(m, v) => {
-                let st = m.map(ctx);
-                let (s, t) = (st.x, st.y);
-                (1.0 - s) * (1.0 - t) * v[0]
-                    + (1.0 - s) * t * v[2]
-                    + s * (1.0 - t) * v[1]
-                    + s * t * v[3]
-            }
-        }
-    }
-
     /// The value as a reflectance: clamped to [0, 1] as pbrt does for albedo spectra.
     pub fn eval_albedo(&self, ctx: &TexCtx) -> Vec3 {
         self.eval(ctx).clamp(Vec3::ZERO, Vec3::ONE)

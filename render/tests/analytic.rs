@@ -35,7 +35,10 @@ Shape "sphere" "float radius" [ 1 ]
         }
         // Every pixel lies between ρ (all sphere) and 1 (all background).
         for p in img.rgb.chunks_exact(3) {
-            assert!(p[0] >= rho - 1e-5 && p[0] <= 1.0 + 1e-5, "rho {rho}: pixel {p:?}");
+            assert!(
+                p[0] >= rho - 1e-5 && p[0] <= 1.0 + 1e-5,
+                "rho {rho}: pixel {p:?}"
+            );
         }
     }
 }
@@ -44,7 +47,12 @@ Shape "sphere" "float radius" [ 1 ]
 /// from the normal: the reflected radiance is ρ/π · E · cos θ everywhere.
 #[test]
 fn lambertian_plane_under_distant_light() {
-    for (rho, theta_deg, e) in [(0.5f32, 0.0f32, 3.0f32), (0.8, 30.0, 2.0), (0.3, 60.0, 5.0), (0.5, 80.0, 1.0)] {
+    for (rho, theta_deg, e) in [
+        (0.5f32, 0.0f32, 3.0f32),
+        (0.8, 30.0, 2.0),
+        (0.3, 60.0, 5.0),
+        (0.5, 80.0, 1.0),
+    ] {
         let t = theta_deg.to_radians();
         // The light shines from `from` towards the origin.
         let (fx, fz) = (t.sin(), t.cos());
@@ -66,7 +74,10 @@ Shape "trianglemesh" "point3 P" [ -50 -50 0  50 -50 0  50 50 0  -50 50 0 ]
         let want = rho / std::f32::consts::PI * e * t.cos();
         for p in img.rgb.chunks_exact(3) {
             for c in p {
-                assert!((c - want).abs() <= 1e-5 * want.max(1.0), "rho {rho} theta {theta_deg}: {p:?} want {want}");
+                assert!(
+                    (c - want).abs() <= 1e-5 * want.max(1.0),
+                    "rho {rho} theta {theta_deg}: {p:?} want {want}"
+                );
             }
         }
     }

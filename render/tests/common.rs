@@ -18,7 +18,10 @@ pub fn scenes_root() -> Option<PathBuf> {
     if p.is_dir() {
         Some(p)
     } else {
-        eprintln!("skipping: shared test scenes not found at {} (set RAYFARM_SCENES)", p.display());
+        eprintln!(
+            "skipping: shared test scenes not found at {} (set RAYFARM_SCENES)",
+            p.display()
+        );
         None
     }
 }
@@ -26,8 +29,10 @@ pub fn scenes_root() -> Option<PathBuf> {
 /// Build a scene from inline text.
 pub fn scene_from_str(text: &str) -> Scene {
     let mut diag = Diagnostics::default();
-    let desc = parse_str("test.pbrt", text, Path::new("."), &mut diag).unwrap_or_else(|e| panic!("{e}"));
-    let (scene, _) = build_scene(&desc, &Overrides::default(), &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    let desc =
+        parse_str("test.pbrt", text, Path::new("."), &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    let (scene, _) =
+        build_scene(&desc, &Overrides::default(), &mut diag).unwrap_or_else(|e| panic!("{e}"));
     for w in diag.warnings() {
         eprintln!("warning: {w}");
     }

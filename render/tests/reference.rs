@@ -47,7 +47,12 @@ fn check(c: &Case) {
         },
     );
     let (img, _) = render_scene(&scene, 0);
-    assert_eq!((img.width, img.height), (reference.width, reference.height), "{}: resolution", c.name);
+    assert_eq!(
+        (img.width, img.height),
+        (reference.width, reference.height),
+        "{}: resolution",
+        c.name
+    );
     let n = (img.width * img.height) as usize;
     let rc = reference.channels as usize;
     let mut ours_mean = [0.0f64; 3];
@@ -59,7 +64,10 @@ fn check(c: &Case) {
         }
     }
     let ratio: Vec<f64> = (0..3).map(|ch| ours_mean[ch] / ref_mean[ch]).collect();
-    eprintln!("{}: mean ours {ours_mean:?} ref {ref_mean:?} ratio {ratio:?}", c.name);
+    eprintln!(
+        "{}: mean ours {ours_mean:?} ref {ref_mean:?} ratio {ratio:?}",
+        c.name
+    );
     for ch in 0..3 {
         let (want, tol) = c.known_mean[ch].unwrap_or((1.0, 0.02));
         assert!(
@@ -92,35 +100,77 @@ fn check(c: &Case) {
     let mare = sum / count as f64;
     let ref_noise = c.noise * (c.spp as f64 / c.ref_spp as f64).sqrt();
     let bound = 1.5 * (c.noise * c.noise + ref_noise * ref_noise).sqrt() + c.systematic;
-    eprintln!("{}: block MARE {:.4} over {count} blocks (bound {:.4})", c.name, mare, bound);
-    assert!(mare <= bound, "{}: block MARE {mare:.4} exceeds {bound:.4}", c.name);
+    eprintln!(
+        "{}: block MARE {:.4} over {count} blocks (bound {:.4})",
+        c.name, mare, bound
+    );
+    assert!(
+        mare <= bound,
+        "{}: block MARE {mare:.4} exceeds {bound:.4}",
+        c.name
+    );
 }
 
 const CLOSE: [Option<(f64, f64)>; 3] = [None, None, None];
 
 #[test]
 fn cornell_box() {
-    check(&Case { name: "cornell-box", spp: 64, ref_spp: 512, noise: 0.0132, systematic: 0.01, known_mean: CLOSE });
+    check(&Case {
+        name: "cornell-box",
+        spp: 64,
+        ref_spp: 512,
+        noise: 0.0132,
+        systematic: 0.01,
+        known_mean: CLOSE,
+    });
 }
 
 #[test]
 fn veach_mis() {
-    check(&Case { name: "veach-mis", spp: 64, ref_spp: 512, noise: 0.0429, systematic: 0.01, known_mean: CLOSE });
+    check(&Case {
+        name: "veach-mis",
+        spp: 64,
+        ref_spp: 512,
+        noise: 0.0429,
+        systematic: 0.01,
+        known_mean: CLOSE,
+    });
 }
 
 #[test]
 fn killeroo_simple() {
-    check(&Case { name: "killeroo-simple", spp: 64, ref_spp: 256, noise: 0.0087, systematic: 0.01, known_mean: CLOSE });
+    check(&Case {
+        name: "killeroo-simple",
+        spp: 64,
+        ref_spp: 256,
+        noise: 0.0087,
+        systematic: 0.01,
+        known_mean: CLOSE,
+    });
 }
 
 #[test]
 fn killeroo_gold() {
-    check(&Case { name: "killeroo-gold", spp: 64, ref_spp: 256, noise: 0.0211, systematic: 0.01, known_mean: CLOSE });
+    check(&Case {
+        name: "killeroo-gold",
+        spp: 64,
+        ref_spp: 256,
+        noise: 0.0211,
+        systematic: 0.01,
+        known_mean: CLOSE,
+    });
 }
 
 #[test]
 fn bmw_m6() {
-    check(&Case { name: "bmw-m6", spp: 32, ref_spp: 256, noise: 0.0490, systematic: 0.01, known_mean: CLOSE });
+    check(&Case {
+        name: "bmw-m6",
+        spp: 32,
+        ref_spp: 256,
+        noise: 0.0490,
+        systematic: 0.01,
+        known_mean: CLOSE,
+    });
 }
 
 /// A perfect copper mirror reflecting a saturated blue sky. pbrt multiplies the sky's
@@ -148,5 +198,12 @@ fn shimmer_image_skybox() {
 /// walls (a 1.5 % systematic allowance).
 #[test]
 fn shimmer_cornell_bunny() {
-    check(&Case { name: "shimmer-cornell-bunny", spp: 64, ref_spp: 256, noise: 0.0091, systematic: 0.015, known_mean: CLOSE });
+    check(&Case {
+        name: "shimmer-cornell-bunny",
+        spp: 64,
+        ref_spp: 256,
+        noise: 0.0091,
+        systematic: 0.015,
+        known_mean: CLOSE,
+    });
 }

@@ -21,16 +21,36 @@ impl Rng {
 }
 
 const SNIPPETS: &[&str] = &[
-    " [ ", " ] ", " \"", " -1e30 ", " 0 ", " nan ", " 1e-40 ", " \"float radius\" ", " \"integer indices\" [ 9 9 9 ] ",
-    " AttributeEnd ", " ObjectBegin \"o\" ", " ObjectInstance \"o\" ", " Scale 0 0 0 ", " \"rgb L\" [ -1 2 3 ] ",
-    " Shape \"sphere\" \"float radius\" [ -2 ] ", " Material \"mix\" \"string materials\" [ \"a\" \"a\" ] ",
-    " \"float fov\" [ 0 ] ", " Texture \"t\" \"float\" \"checkerboard\" \"integer dimension\" 7 ",
+    " [ ",
+    " ] ",
+    " \"",
+    " -1e30 ",
+    " 0 ",
+    " nan ",
+    " 1e-40 ",
+    " \"float radius\" ",
+    " \"integer indices\" [ 9 9 9 ] ",
+    " AttributeEnd ",
+    " ObjectBegin \"o\" ",
+    " ObjectInstance \"o\" ",
+    " Scale 0 0 0 ",
+    " \"rgb L\" [ -1 2 3 ] ",
+    " Shape \"sphere\" \"float radius\" [ -2 ] ",
+    " Material \"mix\" \"string materials\" [ \"a\" \"a\" ] ",
+    " \"float fov\" [ 0 ] ",
+    " Texture \"t\" \"float\" \"checkerboard\" \"integer dimension\" 7 ",
 ];
 
 #[test]
 fn damaged_scenes_never_panic() {
-    let base = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/cornell-glass/scene.pbrt")).unwrap();
-    let base = base.replace("\"integer xresolution\" [ 400 ] \"integer yresolution\" [ 400 ]", "\"integer xresolution\" [ 6 ] \"integer yresolution\" [ 5 ]");
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/cornell-glass/scene.pbrt"),
+    )
+    .unwrap();
+    let base = base.replace(
+        "\"integer xresolution\" [ 400 ] \"integer yresolution\" [ 400 ]",
+        "\"integer xresolution\" [ 6 ] \"integer yresolution\" [ 5 ]",
+    );
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let (mut ok, mut err) = (0, 0);
     for _ in 0..2000 {
@@ -64,8 +84,10 @@ fn damaged_scenes_never_panic() {
         let text = String::from_utf8_lossy(&s).to_string();
         let result = std::panic::catch_unwind(|| {
             let mut diag = Diagnostics::default();
-            let desc = parse_str("damaged.pbrt", &text, Path::new("."), &mut diag).map_err(|e| e.to_string())?;
-            let (mut scene, _) = build_scene(&desc, &Overrides::default(), &mut diag).map_err(|e| e.to_string())?;
+            let desc = parse_str("damaged.pbrt", &text, Path::new("."), &mut diag)
+                .map_err(|e| e.to_string())?;
+            let (mut scene, _) =
+                build_scene(&desc, &Overrides::default(), &mut diag).map_err(|e| e.to_string())?;
             scene.settings.spp = 1;
             let _ = render(&scene, 1, &Progress::default());
             Ok::<(), String>(())

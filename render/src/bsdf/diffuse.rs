@@ -1,8 +1,8 @@
 //! Lambertian BxDFs: pbrt-v4's `DiffuseBxDF` and `DiffuseTransmissionBxDF`.
 
 use super::frame::{abs_cos_theta, same_hemisphere};
-use super::sampling::{cosine_hemisphere_pdf, sample_cosine_hemisphere};
 use super::{BsdfSample, BxdfFlags, SampleFlags, TransportMode, nonzero};
+use crate::math::warp::{cosine_hemisphere as sample_cosine_hemisphere, cosine_hemisphere_pdf};
 use glam::{Vec2, Vec3};
 use std::f32::consts::FRAC_1_PI;
 

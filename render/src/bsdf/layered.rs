@@ -12,9 +12,10 @@ use super::dielectric::DielectricBxdf;
 use super::diffuse::DiffuseBxdf;
 use super::frame::{Frame, abs_cos_theta, same_hemisphere};
 use super::microfacet::TrowbridgeReitz;
-use super::rng::{Pcg32, hash_f32s};
-use super::sampling::{power_heuristic, sample_exponential, spherical_direction};
+use super::rng::Pcg32;
 use super::{BsdfSample, BxdfFlags, SampleFlags, TransportMode, nonzero};
+use crate::math::hash::hash_floats;
+use crate::math::warp::{exponential as sample_exponential, power_heuristic, spherical_direction};
 use glam::{Vec2, Vec3};
 use std::f32::consts::PI;
 
@@ -195,7 +196,7 @@ struct Rand(Pcg32);
 
 impl Rand {
     fn new(a: &[f32], b: &[f32]) -> Rand {
-        Rand(Pcg32::new(hash_f32s(a), hash_f32s(b)))
+        Rand(Pcg32::new(hash_floats(a), hash_floats(b)))
     }
     fn u(&mut self) -> f32 {
         self.0.uniform()
@@ -367,7 +368,7 @@ impl LayeredBxdf {
                             1.0
                         } else {
                             let ph = henyey_greenstein((-w).dot(-wis.wi), self.g);
-                            power_heuristic(1.0, wis.pdf, 1.0, ph)
+                            power_heuristic(wis.pdf, ph)
                         };
                         f += beta
                             * self.albedo
@@ -391,7 +392,7 @@ impl LayeredBxdf {
                             let f_exit = exit.f(-w, wi, mode);
                             if nonzero(f_exit) {
                                 let exit_pdf = mis.exit_pdf(exit, w, wi, mode);
-                                let wt = power_heuristic(1.0, ppdf, 1.0, exit_pdf);
+                                let wt = power_heuristic(ppdf, exit_pdf);
                                 f += beta * tr(zp - exit_z, pw) * f_exit * wt;
                             }
                         }
@@ -415,7 +416,7 @@ impl LayeredBxdf {
                             1.0
                         } else {
                             let p = non_exit.pdf(-w, -wis.wi, mode, SampleFlags::ALL);
-                            power_heuristic(1.0, wis.pdf, 1.0, p)
+                            power_heuristic(wis.pdf, p)
                         };
                         f += beta
                             * non_exit.f(-w, -wis.wi, mode)
@@ -440,7 +441,7 @@ impl LayeredBxdf {
                                 1.0
                             } else {
                                 let exit_pdf = mis.exit_pdf(exit, w, wi, mode);
-                                power_heuristic(1.0, bs.pdf, 1.0, exit_pdf)
+                                power_heuristic(bs.pdf, exit_pdf)
                             };
                             f += beta * tr(self.thickness, bs.wi) * f_exit * wt;
                         }
@@ -639,9 +640,9 @@ impl LayeredBxdf {
                     } else {
                         // MIS of the two ways to connect the TRT path.
                         let r_pdf = r_if.pdf(-wos.wi, -wis.wi, mode, all);
-                        pdf_sum += power_heuristic(1.0, wis.pdf, 1.0, r_pdf) * r_pdf;
+                        pdf_sum += power_heuristic(wis.pdf, r_pdf) * r_pdf;
                         let t_pdf = t_if.pdf(-rs.wi, wi, mode, all);
-                        pdf_sum += power_heuristic(1.0, rs.pdf, 1.0, t_pdf) * t_pdf;
+                        pdf_sum += power_heuristic(rs.pdf, t_pdf) * t_pdf;
                     }
                 }
             } else {

@@ -2,7 +2,7 @@
 //! sampling, following pbrt-v4's `TrowbridgeReitzDistribution`.
 
 use super::frame::{abs_cos_theta, cos_phi, cos2_theta, sin_phi, tan2_theta};
-use super::sampling::sample_uniform_disk_polar;
+use crate::math::warp::uniform_disk_polar as sample_uniform_disk_polar;
 use glam::{Vec2, Vec3};
 use std::f32::consts::PI;
 

@@ -14,7 +14,6 @@ pub mod fresnel;
 pub mod layered;
 pub mod microfacet;
 pub mod rng;
-pub mod sampling;
 
 #[cfg(test)]
 mod tests;

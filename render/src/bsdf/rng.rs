@@ -3,7 +3,8 @@
 //! pbrt-v4's `LayeredBxDF` evaluates `f()`, `pdf()` and `sample_f()` by random walks
 //! whose random numbers come from a PCG32 seeded by a hash of the call's arguments, so
 //! that each call is a deterministic function of its inputs. We do the same with our own
-//! PCG32 (O'Neill's published "XSH RR" output function) and a splitmix64-style hash; the
+//! PCG32 (O'Neill's published "XSH RR" output function) seeded by
+//! [`crate::math::hash::hash_floats`]; the
 //! streams differ from pbrt's (which hashes with MurmurHash64A and the `--seed` option),
 //! so images match pbrt's in expectation, not noise pattern.
 
@@ -49,23 +50,6 @@ impl Pcg32 {
     }
 }
 
-/// 64-bit finaliser of splitmix64: a bijective mixer with full avalanche.
-fn mix64(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
-/// Hashes the exact bit patterns of some floats; seeds the layered BxDF's random walks
-/// from the directions / sample values they are called with.
-pub fn hash_f32s(values: &[f32]) -> u64 {
-    let mut h: u64 = 0x243f_6a88_85a3_08d3;
-    for v in values {
-        h = mix64(h ^ u64::from(v.to_bits())).wrapping_add(0x9e37_79b9_7f4a_7c15);
-    }
-    mix64(h)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -98,14 +82,5 @@ mod tests {
         }
         // Mean of U(0,1) has std error 1/sqrt(12 n) ~ 9e-4; 5 sigma bound.
         assert!((sum / f64::from(n) - 0.5).abs() < 5.0 * 9.2e-4);
-    }
-
-    #[test]
-    fn hash_depends_on_every_value_and_order() {
-        let a = hash_f32s(&[0.1, 0.2, 0.3]);
-        assert_eq!(a, hash_f32s(&[0.1, 0.2, 0.3]));
-        assert_ne!(a, hash_f32s(&[0.1, 0.2, 0.30001]));
-        assert_ne!(a, hash_f32s(&[0.2, 0.1, 0.3]));
-        assert_ne!(hash_f32s(&[0.0]), hash_f32s(&[-0.0]));
     }
 }

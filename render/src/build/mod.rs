@@ -382,7 +382,10 @@ fn filter(ctx: &mut Ctx) -> Result<Filter, SceneError> {
 
 fn camera(ctx: &mut Ctx, film: &FilmSettings) -> Result<(PerspectiveCamera, f32), SceneError> {
     let Some(c) = ctx.desc.camera.as_ref() else {
-        return Err(invalid(&ctx.desc.file_loc, "the scene has no Camera directive"));
+        return Err(invalid(
+            &ctx.desc.file_loc,
+            "the scene has no Camera directive",
+        ));
     };
     let e = &c.entity;
     if e.ty != "perspective" {

@@ -128,7 +128,7 @@ fn check_indices(
     what: &str,
     loc: &Loc,
 ) -> Result<Vec<u32>, SceneError> {
-    if idx.len() % per != 0 {
+    if !idx.len().is_multiple_of(per) {
         return Err(invalid(
             loc,
             format!("{what}: {} indices is not a multiple of {per}", idx.len()),

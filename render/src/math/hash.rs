@@ -27,15 +27,16 @@ pub fn hash_words(words: &[u64]) -> u64 {
     h
 }
 
-/// Hash floats by their bit patterns (used for decisions tied to a point or direction,
-/// like stochastic alpha and the choice in a mix material).
+/// Hash floats by their exact bit patterns, order-sensitively (used for decisions tied
+/// to a point or direction: stochastic alpha, the choice in a mix material, the seeds of
+/// the layered BSDF's random walks).
 #[inline]
 pub fn hash_floats(v: &[f32]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for &f in v {
-        h = mix64(h ^ f.to_bits() as u64);
+    let mut h: u64 = 0x243f_6a88_85a3_08d3;
+    for f in v {
+        h = mix64(h ^ u64::from(f.to_bits())).wrapping_add(0x9e37_79b9_7f4a_7c15);
     }
-    h
+    mix64(h)
 }
 
 /// A uniform float in [0, 1) from a hash.
@@ -47,6 +48,15 @@ pub fn hash_to_unit(h: u64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn float_hash_depends_on_every_value_and_order() {
+        let a = hash_floats(&[0.1, 0.2, 0.3]);
+        assert_eq!(a, hash_floats(&[0.1, 0.2, 0.3]));
+        assert_ne!(a, hash_floats(&[0.1, 0.2, 0.30001]));
+        assert_ne!(a, hash_floats(&[0.2, 0.1, 0.3]));
+        assert_ne!(hash_floats(&[0.0]), hash_floats(&[-0.0]));
+    }
 
     #[test]
     fn hashes_differ_and_units_are_in_range() {

@@ -63,7 +63,8 @@ pub fn uniform_triangle(u: Vec2) -> [f32; 3] {
 }
 
 /// The power heuristic (β = 2) for multiple importance sampling with one sample from
-/// each of two strategies.
+/// each of two strategies. Returns 0 when both densities vanish (such terms have zero
+/// value).
 #[inline]
 pub fn power_heuristic(f_pdf: f32, g_pdf: f32) -> f32 {
     let f = f_pdf * f_pdf;
@@ -71,7 +72,43 @@ pub fn power_heuristic(f_pdf: f32, g_pdf: f32) -> f32 {
     if f.is_infinite() {
         return 1.0;
     }
-    if f + g == 0.0 { 0.0 } else { f / (f + g) }
+    if f + g > 0.0 { f / (f + g) } else { 0.0 }
+}
+
+/// Uniform point on the unit disk by polar mapping (used by visible-normal sampling,
+/// whose warp assumes this particular mapping of `u`).
+#[inline]
+pub fn uniform_disk_polar(u: Vec2) -> Vec2 {
+    let r = u.x.sqrt();
+    let theta = 2.0 * PI * u.y;
+    Vec2::new(r * theta.cos(), r * theta.sin())
+}
+
+/// Cosine-weighted direction in the upper hemisphere (Malley's method).
+#[inline]
+pub fn cosine_hemisphere(u: Vec2) -> Vec3 {
+    let d = concentric_disk(u);
+    let z = (1.0 - d.x * d.x - d.y * d.y).max(0.0).sqrt();
+    Vec3::new(d.x, d.y, z)
+}
+
+/// Density of [`cosine_hemisphere`] for a direction with `cos θ`.
+#[inline]
+pub fn cosine_hemisphere_pdf(cos_theta: f32) -> f32 {
+    cos_theta * std::f32::consts::FRAC_1_PI
+}
+
+/// Exponentially distributed distance with rate `a`.
+#[inline]
+pub fn exponential(u: f32, a: f32) -> f32 {
+    -(1.0 - u).ln() / a
+}
+
+/// Direction from spherical coordinates about `+z`.
+#[inline]
+pub fn spherical_direction(sin_theta: f32, cos_theta: f32, phi: f32) -> Vec3 {
+    let s = sin_theta.clamp(-1.0, 1.0);
+    Vec3::new(s * phi.cos(), s * phi.sin(), cos_theta.clamp(-1.0, 1.0))
 }
 
 /// Two unit vectors completing `n` (unit) to an orthonormal basis (Duff et al. 2017).
@@ -137,7 +174,34 @@ mod tests {
     }
 
     #[test]
+    fn disks_and_hemisphere() {
+        for i in 0..=16 {
+            for j in 0..=16 {
+                let u = Vec2::new(i as f32 / 16.0, j as f32 / 16.0).min(Vec2::splat(0.9999));
+                assert!(uniform_disk_polar(u).length() <= 1.0 + 1e-6);
+                let w = cosine_hemisphere(u);
+                assert!(w.z >= 0.0 && (w.length() - 1.0).abs() < 1e-5);
+            }
+        }
+        // The concentric map sends the square's edge midpoints to the disk's boundary.
+        assert!((concentric_disk(Vec2::new(1.0, 0.5)) - Vec2::X).length() < 1e-6);
+    }
+
+    #[test]
+    fn exponential_has_mean_one_over_rate() {
+        // Midpoint rule over u in (0,1): ∫ -ln(1-u)/a du = 1/a; 1e5 cells make the
+        // quadrature error (log singularity at 1) about 1e-4.
+        let n = 100_000;
+        let mean: f64 = (0..n)
+            .map(|i| f64::from(exponential((i as f32 + 0.5) / n as f32, 2.0)))
+            .sum::<f64>()
+            / f64::from(n);
+        assert!((mean - 0.5).abs() < 1e-3, "{mean}");
+    }
+
+    #[test]
     fn power_heuristic_limits() {
+        assert!((power_heuristic(3.0, 1.0) - 0.9).abs() < 1e-6);
         assert_eq!(power_heuristic(1.0, 0.0), 1.0);
         assert_eq!(power_heuristic(0.0, 1.0), 0.0);
         assert!((power_heuristic(1.0, 1.0) - 0.5).abs() < 1e-7);

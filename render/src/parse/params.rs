@@ -171,7 +171,7 @@ impl Param {
             _ => 1,
         };
         if let Values::Nums(n) = &values {
-            if n.len() % per != 0 || n.is_empty() {
+            if !n.len().is_multiple_of(per) || n.is_empty() {
                 return Err(syntax(
                     &loc,
                     format!(
@@ -378,7 +378,7 @@ impl ParamSet {
             None => Ok(None),
             Some(p) => {
                 let n = p.nums();
-                if n.len() % 2 != 0 {
+                if !n.len().is_multiple_of(2) {
                     return Err(ParamError {
                         loc: p.loc.clone(),
                         msg: format!("parameter '{}' needs an even number of values", p.name),
@@ -404,7 +404,7 @@ fn one(v: &[f64]) -> Option<f64> {
 }
 
 fn vec3s(v: &[f64]) -> Option<Vec<Vec3>> {
-    if v.len() % 3 != 0 {
+    if !v.len().is_multiple_of(3) {
         return None;
     }
     Some(
