@@ -1,5 +1,7 @@
 //! The `rayfarm` command line: render pbrt-v4 scenes, and benchmark the render core.
 
+#![warn(missing_docs)]
+
 mod bench;
 mod cpu;
 mod render_cmd;

@@ -162,6 +162,8 @@ impl Image {
 }
 
 /// Errors of image reading/writing; every variant names the file.
+/// (Variant fields are the parts of the message and are not documented one by one.)
+#[allow(missing_docs)]
 #[derive(Debug, thiserror::Error)]
 pub enum ImageError {
     /// The file could not be opened or read.

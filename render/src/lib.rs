@@ -2,6 +2,8 @@
 //! Everything here is deterministic: the image depends only on the scene and settings,
 //! never on thread count or scheduling, which is what the distributed renderer relies on.
 
+#![warn(missing_docs)]
+
 pub mod accel;
 pub mod bsdf;
 pub mod build;

@@ -177,8 +177,7 @@ fn png_image_texture() {
     std::fs::create_dir_all(&dir).unwrap();
     // 2x1 image: left red, right green (as sRGB 8-bit, exactly 0.5 linear would be 188).
     write_png_srgb(&dir.join("t.png"), 2, 1, &[0.5, 0.0, 0.0, 0.0, 0.5, 0.0]).unwrap();
-    let scene = format!(
-        r#"
+    let scene = r#"
 LookAt 0 0 -3  0 0 0  0 1 0
 Camera "perspective" "float fov" [ 30 ]
 Film "rgb" "integer xresolution" [ 16 ] "integer yresolution" [ 8 ]
@@ -189,8 +188,7 @@ LightSource "infinite" "rgb L" [ 1 1 1 ]
 Texture "t" "spectrum" "imagemap" "string filename" "t.png" "string filter" "point"
 Material "diffuse" "texture reflectance" "t"
 Shape "trianglemesh" "point3 P" [ 5 -5 0  -5 -5 0  -5 5 0  5 5 0 ] "integer indices" [ 0 1 2 0 2 3 ] "point2 uv" [ 0 0 1 0 1 1 0 1 ]
-"#
-    );
+"#;
     std::fs::write(dir.join("scene.pbrt"), scene).unwrap();
     let mut diag = Diagnostics::default();
     let (s, _) = load_scene(&dir.join("scene.pbrt"), &Overrides::default(), &mut diag).unwrap();

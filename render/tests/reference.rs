@@ -68,13 +68,12 @@ fn check(c: &Case) {
         "{}: mean ours {ours_mean:?} ref {ref_mean:?} ratio {ratio:?}",
         c.name
     );
-    for ch in 0..3 {
-        let (want, tol) = c.known_mean[ch].unwrap_or((1.0, 0.02));
+    for (ch, (r, known)) in ratio.iter().zip(c.known_mean).enumerate() {
+        let (want, tol) = known.unwrap_or((1.0, 0.02));
         assert!(
-            (ratio[ch] - want).abs() <= tol,
-            "{}: channel {ch} mean ratio {:.4}, expected {want} ± {tol}",
-            c.name,
-            ratio[ch]
+            (r - want).abs() <= tol,
+            "{}: channel {ch} mean ratio {r:.4}, expected {want} ± {tol}",
+            c.name
         );
     }
     // 8x8 block-averaged luminance.

@@ -1,16 +1,31 @@
 //! Ray–triangle acceleration structure: the hot path of the path tracer.
 //!
 //! Build: `obvhs` builds an 8-wide compressed BVH (CwBvh, 80-byte nodes with 8-bit
-//! quantised child boxes); we copy its nodes and re-pack each node's leaf triangles into
-//! SoA blocks of 8 ([`TriBlock`]). Traversal is our own: an AVX2+FMA kernel (8-wide box
-//! test, 8-wide Möller–Trumbore) chosen at run time, with a scalar kernel that returns
-//! bit-identical results on CPUs without AVX2/FMA and on other architectures.
+//! quantised child boxes); we copy its nodes ([`BvhNode`], same layout) and re-pack each
+//! node's leaf triangles into 64-byte aligned SoA blocks of 8 ([`TriBlock`], 320 bytes)
+//! starting at `BvhNode::tri_block_base`, so one SIMD test covers the triangles of all
+//! leaves of a node that the ray hit. Both arrays are flat `Pod` (see
+//! [`TriBvh::parts`], [`TriBvh::from_parts`]); large arrays are placed on transparent huge
+//! pages on Linux (traversal of big scenes is otherwise TLB-bound).
 //!
-//! Determinism: boxes are padded so they never cull a triangle the triangle test would
-//! report, and ties in `t` are broken by the smaller input index, so the closest hit is
-//! a pure function of the ray (independent of thread, kernel and traversal order).
+//! Traversal is our own: an AVX2+FMA(+BMI/POPCNT) kernel selected at run time (8-wide
+//! box test with the near/far planes chosen by ray octant, children compacted with
+//! lookup tables, nearest-first order via a sorting network, 8-wide Möller–Trumbore,
+//! prefetch of children and triangle blocks), and a portable scalar kernel doing the
+//! same arithmetic (FMA via `mul_add`) in the same order.
+//!
+//! Determinism: both kernels compute bit-identical box distances and triangle results
+//! and share the traversal loop, so every query returns exactly the same answer on any
+//! CPU and thread. Box tests are padded by 64 ulp of the coordinate scale (covering the
+//! rounding of the slab distances, the box quantisation and of the triangle test), and
+//! equal `t` resolves to the smaller input index, so the closest hit does not depend on
+//! traversal order; tests find no difference from brute force.
+//!
+//! Triangle test: Möller–Trumbore in f32 with edges `v0 - v1`, `v2 - v0`, barycentric
+//! signs tested before the division (edges inclusive), one division for `t`. It is not
+//! watertight: a ray through a shared edge can, rarely, miss both triangles.
 
-pub mod traverse;
+mod traverse;
 #[cfg(target_arch = "x86_64")]
 mod traverse_avx2;
 mod traverse_scalar;
@@ -101,7 +116,7 @@ impl TriBvh {
     /// Build with the default quality ([`BuildQuality::Medium`]).
     ///
     /// Degenerate triangles (zero area, non-finite coordinates) are dropped; empty input
-    /// gives a BVH that never hits.
+    /// gives a BVH that never hits. Triangles beyond index `u32::MAX - 1` are ignored.
     pub fn build(tris: &[[Vec3; 3]]) -> TriBvh {
         Self::build_with(tris, BuildQuality::default())
     }
@@ -128,7 +143,7 @@ impl TriBvh {
     pub fn from_bytes(nodes: &[u8], blocks: &[u8]) -> Result<TriBvh, BvhError> {
         fn cast<T: bytemuck::Pod>(what: &'static str, b: &[u8]) -> Result<Vec<T>, BvhError> {
             let size = std::mem::size_of::<T>();
-            if b.len() % size != 0 {
+            if !b.len().is_multiple_of(size) {
                 return Err(BvhError::BadBytes {
                     what,
                     len: b.len(),
@@ -232,7 +247,8 @@ impl TriBvh {
     }
 
     /// Closest hit among candidates that `accept(prim, u, v)` confirms (alpha masking).
-    /// `accept` may be called for candidates farther than the final hit, in any order.
+    /// `accept` may be called for candidates farther than the final hit, in any order,
+    /// and (with [`BuildQuality::High`]) more than once for the same triangle.
     pub fn intersect_filtered(
         &self,
         ray: &Ray,

@@ -131,7 +131,11 @@ struct Mismatch {
 
 /// Compare BVH against brute force; also checks both kernels agree bit for bit.
 fn check(tris: &[[Vec3; 3]], rays: &[Ray]) -> Mismatch {
-    let bvh = TriBvh::build(tris);
+    check_with(tris, rays, BuildQuality::default())
+}
+
+fn check_with(tris: &[[Vec3; 3]], rays: &[Ray], quality: BuildQuality) -> Mismatch {
+    let bvh = TriBvh::build_with(tris, quality);
     let mut scalar = bvh.clone();
     scalar.set_force_scalar(true);
     let mut m = Mismatch::default();
@@ -171,6 +175,12 @@ fn check(tris: &[[Vec3; 3]], rays: &[Ray]) -> Mismatch {
         }
     }
     m
+}
+
+#[test]
+fn bvh_is_send_and_sync() {
+    fn check<T: Send + Sync>() {}
+    check::<TriBvh>();
 }
 
 #[test]
@@ -301,6 +311,26 @@ fn random_soup_matches_brute_force() {
 }
 
 #[test]
+fn other_build_qualities_match_brute_force() {
+    let mut rng = Rng(8);
+    // Few large triangles among small ones, so that pre-splitting actually splits.
+    let mut tris = random_soup(&mut rng, 1500);
+    for _ in 0..20 {
+        let c = rng.v3(Vec3::splat(-10.0), Vec3::splat(10.0));
+        tris.push([
+            c + rng.dir() * 15.0,
+            c + rng.dir() * 15.0,
+            c + rng.dir() * 15.0,
+        ]);
+    }
+    let rs = rays(&mut rng, 20_000, Vec3::splat(-10.0), Vec3::splat(10.0));
+    for q in [BuildQuality::Fast, BuildQuality::High] {
+        let m = check_with(&tris, &rs, q);
+        assert_eq!((m.t, m.prim, m.occ), (0, 0, 0), "{q:?}: {m:?}");
+    }
+}
+
+#[test]
 fn grid_with_shared_edges_matches_brute_force() {
     let mut rng = Rng(2);
     let tris = grid(24);
@@ -342,7 +372,7 @@ fn filtered_queries_match_brute_force() {
     let bvh = TriBvh::build(&tris);
     let rs = rays(&mut rng, 20_000, Vec3::splat(-10.0), Vec3::splat(10.0));
     // Accept depends on prim and barycentrics (like an alpha texture).
-    let acc = |p: u32, u: f32, v: f32| p % 3 != 0 && (u + 2.0 * v).fract() < 0.7;
+    let acc = |p: u32, u: f32, v: f32| !p.is_multiple_of(3) && (u + 2.0 * v).fract() < 0.7;
     let mut hits = 0;
     for ray in &rs {
         let got = bvh.intersect_filtered(ray, &mut |p, u, v| acc(p, u, v));
@@ -398,57 +428,20 @@ fn same_answers_on_all_threads() {
 /// Minimal reader for the bmw-m6 PLY meshes (binary little endian, float xyz + extra
 /// float properties, uint8 counts + int indices); test-only.
 fn read_ply(path: &std::path::Path) -> Option<Vec<[Vec3; 3]>> {
-    let data = std::fs::read(path).ok()?;
-    let end = data.windows(11).position(|w| w == b"end_header\n")? + 11;
-    let header = std::str::from_utf8(&data[..end]).ok()?;
-    let (mut nv, mut nf, mut nprops, mut in_vertex) = (0usize, 0usize, 0usize, false);
-    for line in header.lines() {
-        let w: Vec<&str> = line.split_whitespace().collect();
-        match w.as_slice() {
-            ["element", "vertex", n] => {
-                nv = n.parse().ok()?;
-                in_vertex = true;
-            }
-            ["element", "face", n] => {
-                nf = n.parse().ok()?;
-                in_vertex = false;
-            }
-            ["property", "float", _] if in_vertex => nprops += 1,
-            _ => {}
-        }
-    }
-    let f = |o: usize| f32::from_le_bytes(data[o..o + 4].try_into().unwrap());
-    let verts: Vec<Vec3> = (0..nv)
-        .map(|i| {
-            let o = end + i * nprops * 4;
-            Vec3::new(f(o), f(o + 4), f(o + 8))
-        })
-        .collect();
-    let mut o = end + nv * nprops * 4;
-    let mut tris = Vec::new();
-    for _ in 0..nf {
-        let c = data[o] as usize;
-        o += 1;
-        let idx: Vec<usize> = (0..c)
-            .map(|k| {
-                i32::from_le_bytes(data[o + 4 * k..o + 4 * k + 4].try_into().unwrap()) as usize
-            })
-            .collect();
-        o += 4 * c;
-        for k in 1..c.saturating_sub(1) {
-            tris.push([verts[idx[0]], verts[idx[k]], verts[idx[k + 1]]]);
-        }
-    }
-    Some(tris)
+    let m = crate::geometry::ply::read_ply(path).ok()?;
+    Some(
+        m.tri_indices
+            .chunks_exact(3)
+            .map(|t| [0, 1, 2].map(|k| m.positions[t[k] as usize]))
+            .collect(),
+    )
 }
 
 #[test]
 fn bmw_subset_matches_brute_force() {
-    let dir = std::path::Path::new("/work/shared/scenes/bmw-m6/geometry");
-    if !dir.exists() {
-        eprintln!("bmw-m6 scene not available; skipped");
+    let Some(dir) = crate::test_scenes::scene_file("bmw-m6/geometry") else {
         return;
-    }
+    };
     let mut tris = Vec::new();
     for i in [2, 12, 20] {
         tris.extend(read_ply(&dir.join(format!("mesh_{i:05}.ply"))).expect("bmw ply"));
@@ -483,4 +476,113 @@ fn bmw_subset_matches_brute_force() {
     let m = check(&tris, &rs);
     eprintln!("bmw subset ({} tris): {m:?}", tris.len());
     assert_eq!((m.t, m.prim, m.occ), (0, 0, 0), "{m:?}");
+}
+
+/// A hand-made chain of 60 nodes (deeper than the inline stack supports): each node has
+/// one internal child and one single-triangle leaf; all boxes span the whole scene.
+fn chain(depth: usize) -> (Vec<BvhNode>, Vec<TriBlock>, Vec<[Vec3; 3]>) {
+    let mut nodes = Vec::new();
+    let mut blocks = Vec::new();
+    let mut tris = Vec::new();
+    for i in 0..depth {
+        let z = 1.0 + i as f32 * 0.5;
+        let tri = [
+            Vec3::new(-1.0, -1.0, z),
+            Vec3::new(3.0, -1.0, z),
+            Vec3::new(-1.0, 3.0, z),
+        ];
+        let e1 = tri[0] - tri[1];
+        let e2 = tri[2] - tri[0];
+        let mut prim = [EMPTY_PRIM; 8];
+        prim[0] = i as u32;
+        let b = TriBlock {
+            v0: [[tri[0].x; 8], [tri[0].y; 8], [tri[0].z; 8]],
+            e1: [[e1.x; 8], [e1.y; 8], [e1.z; 8]],
+            e2: [[e2.x; 8], [e2.y; 8], [e2.z; 8]],
+            prim,
+        };
+        blocks.push(b);
+        tris.push(tri);
+        let mut n = BvhNode {
+            p: [-2.0, -2.0, -2.0],
+            // step 1.0 (exponent 127): boxes up to 255 units.
+            e: [127; 3],
+            imask: if i + 1 < depth { 1 } else { 0 },
+            child_base: i as u32 + 1,
+            tri_block_base: i as u32,
+            ..Default::default()
+        };
+        if i + 1 < depth {
+            n.child_meta[0] = 0b0010_0000 | 24;
+        }
+        n.child_meta[1] = 0b0010_0000;
+        for q in 0..6 {
+            n.q[q] = if q % 2 == 0 { [0; 8] } else { [255; 8] };
+        }
+        nodes.push(n);
+    }
+    (nodes, blocks, tris)
+}
+
+#[test]
+fn deep_tree_from_parts_uses_heap_stack() {
+    let (nodes, blocks, tris) = chain(60);
+    let mut bvh = TriBvh::from_parts(nodes.clone(), blocks.clone()).unwrap();
+    assert!(bvh.s.stack_need > traverse::INLINE_STACK);
+    let mut rng = Rng(7);
+    for scalar in [false, true] {
+        bvh.set_force_scalar(scalar);
+        for _ in 0..500 {
+            let o = Vec3::new(
+                rng.range(-0.5, 0.5),
+                rng.range(-0.5, 0.5),
+                rng.range(-1.0, 40.0),
+            );
+            let ray = Ray {
+                origin: o,
+                dir: Vec3::new(0.01, 0.02, 1.0),
+                tmin: 0.0,
+                tmax: f32::INFINITY,
+            };
+            assert_eq!(bvh.intersect(&ray), brute(&tris, &ray, &mut |_, _, _| true));
+            let back = Ray {
+                dir: -ray.dir,
+                ..ray
+            };
+            assert_eq!(
+                bvh.occluded(&back),
+                brute(&tris, &back, &mut |_, _, _| true).is_some()
+            );
+        }
+    }
+    // A cycle (child pointing back to the root) must be rejected.
+    let mut bad = nodes;
+    bad[10].child_base = 0;
+    assert!(TriBvh::from_parts(bad, blocks).is_err());
+}
+
+#[test]
+fn sort_key_is_monotone() {
+    let v = [
+        f32::NEG_INFINITY,
+        -1e30,
+        -1.0,
+        -1e-40,
+        -0.0,
+        0.0,
+        1e-40,
+        0.5,
+        1.0,
+        3e38,
+        f32::INFINITY,
+    ];
+    for w in v.windows(2) {
+        assert!(
+            traverse::sort_key(w[0]) <= traverse::sort_key(w[1]),
+            "{w:?}"
+        );
+        if w[0] != w[1] {
+            assert!(traverse::sort_key(w[0]) < traverse::sort_key(w[1]), "{w:?}");
+        }
+    }
 }

@@ -11,9 +11,11 @@ use glam::{Vec3, Vec3A};
 use super::Ray;
 use super::tri_bvh::{BvhNode, PreTri, Storage, TriBlock, cross, dot};
 
-/// Relative padding of box tests, in units of f32 epsilon times the coordinate scale.
-/// Covers rounding of the slab distances (incl. the `(p - o) * inv_d` decomposition),
-/// the box quantisation and the triangle test, so boxes never cull a triangle hit.
+/// Relative padding of box tests, in units of f32 epsilon times the coordinate scale
+/// (largest |coordinate| of the scene plus of the ray origin). Sized from an error bound
+/// of the slab distances (incl. the `(p - o) * inv_d` decomposition), the box
+/// quantisation and the triangle test (~30 ulp worst case), so that boxes do not cull a
+/// triangle hit; the brute-force tests find no case where they do.
 const PAD_ULPS: f32 = 64.0;
 
 /// Ratio below which a direction component is treated as `±|d|max * 2^-30` in box tests
@@ -40,8 +42,8 @@ impl RayPre {
         let (oa, da) = (Vec3A::from(o), Vec3A::from(d));
         let ad = da.abs();
         let dmax = ad.max_element();
-        // inf - inf and NaN - NaN are NaN: one test for all six components.
-        let finite = ((oa - oa) + (da - da)).cmpeq(Vec3A::ZERO).all();
+        // inf * 0 and NaN * 0 are NaN: one test for all six components.
+        let finite = (oa * 0.0 + da * 0.0).cmpeq(Vec3A::ZERO).all();
         if !(finite && dmax > 0.0 && tmax > tmin) {
             return None;
         }
@@ -96,8 +98,9 @@ pub(super) fn tri_uv(tri: &PreTri, o: Vec3, d: Vec3) -> (f32, f32) {
 
 /// Output of a node test: hit internal children and the leaf triangles to test.
 pub(super) struct NodeHits {
-    /// Hit internal children in ascending slot order (first `nk` valid), packed as
-    /// [`entry`] keys: `(sort_key(t_entry) << 32) | node_index`.
+    /// Hit internal children in ascending slot order, packed as [`entry`] keys:
+    /// `(sort_key(t) << 32) | node_index * NODE_UNITS` with `t` the clipped entry (or
+    /// exit) distance; entries from `nk` on are 0.
     pub kids: [u64; 8],
     /// Number of hit internal children.
     pub nk: u32,
@@ -113,24 +116,18 @@ pub(super) fn sort_key(t: f32) -> u32 {
     b ^ (((b as i32 >> 31) as u32) | 0x8000_0000)
 }
 
-/// Inverse of [`sort_key`].
+/// Stack entry: sort key of the entry distance in the high half, node reference
+/// (`index * NODE_UNITS`) low.
 #[inline(always)]
-pub(super) fn key_to_t(k: u32) -> f32 {
-    let m = if k & 0x8000_0000 != 0 {
-        0x8000_0000
-    } else {
-        u32::MAX
-    };
-    f32::from_bits(k ^ m)
+pub(super) fn entry(t: f32, node_index: u32) -> u64 {
+    ((sort_key(t) as u64) << 32) | (node_index * NODE_UNITS) as u64
 }
 
-/// Stack entry: sort key of the entry distance in the high half, node index low.
-#[inline(always)]
-pub(super) fn entry(t: f32, node: u32) -> u64 {
-    ((sort_key(t) as u64) << 32) | node as u64
-}
+/// Node references in stack entries are byte offsets / 8 (`index * NODE_UNITS`), so that
+/// addressing needs no multiply (x86 scaled index). Limits trees to 2^32 / 10 nodes.
+pub(super) const NODE_UNITS: u32 = (std::mem::size_of::<BvhNode>() / 8) as u32;
 
-/// Prefix popcounts of `imask` below each slot, one byte per slot.
+/// Prefix popcounts of `imask` below each slot times [`NODE_UNITS`], one byte per slot.
 pub(super) static PREFIX_LUT: [u64; 256] = {
     let mut t = [0u64; 256];
     let mut m = 0;
@@ -138,7 +135,8 @@ pub(super) static PREFIX_LUT: [u64; 256] = {
         let mut v = 0u64;
         let mut s = 0;
         while s < 8 {
-            v |= ((m & ((1 << s) - 1)) as u32).count_ones() as u64 * (1 << (8 * s));
+            let below = ((m & ((1 << s) - 1)) as u32).count_ones() * NODE_UNITS;
+            v |= (below as u64) << (8 * s);
             s += 1;
         }
         t[m] = v;
@@ -177,11 +175,17 @@ pub(super) trait Kernel {
     unsafe fn setup(r: &RayPre) -> Self::RayK;
     /// Box test of the 8 children (hit when `max(entry, tmin) <= min(exit, best_t)`;
     /// empty slots never hit), with internal children compacted and leaf triangles
-    /// gathered into a mask.
+    /// gathered into a mask. Children are keyed by the clipped entry distance, or with
+    /// `EXIT_KEY` by the clipped exit distance (used to order any-hit queries).
     ///
     /// # Safety
     /// CPU features as for `setup`.
-    unsafe fn node(n: &BvhNode, rk: &Self::RayK, best_t: f32, out: &mut NodeHits);
+    unsafe fn node<const EXIT_KEY: bool>(
+        n: &BvhNode,
+        rk: &Self::RayK,
+        best_t: f32,
+        out: &mut NodeHits,
+    );
     /// Triangle test of (at least) the lanes in `lanes`; returns lanes passing
     /// [`tri_test`] with `tmin < t <= best_t` and writes their `t`.
     ///
@@ -285,6 +289,70 @@ fn cx(a: &mut u64, b: &mut u64) {
     *b = x.min(y);
 }
 
+/// Choose the next node among the `nk` hit children in `k` and push the others.
+/// Closest hit: nearest entry next, the others pushed so the nearest is popped first.
+/// Any hit: farthest exit next, the others in slot order; measured on set-B rays (from
+/// surfaces), this visits ~20 % fewer nodes than nearest-entry-first (farthest exit
+/// picks the child whose box the ray crosses furthest, the most likely to occlude).
+/// Returns the next entry, 0 if none.
+///
+/// # Safety
+/// `st` must have room for `sp + 8` entries.
+#[inline(always)]
+unsafe fn order<Q: Query>(k: &mut [u64; 8], nk: usize, st: *mut u64, sp: &mut usize) -> u64 {
+    if nk == 0 {
+        return 0;
+    }
+    if Q::ANY_HIT {
+        if nk > 1 {
+            let mut m = 0;
+            for i in 1..nk {
+                if k[i] > k[m] {
+                    m = i;
+                }
+            }
+            k.swap(m, nk - 1);
+            for (i, &e) in k[..nk - 1].iter().enumerate() {
+                unsafe { st.add(*sp + i).write(e) };
+            }
+        }
+    } else {
+        if nk <= 4 {
+            // Sorting network, descending; the zero padding stays at the end. Written
+            // straight to the stack (scalar stores: a vector reload of just-stored
+            // scalars would stall on store forwarding).
+            let [mut a, mut b, mut c, mut d] = [k[0], k[1], k[2], k[3]];
+            cx(&mut a, &mut b);
+            cx(&mut c, &mut d);
+            cx(&mut a, &mut c);
+            cx(&mut b, &mut d);
+            cx(&mut b, &mut c);
+            unsafe {
+                let p = st.add(*sp);
+                p.write(a);
+                p.add(1).write(b);
+                p.add(2).write(c);
+            }
+            *sp += nk - 1;
+            return [a, b, c, d][nk - 1];
+        } else {
+            for i in 1..nk {
+                let e = k[i];
+                let mut j = i;
+                while j > 0 && k[j - 1] < e {
+                    k[j] = k[j - 1];
+                    j -= 1;
+                }
+                k[j] = e;
+            }
+        }
+        // Unconditional write (the stack has slack); only `sp` advances.
+        unsafe { std::ptr::copy_nonoverlapping(k.as_ptr(), st.add(*sp), 8) };
+    }
+    *sp += nk - 1;
+    k[nk - 1]
+}
+
 #[inline(always)]
 unsafe fn traverse_with<K: Kernel, Q: Query>(
     s: &Storage,
@@ -294,11 +362,17 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
 ) -> Option<RawHit> {
     let rk = unsafe { K::setup(r) };
     let nodes = s.nodes.as_ptr();
+    // Node at reference `r` (= index * NODE_UNITS).
+    let at = |r: u32| unsafe { (nodes as *const u64).add(r as usize) } as *const BvhNode;
     let blocks = s.blocks.as_ptr();
     let mut sp = 0usize;
     // `t <= best_t` is the candidate test, so start just below tmax (exclusive bound).
     // Ties on equal t go to the smaller prim id; real prims are < u32::MAX.
     let mut best_t = r.tmax.next_down();
+    // Integer form of `best_t` for culling stack entries: `entry_key <= best_key` iff
+    // `t <= best_t` (with -0 mapped to +0 so that the two zeros compare equal).
+    let cull_key = |t: f32| sort_key(if t == 0.0 { 0.0 } else { t });
+    let mut best_key = cull_key(best_t);
     let mut best_prim = u32::MAX;
     let mut best: Option<RawHit> = None;
     let mut cur = 0u32;
@@ -310,11 +384,12 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
     };
     loop {
         // SAFETY: node indices were validated by finish_storage.
-        let node = unsafe { &*nodes.add(cur as usize) };
-        if STATS_ON {
-            STATS.with(|c| c.set((c.get().0 + 1, c.get().1)));
+        let node = unsafe { &*at(cur) };
+        if Q::ANY_HIT {
+            unsafe { K::node::<true>(node, &rk, best_t, &mut h) };
+        } else {
+            unsafe { K::node::<false>(node, &rk, best_t, &mut h) };
         }
-        unsafe { K::node(node, &rk, best_t, &mut h) };
         let nk = h.nk as usize;
         let mut tri_mask = h.tri_mask;
         if tri_mask != 0 {
@@ -327,8 +402,20 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
                 }
             }
         }
-        for &k in &h.kids[..nk] {
-            K::prefetch(unsafe { nodes.add(k as u32 as usize) } as *const u8);
+        // Kids beyond `nk` are 0 (the root: always cached), so prefetching a fixed
+        // number of entries needs no loop. Ordering comes before the leaf tests so the
+        // next node's load overlaps them.
+        let mut next_e = 0;
+        if nk != 0 {
+            for &k in &h.kids[..4] {
+                K::prefetch(at(k as u32) as *const u8);
+            }
+            if nk > 4 {
+                for &k in &h.kids[4..] {
+                    K::prefetch(at(k as u32) as *const u8);
+                }
+            }
+            next_e = unsafe { order::<Q>(&mut h.kids, nk, st, &mut sp) };
         }
 
         if tri_mask != 0 {
@@ -340,14 +427,6 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
                     let bi = node.tri_block_base + g;
                     // SAFETY: leaf ranges were validated against the block count.
                     let b = unsafe { &*blocks.add(bi as usize) };
-                    if STATS_ON {
-                        STATS.with(|c| {
-                            c.set((
-                                c.get().0,
-                                c.get().1 + 1 + ((lanes.count_ones() as u64) << 32),
-                            ))
-                        });
-                    }
                     let mut ok = unsafe { K::block(b, &rk, best_t, lanes, &mut tt) } & lanes;
                     if ok != 0 {
                         if Q::ANY_HIT && !Q::FILTERED {
@@ -366,6 +445,7 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
                                 let p = b.prim[lane as usize];
                                 if t < best_t || (t == best_t && p < best_prim) {
                                     best_t = t;
+                                    best_key = cull_key(t);
                                     best_prim = p;
                                     best = Some(RawHit { t, block: bi, lane });
                                 }
@@ -407,6 +487,7 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
                                         return Some(hit);
                                     }
                                     best_t = pt;
+                                    best_key = cull_key(pt);
                                     best_prim = pp;
                                     best = Some(hit);
                                     break;
@@ -419,67 +500,10 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
             }
         }
 
-        // Choose the next node. Closest hit: nearest child next, others pushed so the
-        // nearest is popped first. Any hit: farthest child next (measured to find
-        // occluders sooner on path-tracing rays), others in slot order.
-        let k = &mut h.kids;
-        let next_e = match nk {
-            0 => None,
-            1 => Some(k[0]),
-            _ if Q::ANY_HIT => {
-                let mut m = 0;
-                for i in 1..nk {
-                    if k[i] > k[m] {
-                        m = i;
-                    }
-                }
-                k.swap(m, nk - 1);
-                for &e in &k[..nk - 1] {
-                    // SAFETY: stack_need bounds pushes (7 per level).
-                    unsafe { st.add(sp).write(e) };
-                    sp += 1;
-                }
-                Some(k[nk - 1])
-            }
-            2 => {
-                let (a, b) = (k[0].max(k[1]), k[0].min(k[1]));
-                unsafe { st.add(sp).write(a) };
-                sp += 1;
-                Some(b)
-            }
-            3 => {
-                let (mut a, mut b, mut c) = (k[0], k[1], k[2]);
-                cx(&mut a, &mut b);
-                cx(&mut b, &mut c);
-                cx(&mut a, &mut b);
-                unsafe {
-                    st.add(sp).write(a);
-                    st.add(sp + 1).write(b);
-                }
-                sp += 2;
-                Some(c)
-            }
-            _ => {
-                // Insertion sort, descending.
-                for i in 1..nk {
-                    let e = k[i];
-                    let mut j = i;
-                    while j > 0 && k[j - 1] < e {
-                        k[j] = k[j - 1];
-                        j -= 1;
-                    }
-                    k[j] = e;
-                }
-                for &e in &k[..nk - 1] {
-                    unsafe { st.add(sp).write(e) };
-                    sp += 1;
-                }
-                Some(k[nk - 1])
-            }
-        };
-        let next = match next_e {
-            Some(e) if key_to_t((e >> 32) as u32) <= best_t => Some(e as u32),
-            _ => None,
+        let next = if next_e != 0 && (next_e >> 32) as u32 <= best_key {
+            Some(next_e as u32)
+        } else {
+            None
         };
         cur = match next {
             Some(n) => n,
@@ -489,17 +513,10 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
                 }
                 sp -= 1;
                 let e = unsafe { st.add(sp).read() };
-                if key_to_t((e >> 32) as u32) <= best_t {
+                if (e >> 32) as u32 <= best_key {
                     break e as u32;
                 }
             },
         };
     }
-}
-
-/// TEMP
-pub const STATS_ON: bool = false;
-thread_local! {
-    /// TEMP stats: (nodes visited, blocks tested).
-    pub static STATS: std::cell::Cell<(u64, u64)> = const { std::cell::Cell::new((0, 0)) };
 }

@@ -1,12 +1,19 @@
-//! AVX2 + FMA kernel: one 8-wide box test per node and one 8-wide Möller–Trumbore test
-//! per triangle block. Selected at run time (`is_x86_feature_detected!`), never by
-//! compile-time target flags.
+//! AVX2 + FMA (+ BMI1/2, POPCNT, LZCNT: all present on every AVX2 CPU) kernel: one
+//! 8-wide box test per node, child compaction with lookup tables, and one 8-wide
+//! Möller–Trumbore test per triangle block. Selected at run time
+//! (`is_x86_feature_detected!`), never by compile-time target flags.
+//!
+//! AVX-512 is deliberately not used: nodes are 8 wide, so 16 lanes would need two rays
+//! or two nodes per instruction. AVX-512VL on 8 lanes could drop the per-node
+//! broadcasts (embedded broadcast) and the compaction tables (`vcompress`, mask
+//! registers), maybe 10 % of the compute, but nothing of the memory latency that
+//! dominates incoherent rays, at the cost of a third kernel.
 
 use std::arch::x86_64::*;
 
 use super::Ray;
 use super::traverse::{
-    COMPRESS_LUT, Kernel, NodeHits, PREFIX_LUT, Query, RawHit, RayPre, traverse,
+    COMPRESS_LUT, Kernel, NODE_UNITS, NodeHits, PREFIX_LUT, Query, RawHit, RayPre, traverse,
 };
 use super::tri_bvh::{BvhNode, Storage, TriBlock};
 
@@ -57,7 +64,12 @@ macro_rules! planes {
 
 #[target_feature(enable = "avx2,fma,bmi1,bmi2,popcnt,lzcnt")]
 #[inline]
-unsafe fn node_avx2(n: &BvhNode, rk: &Avx2Ray, best_t: f32, out: &mut NodeHits) {
+unsafe fn node_avx2<const EXIT_KEY: bool>(
+    n: &BvhNode,
+    rk: &Avx2Ray,
+    best_t: f32,
+    out: &mut NodeHits,
+) {
     let pn = n as *const BvhNode as *const u8;
     unsafe {
         // p.xyz in lanes 0..3; lane 3 (e/imask bytes) is junk and never used.
@@ -103,27 +115,36 @@ unsafe fn node_avx2(n: &BvhNode, rk: &Avx2Ray, best_t: f32, out: &mut NodeHits) 
         let inner = hit & imask;
         let leaves = hit & !imask;
 
-        // Internal children: node index = child_base + (internal slots below), then
+        // Internal children: node index = child_base + (internal slots below) (as
+        // references, times NODE_UNITS), then
         // compacted to the front in slot order and packed with the sort key of t0.
         let pre = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(
             *PREFIX_LUT.get_unchecked(imask as usize) as i64,
         ));
-        let idx = _mm256_add_epi32(pre, _mm256_set1_epi32(n.child_base as i32));
+        let idx = _mm256_add_epi32(pre, _mm256_set1_epi32((n.child_base * NODE_UNITS) as i32));
         let perm = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(
             *COMPRESS_LUT.get_unchecked(inner as usize) as i64,
         ));
-        let kb = _mm256_castps_si256(_mm256_permutevar8x32_ps(t0, perm));
+        let kt = if EXIT_KEY { t1 } else { t0 };
+        let kb = _mm256_castps_si256(_mm256_permutevar8x32_ps(kt, perm));
         let key = _mm256_xor_si256(
             kb,
             _mm256_or_si256(_mm256_srai_epi32::<31>(kb), _mm256_set1_epi32(i32::MIN)),
         );
-        let kn = _mm256_permutevar8x32_epi32(idx, perm);
+        let nk = inner.count_ones();
+        let valid = _mm256_cmpgt_epi32(
+            _mm256_set1_epi32(nk as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        );
+        // Entries beyond nk must be 0 (see NodeHits).
+        let key = _mm256_and_si256(key, valid);
+        let kn = _mm256_and_si256(_mm256_permutevar8x32_epi32(idx, perm), valid);
         let lo = _mm256_unpacklo_epi32(kn, key);
         let hi = _mm256_unpackhi_epi32(kn, key);
         let kp = out.kids.as_mut_ptr() as *mut __m256i;
         _mm256_storeu_si256(kp, _mm256_permute2x128_si256::<0x20>(lo, hi));
         _mm256_storeu_si256(kp.add(1), _mm256_permute2x128_si256::<0x31>(lo, hi));
-        out.nk = inner.count_ones();
+        out.nk = nk;
 
         // Leaf triangles: OR of (unary count << offset) over hit leaf slots.
         let meta = _mm256_cvtepu8_epi32(meta8);
@@ -206,8 +227,13 @@ impl Kernel for Avx2 {
     }
 
     #[inline(always)]
-    unsafe fn node(n: &BvhNode, rk: &Avx2Ray, best_t: f32, out: &mut NodeHits) {
-        unsafe { node_avx2(n, rk, best_t, out) }
+    unsafe fn node<const EXIT_KEY: bool>(
+        n: &BvhNode,
+        rk: &Avx2Ray,
+        best_t: f32,
+        out: &mut NodeHits,
+    ) {
+        unsafe { node_avx2::<EXIT_KEY>(n, rk, best_t, out) }
     }
 
     #[inline(always)]

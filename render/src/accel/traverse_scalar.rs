@@ -45,7 +45,12 @@ impl Kernel for Scalar {
     }
 
     #[inline(always)]
-    unsafe fn node(n: &BvhNode, rk: &ScalarRay, best_t: f32, out: &mut NodeHits) {
+    unsafe fn node<const EXIT_KEY: bool>(
+        n: &BvhNode,
+        rk: &ScalarRay,
+        best_t: f32,
+        out: &mut NodeHits,
+    ) {
         let r = &rk.r;
         let mut s = [0f32; 3];
         let mut noff = [0f32; 3];
@@ -59,6 +64,7 @@ impl Kernel for Scalar {
         }
         let mut nk = 0usize;
         let mut tri_mask = 0u32;
+        out.kids = [0; 8];
         let mut below = 0u32; // internal children in slots below `slot`
         for slot in 0..8 {
             let internal = n.imask & (1 << slot) != 0;
@@ -73,7 +79,7 @@ impl Kernel for Scalar {
             let t1 = vmin(vmin(vmin(fx, fy), fz), best_t);
             if t0 <= t1 && m != 0 {
                 if internal {
-                    out.kids[nk] = entry(t0, n.child_base + below);
+                    out.kids[nk] = entry(if EXIT_KEY { t1 } else { t0 }, n.child_base + below);
                     nk += 1;
                 } else {
                     tri_mask |= (m >> 5) << (m & 31);

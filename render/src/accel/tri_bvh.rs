@@ -175,7 +175,8 @@ pub(super) fn build_storage(tris: &[[Vec3; 3]], quality: BuildQuality) -> Storag
     let mut pre: Vec<PreTri> = Vec::with_capacity(tris.len());
     let mut ob: Vec<Triangle> = Vec::with_capacity(tris.len());
     let mut map: Vec<u32> = Vec::with_capacity(tris.len());
-    for (i, t) in tris.iter().enumerate() {
+    // Prim ids are u32 and u32::MAX marks empty lanes.
+    for (i, t) in tris.iter().enumerate().take(EMPTY_PRIM as usize) {
         let p = PreTri::new(t);
         if p.is_valid(t) {
             pre.push(p);
@@ -197,8 +198,15 @@ pub(super) fn build_storage(tris: &[[Vec3; 3]], quality: BuildQuality) -> Storag
     };
     let cw = build_cwbvh_from_tris(&ob, params, &mut Duration::default());
 
-    let mut nodes = Vec::with_capacity(cw.nodes.len());
-    let mut blocks: Vec<TriBlock> = Vec::new();
+    let leaf_count = |n: &obvhs::cwbvh::node::CwBvhNode| -> usize {
+        (0..8)
+            .filter(|&slot| n.imask & (1 << slot) == 0)
+            .map(|slot| (n.child_meta[slot] >> 5).count_ones() as usize)
+            .sum()
+    };
+    let total_blocks: usize = cw.nodes.iter().map(|n| leaf_count(n).div_ceil(8)).sum();
+    let mut nodes = huge_vec(cw.nodes.len());
+    let mut blocks: Vec<TriBlock> = huge_vec(total_blocks);
     for n in &cw.nodes {
         let mut count = 0usize;
         for slot in 0..8 {
@@ -234,6 +242,39 @@ pub(super) fn build_storage(tris: &[[Vec3; 3]], quality: BuildQuality) -> Storag
     finish_storage(nodes, blocks).expect("obvhs produced an inconsistent CwBvh")
 }
 
+/// Empty vector with room for `n` elements whose memory is advised to use transparent
+/// huge pages (before it is touched): traversal is TLB-bound on large scenes without
+/// them. A no-op hint elsewhere or when the kernel declines.
+pub(super) fn huge_vec<T>(n: usize) -> Vec<T> {
+    let v = Vec::with_capacity(n);
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let bytes = n * std::mem::size_of::<T>();
+        let start = v.as_ptr() as usize;
+        let a = start.next_multiple_of(HUGE);
+        let b = (start + bytes) & !(HUGE - 1);
+        if b > a {
+            // SAFETY: madvise on a page-aligned range inside our own allocation only
+            // changes its paging policy; failure is harmless and ignored.
+            unsafe {
+                libc::madvise(a as *mut libc::c_void, b - a, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    v
+}
+
+/// Copy into [`huge_vec`] storage (used for externally supplied arrays).
+fn rehome<T: Copy>(v: Vec<T>) -> Vec<T> {
+    if v.len() * std::mem::size_of::<T>() < (8 << 20) {
+        return v;
+    }
+    let mut h = huge_vec(v.len());
+    h.extend_from_slice(&v);
+    h
+}
+
 /// Validate node/block arrays (indices in range, acyclic tree, leaf ranges inside the
 /// node's blocks) and derive bounds and stack size. Everything the unchecked traversal
 /// indexes is checked here.
@@ -248,6 +289,11 @@ pub(super) fn finish_storage(
         return Ok(Storage::default());
     }
     let nn = nodes.len();
+    if nn > (u32::MAX / super::traverse::NODE_UNITS) as usize {
+        return Err(BvhError::Invalid(format!(
+            "{nn} nodes is more than supported"
+        )));
+    }
     let mut depth = vec![0u32; nn];
     let mut referenced = vec![false; nn];
     depth[0] = 1;
@@ -301,6 +347,7 @@ pub(super) fn finish_storage(
             }
         }
     }
+    let (nodes, blocks) = (rehome(nodes), rehome(blocks));
     let mut bmin = Vec3::splat(f32::INFINITY);
     let mut bmax = Vec3::splat(f32::NEG_INFINITY);
     let mut abs_max = 0.0f32;

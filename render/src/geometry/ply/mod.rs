@@ -42,6 +42,8 @@ pub struct PlyMesh {
 }
 
 /// Everything that can go wrong reading a PLY file; each variant names the file and the place.
+/// (Variant fields are the parts of the message and are not documented one by one.)
+#[allow(missing_docs)]
 #[derive(Debug, thiserror::Error)]
 pub enum PlyError {
     /// The file could not be read from disk.
