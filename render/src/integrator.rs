@@ -88,7 +88,7 @@ pub fn li(scene: &Scene, mut ray: Ray, sampler: &mut Sampler, counts: &mut RayCo
                     l += beta * le;
                 } else {
                     let p_l = scene.light_sampler.pmf(li as usize)
-                        * light.pdf_li(&scene.world, prev.p, ray.d, None);
+                        * light.pdf_li(prev.p, ray.d, None);
                     l += beta * le * power_heuristic(prev.pdf, p_l);
                 }
             }
@@ -105,7 +105,7 @@ pub fn li(scene: &Scene, mut ray: Ray, sampler: &mut Sampler, counts: &mut RayCo
                     l += beta * le;
                 } else {
                     let p_l = scene.light_sampler.pmf(li as usize)
-                        * light.pdf_li(&scene.world, prev.p, ray.d, Some(&geom));
+                        * light.pdf_li(prev.p, ray.d, Some(&geom));
                     l += beta * le * power_heuristic(prev.pdf, p_l);
                 }
             }
@@ -201,7 +201,7 @@ fn sample_ld(
         return Vec3::ZERO;
     };
     let light = &scene.lights[li];
-    let Some(ls) = light.sample_li(&scene.world, geom.p, u) else {
+    let Some(ls) = light.sample_li(geom.p, u) else {
         return Vec3::ZERO;
     };
     if ls.l == Vec3::ZERO || ls.pdf == 0.0 {

@@ -3,6 +3,9 @@
 //! light selection.
 
 use crate::geometry::SurfaceGeom;
+use crate::geometry::bilinear::BilinearPatch;
+use crate::geometry::mesh::Tri;
+use crate::geometry::quadric::Quadric;
 use crate::imageio::{Image, WrapMode};
 use crate::math::distribution::{AliasTable, PiecewiseConstant2D};
 use crate::math::equal_area::{equal_area_sphere_to_square, equal_area_square_to_sphere};
@@ -10,33 +13,75 @@ use glam::{Mat3, Vec2, Vec3};
 use std::f32::consts::PI;
 use std::sync::Arc;
 
-/// Which geometry an area light emits from (area lights are never instanced, so these
-/// refer to world-space shapes of the scene's geometry).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum AreaShape {
-    /// Triangle `tri` of mesh `mesh` in BLAS `blas`.
-    Triangle {
-        /// BLAS index.
-        blas: u32,
-        /// Mesh index.
-        mesh: u32,
-        /// Triangle index.
-        tri: u32,
-    },
-    /// A quadric, by BLAS and index.
-    Quadric {
-        /// BLAS index.
-        blas: u32,
-        /// Quadric index.
-        idx: u32,
-    },
-    /// A bilinear patch, by BLAS and index.
-    Patch {
-        /// BLAS index.
-        blas: u32,
-        /// Patch index.
-        idx: u32,
-    },
+/// The geometry an area light emits from, kept with the light (a copy of the
+/// primitive) so that light sampling needs nothing else of the scene's geometry.
+#[derive(Clone, Debug)]
+pub enum AreaGeom {
+    /// One triangle of an emissive mesh.
+    Triangle(Tri),
+    /// A sphere or disk.
+    Quadric(Box<Quadric>),
+    /// A curved bilinear patch.
+    Patch(Box<BilinearPatch>),
+}
+
+impl AreaGeom {
+    /// World-space area.
+    pub fn area(&self) -> f32 {
+        match self {
+            AreaGeom::Triangle(t) => t.area(),
+            AreaGeom::Quadric(q) => q.area(),
+            AreaGeom::Patch(p) => p.area(),
+        }
+    }
+
+    /// Sample a point as seen from `p`: (point, normal, uv, solid-angle pdf).
+    pub fn sample(&self, p: Vec3, u: Vec2) -> Option<(Vec3, Vec3, Vec2, f32)> {
+        let to_solid_angle = |lp: Vec3, n: Vec3, pdf_a: f32| {
+            let wi = lp - p;
+            let cos = n.dot(-wi.normalize_or_zero()).abs();
+            if cos == 0.0 || pdf_a == 0.0 { None } else { Some(pdf_a * wi.length_squared() / cos) }
+        };
+        match self {
+            AreaGeom::Triangle(t) => {
+                let (lp, n, uv) = t.sample(u);
+                let area = t.area();
+                if area == 0.0 {
+                    return None;
+                }
+                Some((lp, n, uv, to_solid_angle(lp, n, 1.0 / area)?))
+            }
+            AreaGeom::Quadric(q) => {
+                let (lp, n, pdf) = q.sample_from(p, u)?;
+                let uv = q.interaction(q.to_object(lp)).uv;
+                Some((lp, n, uv, pdf))
+            }
+            AreaGeom::Patch(q) => {
+                let (lp, n, uv, pdf_a) = q.sample(u);
+                Some((lp, n, uv, to_solid_angle(lp, n, pdf_a)?))
+            }
+        }
+    }
+
+    /// Solid-angle density of [`AreaGeom::sample`] from `p` for a ray that hit the shape
+    /// at `hit`.
+    pub fn pdf(&self, p: Vec3, hit: &SurfaceGeom) -> f32 {
+        let wi = hit.p - p;
+        let d2 = wi.length_squared();
+        let cos = hit.n.dot(wi.normalize_or_zero()).abs();
+        match self {
+            AreaGeom::Triangle(t) => {
+                let area = t.area();
+                if area == 0.0 || cos == 0.0 { 0.0 } else { d2 / (cos * area) }
+            }
+            AreaGeom::Quadric(q) => q.pdf_from(p, hit.p, q.to_object(hit.p), hit.n),
+            AreaGeom::Patch(q) => match q.intersect(p, wi.normalize_or_zero(), f32::INFINITY) {
+                // Recover the patch parameters of the hit (uv may be remapped).
+                Some((_, u, v)) if cos > 0.0 => q.pdf_area(u, v) * d2 / cos,
+                _ => 0.0,
+            },
+        }
+    }
 }
 
 /// An equal-area environment map with its importance-sampling tables.
@@ -142,7 +187,7 @@ pub enum LightKind {
     /// Diffuse emitter on a shape.
     Area {
         /// The emitting shape.
-        shape: AreaShape,
+        shape: AreaGeom,
         /// Emitted radiance (scale applied).
         l: Vec3,
         /// Emits on both sides.
@@ -175,16 +220,6 @@ pub struct LightSample {
     pub n: Vec3,
     /// A delta distribution (point, spot, distant): no MIS with BSDF sampling.
     pub delta: bool,
-}
-
-/// Where light is sampled from: the geometry a light needs to answer shape queries.
-pub trait ShapeSampler {
-    /// Sample a point on `shape` as seen from `p`: (point, normal, uv, solid-angle pdf).
-    fn sample_shape(&self, shape: AreaShape, p: Vec3, u: Vec2) -> Option<(Vec3, Vec3, Vec2, f32)>;
-    /// Solid-angle density of that sampling, for a ray from `p` that hit the shape at `hit`.
-    fn shape_pdf(&self, shape: AreaShape, p: Vec3, hit: &SurfaceGeom) -> f32;
-    /// World-space area of the shape.
-    fn shape_area(&self, shape: AreaShape) -> f32;
 }
 
 #[inline]
@@ -250,7 +285,7 @@ impl Light {
 
     /// Sample incident light at `p`. Uniform environments return `None`: as in pbrt-v4
     /// they are left to BSDF sampling (MIS with an incomplete light pdf).
-    pub fn sample_li(&self, shapes: &dyn ShapeSampler, p: Vec3, u: Vec2) -> Option<LightSample> {
+    pub fn sample_li(&self, p: Vec3, u: Vec2) -> Option<LightSample> {
         match &self.kind {
             LightKind::Point { p: lp, i } => {
                 let d = *lp - p;
@@ -327,7 +362,7 @@ impl Light {
                 })
             }
             LightKind::Area { shape, .. } => {
-                let (lp, n, uv, pdf) = shapes.sample_shape(*shape, p, u)?;
+                let (lp, n, uv, pdf) = shape.sample(p, u)?;
                 let d = lp - p;
                 let d2 = d.length_squared();
                 if pdf == 0.0 || d2 == 0.0 || !pdf.is_finite() {
@@ -354,20 +389,14 @@ impl Light {
     /// Solid-angle density with which [`Light::sample_li`] at `p` picks direction `wi`,
     /// for a BSDF-sampled ray that reached this light (`hit`: the surface point, for area
     /// lights).
-    pub fn pdf_li(
-        &self,
-        shapes: &dyn ShapeSampler,
-        p: Vec3,
-        wi: Vec3,
-        hit: Option<&SurfaceGeom>,
-    ) -> f32 {
+    pub fn pdf_li(&self, p: Vec3, wi: Vec3, hit: Option<&SurfaceGeom>) -> f32 {
         match &self.kind {
             LightKind::ImageInfinite(e) => {
                 let wl = (e.light_from_world * wi).normalize_or_zero();
                 e.distribution.pdf(equal_area_sphere_to_square(wl)) / (4.0 * PI)
             }
             LightKind::Area { shape, .. } => match hit {
-                Some(h) => shapes.shape_pdf(*shape, p, h),
+                Some(h) => shape.pdf(p, h),
                 None => 0.0,
             },
             _ => 0.0,
@@ -376,7 +405,7 @@ impl Light {
 
     /// Emitted power (average over channels), used to choose lights in proportion;
     /// `scene_radius` sizes the lights at infinity.
-    pub fn power(&self, shapes: &dyn ShapeSampler, scene_radius: f32) -> f32 {
+    pub fn power(&self, scene_radius: f32) -> f32 {
         let avg = |v: Vec3| (v.x + v.y + v.z) / 3.0;
         let r2 = scene_radius * scene_radius;
         match &self.kind {
@@ -406,7 +435,7 @@ impl Light {
                     }
                     le *= avg(s) / (img.width * img.height).max(1) as f32;
                 }
-                PI * if *two_sided { 2.0 } else { 1.0 } * shapes.shape_area(*shape) * le
+                PI * if *two_sided { 2.0 } else { 1.0 } * shape.area() * le
             }
         }
     }
@@ -422,12 +451,12 @@ pub struct LightSampler {
 
 impl LightSampler {
     /// Build from the lights' powers.
-    pub fn new(lights: &[Light], shapes: &dyn ShapeSampler, scene_radius: f32) -> LightSampler {
+    pub fn new(lights: &[Light], scene_radius: f32) -> LightSampler {
         let mut w: Vec<f32> = lights
             .iter()
             .map(|l| match l.kind {
                 LightKind::UniformInfinite { .. } => 0.0,
-                _ => l.power(shapes, scene_radius).max(0.0),
+                _ => l.power(scene_radius).max(0.0),
             })
             .collect();
         if w.iter().all(|&x| x == 0.0 || !x.is_finite()) {
@@ -468,19 +497,6 @@ impl LightSampler {
 mod tests {
     use super::*;
 
-    struct NoShapes;
-    impl ShapeSampler for NoShapes {
-        fn sample_shape(&self, _: AreaShape, _: Vec3, _: Vec2) -> Option<(Vec3, Vec3, Vec2, f32)> {
-            None
-        }
-        fn shape_pdf(&self, _: AreaShape, _: Vec3, _: &SurfaceGeom) -> f32 {
-            0.0
-        }
-        fn shape_area(&self, _: AreaShape) -> f32 {
-            0.0
-        }
-    }
-
     #[test]
     fn spot_falloff_and_point_falloff() {
         let s = Light {
@@ -493,11 +509,11 @@ mod tests {
             },
         };
         // Straight below: full intensity / d².
-        let ls = s.sample_li(&NoShapes, Vec3::ZERO, Vec2::ZERO).unwrap();
+        let ls = s.sample_li(Vec3::ZERO, Vec2::ZERO).unwrap();
         assert!((ls.l.x - 0.25).abs() < 1e-6 && ls.delta);
         // Outside the cone: nothing.
         assert!(
-            s.sample_li(&NoShapes, Vec3::new(5.0, 0.0, 0.0), Vec2::ZERO)
+            s.sample_li(Vec3::new(5.0, 0.0, 0.0), Vec2::ZERO)
                 .is_none()
         );
         let p = Light {
@@ -506,7 +522,7 @@ mod tests {
                 i: Vec3::splat(10.0),
             },
         };
-        let ls = p.sample_li(&NoShapes, Vec3::ZERO, Vec2::ZERO).unwrap();
+        let ls = p.sample_li(Vec3::ZERO, Vec2::ZERO).unwrap();
         assert!((ls.l.x - 0.4).abs() < 1e-6 && (ls.dist - 5.0).abs() < 1e-6);
     }
 
@@ -525,9 +541,9 @@ mod tests {
         for i in 0..n {
             for j in 0..n {
                 let u = Vec2::new((i as f32 + 0.5) / n as f32, (j as f32 + 0.5) / n as f32);
-                if let Some(ls) = light.sample_li(&NoShapes, Vec3::ZERO, u) {
+                if let Some(ls) = light.sample_li(Vec3::ZERO, u) {
                     assert!(
-                        (light.pdf_li(&NoShapes, Vec3::ZERO, ls.wi, None) - ls.pdf).abs()
+                        (light.pdf_li(Vec3::ZERO, ls.wi, None) - ls.pdf).abs()
                             < 1e-3 * ls.pdf
                     );
                     assert!((light.le(ls.wi) - ls.l).length() < 1e-5);
@@ -562,7 +578,7 @@ mod tests {
                 kind: LightKind::UniformInfinite { l: Vec3::ONE },
             },
         ];
-        let s = LightSampler::new(&lights, &NoShapes, 10.0);
+        let s = LightSampler::new(&lights, 10.0);
         assert!((s.pmf(0) - 0.25).abs() < 1e-6);
         assert!((s.pmf(1) - 0.75).abs() < 1e-6);
         assert_eq!(s.pmf(2), 0.0);

@@ -7,7 +7,6 @@ use crate::geometry::bilinear::BilinearPatch;
 use crate::geometry::mesh::TriangleMesh;
 use crate::geometry::quadric::Quadric;
 use crate::geometry::{Bounds, SurfaceGeom, normal_matrix};
-use crate::light::{AreaShape, ShapeSampler};
 use crate::math::hash::{hash_floats, hash_to_unit};
 use crate::texture::{FloatTex, TexCtx};
 use glam::{Mat3, Mat4, Vec2, Vec3, Vec3A};
@@ -551,88 +550,5 @@ impl World {
             .iter()
             .map(|b| b.tri_offsets.last().copied().unwrap_or(0) as usize)
             .sum()
-    }
-}
-
-impl ShapeSampler for World {
-    fn sample_shape(&self, shape: AreaShape, p: Vec3, u: Vec2) -> Option<(Vec3, Vec3, Vec2, f32)> {
-        match shape {
-            AreaShape::Triangle { blas, mesh, tri } => {
-                let m = &self.blases[blas as usize].meshes[mesh as usize].mesh;
-                let (lp, n, uv) = m.sample(tri, u);
-                let area = m.area(tri);
-                let wi = lp - p;
-                let d2 = wi.length_squared();
-                let cos = n.dot(-wi.normalize_or_zero()).abs();
-                if area == 0.0 || cos == 0.0 {
-                    return None;
-                }
-                Some((lp, n, uv, d2 / (cos * area)))
-            }
-            AreaShape::Quadric { blas, idx } => {
-                let q = &self.blases[blas as usize].quadrics[idx as usize].shape;
-                let (lp, n, pdf) = q.sample_from(p, u)?;
-                let uv = q.interaction(q.to_object(lp)).uv;
-                Some((lp, n, uv, pdf))
-            }
-            AreaShape::Patch { blas, idx } => {
-                let q = &self.blases[blas as usize].patches[idx as usize].shape;
-                let (lp, n, uv, pdf_a) = q.sample(u);
-                let wi = lp - p;
-                let d2 = wi.length_squared();
-                let cos = n.dot(-wi.normalize_or_zero()).abs();
-                if cos == 0.0 || pdf_a == 0.0 {
-                    return None;
-                }
-                Some((lp, n, uv, pdf_a * d2 / cos))
-            }
-        }
-    }
-
-    fn shape_pdf(&self, shape: AreaShape, p: Vec3, hit: &SurfaceGeom) -> f32 {
-        let wi = hit.p - p;
-        let d2 = wi.length_squared();
-        let cos = hit.n.dot(wi.normalize_or_zero()).abs();
-        match shape {
-            AreaShape::Triangle { blas, mesh, tri } => {
-                let area = self.blases[blas as usize].meshes[mesh as usize]
-                    .mesh
-                    .area(tri);
-                if area == 0.0 || cos == 0.0 {
-                    0.0
-                } else {
-                    d2 / (cos * area)
-                }
-            }
-            AreaShape::Quadric { blas, idx } => {
-                let q = &self.blases[blas as usize].quadrics[idx as usize].shape;
-                q.pdf_from(p, hit.p, q.to_object(hit.p), hit.n)
-            }
-            AreaShape::Patch { blas, idx } => {
-                let q = &self.blases[blas as usize].patches[idx as usize].shape;
-                // The hit's (u, v) are the patch parameters unless uv were remapped;
-                // recover them by intersecting again along the same direction.
-                let d = wi.normalize_or_zero();
-                match q.intersect(p, d, f32::INFINITY) {
-                    Some((_, u, v)) if cos > 0.0 => q.pdf_area(u, v) * d2 / cos,
-                    _ => 0.0,
-                }
-            }
-        }
-    }
-
-    fn shape_area(&self, shape: AreaShape) -> f32 {
-        match shape {
-            AreaShape::Triangle { blas, mesh, tri } => self.blases[blas as usize].meshes
-                [mesh as usize]
-                .mesh
-                .area(tri),
-            AreaShape::Quadric { blas, idx } => self.blases[blas as usize].quadrics[idx as usize]
-                .shape
-                .area(),
-            AreaShape::Patch { blas, idx } => self.blases[blas as usize].patches[idx as usize]
-                .shape
-                .area(),
-        }
     }
 }

@@ -201,7 +201,7 @@ pub fn build_scene(
         .filter(|(_, l)| l.is_infinite())
         .map(|(i, _)| i as u32)
         .collect();
-    let light_sampler = LightSampler::new(&lights, &world, radius.max(1e-3));
+    let light_sampler = LightSampler::new(&lights, radius.max(1e-3));
     if lights.is_empty() {
         ctx.diag.warn(
             "no-lights",

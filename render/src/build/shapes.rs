@@ -11,7 +11,7 @@ use crate::geometry::ply::read_ply;
 use crate::geometry::quadric::Quadric;
 use crate::geometry::{normal_matrix, swaps_handedness};
 use crate::imageio::{ColorEncoding, Image};
-use crate::light::{AreaShape, Light, LightKind};
+use crate::light::{AreaGeom, Light, LightKind};
 use crate::parse::{Entity, Loc, ShapeDesc};
 use crate::spectrum::luminance;
 use crate::texture::FloatTex;
@@ -109,7 +109,7 @@ impl Emission {
         }
     }
 
-    fn light(&self, shape: AreaShape, l: Vec3) -> Light {
+    fn light(&self, shape: AreaGeom, l: Vec3) -> Light {
         Light {
             kind: LightKind::Area {
                 shape,
@@ -294,29 +294,19 @@ fn subdiv_mesh(e: &Entity) -> Result<Option<RawMesh>, SceneError> {
 /// Where a shape's primitives go.
 struct Target<'a> {
     blas: &'a mut BlasDesc,
-    blas_id: u32,
 }
 
 /// The BLASes a shape may go to: the world's opaque and alpha-tested ones, or an object's.
 enum Dest<'a> {
     World(&'a mut [BlasDesc]),
-    Object(&'a mut BlasDesc, u32),
+    Object(&'a mut BlasDesc),
 }
 
 impl Dest<'_> {
     fn pick(&mut self, alpha: bool) -> Target<'_> {
         match self {
-            Dest::World(b) => {
-                let i = alpha as usize;
-                Target {
-                    blas: &mut b[i],
-                    blas_id: i as u32,
-                }
-            }
-            Dest::Object(b, id) => Target {
-                blas: b,
-                blas_id: *id,
-            },
+            Dest::World(b) => Target { blas: &mut b[alpha as usize] },
+            Dest::Object(b) => Target { blas: b },
         }
     }
 }
@@ -372,21 +362,13 @@ fn place_mesh(
             face_indices: raw.face_indices,
             flip_normal: flip,
         };
-        let mesh_id = t.blas.meshes.len() as u32;
         let mut attrs = attrs.clone();
         if let Some(em) = em {
             let area: f32 = (0..mesh.len() as u32).map(|i| mesh.area(i)).sum();
             let l = em.radiance(area);
             attrs.light = Some(lights.len() as u32);
             for tri in 0..mesh.len() as u32 {
-                lights.push(em.light(
-                    AreaShape::Triangle {
-                        blas: t.blas_id,
-                        mesh: mesh_id,
-                        tri,
-                    },
-                    l,
-                ));
+                lights.push(em.light(AreaGeom::Triangle(mesh.tri(tri)), l));
             }
         }
         t.blas.meshes.push(MeshPrim { mesh, attrs });
@@ -397,14 +379,7 @@ fn place_mesh(
             let mut a = attrs.clone();
             if let Some(em) = em {
                 a.light = Some(lights.len() as u32);
-                let idx = t.blas.patches.len() as u32;
-                lights.push(em.light(
-                    AreaShape::Patch {
-                        blas: t.blas_id,
-                        idx,
-                    },
-                    em.radiance(area),
-                ));
+                lights.push(em.light(AreaGeom::Patch(Box::new(patch.clone())), em.radiance(area)));
             }
             t.blas.patches.push(ShapePrim {
                 shape: patch,
@@ -454,7 +429,7 @@ pub(crate) fn build_shapes(
                 mats,
                 s,
                 None,
-                Dest::Object(&mut b, id),
+                Dest::Object(&mut b),
                 &mut lights,
             )?;
         }
@@ -556,14 +531,7 @@ fn shape(
             let mut a = attrs.clone();
             if let Some(em) = em {
                 a.light = Some(lights.len() as u32);
-                let idx = t.blas.quadrics.len() as u32;
-                lights.push(em.light(
-                    AreaShape::Quadric {
-                        blas: t.blas_id,
-                        idx,
-                    },
-                    em.radiance(q.area()),
-                ));
+                lights.push(em.light(AreaGeom::Quadric(Box::new(q.clone())), em.radiance(q.area())));
             }
             t.blas.quadrics.push(ShapePrim { shape: q, attrs: a });
             None

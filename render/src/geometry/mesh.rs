@@ -5,6 +5,58 @@ use super::{Bounds, SurfaceGeom};
 use crate::math::warp::{coordinate_system, uniform_triangle};
 use glam::{Vec2, Vec3};
 
+/// One triangle's corners and per-vertex attributes, gathered from a mesh: all that area
+/// sampling and the orientation of its normal need (area lights keep one per emissive
+/// triangle, so they do not depend on where the mesh is stored).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tri {
+    /// Corner positions.
+    pub p: [Vec3; 3],
+    /// Corner shading normals, if the mesh has them.
+    pub n: Option<[Vec3; 3]>,
+    /// Corner texture coordinates, if the mesh has them.
+    pub uv: Option<[Vec2; 3]>,
+    /// Flip the winding normal (meshes without shading normals).
+    pub flip: bool,
+}
+
+impl Tri {
+    /// Area.
+    pub fn area(&self) -> f32 {
+        0.5 * (self.p[1] - self.p[0]).cross(self.p[2] - self.p[0]).length()
+    }
+
+    fn uv_or_default(&self) -> [Vec2; 3] {
+        self.uv.unwrap_or([Vec2::new(0.0, 0.0), Vec2::new(1.0, 0.0), Vec2::new(1.0, 1.0)])
+    }
+
+    /// The geometric normal, as oriented at hits: from the winding (flipped by `flip`),
+    /// then turned to the side of the interpolated shading normal.
+    pub fn oriented_normal(&self, b: [f32; 3]) -> Vec3 {
+        let [p0, p1, p2] = self.p;
+        let mut n = (p0 - p2).cross(p1 - p2).normalize_or_zero();
+        if let Some(ns) = &self.n {
+            let s = ns[0] * b[0] + ns[1] * b[1] + ns[2] * b[2];
+            if s.dot(n) < 0.0 {
+                n = -n;
+            }
+        } else if self.flip {
+            n = -n;
+        }
+        n
+    }
+
+    /// A uniformly distributed point: position, oriented geometric normal (as at hits)
+    /// and uv. The density with respect to area is 1 / area.
+    pub fn sample(&self, u: Vec2) -> (Vec3, Vec3, Vec2) {
+        let b = uniform_triangle(u);
+        let [p0, p1, p2] = self.p;
+        let p = p0 * b[0] + p1 * b[1] + p2 * b[2];
+        let uv = self.uv_or_default();
+        (p, self.oriented_normal(b), uv[0] * b[0] + uv[1] * b[1] + uv[2] * b[2])
+    }
+}
+
 /// A triangle mesh in the space of the BVH that holds it (world space, or object space
 /// for instanced objects).
 #[derive(Clone, Debug, Default)]
@@ -53,6 +105,17 @@ impl TriangleMesh {
         [self.positions[a], self.positions[b], self.positions[c]]
     }
 
+    /// One triangle with its attributes.
+    pub fn tri(&self, tri: u32) -> Tri {
+        let v = self.idx(tri);
+        Tri {
+            p: v.map(|i| self.positions[i]),
+            n: self.normals.as_ref().map(|n| v.map(|i| n[i])),
+            uv: self.uvs.as_ref().map(|uv| v.map(|i| uv[i])),
+            flip: self.flip_normal,
+        }
+    }
+
     /// Area of a triangle.
     pub fn area(&self, tri: u32) -> f32 {
         let [p0, p1, p2] = self.corners(tri);
@@ -68,37 +131,6 @@ impl TriangleMesh {
         b
     }
 
-    fn uv_corners(&self, v: [usize; 3]) -> [Vec2; 3] {
-        match &self.uvs {
-            Some(uv) => [uv[v[0]], uv[v[1]], uv[v[2]]],
-            None => [
-                Vec2::new(0.0, 0.0),
-                Vec2::new(1.0, 0.0),
-                Vec2::new(1.0, 1.0),
-            ],
-        }
-    }
-
-    /// The geometric normal, as oriented at hits: from the winding (flipped by
-    /// `flip_normal`), then turned to the side of the interpolated shading normal.
-    fn oriented_normal(&self, v: [usize; 3], b: [f32; 3]) -> Vec3 {
-        let [p0, p1, p2] = [
-            self.positions[v[0]],
-            self.positions[v[1]],
-            self.positions[v[2]],
-        ];
-        let mut n = (p0 - p2).cross(p1 - p2).normalize_or_zero();
-        if let Some(ns) = &self.normals {
-            let s = ns[v[0]] * b[0] + ns[v[1]] * b[1] + ns[v[2]] * b[2];
-            if s.dot(n) < 0.0 {
-                n = -n;
-            }
-        } else if self.flip_normal {
-            n = -n;
-        }
-        n
-    }
-
     /// The surface geometry at barycentrics (1 − b1 − b2, b1, b2) of triangle `tri`.
     pub fn interaction(&self, tri: u32, b1: f32, b2: f32) -> SurfaceGeom {
         let v = self.idx(tri);
@@ -108,7 +140,8 @@ impl TriangleMesh {
             self.positions[v[1]],
             self.positions[v[2]],
         ];
-        let uv = self.uv_corners(v);
+        let t = self.tri(tri);
+        let uv = t.uv_or_default();
         let duv02 = uv[0] - uv[2];
         let duv12 = uv[1] - uv[2];
         let dp02 = p0 - p2;
@@ -129,7 +162,7 @@ impl TriangleMesh {
         }
         let p = p0 * b0 + p1 * b1 + p2 * b2;
         let uv_hit = uv[0] * b0 + uv[1] * b1 + uv[2] * b2;
-        let n = self.oriented_normal(v, [b0, b1, b2]);
+        let n = t.oriented_normal([b0, b1, b2]);
         let mut g = SurfaceGeom {
             p,
             n,
@@ -192,20 +225,9 @@ impl TriangleMesh {
         g
     }
 
-    /// A uniformly distributed point on triangle `tri`: position, oriented geometric
-    /// normal (as at hits) and uv. The pdf with respect to area is 1 / area.
+    /// A uniformly distributed point on triangle `tri` (see [`Tri::sample`]).
     pub fn sample(&self, tri: u32, u: Vec2) -> (Vec3, Vec3, Vec2) {
-        let v = self.idx(tri);
-        let b = uniform_triangle(u);
-        let [p0, p1, p2] = [
-            self.positions[v[0]],
-            self.positions[v[1]],
-            self.positions[v[2]],
-        ];
-        let p = p0 * b[0] + p1 * b[1] + p2 * b[2];
-        let uv = self.uv_corners(v);
-        let uvs = uv[0] * b[0] + uv[1] * b[1] + uv[2] * b[2];
-        (p, self.oriented_normal(v, b), uvs)
+        self.tri(tri).sample(u)
     }
 }
 
