@@ -22,9 +22,26 @@ impl Ray {
     }
 }
 
+/// Where the camera is and how it was specified, kept so that the camera can be rebuilt
+/// for another resolution (and stored in a prepared scene).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct CameraSpec {
+    /// Camera space to world space.
+    pub world_from_camera: Mat4,
+    /// The camera's parameters.
+    pub params: CameraParams,
+}
+
+impl CameraSpec {
+    /// The camera.
+    pub fn camera(&self) -> PerspectiveCamera {
+        PerspectiveCamera::new(self.world_from_camera, &self.params)
+    }
+}
+
 /// A perspective camera as pbrt-v4 defines it: `fov` spans the shorter image axis,
 /// camera space is left-handed (x right, y up, z forward) and raster y grows downwards.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct PerspectiveCamera {
     world_from_camera: Mat4,
     resolution: Vec2,
@@ -36,7 +53,7 @@ pub struct PerspectiveCamera {
 }
 
 /// Parameters of [`PerspectiveCamera::new`], as read from the scene file.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct CameraParams {
     /// Full film resolution in pixels.
     pub resolution: UVec2,

@@ -6,7 +6,7 @@ use crate::math::distribution::PiecewiseConstant1D;
 use glam::{UVec2, Vec2, Vec3};
 
 /// Which pixel filter, with its parameters.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum FilterKind {
     /// Box of half-width `radius` (per axis).
     Box {
@@ -107,6 +107,11 @@ impl Filter {
         f
     }
 
+    /// The filter's kind and parameters.
+    pub fn kind(&self) -> &FilterKind {
+        &self.kind
+    }
+
     /// The filter's half-width per axis.
     pub fn radius(&self) -> Vec2 {
         match &self.kind {
@@ -167,7 +172,7 @@ impl Filter {
 
 /// The region of the full-resolution image being rendered (from `cropwindow` or
 /// `pixelbounds`), as [min, max) pixel coordinates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct PixelBounds {
     /// First pixel (inclusive).
     pub min: UVec2,

@@ -87,8 +87,8 @@ pub fn li(scene: &Scene, mut ray: Ray, sampler: &mut Sampler, counts: &mut RayCo
                 if depth == 0 || prev.specular {
                     l += beta * le;
                 } else {
-                    let p_l = scene.light_sampler.pmf(li as usize)
-                        * light.pdf_li(prev.p, ray.d, None);
+                    let p_l =
+                        scene.light_sampler.pmf(li as usize) * light.pdf_li(prev.p, ray.d, None);
                     l += beta * le * power_heuristic(prev.pdf, p_l);
                 }
             }

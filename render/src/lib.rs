@@ -17,6 +17,7 @@ pub mod light;
 pub mod material;
 pub mod math;
 pub mod parse;
+pub mod prepared;
 pub mod render;
 pub mod sampler;
 pub mod scene;

@@ -40,7 +40,11 @@ impl AreaGeom {
         let to_solid_angle = |lp: Vec3, n: Vec3, pdf_a: f32| {
             let wi = lp - p;
             let cos = n.dot(-wi.normalize_or_zero()).abs();
-            if cos == 0.0 || pdf_a == 0.0 { None } else { Some(pdf_a * wi.length_squared() / cos) }
+            if cos == 0.0 || pdf_a == 0.0 {
+                None
+            } else {
+                Some(pdf_a * wi.length_squared() / cos)
+            }
         };
         match self {
             AreaGeom::Triangle(t) => {
@@ -72,7 +76,11 @@ impl AreaGeom {
         match self {
             AreaGeom::Triangle(t) => {
                 let area = t.area();
-                if area == 0.0 || cos == 0.0 { 0.0 } else { d2 / (cos * area) }
+                if area == 0.0 || cos == 0.0 {
+                    0.0
+                } else {
+                    d2 / (cos * area)
+                }
             }
             AreaGeom::Quadric(q) => q.pdf_from(p, hit.p, q.to_object(hit.p), hit.n),
             AreaGeom::Patch(q) => match q.intersect(p, wi.normalize_or_zero(), f32::INFINITY) {
@@ -512,10 +520,7 @@ mod tests {
         let ls = s.sample_li(Vec3::ZERO, Vec2::ZERO).unwrap();
         assert!((ls.l.x - 0.25).abs() < 1e-6 && ls.delta);
         // Outside the cone: nothing.
-        assert!(
-            s.sample_li(Vec3::new(5.0, 0.0, 0.0), Vec2::ZERO)
-                .is_none()
-        );
+        assert!(s.sample_li(Vec3::new(5.0, 0.0, 0.0), Vec2::ZERO).is_none());
         let p = Light {
             kind: LightKind::Point {
                 p: Vec3::new(0.0, 3.0, 4.0),
@@ -542,10 +547,7 @@ mod tests {
             for j in 0..n {
                 let u = Vec2::new((i as f32 + 0.5) / n as f32, (j as f32 + 0.5) / n as f32);
                 if let Some(ls) = light.sample_li(Vec3::ZERO, u) {
-                    assert!(
-                        (light.pdf_li(Vec3::ZERO, ls.wi, None) - ls.pdf).abs()
-                            < 1e-3 * ls.pdf
-                    );
+                    assert!((light.pdf_li(Vec3::ZERO, ls.wi, None) - ls.pdf).abs() < 1e-3 * ls.pdf);
                     assert!((light.le(ls.wi) - ls.l).length() < 1e-5);
                     est += (ls.l.x / ls.pdf) as f64 / (n * n) as f64;
                 }

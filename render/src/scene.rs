@@ -1,7 +1,8 @@
 //! A scene ready to render: camera, film, sampling settings, geometry, materials and
 //! lights, built from a pbrt-v4 file by [`crate::build`].
 
-use crate::camera::PerspectiveCamera;
+use crate::build::Overrides;
+use crate::camera::{CameraSpec, PerspectiveCamera};
 use crate::film::{Filter, PixelBounds};
 use crate::light::{Light, LightSampler};
 use crate::material::Material;
@@ -23,10 +24,12 @@ pub struct FilmSettings {
     pub max_component: f32,
     /// Output file name from the scene (`Film "string filename"`).
     pub filename: String,
+    /// The crop window as fractions `[x0, x1, y0, y1]`, if one was given.
+    pub crop: Option<[f32; 4]>,
 }
 
 /// Sampling and integration settings.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct RenderSettings {
     /// Samples per pixel.
     pub spp: u32,
@@ -43,6 +46,8 @@ pub struct RenderSettings {
 pub struct Scene {
     /// The camera.
     pub camera: PerspectiveCamera,
+    /// What the camera was made from.
+    pub camera_spec: CameraSpec,
     /// The film.
     pub film: FilmSettings,
     /// Sampling settings.
@@ -61,4 +66,35 @@ pub struct Scene {
     pub center: Vec3,
     /// Radius of the scene's bounding sphere.
     pub radius: f32,
+}
+
+impl Scene {
+    /// Apply command-line overrides (the same code for scene files and prepared scenes,
+    /// so both give the same image).
+    pub fn apply_overrides(&mut self, ov: &Overrides) {
+        if let Some(spp) = ov.spp {
+            self.settings.spp = spp;
+        }
+        if let Some(d) = ov.max_depth {
+            self.settings.max_depth = d;
+        }
+        if let Some(s) = ov.seed {
+            self.settings.seed = s;
+        }
+        if let Some(res) = ov.resolution {
+            let f = &mut self.film;
+            let was_full = f.bounds == PixelBounds::full(f.resolution);
+            f.bounds = match f.crop {
+                Some(c) => PixelBounds::from_crop(res, c),
+                None if was_full => PixelBounds::full(res),
+                None => PixelBounds {
+                    min: f.bounds.min.min(res),
+                    max: f.bounds.max.min(res),
+                },
+            };
+            f.resolution = res;
+            self.camera_spec.params.resolution = res;
+            self.camera = self.camera_spec.camera();
+        }
+    }
 }

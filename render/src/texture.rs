@@ -19,7 +19,7 @@ pub struct TexCtx {
 }
 
 /// How a surface point becomes 2D texture coordinates.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub enum Mapping {
     /// `uv`: s = su·u + du, t = sv·v + dv.
     Uv {
@@ -148,7 +148,7 @@ impl ImageLookup {
 }
 
 /// Where a checkerboard's squares come from.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub enum Checks {
     /// 2D checks in texture coordinates.
     Planar(Mapping),

@@ -8,7 +8,7 @@ mod params;
 mod shapes;
 mod textures;
 
-use crate::camera::{CameraParams, PerspectiveCamera};
+use crate::camera::{CameraParams, CameraSpec};
 use crate::diag::Diagnostics;
 use crate::film::{Filter, FilterKind, PixelBounds};
 use crate::imageio::{ColorEncoding, Image, ImageError, pbrt_effective_encoding, read_image};
@@ -183,10 +183,10 @@ pub fn build_scene(
         diag,
         images: HashMap::new(),
     };
-    let mut film = film_settings(&mut ctx, ov)?;
-    let (camera, exposure) = camera(&mut ctx, &film)?;
+    let mut film = film_settings(&mut ctx)?;
+    let (camera_spec, exposure) = camera(&mut ctx, &film)?;
     film.imaging_ratio *= exposure;
-    let settings = render_settings(&mut ctx, ov)?;
+    let settings = render_settings(&mut ctx)?;
 
     let textures = textures::build_textures(&mut ctx)?;
     let materials = materials::build_materials(&mut ctx, &textures)?;
@@ -220,8 +220,9 @@ pub fn build_scene(
         lights: lights.len(),
         ..Default::default()
     };
-    let scene = Scene {
-        camera,
+    let mut scene = Scene {
+        camera: camera_spec.camera(),
+        camera_spec,
         film,
         settings,
         world,
@@ -232,10 +233,11 @@ pub fn build_scene(
         center,
         radius,
     };
+    scene.apply_overrides(ov);
     Ok((scene, info))
 }
 
-fn film_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<FilmSettings, SceneError> {
+fn film_settings(ctx: &mut Ctx) -> Result<FilmSettings, SceneError> {
     let default = Entity {
         ty: "rgb".into(),
         params: Default::default(),
@@ -260,24 +262,21 @@ fn film_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<FilmSettings, SceneErr
             format!("film resolution {xres}x{yres} is out of range"),
         ));
     }
-    let mut res = UVec2::new(xres as u32, yres as u32);
-    if let Some(r) = ov.resolution {
-        res = r;
-    }
+    let res = UVec2::new(xres as u32, yres as u32);
     let mut bounds = PixelBounds::full(res);
+    let mut crop = None;
     if let Some((c, loc)) = p.floats("cropwindow")? {
         if c.len() != 4 {
             return Err(invalid(loc, "cropwindow needs 4 values [x0 x1 y0 y1]"));
         }
-        bounds = PixelBounds::from_crop(
-            res,
-            [
-                c[0].min(c[1]),
-                c[0].max(c[1]),
-                c[2].min(c[3]),
-                c[2].max(c[3]),
-            ],
-        );
+        let c = [
+            c[0].min(c[1]),
+            c[0].max(c[1]),
+            c[2].min(c[3]),
+            c[2].max(c[3]),
+        ];
+        bounds = PixelBounds::from_crop(res, c);
+        crop = Some(c);
     }
     if let Some((b, loc)) = p.ints("pixelbounds")? {
         if b.len() != 4 {
@@ -288,6 +287,7 @@ fn film_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<FilmSettings, SceneErr
             min: UVec2::new(c(b[0], res.x), c(b[2], res.y)),
             max: UVec2::new(c(b[1], res.x), c(b[3], res.y)),
         };
+        crop = None;
     }
     if bounds.area() == 0 {
         return Err(invalid(&e.loc, "the crop window contains no pixels"));
@@ -326,6 +326,7 @@ fn film_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<FilmSettings, SceneErr
             f32::INFINITY
         },
         filename,
+        crop,
     })
 }
 
@@ -380,7 +381,7 @@ fn filter(ctx: &mut Ctx) -> Result<Filter, SceneError> {
     Ok(Filter::new(kind))
 }
 
-fn camera(ctx: &mut Ctx, film: &FilmSettings) -> Result<(PerspectiveCamera, f32), SceneError> {
+fn camera(ctx: &mut Ctx, film: &FilmSettings) -> Result<(CameraSpec, f32), SceneError> {
     let Some(c) = ctx.desc.camera.as_ref() else {
         return Err(invalid(
             &ctx.desc.file_loc,
@@ -427,12 +428,15 @@ fn camera(ctx: &mut Ctx, film: &FilmSettings) -> Result<(PerspectiveCamera, f32)
     };
     ctx.check_unused("Camera", e);
     Ok((
-        PerspectiveCamera::new(c.world_from_camera, &params),
+        CameraSpec {
+            world_from_camera: c.world_from_camera,
+            params,
+        },
         (close - open).max(0.0),
     ))
 }
 
-fn render_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<RenderSettings, SceneError> {
+fn render_settings(ctx: &mut Ctx) -> Result<RenderSettings, SceneError> {
     let mut spp = 16;
     let mut seed = 0;
     if let Some(e) = &ctx.desc.sampler {
@@ -487,9 +491,9 @@ fn render_settings(ctx: &mut Ctx, ov: &Overrides) -> Result<RenderSettings, Scen
         ));
     }
     Ok(RenderSettings {
-        spp: ov.spp.unwrap_or(spp as u32),
-        max_depth: ov.max_depth.unwrap_or(max_depth as u32),
+        spp: spp as u32,
+        max_depth: max_depth as u32,
         regularize,
-        seed: ov.seed.unwrap_or(seed as u64),
+        seed: seed as u64,
     })
 }

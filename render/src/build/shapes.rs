@@ -305,7 +305,9 @@ enum Dest<'a> {
 impl Dest<'_> {
     fn pick(&mut self, alpha: bool) -> Target<'_> {
         match self {
-            Dest::World(b) => Target { blas: &mut b[alpha as usize] },
+            Dest::World(b) => Target {
+                blas: &mut b[alpha as usize],
+            },
             Dest::Object(b) => Target { blas: b },
         }
     }
@@ -371,7 +373,7 @@ fn place_mesh(
                 lights.push(em.light(AreaGeom::Triangle(mesh.tri(tri)), l));
             }
         }
-        t.blas.meshes.push(MeshPrim { mesh, attrs });
+        t.blas.meshes.push(MeshPrim::new(mesh, attrs));
     }
     if !patches.is_empty() {
         let area: f32 = patches.iter().map(|p| p.area()).sum();
@@ -397,7 +399,16 @@ pub(crate) fn build_shapes(
     mats: &Materials,
 ) -> Result<Geo, SceneError> {
     let desc = ctx.desc;
-    let mut blases = vec![BlasDesc::default(), BlasDesc::default()];
+    let mut blases = vec![
+        BlasDesc {
+            name: "world".into(),
+            ..Default::default()
+        },
+        BlasDesc {
+            name: "world-alpha".into(),
+            ..Default::default()
+        },
+    ];
     let mut lights = Vec::new();
     let emissions: Vec<Option<Emission>> = desc
         .area_lights
@@ -419,19 +430,14 @@ pub(crate) fn build_shapes(
     let mut instances = vec![(0u32, Mat4::IDENTITY), (1u32, Mat4::IDENTITY)];
     let mut object_blas: HashMap<&str, u32> = HashMap::new();
     for o in &desc.objects {
-        let mut b = BlasDesc::default();
+        let mut b = BlasDesc {
+            name: o.name.clone(),
+            ..Default::default()
+        };
         let id = blases.len() as u32;
         for s in &o.shapes {
             // Alpha-tested and opaque shapes share the object's BLAS.
-            shape(
-                ctx,
-                tex,
-                mats,
-                s,
-                None,
-                Dest::Object(&mut b),
-                &mut lights,
-            )?;
+            shape(ctx, tex, mats, s, None, Dest::Object(&mut b), &mut lights)?;
         }
         blases.push(b);
         object_blas.insert(o.name.as_str(), id);
@@ -531,7 +537,10 @@ fn shape(
             let mut a = attrs.clone();
             if let Some(em) = em {
                 a.light = Some(lights.len() as u32);
-                lights.push(em.light(AreaGeom::Quadric(Box::new(q.clone())), em.radiance(q.area())));
+                lights.push(em.light(
+                    AreaGeom::Quadric(Box::new(q.clone())),
+                    em.radiance(q.area()),
+                ));
             }
             t.blas.quadrics.push(ShapePrim { shape: q, attrs: a });
             None

@@ -7,7 +7,7 @@ use glam::{Vec2, Vec3};
 
 /// One patch p(u, v) = lerp(v, lerp(u, p00, p10), lerp(u, p01, p11)), in the space of
 /// the BVH that holds it.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BilinearPatch {
     /// Corners p00, p10, p01, p11.
     pub p: [Vec3; 4],

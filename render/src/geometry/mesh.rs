@@ -8,7 +8,7 @@ use glam::{Vec2, Vec3};
 /// One triangle's corners and per-vertex attributes, gathered from a mesh: all that area
 /// sampling and the orientation of its normal need (area lights keep one per emissive
 /// triangle, so they do not depend on where the mesh is stored).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Tri {
     /// Corner positions.
     pub p: [Vec3; 3],
@@ -23,11 +23,17 @@ pub struct Tri {
 impl Tri {
     /// Area.
     pub fn area(&self) -> f32 {
-        0.5 * (self.p[1] - self.p[0]).cross(self.p[2] - self.p[0]).length()
+        0.5 * (self.p[1] - self.p[0])
+            .cross(self.p[2] - self.p[0])
+            .length()
     }
 
     fn uv_or_default(&self) -> [Vec2; 3] {
-        self.uv.unwrap_or([Vec2::new(0.0, 0.0), Vec2::new(1.0, 0.0), Vec2::new(1.0, 1.0)])
+        self.uv.unwrap_or([
+            Vec2::new(0.0, 0.0),
+            Vec2::new(1.0, 0.0),
+            Vec2::new(1.0, 1.0),
+        ])
     }
 
     /// The geometric normal, as oriented at hits: from the winding (flipped by `flip`),
@@ -53,7 +59,11 @@ impl Tri {
         let [p0, p1, p2] = self.p;
         let p = p0 * b[0] + p1 * b[1] + p2 * b[2];
         let uv = self.uv_or_default();
-        (p, self.oriented_normal(b), uv[0] * b[0] + uv[1] * b[1] + uv[2] * b[2])
+        (
+            p,
+            self.oriented_normal(b),
+            uv[0] * b[0] + uv[1] * b[1] + uv[2] * b[2],
+        )
     }
 }
 

@@ -7,7 +7,7 @@ use glam::{Mat3, Mat4, Vec2, Vec3};
 use std::f32::consts::PI;
 
 /// Which quadric, with its object-space parameters.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum QuadricKind {
     /// pbrt's `sphere`: centred at the origin, clipped to [z_min, z_max] and [0, φ_max].
     Sphere {
@@ -38,7 +38,7 @@ pub enum QuadricKind {
 }
 
 /// A placed quadric.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Quadric {
     /// Shape and parameters.
     pub kind: QuadricKind,

@@ -17,7 +17,7 @@ use super::Image;
 
 /// What a lookup outside the image returns (pbrt-v4 `WrapMode`; texture `"wrap"`
 /// parameter). `OctahedralSphere` is for equal-area environment maps.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum WrapMode {
     /// Tile the image (coordinates modulo the size).
     Repeat,

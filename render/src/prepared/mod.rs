@@ -1,0 +1,15 @@
+//! Prepared scenes: a scene cut into treelets that each fit one worker's memory, stored
+//! as content-addressed, checksummed blobs plus a `manifest.json` (see `docs/format.md`).
+//! Rendering a prepared scene in one process gives exactly the image of the scene file.
+
+pub mod blob;
+pub mod cut;
+pub mod load;
+pub mod records;
+pub mod spec;
+pub mod write;
+
+pub use blob::{AlignedBuf, BlobError};
+pub use load::{LoadError, load_prepared, parse_manifest};
+pub use spec::Manifest;
+pub use write::{PrepareError, PrepareOptions, prepare};

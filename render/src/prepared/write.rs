@@ -1,0 +1,934 @@
+//! `prepare`: cut a loaded scene's BVHs into treelets, pack geometry, materials and
+//! images into blobs, and describe it all in a manifest.
+
+use super::blob::{BlobKind, BlobWriter, content_name};
+use super::cut::{GroupTree, cut, grow, pack};
+use super::records::*;
+use super::spec::*;
+use crate::accel::{BvhNode, EMPTY_PRIM, TriBlock};
+use crate::imageio::Image;
+use crate::scene::Scene;
+use crate::world::{Blas, PrimAttrs};
+use glam::Vec3;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::sync::Arc;
+
+/// How to prepare.
+#[derive(Clone, Debug)]
+pub struct PrepareOptions {
+    /// Byte budget of one treelet (and texture partition).
+    pub treelet_bytes: u64,
+}
+
+/// The smallest treelet budget accepted.
+pub const MIN_TREELET_BYTES: u64 = 256 * 1024;
+
+/// Bytes kept free in every treelet for headers, tables and alignment.
+const OVERHEAD: u64 = 32 * 1024;
+
+/// Why a scene could not be prepared.
+#[derive(Debug, thiserror::Error)]
+pub enum PrepareError {
+    /// The budget cannot hold a treelet's smallest unit.
+    #[error("treelet budget of {0} bytes is too small (at least {MIN_TREELET_BYTES})")]
+    BudgetTooSmall(u64),
+    /// A single image row or analytic shape table does not fit the budget.
+    #[error("{0}")]
+    TooBig(String),
+    /// The sink could not store a blob.
+    #[error("storing '{name}': {msg}")]
+    Store {
+        /// The blob.
+        name: String,
+        /// The store's message.
+        msg: String,
+    },
+}
+
+/// A piece of a treelet before renumbering: some groups of one BLAS.
+#[derive(Clone, Debug)]
+struct Piece {
+    blas: u32,
+    groups: Vec<u32>,
+    /// Carries the BLAS's analytic shapes (the piece holding its root group).
+    analytic: bool,
+    bytes: u64,
+}
+
+/// Upper bound of the stored bytes of one triangle (its fragment data).
+fn tri_bytes(blas: &Blas, prim: u32) -> u64 {
+    let Some((m, _)) = blas.prim_map().locate(prim) else {
+        return 0;
+    };
+    let mesh = &blas.meshes[m as usize].mesh;
+    let per_vertex =
+        12 + if mesh.normals.is_some() { 12 } else { 0 } + if mesh.uvs.is_some() { 8 } else { 0 };
+    3 * per_vertex + 12 + 4 + 4 + if mesh.face_indices.is_some() { 4 } else { 0 }
+}
+
+fn block_bytes(blas: &Blas, b: &TriBlock) -> u64 {
+    std::mem::size_of::<TriBlock>() as u64
+        + b.prim
+            .iter()
+            .filter(|&&p| p != EMPTY_PRIM)
+            .map(|&p| tri_bytes(blas, p))
+            .sum::<u64>()
+}
+
+fn analytic_bytes(blas: &Blas) -> u64 {
+    blas.quadrics.len() as u64 * 1024
+        + blas.patches.len() as u64 * std::mem::size_of::<PatchRec>() as u64
+}
+
+fn none_or(v: Option<u32>) -> u32 {
+    v.unwrap_or(NONE)
+}
+
+/// A treelet's contents while it is being written.
+#[derive(Default)]
+struct TreeletData {
+    parts: Vec<PartRec>,
+    nodes: Vec<BvhNode>,
+    blocks: Vec<TriBlock>,
+    frags: Vec<FragRec>,
+    f32s: Vec<f32>,
+    u32s: Vec<u32>,
+    i32s: Vec<i32>,
+    quadrics: Vec<Vec<QuadricEntry>>,
+    patches: Vec<PatchRec>,
+    materials: BTreeSet<u32>,
+    alpha: BTreeSet<u32>,
+    spec_parts: Vec<PartSpec>,
+    bounds: (Vec3, Vec3),
+    triangles: u64,
+}
+
+/// A quadric with its attributes, as stored (JSON) in the treelet holding its BLAS's root.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct QuadricEntry {
+    /// The shape.
+    pub shape: crate::geometry::quadric::Quadric,
+    /// Material.
+    pub material: u32,
+    /// Light or [`NONE`].
+    pub light: u32,
+    /// Alpha texture or [`NONE`].
+    pub alpha: u32,
+}
+
+/// Prepare `scene` (loaded from `source`), handing each blob to `sink(name, bytes)`;
+/// returns the manifest (which the caller stores last, as `manifest.json`).
+pub fn prepare(
+    scene: &Scene,
+    source: &str,
+    opts: &PrepareOptions,
+    sink: &mut dyn FnMut(&str, &[u8]) -> Result<(), String>,
+) -> Result<Manifest, PrepareError> {
+    let budget = opts.treelet_bytes;
+    if budget < MIN_TREELET_BYTES {
+        return Err(PrepareError::BudgetTooSmall(budget));
+    }
+    let cut_budget = budget - OVERHEAD;
+    let world = &scene.world;
+
+    // Only BLASes that instances use are stored; they are renumbered densely.
+    let mut blas_ids: Vec<u32> = Vec::new();
+    let mut new_id = HashMap::new();
+    for inst in &world.instances {
+        if !new_id.contains_key(&inst.blas) {
+            new_id.insert(inst.blas, blas_ids.len() as u32);
+            blas_ids.push(inst.blas);
+        }
+    }
+    let blases: Vec<&Blas> = blas_ids
+        .iter()
+        .map(|&b| &world.blases[b as usize])
+        .collect();
+    let trees: Vec<GroupTree> = blases
+        .iter()
+        .map(|b| {
+            let parts = b.tri_bvh().parts();
+            GroupTree::new(parts.nodes, &|i| block_bytes(b, &parts.blocks[i as usize]))
+        })
+        .collect();
+    let totals: Vec<u64> = blases
+        .iter()
+        .zip(&trees)
+        .map(|(b, t)| t.total_bytes() + analytic_bytes(b))
+        .collect();
+    for (b, blas) in blases.iter().enumerate() {
+        let a = analytic_bytes(blas);
+        let root = trees[b].bytes.first().copied().unwrap_or(0);
+        if a + root > cut_budget {
+            return Err(PrepareError::TooBig(format!(
+                "the analytic shapes of '{}' ({a} bytes) do not fit a treelet of {budget} bytes",
+                blas.name
+            )));
+        }
+    }
+
+    // The root treelet: small instanced objects copied whole (at most half of it), then
+    // the top of the world BVH as far as it fits.
+    let is_object = |b: usize| blases[b].name != "world" && blases[b].name != "world-alpha";
+    let mut root: Vec<Piece> = Vec::new();
+    let mut root_used = 0u64;
+    let mut copied = vec![false; blases.len()];
+    for b in 0..blases.len() {
+        if is_object(b) && totals[b] < budget / 2 && root_used + totals[b] <= cut_budget / 2 {
+            root.push(Piece {
+                blas: b as u32,
+                groups: (0..trees[b].groups.len() as u32).collect(),
+                analytic: true,
+                bytes: totals[b],
+            });
+            root_used += totals[b];
+            copied[b] = true;
+        }
+    }
+    let mut others: Vec<Piece> = Vec::new();
+    for b in 0..blases.len() {
+        if copied[b] {
+            continue;
+        }
+        let t = &trees[b];
+        let a = analytic_bytes(blases[b]);
+        if t.groups.is_empty() {
+            let piece = Piece {
+                blas: b as u32,
+                groups: vec![],
+                analytic: true,
+                bytes: a,
+            };
+            if b == 0 && root_used + a <= cut_budget {
+                root_used += a;
+                root.push(piece);
+            } else {
+                others.push(piece);
+            }
+            continue;
+        }
+        let in_root = b == 0 && root_used + t.bytes[0] + a <= cut_budget;
+        let first_budget = if in_root {
+            cut_budget - root_used - a
+        } else {
+            cut_budget - a
+        };
+        let (taken, rest) = grow(t, 0, first_budget);
+        let bytes = taken.iter().map(|&g| t.bytes[g as usize]).sum::<u64>() + a;
+        let first = Piece {
+            blas: b as u32,
+            groups: taken,
+            analytic: true,
+            bytes,
+        };
+        if in_root {
+            root_used += bytes;
+            root.push(first);
+        } else {
+            others.push(first);
+        }
+        for groups in cut(t, rest, cut_budget) {
+            let bytes = groups.iter().map(|&g| t.bytes[g as usize]).sum();
+            others.push(Piece {
+                blas: b as u32,
+                groups,
+                analytic: false,
+                bytes,
+            });
+        }
+    }
+    // Pack the pieces into treelets (treelet 0 is the root, partly filled).
+    let bins = pack(
+        &others.iter().map(|p| p.bytes).collect::<Vec<_>>(),
+        &[root_used],
+        cut_budget,
+    );
+    let n_treelets = 1 + bins.iter().copied().max().unwrap_or(0);
+    let mut treelets: Vec<Vec<Piece>> = vec![Vec::new(); n_treelets];
+    treelets[0] = root;
+    for (p, &bin) in others.into_iter().zip(&bins) {
+        treelets[bin].push(p);
+    }
+
+    // Renumber every BLAS's nodes and blocks in treelet order.
+    let mut tables = SpecTables::default();
+    let materials: Vec<MaterialSpec> = scene.materials.iter().map(|m| tables.material(m)).collect();
+    let lights: Vec<LightSpec> = scene.lights.iter().map(|l| tables.light(l)).collect();
+    let mut node_map: Vec<Vec<u32>> = trees
+        .iter()
+        .map(|t| vec![u32::MAX; t.node_blocks.len()])
+        .collect();
+    let mut block_map: Vec<Vec<u32>> = blases
+        .iter()
+        .map(|b| vec![u32::MAX; b.tri_bvh().parts().blocks.len()])
+        .collect();
+    let mut next_node = vec![0u32; blases.len()];
+    let mut next_block = vec![0u32; blases.len()];
+    let mut blas_root_treelet = vec![0u32; blases.len()];
+    for (ti, pieces) in treelets.iter().enumerate() {
+        for p in pieces {
+            let b = p.blas as usize;
+            if p.analytic {
+                blas_root_treelet[b] = ti as u32;
+            }
+            for &g in &p.groups {
+                let grp = trees[b].groups[g as usize];
+                for n in grp.first..grp.first + grp.count {
+                    node_map[b][n as usize] = next_node[b];
+                    next_node[b] += 1;
+                }
+            }
+            for &g in &p.groups {
+                let grp = trees[b].groups[g as usize];
+                for n in grp.first..grp.first + grp.count {
+                    let (bb, bc) = trees[b].node_blocks[n as usize];
+                    for blk in bb..bb + bc {
+                        block_map[b][blk as usize] = next_block[b];
+                        next_block[b] += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    let mut datas: Vec<TreeletData> = Vec::with_capacity(treelets.len());
+    for pieces in &treelets {
+        let mut d = TreeletData {
+            bounds: (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            ..Default::default()
+        };
+        for p in pieces {
+            write_piece(
+                &mut d,
+                p,
+                blases[p.blas as usize],
+                &trees[p.blas as usize],
+                &node_map[p.blas as usize],
+                &block_map[p.blas as usize],
+                &mut tables,
+            );
+        }
+        datas.push(d);
+    }
+
+    // Images: small ones used by a treelet's materials are copied into it when they fit;
+    // the rest (and all that lights use) go to texture partitions.
+    let images: Vec<Arc<Image>> = tables.images.clone();
+    let mut users: Vec<BTreeSet<u32>> = vec![BTreeSet::new(); images.len()];
+    for (ti, d) in datas.iter().enumerate() {
+        let mut used = BTreeSet::new();
+        for &m in &d.materials {
+            material_images(&materials, &tables, m, &mut used, 0);
+        }
+        for &a in &d.alpha {
+            tex_images(
+                &tables.float_textures,
+                &tables.color_textures,
+                true,
+                a,
+                &mut used,
+                0,
+            );
+        }
+        for i in used {
+            users[i as usize].insert(ti as u32);
+        }
+    }
+    let image_bytes = |i: usize| images[i].pixels.len() as u64 * 4;
+    let mut sizes: Vec<u64> = datas.iter().map(treelet_size).collect();
+    let mut copied_into: Vec<Vec<u32>> = vec![Vec::new(); images.len()];
+    let light_images: BTreeSet<u32> = tables.light_images.iter().copied().collect();
+    for i in 0..images.len() {
+        let b = image_bytes(i);
+        if light_images.contains(&(i as u32)) || users[i].is_empty() || b > budget / 16 {
+            continue;
+        }
+        if users[i]
+            .iter()
+            .all(|&t| sizes[t as usize] + b + 64 <= budget)
+        {
+            for &t in &users[i] {
+                sizes[t as usize] += b + 64;
+            }
+            copied_into[i] = users[i].iter().copied().collect();
+        }
+    }
+    // Texture partitions: whole images, or bands of rows of images too big for one.
+    let mut items: Vec<(u32, u32, u32)> = Vec::new(); // (image, first row, rows)
+    for (i, img) in images.iter().enumerate() {
+        if !copied_into[i].is_empty() {
+            continue;
+        }
+        let row = img.width as u64 * img.channels as u64 * 4;
+        if row > cut_budget {
+            return Err(PrepareError::TooBig(format!(
+                "image {i} ({}x{}) has rows of {row} bytes, more than a treelet of {budget} bytes",
+                img.width, img.height
+            )));
+        }
+        let rows_per = (cut_budget / row.max(1)).min(img.height as u64).max(1) as u32;
+        let mut y = 0;
+        while y < img.height {
+            let n = rows_per.min(img.height - y);
+            items.push((i as u32, y, n));
+            y += n;
+        }
+    }
+    let item_bytes: Vec<u64> = items
+        .iter()
+        .map(|&(i, _, n)| {
+            n as u64 * images[i as usize].width as u64 * images[i as usize].channels as u64 * 4 + 64
+        })
+        .collect();
+    let pbins = pack(&item_bytes, &[], cut_budget);
+    let n_parts = pbins.iter().copied().max().map(|m| m + 1).unwrap_or(0);
+
+    // Write treelet blobs.
+    let mut treelet_specs = Vec::with_capacity(datas.len());
+    for (ti, d) in datas.iter().enumerate() {
+        let mut w = BlobWriter::new(BlobKind::Treelet, ti as u32);
+        w.add(SEC_PARTS, &d.parts);
+        w.add(SEC_NODES, &d.nodes);
+        w.add(SEC_BLOCKS, &d.blocks);
+        w.add(SEC_FRAGS, &d.frags);
+        w.add(SEC_F32, &d.f32s);
+        w.add(SEC_U32, &d.u32s);
+        w.add(SEC_I32, &d.i32s);
+        let q = serde_json::to_vec(&d.quadrics).unwrap_or_default();
+        w.add(SEC_QUADRICS_JSON, &q);
+        w.add(SEC_PATCHES, &d.patches);
+        let mut recs = Vec::new();
+        let mut pixels: Vec<f32> = Vec::new();
+        for (i, into) in copied_into.iter().enumerate() {
+            if into.contains(&(ti as u32)) {
+                let img = &images[i];
+                recs.push(ImageRec::new(
+                    i as u32,
+                    0,
+                    img.height,
+                    img.channels,
+                    img.width,
+                    pixels.len() as u64,
+                ));
+                pixels.extend_from_slice(&img.pixels);
+            }
+        }
+        w.add(SEC_IMAGES, &recs);
+        w.add(SEC_PIXELS, &pixels);
+        let bytes = w.finish();
+        let name = content_name(&bytes);
+        sink(&name, &bytes).map_err(|msg| PrepareError::Store {
+            name: name.clone(),
+            msg,
+        })?;
+        let instances_copied = treelets[ti]
+            .iter()
+            .filter(|p| copied[p.blas as usize])
+            .map(|p| blases[p.blas as usize].name.clone())
+            .collect();
+        treelet_specs.push(TreeletSpec {
+            id: ti as u32,
+            blob: name,
+            bytes: bytes.len() as u64,
+            bounds: [d.bounds.0, d.bounds.1],
+            nodes: d.nodes.len() as u64,
+            triangles: d.triangles,
+            parts: d.spec_parts.clone(),
+            instances_copied,
+        });
+    }
+    // Write texture partitions.
+    let mut tiles: Vec<Vec<TileSpec>> = vec![Vec::new(); images.len()];
+    let mut partition_specs = Vec::with_capacity(n_parts);
+    for pi in 0..n_parts {
+        let mut recs = Vec::new();
+        let mut pixels: Vec<f32> = Vec::new();
+        let mut imgs = BTreeSet::new();
+        for (k, &(i, y, n)) in items.iter().enumerate() {
+            if pbins[k] != pi {
+                continue;
+            }
+            let img = &images[i as usize];
+            let stride = (img.width * img.channels) as usize;
+            recs.push(ImageRec::new(
+                i,
+                y,
+                n,
+                img.channels,
+                img.width,
+                pixels.len() as u64,
+            ));
+            pixels.extend_from_slice(&img.pixels[y as usize * stride..(y + n) as usize * stride]);
+            tiles[i as usize].push(TileSpec {
+                partition: pi as u32,
+                y,
+                rows: n,
+            });
+            imgs.insert(i);
+        }
+        let mut w = BlobWriter::new(BlobKind::TexturePartition, pi as u32);
+        w.add(SEC_IMAGES, &recs);
+        w.add(SEC_PIXELS, &pixels);
+        let bytes = w.finish();
+        let name = content_name(&bytes);
+        sink(&name, &bytes).map_err(|msg| PrepareError::Store {
+            name: name.clone(),
+            msg,
+        })?;
+        partition_specs.push(PartitionSpec {
+            id: pi as u32,
+            blob: name,
+            bytes: bytes.len() as u64,
+            images: imgs.into_iter().collect(),
+        });
+    }
+
+    let crossings = expected_crossings(scene, &blas_ids, &trees, &treelets, &blas_root_treelet);
+    let blas_specs = blases
+        .iter()
+        .enumerate()
+        .map(|(b, blas)| BlasSpec {
+            name: blas.name.clone(),
+            root_treelet: blas_root_treelet[b],
+            nodes: next_node[b],
+            blocks: next_block[b],
+            triangles: blas.triangles() as u64,
+            analytic: (blas.quadrics.len() + blas.patches.len()) as u32,
+            bounds: [blas.bounds.min, blas.bounds.max],
+            copied: copied[b],
+        })
+        .collect();
+    let instances = world
+        .instances
+        .iter()
+        .map(|i| InstanceSpec {
+            blas: new_id[&i.blas],
+            world_from_object: i.world_from_object,
+        })
+        .collect();
+    Ok(Manifest {
+        format: MANIFEST_FORMAT.into(),
+        version: MANIFEST_VERSION,
+        source: source.to_string(),
+        treelet_bytes: budget,
+        camera: scene.camera_spec.clone(),
+        film: film_spec(&scene.film),
+        settings: scene.settings.clone(),
+        float_textures: tables.float_textures.clone(),
+        color_textures: tables.color_textures.clone(),
+        materials,
+        lights,
+        images: images
+            .iter()
+            .enumerate()
+            .map(|(i, img)| ImageSpec {
+                width: img.width,
+                height: img.height,
+                channels: img.channels,
+                copied_into: copied_into[i].clone(),
+                tiles: tiles[i].clone(),
+            })
+            .collect(),
+        blases: blas_specs,
+        instances,
+        treelets: treelet_specs,
+        texture_partitions: partition_specs,
+        root_treelet: 0,
+        expected_crossings_per_ray: crossings,
+    })
+}
+
+fn treelet_size(d: &TreeletData) -> u64 {
+    (d.nodes.len() * std::mem::size_of::<BvhNode>()
+        + d.blocks.len() * std::mem::size_of::<TriBlock>()
+        + d.frags.len() * std::mem::size_of::<FragRec>()
+        + d.f32s.len() * 4
+        + d.u32s.len() * 4
+        + d.i32s.len() * 4
+        + d.patches.len() * std::mem::size_of::<PatchRec>()
+        + d.quadrics.iter().map(|q| q.len() * 1024).sum::<usize>()
+        + 16 * 64) as u64
+}
+
+/// Add one piece (groups of a BLAS) to a treelet: renumbered nodes and blocks, the mesh
+/// fragments of its triangles, and the BLAS's analytic shapes if it holds the root.
+fn write_piece(
+    d: &mut TreeletData,
+    p: &Piece,
+    blas: &Blas,
+    tree: &GroupTree,
+    node_map: &[u32],
+    block_map: &[u32],
+    tables: &mut SpecTables,
+) {
+    let parts = blas.tri_bvh().parts();
+    let mut rec = PartRec {
+        blas: p.blas,
+        nodes_at: d.nodes.len() as u32,
+        blocks_at: d.blocks.len() as u32,
+        frag_begin: d.frags.len() as u32,
+        patch_begin: d.patches.len() as u32,
+        ..Default::default()
+    };
+    // Nodes, in the order they were numbered (group by group).
+    let mut old_nodes = Vec::new();
+    for &g in &p.groups {
+        let grp = tree.groups[g as usize];
+        old_nodes.extend(grp.first..grp.first + grp.count);
+    }
+    let mut prims = Vec::new();
+    for (k, &n) in old_nodes.iter().enumerate() {
+        let mut node = parts.nodes[n as usize];
+        if k == 0 {
+            rec.node_begin = node_map[n as usize];
+            rec.block_begin = u32::MAX;
+        }
+        if node.imask != 0 {
+            node.child_base = node_map[node.child_base as usize];
+        }
+        let (bb, bc) = tree.node_blocks[n as usize];
+        if bc > 0 {
+            node.tri_block_base = block_map[bb as usize];
+            rec.block_begin = rec.block_begin.min(node.tri_block_base);
+            for blk in bb..bb + bc {
+                let b = parts.blocks[blk as usize];
+                prims.extend(b.prim.iter().copied().filter(|&x| x != EMPTY_PRIM));
+                d.blocks.push(b);
+            }
+        } else {
+            node.tri_block_base = 0;
+        }
+        d.nodes.push(node);
+    }
+    rec.node_count = old_nodes.len() as u32;
+    rec.block_count = d.blocks.len() as u32 - rec.blocks_at;
+    if rec.block_begin == u32::MAX {
+        rec.block_begin = 0;
+    }
+    // Fragments: this piece's triangles, mesh by mesh, with only the vertices they use.
+    prims.sort_unstable();
+    prims.dedup();
+    let mut by_mesh: BTreeMap<u32, Vec<(u32, u32)>> = BTreeMap::new();
+    for &prim in &prims {
+        if let Some((m, t)) = blas.prim_map().locate(prim) {
+            by_mesh.entry(m).or_default().push((prim, t));
+        }
+    }
+    for (m, tris) in by_mesh {
+        let mp = &blas.meshes[m as usize];
+        let mesh = &mp.mesh;
+        let mut remap: HashMap<u32, u32> = HashMap::new();
+        let mut verts: Vec<u32> = Vec::new();
+        let mut idx = Vec::with_capacity(tris.len() * 3);
+        for &(_, t) in &tris {
+            for k in 0..3 {
+                let v = mesh.indices[t as usize * 3 + k];
+                let nv = *remap.entry(v).or_insert_with(|| {
+                    verts.push(v);
+                    verts.len() as u32 - 1
+                });
+                idx.push(nv);
+            }
+        }
+        let mut f = FragRec {
+            material: mp.attrs.material,
+            light: none_or(mp.attrs.light),
+            alpha: mp
+                .attrs
+                .alpha
+                .as_ref()
+                .map(|a| tables.tex(a))
+                .unwrap_or(NONE),
+            flags: if mesh.flip_normal { FRAG_FLIP } else { 0 },
+            n_verts: verts.len() as u32,
+            n_tris: tris.len() as u32,
+            pos: d.f32s.len() as u32,
+            ..Default::default()
+        };
+        d.materials.insert(mp.attrs.material);
+        if f.alpha != NONE {
+            d.alpha.insert(f.alpha);
+        }
+        for &v in &verts {
+            let p = mesh.positions[v as usize];
+            d.f32s.extend_from_slice(&[p.x, p.y, p.z]);
+            d.bounds.0 = d.bounds.0.min(p);
+            d.bounds.1 = d.bounds.1.max(p);
+        }
+        if let Some(n) = &mesh.normals {
+            f.flags |= FRAG_NORMALS;
+            f.nrm = d.f32s.len() as u32;
+            for &v in &verts {
+                let n = n[v as usize];
+                d.f32s.extend_from_slice(&[n.x, n.y, n.z]);
+            }
+        }
+        if let Some(uv) = &mesh.uvs {
+            f.flags |= FRAG_UVS;
+            f.uv = d.f32s.len() as u32;
+            for &v in &verts {
+                let t = uv[v as usize];
+                d.f32s.extend_from_slice(&[t.x, t.y]);
+            }
+        }
+        f.idx = d.u32s.len() as u32;
+        d.u32s.extend_from_slice(&idx);
+        f.src = d.u32s.len() as u32;
+        d.u32s.extend(tris.iter().map(|&(_, t)| mp.source_tri(t)));
+        f.prim = d.u32s.len() as u32;
+        d.u32s.extend(tris.iter().map(|&(p, _)| p));
+        if let Some(fi) = &mesh.face_indices {
+            f.flags |= FRAG_FACES;
+            f.face = d.i32s.len() as u32;
+            d.i32s.extend(tris.iter().map(|&(_, t)| fi[t as usize]));
+        }
+        d.triangles += tris.len() as u64;
+        d.frags.push(f);
+    }
+    rec.frag_count = d.frags.len() as u32 - rec.frag_begin;
+    // Analytic shapes travel with the BLAS's root.
+    let mut quadrics = Vec::new();
+    if p.analytic {
+        rec.has_quadrics = 1;
+        for q in &blas.quadrics {
+            d.materials.insert(q.attrs.material);
+            let e = entry_attrs(&q.attrs, tables);
+            if e.2 != NONE {
+                d.alpha.insert(e.2);
+            }
+            let b = q.shape.bounds();
+            d.bounds.0 = d.bounds.0.min(b.min);
+            d.bounds.1 = d.bounds.1.max(b.max);
+            quadrics.push(QuadricEntry {
+                shape: q.shape.clone(),
+                material: e.0,
+                light: e.1,
+                alpha: e.2,
+            });
+        }
+        for pp in &blas.patches {
+            d.materials.insert(pp.attrs.material);
+            let (material, light, alpha) = entry_attrs(&pp.attrs, tables);
+            if alpha != NONE {
+                d.alpha.insert(alpha);
+            }
+            let s = &pp.shape;
+            let b = s.bounds();
+            d.bounds.0 = d.bounds.0.min(b.min);
+            d.bounds.1 = d.bounds.1.max(b.max);
+            let mut r = PatchRec {
+                material,
+                light,
+                alpha,
+                face_index: s.face_index,
+                ..Default::default()
+            };
+            for k in 0..4 {
+                r.p[k * 3..k * 3 + 3].copy_from_slice(&s.p[k].to_array());
+            }
+            if let Some(n) = &s.n {
+                r.flags |= PATCH_NORMALS;
+                for k in 0..4 {
+                    r.n[k * 3..k * 3 + 3].copy_from_slice(&n[k].to_array());
+                }
+            }
+            if let Some(uv) = &s.uv {
+                r.flags |= PATCH_UVS;
+                for k in 0..4 {
+                    r.uv[k * 2..k * 2 + 2].copy_from_slice(&uv[k].to_array());
+                }
+            }
+            if s.flip {
+                r.flags |= PATCH_FLIP;
+            }
+            d.patches.push(r);
+        }
+        rec.patch_count = blas.patches.len() as u32;
+    }
+    d.quadrics.push(quadrics);
+    d.spec_parts.push(PartSpec {
+        blas: p.blas,
+        node_begin: rec.node_begin,
+        nodes: rec.node_count,
+        block_begin: rec.block_begin,
+        blocks: rec.block_count,
+        triangles: prims.len() as u64,
+    });
+    d.parts.push(rec);
+}
+
+fn entry_attrs(a: &PrimAttrs, tables: &mut SpecTables) -> (u32, u32, u32) {
+    (
+        a.material,
+        none_or(a.light),
+        a.alpha.as_ref().map(|t| tables.tex(t)).unwrap_or(NONE),
+    )
+}
+
+/// Images a texture uses (recursively; depth-limited against malformed tables).
+fn tex_images(
+    floats: &[TexSpec<f32>],
+    colors: &[TexSpec<Vec3>],
+    is_float: bool,
+    i: u32,
+    out: &mut BTreeSet<u32>,
+    depth: u32,
+) {
+    if depth > 64 {
+        return;
+    }
+    fn refs<T>(t: &TexSpec<T>) -> (Option<u32>, Vec<(bool, u32)>, bool) {
+        // (image, [(is_float, index)], own kind is float?)
+        match t {
+            TexSpec::Constant(_) | TexSpec::Bilerp(..) => (None, vec![], false),
+            TexSpec::Image { image, .. } => (Some(*image), vec![], false),
+            TexSpec::Scale(a, s) => (None, vec![(false, *a), (true, *s)], false),
+            TexSpec::Mix(a, b, m) => (None, vec![(false, *a), (false, *b), (true, *m)], false),
+            TexSpec::DirectionMix(a, b, _) | TexSpec::Checkerboard(_, a, b) => {
+                (None, vec![(false, *a), (false, *b)], false)
+            }
+        }
+    }
+    let (img, sub, _) = if is_float {
+        match floats.get(i as usize) {
+            Some(t) => refs(t),
+            None => return,
+        }
+    } else {
+        match colors.get(i as usize) {
+            Some(t) => refs(t),
+            None => return,
+        }
+    };
+    if let Some(im) = img {
+        out.insert(im);
+    }
+    for (f, j) in sub {
+        // "false" above means "same kind as the parent"; amounts are always float.
+        tex_images(floats, colors, f || is_float, j, out, depth + 1);
+    }
+}
+
+fn material_images(
+    materials: &[MaterialSpec],
+    t: &SpecTables,
+    m: u32,
+    out: &mut BTreeSet<u32>,
+    depth: u32,
+) {
+    let Some(spec) = materials.get(m as usize) else {
+        return;
+    };
+    if depth > 16 {
+        return;
+    }
+    let (f, c) = (&t.float_textures, &t.color_textures);
+    let rough = |r: &RoughSpec, out: &mut BTreeSet<u32>| {
+        tex_images(f, c, true, r.u, out, 0);
+        tex_images(f, c, true, r.v, out, 0);
+    };
+    let coat = |k: &CoatingSpec, out: &mut BTreeSet<u32>| {
+        rough(&k.roughness, out);
+        tex_images(f, c, true, k.thickness, out, 0);
+        tex_images(f, c, false, k.albedo, out, 0);
+        tex_images(f, c, true, k.g, out, 0);
+    };
+    let cond = |s: &ConductorSpecS, out: &mut BTreeSet<u32>| match s {
+        ConductorSpecS::EtaK(e, k) => {
+            tex_images(f, c, false, *e, out, 0);
+            tex_images(f, c, false, *k, out, 0);
+        }
+        ConductorSpecS::Reflectance(r) => tex_images(f, c, false, *r, out, 0),
+    };
+    match &spec.kind {
+        MaterialKindSpec::Diffuse(r) => tex_images(f, c, false, *r, out, 0),
+        MaterialKindSpec::Conductor(s, r) => {
+            cond(s, out);
+            rough(r, out);
+        }
+        MaterialKindSpec::Dielectric(_, r) => rough(r, out),
+        MaterialKindSpec::ThinDielectric(_) | MaterialKindSpec::Interface => {}
+        MaterialKindSpec::DiffuseTransmission(r, tr) => {
+            tex_images(f, c, false, *r, out, 0);
+            tex_images(f, c, false, *tr, out, 0);
+        }
+        MaterialKindSpec::CoatedDiffuse(r, k) => {
+            tex_images(f, c, false, *r, out, 0);
+            coat(k, out);
+        }
+        MaterialKindSpec::CoatedConductor(s, r, k) => {
+            cond(s, out);
+            rough(r, out);
+            coat(k, out);
+        }
+        MaterialKindSpec::Mix(ids, a) => {
+            tex_images(f, c, true, *a, out, 0);
+            for &id in ids {
+                material_images(materials, t, id, out, depth + 1);
+            }
+        }
+    }
+    if let Some(d) = spec.displacement {
+        tex_images(f, c, true, d, out, 0);
+    }
+    if let Some(n) = spec.normal_map {
+        out.insert(n);
+    }
+}
+
+/// Expected treelet crossings of a ray: for every group whose parent lies in another
+/// treelet (or a BLAS root entered from the root treelet), the probability that a ray
+/// visits it, estimated by the surface-area ratio to its BLAS's root and, for instanced
+/// objects, the instances' share of the scene's area.
+fn expected_crossings(
+    scene: &Scene,
+    blas_ids: &[u32],
+    trees: &[GroupTree],
+    treelets: &[Vec<Piece>],
+    roots: &[u32],
+) -> f64 {
+    let world = &scene.world;
+    let area = |b: &crate::geometry::Bounds| {
+        if b.is_empty() {
+            return 0.0;
+        }
+        let d = b.max - b.min;
+        2.0 * (d.x * d.y + d.y * d.z + d.z * d.x) as f64
+    };
+    let world_area = area(&world.bounds).max(1e-30);
+    let mut enter = vec![0.0f64; blas_ids.len()];
+    for inst in &world.instances {
+        if let Some(b) = blas_ids.iter().position(|&x| x == inst.blas) {
+            let ib = world.blases[inst.blas as usize]
+                .bounds
+                .transformed(&inst.world_from_object);
+            enter[b] += area(&ib) / world_area;
+        }
+    }
+    let mut group_treelet: Vec<Vec<u32>> = trees.iter().map(|t| vec![0; t.groups.len()]).collect();
+    for (ti, pieces) in treelets.iter().enumerate() {
+        for p in pieces {
+            for &g in &p.groups {
+                group_treelet[p.blas as usize][g as usize] = ti as u32;
+            }
+        }
+    }
+    let mut total = 0.0;
+    for (b, t) in trees.iter().enumerate() {
+        if t.groups.is_empty() {
+            continue;
+        }
+        let root_area = (t.area[0] as f64).max(1e-30);
+        if roots[b] != 0 {
+            total += enter[b];
+        }
+        for (g, children) in t.children.iter().enumerate() {
+            for &c in children {
+                if group_treelet[b][c as usize] != group_treelet[b][g] {
+                    total += enter[b] * (t.area[c as usize] as f64 / root_area).min(1.0);
+                }
+            }
+        }
+    }
+    total
+}

@@ -1,0 +1,310 @@
+//! Bottom-level BVHs: triangles (in our own traversal of obvhs's compressed wide BVH)
+//! plus analytic shapes, with the primitive attributes shading needs.
+
+use super::analytic::AnalyticSet;
+use super::{BlasDesc, MeshPrim, PrimAttrs, PrimHit, ShapePrim};
+use crate::accel::{Ray as TriRay, TriBvh};
+use crate::geometry::bilinear::BilinearPatch;
+use crate::geometry::quadric::Quadric;
+use crate::geometry::{Bounds, SurfaceGeom};
+use crate::math::hash::{hash_floats, hash_to_unit};
+use crate::texture::{FloatTex, TexCtx};
+use glam::{Vec2, Vec3};
+
+/// Where each triangle of the BVH (its input index, the "prim") is stored.
+#[derive(Clone, Debug)]
+pub enum PrimMap {
+    /// Mesh `i` holds prims `offsets[i]..offsets[i + 1]` in order: a BLAS built from whole
+    /// meshes.
+    Ranges(Vec<u32>),
+    /// Sorted `(prim, mesh, local triangle)`: a BLAS assembled from treelets, whose mesh
+    /// fragments hold arbitrary subsets of the triangles.
+    Table(Vec<(u32, u32, u32)>),
+}
+
+impl PrimMap {
+    /// The (mesh, local triangle) of a prim, if it is stored here.
+    #[inline]
+    pub fn locate(&self, prim: u32) -> Option<(u32, u32)> {
+        match self {
+            PrimMap::Ranges(o) => {
+                let m = o.partition_point(|&x| x <= prim).checked_sub(1)?;
+                if m + 1 >= o.len() {
+                    return None;
+                }
+                Some((m as u32, prim - o[m]))
+            }
+            PrimMap::Table(t) => {
+                let i = t.binary_search_by_key(&prim, |e| e.0).ok()?;
+                Some((t[i].1, t[i].2))
+            }
+        }
+    }
+}
+
+/// A bottom-level BVH.
+pub struct Blas {
+    /// What it is: "world", "world-alpha" or the instanced object's name.
+    pub name: String,
+    /// Meshes (or, for a BLAS loaded from treelets, mesh fragments).
+    pub meshes: Vec<MeshPrim>,
+    prim_map: PrimMap,
+    tris: TriBvh,
+    /// Quadrics.
+    pub quadrics: Vec<ShapePrim<Quadric>>,
+    /// Patches.
+    pub patches: Vec<ShapePrim<BilinearPatch>>,
+    analytic: AnalyticSet,
+    has_alpha: bool,
+    /// Bounds of everything in it.
+    pub bounds: Bounds,
+}
+
+/// pbrt-v4's stochastic alpha test: keep the hit with probability alpha, decided by a
+/// hash of the ray so that the same ray always makes the same decision.
+fn alpha_keeps(alpha: &FloatTex, p: Vec3, uv: Vec2, o: Vec3, d: Vec3) -> bool {
+    let a = alpha.eval(&TexCtx {
+        p,
+        uv,
+        n: Vec3::ZERO,
+    });
+    if a >= 1.0 {
+        return true;
+    }
+    if a <= 0.0 {
+        return false;
+    }
+    hash_to_unit(hash_floats(&[o.x, o.y, o.z, d.x, d.y, d.z])) <= a
+}
+
+impl Blas {
+    /// Build the BVHs of `desc`.
+    pub fn build(desc: BlasDesc) -> Blas {
+        let mut tri_offsets = Vec::with_capacity(desc.meshes.len() + 1);
+        let mut tris: Vec<[Vec3; 3]> = Vec::with_capacity(desc.triangles());
+        let mut bounds = Bounds::EMPTY;
+        tri_offsets.push(0);
+        for m in &desc.meshes {
+            for t in 0..m.mesh.len() as u32 {
+                let c = m.mesh.corners(t);
+                for p in c {
+                    bounds.include(p);
+                }
+                tris.push(c);
+            }
+            tri_offsets.push(tris.len() as u32);
+        }
+        let mut abounds = Vec::with_capacity(desc.quadrics.len() + desc.patches.len());
+        for q in &desc.quadrics {
+            abounds.push(q.shape.bounds());
+        }
+        for p in &desc.patches {
+            abounds.push(p.shape.bounds());
+        }
+        for b in &abounds {
+            bounds = bounds.union(b);
+        }
+        let has_alpha = desc.meshes.iter().any(|m| m.attrs.alpha.is_some())
+            || desc.quadrics.iter().any(|m| m.attrs.alpha.is_some())
+            || desc.patches.iter().any(|m| m.attrs.alpha.is_some());
+        Blas {
+            name: desc.name,
+            tris: TriBvh::build(&tris),
+            meshes: desc.meshes,
+            prim_map: PrimMap::Ranges(tri_offsets),
+            quadrics: desc.quadrics,
+            patches: desc.patches,
+            analytic: AnalyticSet::new(abounds),
+            has_alpha,
+            bounds,
+        }
+    }
+
+    /// Assemble a BLAS from stored parts: its BVH, the mesh fragments holding its
+    /// triangles with the map from prims to them, its analytic shapes and its bounds.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_parts(
+        name: String,
+        tris: TriBvh,
+        meshes: Vec<MeshPrim>,
+        prim_map: PrimMap,
+        quadrics: Vec<ShapePrim<Quadric>>,
+        patches: Vec<ShapePrim<BilinearPatch>>,
+        bounds: Bounds,
+    ) -> Blas {
+        let mut abounds = Vec::with_capacity(quadrics.len() + patches.len());
+        abounds.extend(quadrics.iter().map(|q| q.shape.bounds()));
+        abounds.extend(patches.iter().map(|p| p.shape.bounds()));
+        let has_alpha = meshes.iter().any(|m| m.attrs.alpha.is_some())
+            || quadrics.iter().any(|m| m.attrs.alpha.is_some())
+            || patches.iter().any(|m| m.attrs.alpha.is_some());
+        Blas {
+            name,
+            tris,
+            meshes,
+            prim_map,
+            quadrics,
+            patches,
+            analytic: AnalyticSet::new(abounds),
+            has_alpha,
+            bounds,
+        }
+    }
+
+    /// Where each prim is stored.
+    pub fn prim_map(&self) -> &PrimMap {
+        &self.prim_map
+    }
+
+    /// Number of triangles stored.
+    pub fn triangles(&self) -> usize {
+        self.meshes.iter().map(|m| m.mesh.len()).sum()
+    }
+
+    /// The triangle BVH (for benchmarks and statistics).
+    pub fn tri_bvh(&self) -> &TriBvh {
+        &self.tris
+    }
+
+    /// The (mesh, local triangle) of a prim. Every prim the BVH returns is stored, by
+    /// construction of both kinds of map.
+    #[inline]
+    fn locate(&self, prim: u32) -> (u32, u32) {
+        self.prim_map.locate(prim).unwrap_or((0, 0))
+    }
+
+    fn tri_alpha_keeps(&self, prim: u32, b1: f32, b2: f32, o: Vec3, d: Vec3) -> bool {
+        let (m, t) = self.locate(prim);
+        let mp = &self.meshes[m as usize];
+        match &mp.attrs.alpha {
+            None => true,
+            Some(a) => {
+                let g = mp.mesh.interaction(t, b1, b2);
+                alpha_keeps(a, g.p, g.uv, o, d)
+            }
+        }
+    }
+
+    fn analytic_test(&self, i: usize, o: Vec3, d: Vec3, tmax: f32) -> Option<(f32, PrimHit)> {
+        let nq = self.quadrics.len();
+        if i < nq {
+            let q = &self.quadrics[i];
+            let (t, p) = q.shape.intersect(o, d, tmax)?;
+            if let Some(a) = &q.attrs.alpha {
+                let g = q.shape.interaction(p);
+                if !alpha_keeps(a, g.p, g.uv, o, d) {
+                    return None;
+                }
+            }
+            Some((t, PrimHit::Quadric { idx: i as u32, p }))
+        } else {
+            let pp = &self.patches[i - nq];
+            let (t, u, v) = pp.shape.intersect(o, d, tmax)?;
+            if let Some(a) = &pp.attrs.alpha {
+                let g = pp.shape.interaction(u, v);
+                if !alpha_keeps(a, g.p, g.uv, o, d) {
+                    return None;
+                }
+            }
+            Some((
+                t,
+                PrimHit::Patch {
+                    idx: (i - nq) as u32,
+                    u,
+                    v,
+                },
+            ))
+        }
+    }
+
+    /// Closest hit in (0, tmax), in this BLAS's space.
+    pub fn intersect(&self, o: Vec3, d: Vec3, tmax: f32) -> Option<(f32, PrimHit)> {
+        let ray = TriRay {
+            origin: o,
+            dir: d,
+            tmin: 0.0,
+            tmax,
+        };
+        let th = if self.has_alpha {
+            self.tris
+                .intersect_filtered(&ray, &mut |p, u, v| self.tri_alpha_keeps(p, u, v, o, d))
+        } else {
+            self.tris.intersect(&ray)
+        };
+        let mut best = th.map(|h| {
+            let (mesh, tri) = self.locate(h.prim);
+            (
+                h.t,
+                PrimHit::Tri {
+                    mesh,
+                    tri,
+                    b1: h.u,
+                    b2: h.v,
+                },
+            )
+        });
+        if !self.analytic.bounds.is_empty() {
+            let tmax2 = best.map(|b| b.0).unwrap_or(tmax);
+            let mut found: Option<(f32, PrimHit)> = None;
+            self.analytic.visit(o, d, tmax2, false, &mut |i, tm| {
+                let r = self.analytic_test(i, o, d, tm)?;
+                if found.is_none_or(|f| r.0 < f.0) {
+                    found = Some(r);
+                }
+                Some(r.0)
+            });
+            if let Some(f) = found {
+                best = Some(f);
+            }
+        }
+        best
+    }
+
+    /// Whether anything blocks (0, tmax).
+    pub fn occluded(&self, o: Vec3, d: Vec3, tmax: f32) -> bool {
+        let ray = TriRay {
+            origin: o,
+            dir: d,
+            tmin: 0.0,
+            tmax,
+        };
+        let hit = if self.has_alpha {
+            self.tris
+                .occluded_filtered(&ray, &mut |p, u, v| self.tri_alpha_keeps(p, u, v, o, d))
+        } else {
+            self.tris.occluded(&ray)
+        };
+        if hit {
+            return true;
+        }
+        !self.analytic.bounds.is_empty()
+            && self
+                .analytic
+                .visit(o, d, tmax, true, &mut |i, tm| {
+                    self.analytic_test(i, o, d, tm).map(|r| r.0)
+                })
+                .is_some()
+    }
+
+    /// Surface geometry and attributes at a hit (in this BLAS's space).
+    pub fn surface(&self, prim: &PrimHit) -> (SurfaceGeom, &PrimAttrs, Option<u32>) {
+        match *prim {
+            PrimHit::Tri { mesh, tri, b1, b2 } => {
+                let m = &self.meshes[mesh as usize];
+                (
+                    m.mesh.interaction(tri, b1, b2),
+                    &m.attrs,
+                    m.attrs.light.map(|l| l + m.source_tri(tri)),
+                )
+            }
+            PrimHit::Quadric { idx, p } => {
+                let q = &self.quadrics[idx as usize];
+                (q.shape.interaction(p), &q.attrs, q.attrs.light)
+            }
+            PrimHit::Patch { idx, u, v } => {
+                let q = &self.patches[idx as usize];
+                (q.shape.interaction(u, v), &q.attrs, q.attrs.light)
+            }
+        }
+    }
+}

@@ -1,0 +1,283 @@
+//! The scene's geometry as a two-level BVH: bottom-level BVHs (triangles in our own
+//! traversal of obvhs's compressed wide BVH, plus analytic shapes) placed by instances,
+//! and the ray queries the integrator makes (closest hit, occlusion, alpha cut-outs).
+
+mod analytic;
+mod blas;
+
+pub use blas::{Blas, PrimMap};
+
+use crate::geometry::bilinear::BilinearPatch;
+use crate::geometry::mesh::TriangleMesh;
+use crate::geometry::quadric::Quadric;
+use crate::geometry::{Bounds, SurfaceGeom, normal_matrix};
+use crate::texture::FloatTex;
+use analytic::AnalyticSet;
+use glam::{Mat3, Mat4, Vec3};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Per-primitive attributes shared by every shape kind.
+#[derive(Clone, Debug, Default)]
+pub struct PrimAttrs {
+    /// Material index.
+    pub material: u32,
+    /// First light index (one light per triangle for meshes), if emissive.
+    pub light: Option<u32>,
+    /// Alpha cut-out texture.
+    pub alpha: Option<Arc<FloatTex>>,
+}
+
+/// A mesh (or a fragment of one) with its attributes.
+#[derive(Clone, Debug)]
+pub struct MeshPrim {
+    /// Geometry.
+    pub mesh: TriangleMesh,
+    /// Attributes.
+    pub attrs: PrimAttrs,
+    /// For a fragment: each local triangle's index in the mesh it came from (emissive
+    /// triangles find their light by it). `None`: the whole mesh.
+    pub source_tris: Option<Vec<u32>>,
+}
+
+impl MeshPrim {
+    /// A whole mesh.
+    pub fn new(mesh: TriangleMesh, attrs: PrimAttrs) -> MeshPrim {
+        MeshPrim {
+            mesh,
+            attrs,
+            source_tris: None,
+        }
+    }
+
+    /// The index in the original mesh of local triangle `tri`.
+    #[inline]
+    pub fn source_tri(&self, tri: u32) -> u32 {
+        match &self.source_tris {
+            None => tri,
+            Some(s) => s[tri as usize],
+        }
+    }
+}
+
+/// An analytic shape with its attributes.
+#[derive(Clone, Debug)]
+pub struct ShapePrim<S> {
+    /// Geometry.
+    pub shape: S,
+    /// Attributes.
+    pub attrs: PrimAttrs,
+}
+
+/// What a BLAS is built from.
+#[derive(Clone, Debug, Default)]
+pub struct BlasDesc {
+    /// What it is: "world", "world-alpha" or the instanced object's name.
+    pub name: String,
+    /// Triangle meshes.
+    pub meshes: Vec<MeshPrim>,
+    /// Spheres and disks.
+    pub quadrics: Vec<ShapePrim<Quadric>>,
+    /// Curved bilinear patches.
+    pub patches: Vec<ShapePrim<BilinearPatch>>,
+}
+
+impl BlasDesc {
+    /// Whether there is nothing in it.
+    pub fn is_empty(&self) -> bool {
+        self.meshes.iter().all(|m| m.mesh.is_empty())
+            && self.quadrics.is_empty()
+            && self.patches.is_empty()
+    }
+
+    /// Triangle count.
+    pub fn triangles(&self) -> usize {
+        self.meshes.iter().map(|m| m.mesh.len()).sum()
+    }
+}
+
+/// Which primitive a ray hit, with what it needs to reconstruct the surface.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PrimHit {
+    /// A triangle, with barycentrics of its second and third vertex.
+    Tri {
+        /// Mesh index in the BLAS.
+        mesh: u32,
+        /// Triangle index in the mesh.
+        tri: u32,
+        /// Barycentric of vertex 1.
+        b1: f32,
+        /// Barycentric of vertex 2.
+        b2: f32,
+    },
+    /// A quadric, with the object-space hit point.
+    Quadric {
+        /// Index in the BLAS.
+        idx: u32,
+        /// Object-space point.
+        p: Vec3,
+    },
+    /// A bilinear patch at (u, v).
+    Patch {
+        /// Index in the BLAS.
+        idx: u32,
+        /// Patch u.
+        u: f32,
+        /// Patch v.
+        v: f32,
+    },
+}
+
+/// A closest hit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Ray parameter.
+    pub t: f32,
+    /// Instance index.
+    pub inst: u32,
+    /// The primitive.
+    pub prim: PrimHit,
+}
+
+/// A placed BLAS.
+#[derive(Clone, Debug)]
+pub struct Instance {
+    /// Which BLAS.
+    pub blas: u32,
+    /// Instance to world.
+    pub world_from_object: Mat4,
+    object_from_world: Mat4,
+    normal_m: Mat3,
+    identity: bool,
+    bounds: Bounds,
+}
+
+/// All the scene's geometry.
+pub struct World {
+    /// Bottom-level BVHs.
+    pub blases: Vec<Blas>,
+    /// Instances of them (the non-instanced geometry is an identity instance).
+    pub instances: Vec<Instance>,
+    tlas: AnalyticSet,
+    /// World bounds.
+    pub bounds: Bounds,
+}
+
+/// A surface point found by a ray, with what shading needs.
+#[derive(Clone, Copy, Debug)]
+pub struct SurfaceHit<'a> {
+    /// World-space geometry.
+    pub geom: SurfaceGeom,
+    /// Attributes of the primitive.
+    pub attrs: &'a PrimAttrs,
+    /// Light index of this very primitive, if emissive.
+    pub light: Option<u32>,
+}
+
+impl World {
+    /// Build BLASes (in parallel) and place them.
+    pub fn build(blases: Vec<BlasDesc>, instances: Vec<(u32, Mat4)>) -> World {
+        let blases: Vec<Blas> = blases.into_par_iter().map(Blas::build).collect();
+        World::from_blases(blases, instances)
+    }
+
+    /// Place built BLASes. Instances of empty BLASes are dropped.
+    pub fn from_blases(blases: Vec<Blas>, instances: Vec<(u32, Mat4)>) -> World {
+        let instances: Vec<Instance> = instances
+            .into_iter()
+            .filter(|(b, _)| !blases[*b as usize].bounds.is_empty())
+            .map(|(b, m)| Instance {
+                blas: b,
+                world_from_object: m,
+                object_from_world: m.inverse(),
+                normal_m: normal_matrix(&m),
+                identity: m == Mat4::IDENTITY,
+                bounds: blases[b as usize].bounds.transformed(&m),
+            })
+            .collect();
+        let mut bounds = Bounds::EMPTY;
+        for i in &instances {
+            bounds = bounds.union(&i.bounds);
+        }
+        let tlas = AnalyticSet::new(instances.iter().map(|i| i.bounds).collect());
+        World {
+            blases,
+            instances,
+            tlas,
+            bounds,
+        }
+    }
+
+    #[inline]
+    fn to_object(&self, inst: &Instance, o: Vec3, d: Vec3) -> (Vec3, Vec3) {
+        if inst.identity {
+            (o, d)
+        } else {
+            (
+                inst.object_from_world.transform_point3(o),
+                inst.object_from_world.transform_vector3(d),
+            )
+        }
+    }
+
+    /// Closest hit of o + t·d in (0, tmax).
+    pub fn intersect(&self, o: Vec3, d: Vec3, tmax: f32) -> Option<Hit> {
+        if self.instances.len() == 1 {
+            let inst = &self.instances[0];
+            let (oo, od) = self.to_object(inst, o, d);
+            return self.blases[inst.blas as usize]
+                .intersect(oo, od, tmax)
+                .map(|(t, prim)| Hit { t, inst: 0, prim });
+        }
+        let mut best: Option<Hit> = None;
+        self.tlas.visit(o, d, tmax, false, &mut |i, tm| {
+            let inst = &self.instances[i];
+            let (oo, od) = self.to_object(inst, o, d);
+            let (t, prim) = self.blases[inst.blas as usize].intersect(oo, od, tm)?;
+            best = Some(Hit {
+                t,
+                inst: i as u32,
+                prim,
+            });
+            Some(t)
+        });
+        best
+    }
+
+    /// Whether anything blocks o + t·d for t in (0, tmax).
+    pub fn occluded(&self, o: Vec3, d: Vec3, tmax: f32) -> bool {
+        if self.instances.len() == 1 {
+            let inst = &self.instances[0];
+            let (oo, od) = self.to_object(inst, o, d);
+            return self.blases[inst.blas as usize].occluded(oo, od, tmax);
+        }
+        self.tlas
+            .visit(o, d, tmax, true, &mut |i, tm| {
+                let inst = &self.instances[i];
+                let (oo, od) = self.to_object(inst, o, d);
+                if self.blases[inst.blas as usize].occluded(oo, od, tm) {
+                    Some(0.0)
+                } else {
+                    None
+                }
+            })
+            .is_some()
+    }
+
+    /// World-space surface at a hit.
+    pub fn surface(&self, hit: &Hit) -> SurfaceHit<'_> {
+        let inst = &self.instances[hit.inst as usize];
+        let (g, attrs, light) = self.blases[inst.blas as usize].surface(&hit.prim);
+        let geom = if inst.identity {
+            g
+        } else {
+            g.transformed(&inst.world_from_object, &inst.normal_m)
+        };
+        SurfaceHit { geom, attrs, light }
+    }
+
+    /// Total triangle count (instanced triangles counted once).
+    pub fn unique_triangles(&self) -> usize {
+        self.blases.iter().map(|b| b.triangles()).sum()
+    }
+}

@@ -1,0 +1,236 @@
+//! Prepared scenes: cutting into treelets, storing as blobs and loading back renders the
+//! very same image; instance policies; corruption is detected.
+
+mod common;
+
+use common::{render_scene, scene_from_str};
+use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, load_prepared, prepare};
+use rayfarm_render::scene::Scene;
+use std::collections::HashMap;
+use std::sync::Mutex;
+
+fn prepare_mem(scene: &Scene, bytes: u64) -> (Manifest, HashMap<String, Vec<u8>>) {
+    let mut blobs = HashMap::new();
+    let m = prepare(
+        scene,
+        "test.pbrt",
+        &PrepareOptions {
+            treelet_bytes: bytes,
+        },
+        &mut |name, data| {
+            blobs.insert(name.to_string(), data.to_vec());
+            Ok(())
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    (m, blobs)
+}
+
+fn load_mem(m: &Manifest, blobs: &HashMap<String, Vec<u8>>) -> Result<Scene, String> {
+    let blobs = Mutex::new(blobs.clone());
+    load_prepared(m, &|name| {
+        blobs
+            .lock()
+            .unwrap()
+            .get(name)
+            .map(|b| AlignedBuf::from_slice(b))
+            .ok_or_else(|| "not found".to_string())
+    })
+    .map_err(|e| e.to_string())
+}
+
+/// A scene with many triangles (so it cuts into several treelets), normals, uvs, an
+/// image texture, analytic shapes, an emissive mesh and an alpha-masked mesh.
+fn busy_scene() -> String {
+    let mut s = String::from(
+        r#"
+LookAt 0 6 -14  0 1 0  0 1 0
+Camera "perspective" "float fov" [ 40 ]
+Film "rgb" "integer xresolution" [ 48 ] "integer yresolution" [ 32 ]
+Sampler "independent" "integer pixelsamples" [ 4 ]
+Integrator "path" "integer maxdepth" [ 4 ]
+WorldBegin
+LightSource "infinite" "rgb L" [ 0.3 0.35 0.4 ]
+AttributeBegin
+  AreaLightSource "diffuse" "rgb L" [ 6 5 4 ]
+  Shape "trianglemesh" "point3 P" [ -2 8 -2  2 8 -2  2 8 2  -2 8 2 ] "integer indices" [ 0 2 1 0 3 2 ]
+AttributeEnd
+Texture "checks" "spectrum" "checkerboard" "float uscale" [ 10 ] "float vscale" [ 10 ] "rgb tex1" [ 0.8 0.8 0.8 ] "rgb tex2" [ 0.1 0.1 0.1 ]
+Material "diffuse" "texture reflectance" "checks"
+Shape "trianglemesh" "point3 P" [ -20 0 -20  20 0 -20  20 0 20  -20 0 20 ] "integer indices" [ 0 1 2 0 2 3 ] "point2 uv" [ 0 0 1 0 1 1 0 1 ]
+Material "coateddiffuse" "rgb reflectance" [ 0.6 0.2 0.1 ] "float roughness" [ 0.1 ]
+AttributeBegin
+  Translate 3 1 0
+  Shape "sphere" "float radius" [ 1 ]
+AttributeEnd
+Material "conductor" "float roughness" [ 0.2 ]
+"#,
+    );
+    // A bumpy tessellated surface: 2 x 60 x 60 triangles with normals.
+    let n = 60;
+    let mut p = Vec::new();
+    let mut nrm = Vec::new();
+    let mut idx = Vec::new();
+    for j in 0..=n {
+        for i in 0..=n {
+            let (x, z) = (
+                i as f32 / n as f32 * 8.0 - 4.0,
+                j as f32 / n as f32 * 8.0 - 4.0,
+            );
+            let y = 1.5 + 0.3 * (x * 2.0).sin() * (z * 1.5).cos();
+            p.push(format!("{x} {y} {z}"));
+            nrm.push(format!(
+                "{} 1 {}",
+                -0.6 * (x * 2.0).cos() * (z * 1.5).cos(),
+                0.45 * (x * 2.0).sin() * (z * 1.5).sin()
+            ));
+        }
+    }
+    for j in 0..n {
+        for i in 0..n {
+            let a = j * (n + 1) + i;
+            idx.push(format!(
+                "{} {} {} {} {} {}",
+                a,
+                a + 1,
+                a + n + 2,
+                a,
+                a + n + 2,
+                a + n + 1
+            ));
+        }
+    }
+    s += &format!(
+        "Shape \"trianglemesh\" \"point3 P\" [ {} ] \"normal N\" [ {} ] \"integer indices\" [ {} ]\n",
+        p.join(" "),
+        nrm.join(" "),
+        idx.join(" ")
+    );
+    s += "Texture \"holes\" \"float\" \"checkerboard\" \"float uscale\" [ 4 ] \"float vscale\" [ 4 ]\n";
+    s += "Material \"diffuse\" \"rgb reflectance\" [ 0.2 0.5 0.2 ]\n";
+    s += "Shape \"trianglemesh\" \"point3 P\" [ -6 0 6  6 0 6  6 5 6  -6 5 6 ] \"integer indices\" [ 0 1 2 0 2 3 ] \"point2 uv\" [ 0 0 1 0 1 1 0 1 ] \"texture alpha\" \"holes\"\n";
+    s
+}
+
+#[test]
+fn prepared_render_is_bit_identical() {
+    let scene = scene_from_str(&busy_scene());
+    let (direct, _) = render_scene(&scene, 2);
+    let (m, blobs) = prepare_mem(&scene, 256 * 1024);
+    assert!(
+        m.treelets.len() >= 2,
+        "cut into {} treelets",
+        m.treelets.len()
+    );
+    for t in &m.treelets {
+        assert!(
+            t.bytes <= 256 * 1024,
+            "treelet {} has {} bytes",
+            t.id,
+            t.bytes
+        );
+        assert_eq!(t.bytes as usize, blobs[&t.blob].len());
+    }
+    let loaded = load_mem(&m, &blobs).unwrap();
+    let (img, _) = render_scene(&loaded, 2);
+    assert_eq!(img.width, direct.width);
+    let same = img
+        .rgb
+        .iter()
+        .zip(&direct.rgb)
+        .all(|(a, b)| a.to_bits() == b.to_bits());
+    assert!(same, "prepared render differs from the direct render");
+    // Round trip of the manifest through JSON changes nothing either.
+    let json = serde_json::to_vec(&m).unwrap();
+    let m2: Manifest = serde_json::from_slice(&json).unwrap();
+    let (img2, _) = render_scene(&load_mem(&m2, &blobs).unwrap(), 1);
+    assert!(
+        img2.rgb
+            .iter()
+            .zip(&direct.rgb)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+}
+
+#[test]
+fn instance_policies() {
+    let obj = busy_scene().split("WorldBegin").nth(1).unwrap().to_string();
+    let head = busy_scene().split("WorldBegin").next().unwrap().to_string();
+    // A big object (the tessellated surface) instanced twice, and a small one (a
+    // sphere and a triangle) instanced three times.
+    let text = format!(
+        "{head}WorldBegin\nLightSource \"infinite\" \"rgb L\" [ 1 1 1 ]\nObjectBegin \"big\"\n{}\nObjectEnd\n\
+         ObjectBegin \"small\"\nShape \"sphere\" \"float radius\" [ 0.3 ]\nShape \"trianglemesh\" \"point3 P\" [ 0 0 0 1 0 0 0 1 0 ] \"integer indices\" [ 0 1 2 ]\nObjectEnd\n\
+         AttributeBegin\nTranslate -3 0 0\nObjectInstance \"big\"\nAttributeEnd\nAttributeBegin\nTranslate 3 0 2\nObjectInstance \"big\"\nAttributeEnd\n\
+         AttributeBegin\nTranslate 0 3 0\nObjectInstance \"small\"\nTranslate 1 0 0\nObjectInstance \"small\"\nTranslate 1 0 0\nObjectInstance \"small\"\nAttributeEnd\n",
+        obj.replace("LightSource \"infinite\" \"rgb L\" [ 0.3 0.35 0.4 ]", "")
+            .replace("AreaLightSource \"diffuse\" \"rgb L\" [ 6 5 4 ]", "")
+    );
+    let scene = scene_from_str(&text);
+    let (direct, _) = render_scene(&scene, 0);
+    let copied = |m: &Manifest| -> Vec<String> {
+        m.blases
+            .iter()
+            .filter(|b| b.copied)
+            .map(|b| b.name.clone())
+            .collect()
+    };
+    // Small budget: the big object gets treelets of its own, the small one is copied.
+    let (m, blobs) = prepare_mem(&scene, 256 * 1024);
+    assert_eq!(copied(&m), vec!["small".to_string()]);
+    let big = m.blases.iter().position(|b| b.name == "big").unwrap() as u32;
+    assert!(
+        m.treelets
+            .iter()
+            .filter(|t| t.parts.iter().any(|p| p.blas == big))
+            .count()
+            >= 2
+    );
+    assert!(
+        m.treelets[0]
+            .instances_copied
+            .contains(&"small".to_string())
+    );
+    let (a, _) = render_scene(&load_mem(&m, &blobs).unwrap(), 0);
+    // Large budget: both are copied into the root treelet.
+    let (m, blobs) = prepare_mem(&scene, 64 * 1024 * 1024);
+    let mut c = copied(&m);
+    c.sort();
+    assert_eq!(c, vec!["big".to_string(), "small".to_string()]);
+    assert_eq!(m.treelets.len(), 1);
+    let (b, _) = render_scene(&load_mem(&m, &blobs).unwrap(), 0);
+    for img in [&a, &b] {
+        assert!(
+            img.rgb
+                .iter()
+                .zip(&direct.rgb)
+                .all(|(x, y)| x.to_bits() == y.to_bits()),
+            "images agree"
+        );
+    }
+}
+
+#[test]
+fn corruption_is_detected_and_named() {
+    let scene = scene_from_str(&busy_scene());
+    let (m, blobs) = prepare_mem(&scene, 256 * 1024);
+    let victim = m.treelets[1].blob.clone();
+    let mut flipped = blobs.clone();
+    let b = flipped.get_mut(&victim).unwrap();
+    let mid = b.len() / 2;
+    b[mid] ^= 1;
+    let e = load_mem(&m, &flipped)
+        .err()
+        .expect("flipped byte must fail");
+    assert!(e.contains(&victim) && e.contains("checksum"), "{e}");
+    let mut cut = blobs.clone();
+    cut.get_mut(&victim).unwrap().truncate(1000);
+    let e = load_mem(&m, &cut).err().expect("truncation must fail");
+    assert!(e.contains(&victim) && e.contains("truncated"), "{e}");
+    let mut missing = blobs.clone();
+    missing.remove(&victim);
+    let e = load_mem(&m, &missing)
+        .err()
+        .expect("missing blob must fail");
+    assert!(e.contains(&victim) && e.contains("not found"), "{e}");
+}
