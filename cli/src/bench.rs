@@ -29,9 +29,15 @@ pub struct BenchArgs {
     /// Threads for the path-tracing figures.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Which benchmarks: rays, render or all.
+    /// Which benchmarks: rays, render, load or all.
     #[arg(long, default_value = "all")]
     pub only: String,
+    /// Treelet size for the load benchmark.
+    #[arg(long, default_value = "256MiB", value_parser = crate::size::parse_size)]
+    pub treelet_bytes: u64,
+    /// Scene sizes for the load benchmark, in treelets.
+    #[arg(long, default_value = "1,4,16", value_delimiter = ',')]
+    pub scales: Vec<u32>,
 }
 
 /// A deterministic stream of uniform numbers.
@@ -200,15 +206,97 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Load speed of one treelet blob (read from the page cache, validated, decoded into the
+/// structures the tracer uses) for scenes of 1, 4 and 16 treelets: the time must not grow
+/// with the scene.
+fn bench_load(a: &BenchArgs) -> Result<()> {
+    use rayfarm_render::prepared::blob::{AlignedBuf, Blob, BlobKind};
+    use rayfarm_render::prepared::{PrepareOptions, decode_treelet, prepare};
+    let dir = std::env::temp_dir().join(format!("rayfarm-bench-load-{}", std::process::id()));
+    // About 95 bytes per triangle of a smooth subdivided mesh in a treelet; an icosahedron
+    // refined 8 times has 1,310,720 triangles.
+    let per_copy = 1_310_720u64 * 95;
+    println!(
+        "load: one treelet blob of about {} per scene size:",
+        crate::size::show_size(a.treelet_bytes)
+    );
+    for &scale in &a.scales {
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        let copies = ((a.treelet_bytes * scale as u64).div_ceil(per_copy)).max(1);
+        let mut text = String::from(
+            "LookAt 0 0 -10 0 0 0 0 1 0\nCamera \"perspective\"\nWorldBegin\nLightSource \"infinite\"\n",
+        );
+        for c in 0..copies {
+            text += &format!(
+                "AttributeBegin\nTranslate {} 0 0\nShape \"loopsubdiv\" \"integer levels\" 8 \"point3 P\" [ -0.526 0.851 0 0.526 0.851 0 -0.526 -0.851 0 0.526 -0.851 0 0 -0.526 0.851 0 0.526 0.851 0 -0.526 -0.851 0 0.526 -0.851 0.851 0 -0.526 0.851 0 0.526 -0.851 0 -0.526 -0.851 0 0.526 ] \"integer indices\" [ 0 11 5 0 5 1 0 1 7 0 7 10 0 10 11 1 5 9 5 11 4 11 10 2 10 7 6 7 1 8 3 9 4 3 4 2 3 2 6 3 6 8 3 8 9 4 9 5 2 4 11 6 2 10 8 6 7 9 8 1 ]\nAttributeEnd\n",
+                c as f32 * 2.5
+            );
+        }
+        let scene_path = dir.join("scene.pbrt");
+        std::fs::write(&scene_path, text)?;
+        let t = Instant::now();
+        let mut diag = Diagnostics::default();
+        let (scene, info) = load_scene(&scene_path, &Overrides::default(), &mut diag)
+            .map_err(anyhow::Error::from)?;
+        let build = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let m = prepare(
+            &scene,
+            "generated",
+            &PrepareOptions {
+                treelet_bytes: a.treelet_bytes,
+            },
+            &mut |name, data| std::fs::write(dir.join(name), data).map_err(|e| e.to_string()),
+        )?;
+        let prep = t.elapsed().as_secs_f64();
+        drop(scene);
+        let big = m
+            .treelets
+            .iter()
+            .max_by_key(|t| t.bytes)
+            .context("no treelets")?;
+        let path = dir.join(&big.blob);
+        let _ = AlignedBuf::read_file(&path)?; // warm the page cache
+        let (mut best_total, mut best_read) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..a.repeat.max(1) {
+            let t = Instant::now();
+            let buf = AlignedBuf::read_file(&path)?;
+            let read = t.elapsed().as_secs_f64();
+            let blob = Blob::parse(buf.as_slice(), &big.blob, BlobKind::Treelet)?;
+            let contents = decode_treelet(&blob, m.blases.len(), m.materials.len() as u32)?;
+            std::hint::black_box(&contents);
+            best_total = best_total.min(t.elapsed().as_secs_f64());
+            best_read = best_read.min(read);
+        }
+        println!(
+            "  scene of {:>9} triangles, {:>2} treelets ({}): load one of {} in {:.3}s = {:.2} GB/s (read {:.2} GB/s); built in {:.1}s, prepared in {:.1}s",
+            info.triangles,
+            m.treelets.len(),
+            crate::size::show_size(m.treelets.iter().map(|t| t.bytes).sum()),
+            crate::size::show_size(big.bytes),
+            best_total,
+            big.bytes as f64 / best_total / 1e9,
+            big.bytes as f64 / best_read / 1e9,
+            build,
+            prep
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
 /// Run the benchmarks.
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.only.as_str() {
         "rays" => bench_rays(&a),
         "render" => bench_render(&a),
+        "load" => bench_load(&a),
         "all" => {
             bench_rays(&a)?;
-            bench_render(&a)
+            bench_render(&a)?;
+            bench_load(&a)
         }
-        other => bail!("--only must be rays, render or all, not '{other}'"),
+        other => bail!("--only must be rays, render, load or all, not '{other}'"),
     }
 }

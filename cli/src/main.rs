@@ -4,7 +4,9 @@
 
 mod bench;
 mod cpu;
+mod prepare_cmd;
 mod render_cmd;
+mod size;
 
 use clap::{Parser, Subcommand};
 
@@ -18,8 +20,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Render a pbrt-v4 scene to a linear OpenEXR (and an sRGB PNG beside it).
+    /// Render a pbrt-v4 scene (or a prepared one) to a linear OpenEXR and an sRGB PNG.
     Render(render_cmd::RenderArgs),
+    /// Cut a scene into treelets and store it (local directory or S3) for distribution.
+    Prepare(prepare_cmd::PrepareArgs),
+    /// Show the treelets of a prepared scene.
+    Inspect(prepare_cmd::InspectArgs),
     /// Measure the render core: ray throughput and path-tracing speed.
     Bench(bench::BenchArgs),
 }
@@ -28,6 +34,8 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Render(a) => render_cmd::run(a),
+        Command::Prepare(a) => prepare_cmd::run_prepare(a),
+        Command::Inspect(a) => prepare_cmd::run_inspect(a),
         Command::Bench(a) => bench::run(a),
     };
     if let Err(e) = result {

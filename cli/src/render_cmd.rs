@@ -2,13 +2,15 @@
 //! optional statistics.
 
 use crate::cpu::process_cpu_seconds;
+use crate::prepare_cmd::{is_prepared, open_prepared};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use glam::UVec2;
 use indicatif::{ProgressBar, ProgressStyle};
-use rayfarm_render::build::{Overrides, load_scene};
+use rayfarm_render::build::{Overrides, SceneInfo, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::imageio::{write_exr, write_png_srgb};
+use rayfarm_render::prepared::load_prepared;
 use rayfarm_render::render::{Progress, render};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -19,8 +21,9 @@ use std::time::{Duration, Instant};
 /// Arguments of `rayfarm render`.
 #[derive(Args, Debug)]
 pub struct RenderArgs {
-    /// The pbrt-v4 scene file.
-    pub scene: PathBuf,
+    /// The pbrt-v4 scene file, or a prepared scene (its manifest.json, directory, or
+    /// s3://bucket/prefix).
+    pub scene: String,
     /// Output EXR (default: the scene's Film filename, as .exr, in the current directory).
     #[arg(short, long)]
     pub output: Option<PathBuf>,
@@ -122,17 +125,31 @@ pub fn run(args: RenderArgs) -> Result<()> {
         bail!("--spp must be at least 1");
     }
     let mut diag = Diagnostics::default();
-    let loaded = load_scene(&args.scene, &ov, &mut diag);
-    for w in diag.warnings() {
-        eprintln!("warning: {w}");
-    }
-    let (scene, info) = loaded.map_err(anyhow::Error::from)?;
+    let (scene, info) = if is_prepared(&args.scene) {
+        let t = Instant::now();
+        let (store, m) = open_prepared(&args.scene)?;
+        let mut scene = load_prepared(&m, &|name| store.get(name).map_err(|e| e.to_string()))?;
+        scene.apply_overrides(&ov);
+        let info = SceneInfo {
+            triangles: scene.world.unique_triangles(),
+            lights: scene.lights.len(),
+            build_seconds: t.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        (scene, info)
+    } else {
+        let loaded = load_scene(std::path::Path::new(&args.scene), &ov, &mut diag);
+        for w in diag.warnings() {
+            eprintln!("warning: {w}");
+        }
+        loaded.map_err(anyhow::Error::from)?
+    };
     let (exr_path, png_path) = output_paths(&args, &scene.film.filename);
     let size = scene.film.bounds.size();
     if !args.quiet {
         eprintln!(
             "{}: {}x{} px, {} spp, {} triangles, {} lights (parsed in {:.2}s, built in {:.2}s)",
-            args.scene.display(),
+            args.scene,
             size.x,
             size.y,
             scene.settings.spp,
@@ -178,7 +195,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     }
     if let Some(path) = &args.stats {
         let stats = Stats {
-            scene: args.scene.display().to_string(),
+            scene: args.scene.clone(),
             output: exr_path.display().to_string(),
             width: image.width,
             height: image.height,

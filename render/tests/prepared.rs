@@ -234,3 +234,36 @@ fn corruption_is_detected_and_named() {
         .expect("missing blob must fail");
     assert!(e.contains(&victim) && e.contains("not found"), "{e}");
 }
+
+/// bmw-m6 cut at 4 MiB: at least 8 treelets, none above the budget, and the same image.
+#[test]
+fn bmw_m6_at_4_mib() {
+    let Some(root) = common::scenes_root() else {
+        return;
+    };
+    let ov = rayfarm_render::build::Overrides {
+        spp: Some(2),
+        resolution: Some(glam::UVec2::new(120, 68)),
+        ..Default::default()
+    };
+    let scene = common::scene_from_file(&root.join("bmw-m6/scene.pbrt"), &ov);
+    let (direct, _) = render_scene(&scene, 2);
+    let (m, blobs) = prepare_mem(&scene, 4 << 20);
+    eprintln!(
+        "bmw-m6: {} treelets, {:.3} expected crossings per ray",
+        m.treelets.len(),
+        m.expected_crossings_per_ray
+    );
+    assert!(m.treelets.len() >= 8, "{} treelets", m.treelets.len());
+    assert!(m.treelets.iter().all(|t| t.bytes <= 4 << 20));
+    let mut loaded = load_mem(&m, &blobs).unwrap();
+    loaded.apply_overrides(&ov);
+    let (img, _) = render_scene(&loaded, 2);
+    assert!(
+        img.rgb
+            .iter()
+            .zip(&direct.rgb)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "prepared bmw-m6 renders differently"
+    );
+}

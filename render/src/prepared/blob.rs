@@ -195,7 +195,7 @@ impl<'a> Blob<'a> {
                 ),
             ));
         }
-        if (bytes.as_ptr() as usize) % ALIGN != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(ALIGN) {
             return Err(err(name, "buffer is not 64-byte aligned"));
         }
         let header: Header = bytemuck::pod_read_unaligned(&bytes[..hdr]);

@@ -218,6 +218,17 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
     let materials = resolver.materials()?;
     let lights = resolver.lights()?;
     let n_mat = materials.len() as u32;
+    let attrs = |material: u32,
+                 light: u32,
+                 alpha: u32,
+                 resolver: &mut Resolver|
+     -> Result<PrimAttrs, LoadError> {
+        Ok(PrimAttrs {
+            material,
+            light: opt(light),
+            alpha: opt(alpha).map(|a| resolver.float(a)).transpose()?,
+        })
+    };
 
     // BLASes from the treelets' parts.
     let mut parts: Vec<BlasParts> = m
@@ -235,131 +246,44 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
         })
         .collect();
     for blob in &treelets {
-        let name = blob.name();
-        let recs: &[PartRec] = blob.section(SEC_PARTS)?;
-        let nodes: &[BvhNode] = blob.section(SEC_NODES)?;
-        let blocks: &[TriBlock] = blob.section(SEC_BLOCKS)?;
-        let frags: &[FragRec] = blob.section(SEC_FRAGS)?;
-        let f32s: &[f32] = blob.section(SEC_F32)?;
-        let u32s: &[u32] = blob.section(SEC_U32)?;
-        let i32s: &[i32] = blob.section(SEC_I32)?;
-        let patches: &[PatchRec] = blob.section(SEC_PATCHES)?;
-        let qjson: &[u8] = blob.section(SEC_QUADRICS_JSON)?;
-        let quadrics: Vec<Vec<QuadricEntry>> = if qjson.is_empty() {
-            vec![]
-        } else {
-            serde_json::from_slice(qjson)
-                .map_err(|e| inconsistent(name, format!("quadric table: {e}")))?
-        };
-        let attrs = |material: u32,
-                     light: u32,
-                     alpha: u32,
-                     resolver: &mut Resolver|
-         -> Result<PrimAttrs, LoadError> {
-            if material >= n_mat {
-                return Err(inconsistent(
-                    name,
-                    format!("material {material} of {n_mat}"),
-                ));
-            }
-            Ok(PrimAttrs {
-                material,
-                light: opt(light),
-                alpha: opt(alpha).map(|a| resolver.float(a)).transpose()?,
-            })
-        };
-        for (pi, r) in recs.iter().enumerate() {
-            let Some(bp) = parts.get_mut(r.blas as usize) else {
-                return Err(inconsistent(
-                    name,
-                    format!("part {pi} names BLAS {} of {}", r.blas, m.blases.len()),
-                ));
-            };
-            let src_nodes = get(nodes, r.nodes_at, r.node_count, name, "nodes")?;
+        let contents = decode_treelet(blob, m.blases.len(), n_mat)?;
+        for part in contents.parts {
+            let bp = &mut parts[part.rec.blas as usize];
+            let r = &part.rec;
+            let name = blob.name();
             let dst = bp
                 .nodes
                 .get_mut(r.node_begin as usize..r.node_begin as usize + r.node_count as usize)
-                .ok_or_else(|| {
-                    inconsistent(name, format!("part {pi}: node range outside its BLAS"))
-                })?;
-            dst.copy_from_slice(src_nodes);
-            bp.filled_nodes += src_nodes.len();
-            let src_blocks = get(blocks, r.blocks_at, r.block_count, name, "blocks")?;
+                .ok_or_else(|| inconsistent(name, "a part's node range lies outside its BLAS"))?;
+            dst.copy_from_slice(&part.nodes);
+            bp.filled_nodes += part.nodes.len();
             let dst = bp
                 .blocks
                 .get_mut(r.block_begin as usize..r.block_begin as usize + r.block_count as usize)
-                .ok_or_else(|| {
-                    inconsistent(name, format!("part {pi}: block range outside its BLAS"))
-                })?;
-            dst.copy_from_slice(src_blocks);
-            bp.filled_blocks += src_blocks.len();
-            for f in get(frags, r.frag_begin, r.frag_count, name, "fragments")? {
-                let nv = f.n_verts;
-                let nt = f.n_tris;
-                let positions = vec3s(get(f32s, f.pos, nv * 3, name, "positions")?);
-                let normals = if f.flags & FRAG_NORMALS != 0 {
-                    Some(vec3s(get(f32s, f.nrm, nv * 3, name, "normals")?))
-                } else {
-                    None
-                };
-                let uvs = if f.flags & FRAG_UVS != 0 {
-                    Some(vec2s(get(f32s, f.uv, nv * 2, name, "uvs")?))
-                } else {
-                    None
-                };
-                let indices = get(u32s, f.idx, nt * 3, name, "indices")?.to_vec();
-                if indices.iter().any(|&i| i >= nv) {
-                    return Err(inconsistent(
-                        name,
-                        "a fragment's vertex index is out of range",
-                    ));
-                }
-                let src = get(u32s, f.src, nt, name, "source triangles")?.to_vec();
-                let prims = get(u32s, f.prim, nt, name, "prims")?;
-                let face_indices = if f.flags & FRAG_FACES != 0 {
-                    Some(get(i32s, f.face, nt, name, "face indices")?.to_vec())
-                } else {
-                    None
-                };
+                .ok_or_else(|| inconsistent(name, "a part's block range lies outside its BLAS"))?;
+            dst.copy_from_slice(&part.blocks);
+            bp.filled_blocks += part.blocks.len();
+            for f in part.frags {
                 let mesh_id = bp.meshes.len() as u32;
-                for (k, &p) in prims.iter().enumerate() {
+                for (k, &p) in f.prims.iter().enumerate() {
                     bp.table.push((p, mesh_id, k as u32));
                 }
                 bp.meshes.push(MeshPrim {
-                    mesh: TriangleMesh {
-                        positions,
-                        normals,
-                        uvs,
-                        indices,
-                        face_indices,
-                        flip_normal: f.flags & FRAG_FLIP != 0,
-                    },
-                    attrs: attrs(f.material, f.light, f.alpha, &mut resolver)?,
-                    source_tris: Some(src),
+                    mesh: f.mesh,
+                    attrs: attrs(f.rec.material, f.rec.light, f.rec.alpha, &mut resolver)?,
+                    source_tris: Some(f.source_tris),
                 });
             }
-            if r.has_quadrics != 0 {
-                for q in quadrics.get(pi).map(|v| v.as_slice()).unwrap_or(&[]) {
-                    bp.quadrics.push(ShapePrim {
-                        shape: q.shape.clone(),
-                        attrs: attrs(q.material, q.light, q.alpha, &mut resolver)?,
-                    });
-                }
-            }
-            for pr in get(patches, r.patch_begin, r.patch_count, name, "patches")? {
-                let v3 = |a: &[f32], k: usize| Vec3::new(a[k * 3], a[k * 3 + 1], a[k * 3 + 2]);
-                let shape = BilinearPatch {
-                    p: [0, 1, 2, 3].map(|k| v3(&pr.p, k)),
-                    n: (pr.flags & PATCH_NORMALS != 0).then(|| [0, 1, 2, 3].map(|k| v3(&pr.n, k))),
-                    uv: (pr.flags & PATCH_UVS != 0)
-                        .then(|| [0, 1, 2, 3].map(|k| Vec2::new(pr.uv[k * 2], pr.uv[k * 2 + 1]))),
-                    flip: pr.flags & PATCH_FLIP != 0,
-                    face_index: pr.face_index,
-                };
-                bp.patches.push(ShapePrim {
-                    shape,
-                    attrs: attrs(pr.material, pr.light, pr.alpha, &mut resolver)?,
+            for q in part.quadrics {
+                let a = attrs(q.material, q.light, q.alpha, &mut resolver)?;
+                bp.quadrics.push(ShapePrim {
+                    shape: q.shape,
+                    attrs: a,
                 });
+            }
+            for (shape, pr) in part.patches {
+                let a = attrs(pr.material, pr.light, pr.alpha, &mut resolver)?;
+                bp.patches.push(ShapePrim { shape, attrs: a });
             }
         }
     }
@@ -429,4 +353,156 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
         center,
         radius,
     })
+}
+
+/// A mesh fragment decoded from a treelet.
+pub struct LoadedFrag {
+    /// Its record.
+    pub rec: FragRec,
+    /// The triangles and vertices.
+    pub mesh: TriangleMesh,
+    /// Index of each triangle in its source mesh.
+    pub source_tris: Vec<u32>,
+    /// BVH triangle id of each triangle.
+    pub prims: Vec<u32>,
+}
+
+/// One part of a treelet, decoded.
+pub struct LoadedPart {
+    /// Its record.
+    pub rec: PartRec,
+    /// Its nodes (in the BVH's numbering, starting at `rec.node_begin`).
+    pub nodes: Vec<BvhNode>,
+    /// Its triangle blocks.
+    pub blocks: Vec<TriBlock>,
+    /// Its mesh fragments.
+    pub frags: Vec<LoadedFrag>,
+    /// Its quadrics (parts holding a BVH root).
+    pub quadrics: Vec<QuadricEntry>,
+    /// Its patches, with their records (for attributes).
+    pub patches: Vec<(BilinearPatch, PatchRec)>,
+}
+
+/// A treelet's geometry, decoded and checked: what a worker holding it traces against.
+pub struct TreeletContents {
+    /// Its parts.
+    pub parts: Vec<LoadedPart>,
+}
+
+/// Decode a validated treelet blob: every range is checked against its section, every
+/// index against what it indexes (`n_blas` BVHs, `n_materials` materials).
+pub fn decode_treelet(
+    blob: &Blob,
+    n_blas: usize,
+    n_materials: u32,
+) -> Result<TreeletContents, LoadError> {
+    let name = blob.name();
+    let recs: &[PartRec] = blob.section(SEC_PARTS)?;
+    let nodes: &[BvhNode] = blob.section(SEC_NODES)?;
+    let blocks: &[TriBlock] = blob.section(SEC_BLOCKS)?;
+    let frags: &[FragRec] = blob.section(SEC_FRAGS)?;
+    let f32s: &[f32] = blob.section(SEC_F32)?;
+    let u32s: &[u32] = blob.section(SEC_U32)?;
+    let i32s: &[i32] = blob.section(SEC_I32)?;
+    let patches: &[PatchRec] = blob.section(SEC_PATCHES)?;
+    let qjson: &[u8] = blob.section(SEC_QUADRICS_JSON)?;
+    let mut quadrics: Vec<Vec<QuadricEntry>> = if qjson.is_empty() {
+        vec![]
+    } else {
+        serde_json::from_slice(qjson)
+            .map_err(|e| inconsistent(name, format!("quadric table: {e}")))?
+    };
+    let check_mat = |m: u32| {
+        if m >= n_materials {
+            Err(inconsistent(name, format!("material {m} of {n_materials}")))
+        } else {
+            Ok(())
+        }
+    };
+    let mut out = Vec::with_capacity(recs.len());
+    for (pi, r) in recs.iter().enumerate() {
+        if r.blas as usize >= n_blas {
+            return Err(inconsistent(
+                name,
+                format!("part {pi} names BLAS {} of {n_blas}", r.blas),
+            ));
+        }
+        let part_nodes = get(nodes, r.nodes_at, r.node_count, name, "nodes")?.to_vec();
+        let part_blocks = get(blocks, r.blocks_at, r.block_count, name, "blocks")?.to_vec();
+        let mut part_frags = Vec::with_capacity(r.frag_count as usize);
+        for f in get(frags, r.frag_begin, r.frag_count, name, "fragments")? {
+            check_mat(f.material)?;
+            let nv = f.n_verts;
+            let nt = f.n_tris;
+            let positions = vec3s(get(f32s, f.pos, nv * 3, name, "positions")?);
+            let normals = if f.flags & FRAG_NORMALS != 0 {
+                Some(vec3s(get(f32s, f.nrm, nv * 3, name, "normals")?))
+            } else {
+                None
+            };
+            let uvs = if f.flags & FRAG_UVS != 0 {
+                Some(vec2s(get(f32s, f.uv, nv * 2, name, "uvs")?))
+            } else {
+                None
+            };
+            let indices = get(u32s, f.idx, nt * 3, name, "indices")?.to_vec();
+            if indices.iter().any(|&i| i >= nv) {
+                return Err(inconsistent(
+                    name,
+                    "a fragment's vertex index is out of range",
+                ));
+            }
+            let source_tris = get(u32s, f.src, nt, name, "source triangles")?.to_vec();
+            let prims = get(u32s, f.prim, nt, name, "prims")?.to_vec();
+            let face_indices = if f.flags & FRAG_FACES != 0 {
+                Some(get(i32s, f.face, nt, name, "face indices")?.to_vec())
+            } else {
+                None
+            };
+            part_frags.push(LoadedFrag {
+                rec: *f,
+                mesh: TriangleMesh {
+                    positions,
+                    normals,
+                    uvs,
+                    indices,
+                    face_indices,
+                    flip_normal: f.flags & FRAG_FLIP != 0,
+                },
+                source_tris,
+                prims,
+            });
+        }
+        let part_quadrics = if r.has_quadrics != 0 {
+            quadrics.get_mut(pi).map(std::mem::take).unwrap_or_default()
+        } else {
+            vec![]
+        };
+        for q in &part_quadrics {
+            check_mat(q.material)?;
+        }
+        let mut part_patches = Vec::with_capacity(r.patch_count as usize);
+        for pr in get(patches, r.patch_begin, r.patch_count, name, "patches")? {
+            check_mat(pr.material)?;
+            let v3 = |a: &[f32], k: usize| Vec3::new(a[k * 3], a[k * 3 + 1], a[k * 3 + 2]);
+            let shape = BilinearPatch {
+                p: [0, 1, 2, 3].map(|k| v3(&pr.p, k)),
+                n: (pr.flags & PATCH_NORMALS != 0).then(|| [0, 1, 2, 3].map(|k| v3(&pr.n, k))),
+                uv: (pr.flags & PATCH_UVS != 0)
+                    .then(|| [0, 1, 2, 3].map(|k| Vec2::new(pr.uv[k * 2], pr.uv[k * 2 + 1]))),
+                flip: pr.flags & PATCH_FLIP != 0,
+                face_index: pr.face_index,
+            };
+            part_patches.push((shape, *pr));
+        }
+        out.push(LoadedPart {
+            rec: *r,
+            nodes: part_nodes,
+            blocks: part_blocks,
+            frags: part_frags,
+            quadrics: part_quadrics,
+            patches: part_patches,
+        });
+    }
+    Ok(TreeletContents { parts: out })
 }

@@ -13,6 +13,9 @@ use glam::Vec3;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
 
+/// Where `prepare` puts each finished blob: `(name, bytes)`, or a message.
+pub type BlobSink<'a> = dyn FnMut(&str, &[u8]) -> Result<(), String> + 'a;
+
 /// How to prepare.
 #[derive(Clone, Debug)]
 pub struct PrepareOptions {
@@ -55,28 +58,42 @@ struct Piece {
     bytes: u64,
 }
 
-/// Upper bound of the stored bytes of one triangle (its fragment data).
-fn tri_bytes(blas: &Blas, prim: u32) -> u64 {
+/// Estimated stored bytes of one triangle (its share of its fragment's data): vertices
+/// are shared as in its mesh, plus a margin for those duplicated at fragment borders.
+/// `prepare` checks the real sizes and cuts again, tighter, if an estimate was short.
+fn tri_bytes(blas: &Blas, prim: u32, vertex_share: &[f64]) -> u64 {
     let Some((m, _)) = blas.prim_map().locate(prim) else {
         return 0;
     };
     let mesh = &blas.meshes[m as usize].mesh;
     let per_vertex =
         12 + if mesh.normals.is_some() { 12 } else { 0 } + if mesh.uvs.is_some() { 8 } else { 0 };
-    3 * per_vertex + 12 + 4 + 4 + if mesh.face_indices.is_some() { 4 } else { 0 }
+    let verts = (per_vertex as f64 * vertex_share[m as usize]).ceil() as u64;
+    verts + 12 + 4 + 4 + if mesh.face_indices.is_some() { 4 } else { 0 }
 }
 
-fn block_bytes(blas: &Blas, b: &TriBlock) -> u64 {
+/// Vertices per triangle of each mesh of a BLAS, with a 15 % margin, at most 3.
+fn vertex_shares(blas: &Blas) -> Vec<f64> {
+    blas.meshes
+        .iter()
+        .map(|m| {
+            let t = m.mesh.len().max(1) as f64;
+            (m.mesh.positions.len() as f64 / t * 1.15).min(3.0)
+        })
+        .collect()
+}
+
+fn block_bytes(blas: &Blas, b: &TriBlock, shares: &[f64]) -> u64 {
     std::mem::size_of::<TriBlock>() as u64
         + b.prim
             .iter()
             .filter(|&&p| p != EMPTY_PRIM)
-            .map(|&p| tri_bytes(blas, p))
+            .map(|&p| tri_bytes(blas, p, shares))
             .sum::<u64>()
 }
 
 fn analytic_bytes(blas: &Blas) -> u64 {
-    blas.quadrics.len() as u64 * 1024
+    blas.quadrics.len() as u64 * 2048
         + blas.patches.len() as u64 * std::mem::size_of::<PatchRec>() as u64
 }
 
@@ -122,21 +139,60 @@ pub fn prepare(
     scene: &Scene,
     source: &str,
     opts: &PrepareOptions,
-    sink: &mut dyn FnMut(&str, &[u8]) -> Result<(), String>,
+    sink: &mut BlobSink,
 ) -> Result<Manifest, PrepareError> {
     let budget = opts.treelet_bytes;
     if budget < MIN_TREELET_BYTES {
         return Err(PrepareError::BudgetTooSmall(budget));
     }
-    let cut_budget = budget - OVERHEAD;
+    // Cut with the estimated sizes; if a treelet turns out larger than the budget, cut
+    // again with a proportionally smaller target (rare: the estimate has a margin).
+    let mut cut_budget = budget - OVERHEAD;
+    for _ in 0..8 {
+        match prepare_with(scene, source, budget, cut_budget, sink, false)? {
+            Ok(m) => return Ok(m),
+            Err(biggest) => {
+                cut_budget = ((cut_budget as f64) * (budget - OVERHEAD) as f64 / biggest as f64
+                    * 0.97) as u64;
+                if cut_budget < MIN_TREELET_BYTES / 2 {
+                    break;
+                }
+            }
+        }
+    }
+    match prepare_with(
+        scene,
+        source,
+        budget,
+        cut_budget.max(MIN_TREELET_BYTES / 2),
+        sink,
+        true,
+    )? {
+        Ok(m) => Ok(m),
+        Err(biggest) => Err(PrepareError::TooBig(format!(
+            "could not fit the treelets into {budget} bytes (largest {biggest})"
+        ))),
+    }
+}
+
+/// One attempt: `Ok(Err(size))` if the largest treelet would exceed the budget (nothing
+/// was written then, unless `last`).
+fn prepare_with(
+    scene: &Scene,
+    source: &str,
+    budget: u64,
+    cut_budget: u64,
+    sink: &mut BlobSink,
+    last: bool,
+) -> Result<Result<Manifest, u64>, PrepareError> {
     let world = &scene.world;
 
     // Only BLASes that instances use are stored; they are renumbered densely.
     let mut blas_ids: Vec<u32> = Vec::new();
     let mut new_id = HashMap::new();
     for inst in &world.instances {
-        if !new_id.contains_key(&inst.blas) {
-            new_id.insert(inst.blas, blas_ids.len() as u32);
+        if let std::collections::hash_map::Entry::Vacant(e) = new_id.entry(inst.blas) {
+            e.insert(blas_ids.len() as u32);
             blas_ids.push(inst.blas);
         }
     }
@@ -148,7 +204,10 @@ pub fn prepare(
         .iter()
         .map(|b| {
             let parts = b.tri_bvh().parts();
-            GroupTree::new(parts.nodes, &|i| block_bytes(b, &parts.blocks[i as usize]))
+            let shares = vertex_shares(b);
+            GroupTree::new(parts.nodes, &|i| {
+                block_bytes(b, &parts.blocks[i as usize], &shares)
+            })
         })
         .collect();
     let totals: Vec<u64> = blases
@@ -383,6 +442,11 @@ pub fn prepare(
     let pbins = pack(&item_bytes, &[], cut_budget);
     let n_parts = pbins.iter().copied().max().map(|m| m + 1).unwrap_or(0);
 
+    // Check the real sizes before anything is written.
+    let biggest = sizes.iter().copied().max().unwrap_or(0);
+    if biggest > budget && !last {
+        return Ok(Err(biggest));
+    }
     // Write treelet blobs.
     let mut treelet_specs = Vec::with_capacity(datas.len());
     for (ti, d) in datas.iter().enumerate() {
@@ -506,7 +570,7 @@ pub fn prepare(
             world_from_object: i.world_from_object,
         })
         .collect();
-    Ok(Manifest {
+    Ok(Ok(Manifest {
         format: MANIFEST_FORMAT.into(),
         version: MANIFEST_VERSION,
         source: source.to_string(),
@@ -535,7 +599,7 @@ pub fn prepare(
         texture_partitions: partition_specs,
         root_treelet: 0,
         expected_crossings_per_ray: crossings,
-    })
+    }))
 }
 
 fn treelet_size(d: &TreeletData) -> u64 {
@@ -546,8 +610,8 @@ fn treelet_size(d: &TreeletData) -> u64 {
         + d.u32s.len() * 4
         + d.i32s.len() * 4
         + d.patches.len() * std::mem::size_of::<PatchRec>()
-        + d.quadrics.iter().map(|q| q.len() * 1024).sum::<usize>()
-        + 16 * 64) as u64
+        + d.quadrics.iter().map(|q| q.len() * 2048).sum::<usize>()
+        + 4096) as u64
 }
 
 /// Add one piece (groups of a BLAS) to a treelet: renumbered nodes and blocks, the mesh
@@ -723,19 +787,19 @@ fn write_piece(
                 face_index: s.face_index,
                 ..Default::default()
             };
-            for k in 0..4 {
-                r.p[k * 3..k * 3 + 3].copy_from_slice(&s.p[k].to_array());
+            for (k, v) in s.p.iter().enumerate() {
+                r.p[k * 3..k * 3 + 3].copy_from_slice(&v.to_array());
             }
             if let Some(n) = &s.n {
                 r.flags |= PATCH_NORMALS;
-                for k in 0..4 {
-                    r.n[k * 3..k * 3 + 3].copy_from_slice(&n[k].to_array());
+                for (k, v) in n.iter().enumerate() {
+                    r.n[k * 3..k * 3 + 3].copy_from_slice(&v.to_array());
                 }
             }
             if let Some(uv) = &s.uv {
                 r.flags |= PATCH_UVS;
-                for k in 0..4 {
-                    r.uv[k * 2..k * 2 + 2].copy_from_slice(&uv[k].to_array());
+                for (k, v) in uv.iter().enumerate() {
+                    r.uv[k * 2..k * 2 + 2].copy_from_slice(&v.to_array());
                 }
             }
             if s.flip {

@@ -1,0 +1,195 @@
+//! `rayfarm prepare`, `inspect` and rendering prepared scenes, from a local directory and
+//! from a real S3-compatible server on 127.0.0.1.
+
+use rayfarm_store::testserver::TestS3;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rayfarm(args: &[&str], cwd: &Path, env: &[(String, String)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rayfarm"));
+    c.args(args).current_dir(cwd);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("run rayfarm")
+}
+
+fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "failed: {err}");
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rayfarm-prep-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn gallery() -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples/subdiv-gallery/scene.pbrt")
+        .display()
+        .to_string()
+}
+
+const RENDER: &[&str] = &[
+    "--spp",
+    "2",
+    "--resolution",
+    "96x64",
+    "--threads",
+    "2",
+    "--quiet",
+];
+
+fn render(scene: &str, out: &str, cwd: &Path, env: &[(String, String)]) -> Vec<u8> {
+    let mut args = vec!["render", scene, "-o", out];
+    args.extend_from_slice(RENDER);
+    ok(&rayfarm(&args, cwd, env));
+    std::fs::read(cwd.join(out)).unwrap()
+}
+
+/// The project's own scene cut at 1 MiB: at least 8 treelets, none above 1 MiB, and the
+/// prepared scene renders bit-identically to the scene file.
+#[test]
+fn prepare_local_and_render_identically() {
+    let d = tmpdir("local");
+    let out = ok(&rayfarm(
+        &[
+            "prepare",
+            &gallery(),
+            "--out",
+            "p",
+            "--treelet-bytes",
+            "1MiB",
+        ],
+        &d,
+        &[],
+    ));
+    assert!(out.contains("expected treelet crossings per ray"), "{out}");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("p/manifest.json")).unwrap()).unwrap();
+    let treelets = m["treelets"].as_array().unwrap();
+    assert!(treelets.len() >= 8, "{} treelets", treelets.len());
+    for t in treelets {
+        let bytes = t["bytes"].as_u64().unwrap();
+        assert!(bytes <= 1 << 20, "treelet of {bytes} bytes");
+        let file = std::fs::metadata(d.join("p").join(t["blob"].as_str().unwrap())).unwrap();
+        assert_eq!(file.len(), bytes);
+    }
+    // The big instanced object has treelets of its own, the small one is copied.
+    let blases = m["blases"].as_array().unwrap();
+    let copied: Vec<&str> = blases
+        .iter()
+        .filter(|b| b["copied"] == true)
+        .map(|b| b["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(copied, vec!["marble"]);
+    let inspect = ok(&rayfarm(&["inspect", "p"], &d, &[]));
+    assert!(
+        inspect.contains("marble") && inspect.lines().count() > treelets.len(),
+        "{inspect}"
+    );
+    let direct = render(&gallery(), "direct.exr", &d, &[]);
+    let prepared = render("p/manifest.json", "prepared.exr", &d, &[]);
+    assert!(
+        direct == prepared,
+        "prepared render differs from the scene file's"
+    );
+}
+
+/// A flipped byte, a truncated blob and a missing blob each stop the render with an
+/// error naming the blob, and no image is written.
+#[test]
+fn corrupt_blobs_are_named() {
+    let d = tmpdir("corrupt");
+    ok(&rayfarm(
+        &[
+            "prepare",
+            &gallery(),
+            "--out",
+            "p",
+            "--treelet-bytes",
+            "1MiB",
+            "--quiet",
+        ],
+        &d,
+        &[],
+    ));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("p/manifest.json")).unwrap()).unwrap();
+    let blob = m["treelets"][2]["blob"].as_str().unwrap().to_string();
+    let path = d.join("p").join(&blob);
+    let good = std::fs::read(&path).unwrap();
+    let check = |what: &str| {
+        let o = rayfarm(
+            &["render", "p/manifest.json", "-o", "x.exr", "--quiet"],
+            &d,
+            &[],
+        );
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{what}: {err}");
+        assert!(
+            err.contains(&blob) && !err.contains("panicked"),
+            "{what}: {err}"
+        );
+        assert!(!d.join("x.exr").exists(), "{what}: an image was written");
+        err.to_string()
+    };
+    let mut bad = good.clone();
+    bad[good.len() / 3] ^= 0x10;
+    std::fs::write(&path, &bad).unwrap();
+    assert!(check("flipped byte").contains("checksum"));
+    std::fs::write(&path, &good[..good.len() - 100]).unwrap();
+    assert!(check("truncated").contains("truncated"));
+    std::fs::remove_file(&path).unwrap();
+    assert!(check("missing").contains("not found"));
+}
+
+/// Prepare into and render from a real S3 server (s3s-fs on 127.0.0.1, SigV4 checked).
+#[test]
+fn prepare_to_s3_and_render_from_it() {
+    let d = tmpdir("s3");
+    std::fs::create_dir_all(d.join("s3root")).unwrap();
+    let s3 = TestS3::start(&d.join("s3root"));
+    let env = s3.env();
+    let url = format!("s3://{}/scenes/gallery", s3.bucket);
+    ok(&rayfarm(
+        &[
+            "prepare",
+            &gallery(),
+            "--out",
+            &url,
+            "--treelet-bytes",
+            "1MiB",
+            "--quiet",
+        ],
+        &d,
+        &env,
+    ));
+    let inspect = ok(&rayfarm(&["inspect", &url], &d, &env));
+    assert!(inspect.contains("marble"), "{inspect}");
+    let direct = render(&gallery(), "direct.exr", &d, &[]);
+    let from_s3 = render(&format!("{url}/manifest.json"), "s3.exr", &d, &env);
+    assert!(direct == from_s3, "render from S3 differs");
+    // Wrong credentials: a clear error, not a hang or a panic.
+    let mut bad = env.clone();
+    for (k, v) in bad.iter_mut() {
+        if k == "AWS_SECRET_ACCESS_KEY" {
+            *v = "wrong-secret".into();
+        }
+    }
+    let o = rayfarm(
+        &["render", &format!("{url}/manifest.json"), "--quiet"],
+        &d,
+        &bad,
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("manifest.json") && !err.contains("panicked"),
+        "{err}"
+    );
+}
