@@ -210,8 +210,8 @@ fn bench_render(a: &BenchArgs) -> Result<()> {
 /// structures the tracer uses) for scenes of 1, 4 and 16 treelets: the time must not grow
 /// with the scene.
 fn bench_load(a: &BenchArgs) -> Result<()> {
-    use rayfarm_render::prepared::blob::{AlignedBuf, Blob, BlobKind};
-    use rayfarm_render::prepared::{PrepareOptions, decode_treelet, prepare};
+    use rayfarm_render::prepared::blob::{AlignedBuf, BlobBytes};
+    use rayfarm_render::prepared::{PrepareOptions, TreeletView, prepare};
     let dir = std::env::temp_dir().join(format!("rayfarm-bench-load-{}", std::process::id()));
     // About 95 bytes per triangle of a smooth subdivided mesh in a treelet; an icosahedron
     // refined 8 times has 1,310,720 triangles.
@@ -258,19 +258,19 @@ fn bench_load(a: &BenchArgs) -> Result<()> {
             .context("no treelets")?;
         let path = dir.join(&big.blob);
         let _ = AlignedBuf::read_file(&path)?; // warm the page cache
+        let sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
         let (mut best_total, mut best_read) = (f64::INFINITY, f64::INFINITY);
         for _ in 0..a.repeat.max(1) {
             let t = Instant::now();
-            let buf = AlignedBuf::read_file(&path)?;
+            let bytes = BlobBytes::map_file(&path)?;
             let read = t.elapsed().as_secs_f64();
-            let blob = Blob::parse(buf.as_slice(), &big.blob, BlobKind::Treelet)?;
-            let contents = decode_treelet(&blob, m.blases.len(), m.materials.len() as u32)?;
-            std::hint::black_box(&contents);
+            let view = TreeletView::open(bytes, &big.blob, &sizes, m.materials.len() as u32)?;
+            std::hint::black_box(&view);
             best_total = best_total.min(t.elapsed().as_secs_f64());
             best_read = best_read.min(read);
         }
         println!(
-            "  scene of {:>9} triangles, {:>2} treelets ({}): load one of {} in {:.3}s = {:.2} GB/s (read {:.2} GB/s); built in {:.1}s, prepared in {:.1}s",
+            "  scene of {:>9} triangles, {:>2} treelets ({}): load one of {} in {:.3}s = {:.2} GB/s (map {:.1} GB/s); built in {:.1}s, prepared in {:.1}s",
             info.triangles,
             m.treelets.len(),
             crate::size::show_size(m.treelets.iter().map(|t| t.bytes).sum()),

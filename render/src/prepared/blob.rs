@@ -180,6 +180,19 @@ pub struct Blob<'a> {
     sections: &'a [SectionEntry],
 }
 
+/// Where a section is in its blob (for views that own the bytes).
+#[derive(Clone, Copy, Debug)]
+pub struct SectionRange {
+    /// Section kind.
+    pub kind: u32,
+    /// Byte offset.
+    pub offset: usize,
+    /// Elements.
+    pub count: usize,
+    /// Bytes per element.
+    pub elem_size: usize,
+}
+
 impl<'a> Blob<'a> {
     /// Check a blob completely: magic, version, kind, lengths, both checksums and every
     /// section's bounds. `bytes` must start on a 64-byte boundary (as the stores return
@@ -260,6 +273,19 @@ impl<'a> Blob<'a> {
         })
     }
 
+    /// The validated section table.
+    pub fn ranges(&self) -> Vec<SectionRange> {
+        self.sections
+            .iter()
+            .map(|s| SectionRange {
+                kind: s.kind,
+                offset: s.offset as usize,
+                count: s.count as usize,
+                elem_size: s.elem_size as usize,
+            })
+            .collect()
+    }
+
     /// The blob's id from its header.
     pub fn id(&self) -> u32 {
         self.header.id
@@ -289,6 +315,35 @@ impl<'a> Blob<'a> {
         let bytes = &self.bytes[start..start + s.count as usize * s.elem_size as usize];
         bytemuck::try_cast_slice(bytes)
             .map_err(|e| err(&self.name, format!("section kind {kind}: {e}")))
+    }
+}
+
+/// The bytes of a blob held in memory: fetched from a store, read into an aligned buffer,
+/// or mapped from a file (then the blob is the page cache itself: no copy at all).
+pub enum BlobBytes {
+    /// Owned bytes (must be 64-byte aligned to be used in place).
+    Owned(Box<dyn AsRef<[u8]> + Send + Sync>),
+    /// A read-only private mapping of a file.
+    Mapped(memmap2::Mmap),
+}
+
+impl BlobBytes {
+    /// Map a file read-only, populating the mapping from the page cache up front.
+    pub fn map_file(path: &std::path::Path) -> std::io::Result<BlobBytes> {
+        let f = std::fs::File::open(path)?;
+        // SAFETY: the mapping is read-only and private; blobs are written once under their
+        // content name and never modified in place (a store replaces them by renaming).
+        let m = unsafe { memmap2::MmapOptions::new().populate().map(&f)? };
+        Ok(BlobBytes::Mapped(m))
+    }
+}
+
+impl AsRef<[u8]> for BlobBytes {
+    fn as_ref(&self) -> &[u8] {
+        match self {
+            BlobBytes::Owned(b) => (**b).as_ref(),
+            BlobBytes::Mapped(m) => m,
+        }
     }
 }
 
@@ -402,4 +457,30 @@ mod tests {
         }
         assert_ne!(content_name(&good), content_name(&good[1..]));
     }
+}
+
+/// Section `kind` of validated blob bytes, as a slice of `T` (see [`Blob::ranges`]).
+pub fn section_in<'a, T: Pod>(
+    bytes: &'a [u8],
+    ranges: &[SectionRange],
+    kind: u32,
+    name: &str,
+) -> Result<&'a [T], BlobError> {
+    let Some(s) = ranges.iter().find(|s| s.kind == kind) else {
+        return Ok(&[]);
+    };
+    if s.elem_size != std::mem::size_of::<T>() {
+        return Err(err(
+            name,
+            format!(
+                "section kind {kind} has {}-byte elements, expected {}",
+                s.elem_size,
+                std::mem::size_of::<T>()
+            ),
+        ));
+    }
+    let b = bytes
+        .get(s.offset..s.offset + s.count * s.elem_size)
+        .ok_or_else(|| err(name, "section out of range"))?;
+    bytemuck::try_cast_slice(b).map_err(|e| err(name, format!("section kind {kind}: {e}")))
 }

@@ -1,7 +1,7 @@
 //! Loading a prepared scene: fetch its blobs, validate them, and assemble the same scene
 //! the renderer would have built from the scene file.
 
-use super::blob::{Blob, BlobError, BlobKind};
+use super::blob::{Blob, BlobBytes, BlobError, BlobKind, SectionRange, section_in};
 use super::records::*;
 use super::spec::*;
 use super::write::QuadricEntry;
@@ -83,16 +83,6 @@ fn get<'a, T>(v: &'a [T], at: u32, n: u32, blob: &str, what: &str) -> Result<&'a
     })
 }
 
-fn vec3s(v: &[f32]) -> Vec<Vec3> {
-    v.chunks_exact(3)
-        .map(|c| Vec3::new(c[0], c[1], c[2]))
-        .collect()
-}
-
-fn vec2s(v: &[f32]) -> Vec<Vec2> {
-    v.chunks_exact(2).map(|c| Vec2::new(c[0], c[1])).collect()
-}
-
 fn opt(v: u32) -> Option<u32> {
     if v == NONE { None } else { Some(v) }
 }
@@ -110,7 +100,7 @@ struct BlasParts {
 }
 
 /// Load the scene described by `m`, fetching blobs with `fetch(name)` (in parallel).
-pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
+pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     m: &Manifest,
     fetch: &(dyn Fn(&str) -> Result<B, String> + Sync),
 ) -> Result<Scene, LoadError> {
@@ -120,21 +110,25 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
             msg,
         })
     };
-    let treelet_bufs: Vec<B> = m
+    let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
+    let n_materials = m.materials.len() as u32;
+    let treelets: Vec<TreeletView> = m
         .treelets
         .par_iter()
-        .map(|t| fetch_one(&t.blob))
+        .map(|t| {
+            let b = fetch_one(&t.blob)?;
+            TreeletView::open(
+                BlobBytes::Owned(Box::new(b)),
+                &t.blob,
+                &blas_sizes,
+                n_materials,
+            )
+        })
         .collect::<Result<_, _>>()?;
     let part_bufs: Vec<B> = m
         .texture_partitions
         .par_iter()
         .map(|t| fetch_one(&t.blob))
-        .collect::<Result<_, _>>()?;
-    let treelets: Vec<Blob> = m
-        .treelets
-        .par_iter()
-        .zip(&treelet_bufs)
-        .map(|(t, b)| Blob::parse(b.as_ref(), &t.blob, BlobKind::Treelet))
         .collect::<Result<_, _>>()?;
     let partitions: Vec<Blob> = m
         .texture_partitions
@@ -167,13 +161,19 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
         .iter()
         .map(|s| vec![false; s.height as usize])
         .collect();
-    for blob in treelets.iter().chain(partitions.iter()) {
-        let recs: &[ImageRec] = blob.section(SEC_IMAGES)?;
-        let pixels: &[f32] = blob.section(SEC_PIXELS)?;
+    let mut sources: Vec<(&str, &[ImageRec], &[f32])> = Vec::new();
+    for t in &treelets {
+        let (recs, pixels) = t.images();
+        sources.push((t.name(), recs, pixels));
+    }
+    for p in &partitions {
+        sources.push((p.name(), p.section(SEC_IMAGES)?, p.section(SEC_PIXELS)?));
+    }
+    for (blob_name, recs, pixels) in sources {
         for r in recs {
             let Some(img) = images.get_mut(r.image as usize) else {
                 return Err(inconsistent(
-                    blob.name(),
+                    blob_name,
                     format!("holds image {} of {}", r.image, m.images.len()),
                 ));
             };
@@ -182,7 +182,7 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
                 || r.y as u64 + r.rows as u64 > img.height as u64
             {
                 return Err(inconsistent(
-                    blob.name(),
+                    blob_name,
                     format!("image {} has a band that does not fit its size", r.image),
                 ));
             }
@@ -195,7 +195,7 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
                 .get(r.offset as usize..r.offset as usize + n)
                 .ok_or_else(|| {
                     inconsistent(
-                        blob.name(),
+                        blob_name,
                         format!("pixels of image {} lie outside the pool", r.image),
                     )
                 })?;
@@ -217,7 +217,6 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
     let mut resolver = Resolver::new(m, &images);
     let materials = resolver.materials()?;
     let lights = resolver.lights()?;
-    let n_mat = materials.len() as u32;
     let attrs = |material: u32,
                  light: u32,
                  alpha: u32,
@@ -245,45 +244,42 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
             patches: Vec::new(),
         })
         .collect();
-    for blob in &treelets {
-        let contents = decode_treelet(blob, m.blases.len(), n_mat)?;
-        for part in contents.parts {
-            let bp = &mut parts[part.rec.blas as usize];
-            let r = &part.rec;
-            let name = blob.name();
-            let dst = bp
-                .nodes
-                .get_mut(r.node_begin as usize..r.node_begin as usize + r.node_count as usize)
-                .ok_or_else(|| inconsistent(name, "a part's node range lies outside its BLAS"))?;
-            dst.copy_from_slice(&part.nodes);
-            bp.filled_nodes += part.nodes.len();
-            let dst = bp
-                .blocks
-                .get_mut(r.block_begin as usize..r.block_begin as usize + r.block_count as usize)
-                .ok_or_else(|| inconsistent(name, "a part's block range lies outside its BLAS"))?;
-            dst.copy_from_slice(&part.blocks);
-            bp.filled_blocks += part.blocks.len();
-            for f in part.frags {
+    for view in &treelets {
+        for (pi, r) in view.parts().iter().enumerate() {
+            let bp = &mut parts[r.blas as usize];
+            let nodes = view.nodes(r);
+            bp.nodes[r.node_begin as usize..r.node_begin as usize + nodes.len()]
+                .copy_from_slice(nodes);
+            bp.filled_nodes += nodes.len();
+            let blocks = view.blocks(r);
+            bp.blocks[r.block_begin as usize..r.block_begin as usize + blocks.len()]
+                .copy_from_slice(blocks);
+            bp.filled_blocks += blocks.len();
+            for f in view.frags(r) {
                 let mesh_id = bp.meshes.len() as u32;
-                for (k, &p) in f.prims.iter().enumerate() {
+                for (k, &p) in view.frag_prims(f).iter().enumerate() {
                     bp.table.push((p, mesh_id, k as u32));
                 }
+                let (mesh, source_tris) = view.frag_mesh(f);
                 bp.meshes.push(MeshPrim {
-                    mesh: f.mesh,
-                    attrs: attrs(f.rec.material, f.rec.light, f.rec.alpha, &mut resolver)?,
-                    source_tris: Some(f.source_tris),
+                    mesh,
+                    attrs: attrs(f.material, f.light, f.alpha, &mut resolver)?,
+                    source_tris: Some(source_tris),
                 });
             }
-            for q in part.quadrics {
+            for q in view.quadrics(pi) {
                 let a = attrs(q.material, q.light, q.alpha, &mut resolver)?;
                 bp.quadrics.push(ShapePrim {
-                    shape: q.shape,
+                    shape: q.shape.clone(),
                     attrs: a,
                 });
             }
-            for (shape, pr) in part.patches {
+            for pr in view.patches(r) {
                 let a = attrs(pr.material, pr.light, pr.alpha, &mut resolver)?;
-                bp.patches.push(ShapePrim { shape, attrs: a });
+                bp.patches.push(ShapePrim {
+                    shape: TreeletView::patch_shape(pr),
+                    attrs: a,
+                });
             }
         }
     }
@@ -355,154 +351,255 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync>(
     })
 }
 
-/// A mesh fragment decoded from a treelet.
-pub struct LoadedFrag {
-    /// Its record.
-    pub rec: FragRec,
-    /// The triangles and vertices.
-    pub mesh: TriangleMesh,
-    /// Index of each triangle in its source mesh.
-    pub source_tris: Vec<u32>,
-    /// BVH triangle id of each triangle.
-    pub prims: Vec<u32>,
+/// A validated treelet whose sections are used in place: what a worker holding the
+/// treelet traces against. Opening it checks both checksums, every range of every record
+/// against its section and its BVH, and every vertex index against its fragment.
+pub struct TreeletView {
+    bytes: BlobBytes,
+    name: String,
+    id: u32,
+    ranges: Vec<SectionRange>,
+    quadrics: Vec<Vec<QuadricEntry>>,
 }
 
-/// One part of a treelet, decoded.
-pub struct LoadedPart {
-    /// Its record.
-    pub rec: PartRec,
-    /// Its nodes (in the BVH's numbering, starting at `rec.node_begin`).
-    pub nodes: Vec<BvhNode>,
-    /// Its triangle blocks.
-    pub blocks: Vec<TriBlock>,
-    /// Its mesh fragments.
-    pub frags: Vec<LoadedFrag>,
-    /// Its quadrics (parts holding a BVH root).
-    pub quadrics: Vec<QuadricEntry>,
-    /// Its patches, with their records (for attributes).
-    pub patches: Vec<(BilinearPatch, PatchRec)>,
-}
+impl TreeletView {
+    /// Validate `bytes` as treelet `name` of a scene whose BVHs have `blas_sizes`
+    /// (nodes, blocks) and which has `n_materials` materials.
+    pub fn open(
+        bytes: BlobBytes,
+        name: &str,
+        blas_sizes: &[(u32, u32)],
+        n_materials: u32,
+    ) -> Result<TreeletView, LoadError> {
+        let (id, ranges) = {
+            let blob = Blob::parse(bytes.as_ref(), name, BlobKind::Treelet)?;
+            (blob.id(), blob.ranges())
+        };
+        let mut v = TreeletView {
+            bytes,
+            name: name.to_string(),
+            id,
+            ranges,
+            quadrics: Vec::new(),
+        };
+        let qjson: &[u8] = v.section(SEC_QUADRICS_JSON)?;
+        if !qjson.is_empty() {
+            v.quadrics = serde_json::from_slice(qjson)
+                .map_err(|e| inconsistent(name, format!("quadric table: {e}")))?;
+        }
+        v.check(blas_sizes, n_materials)?;
+        Ok(v)
+    }
 
-/// A treelet's geometry, decoded and checked: what a worker holding it traces against.
-pub struct TreeletContents {
+    fn section<T: bytemuck::Pod>(&self, kind: u32) -> Result<&[T], LoadError> {
+        Ok(section_in(
+            self.bytes.as_ref(),
+            &self.ranges,
+            kind,
+            &self.name,
+        )?)
+    }
+
+    fn sec<T: bytemuck::Pod>(&self, kind: u32) -> &[T] {
+        // Element sizes and bounds were checked when the view was opened.
+        self.section(kind).unwrap_or(&[])
+    }
+
+    /// The treelet's id (from its header).
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// The blob's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
     /// Its parts.
-    pub parts: Vec<LoadedPart>,
-}
+    pub fn parts(&self) -> &[PartRec] {
+        self.sec(SEC_PARTS)
+    }
 
-/// Decode a validated treelet blob: every range is checked against its section, every
-/// index against what it indexes (`n_blas` BVHs, `n_materials` materials).
-pub fn decode_treelet(
-    blob: &Blob,
-    n_blas: usize,
-    n_materials: u32,
-) -> Result<TreeletContents, LoadError> {
-    let name = blob.name();
-    let recs: &[PartRec] = blob.section(SEC_PARTS)?;
-    let nodes: &[BvhNode] = blob.section(SEC_NODES)?;
-    let blocks: &[TriBlock] = blob.section(SEC_BLOCKS)?;
-    let frags: &[FragRec] = blob.section(SEC_FRAGS)?;
-    let f32s: &[f32] = blob.section(SEC_F32)?;
-    let u32s: &[u32] = blob.section(SEC_U32)?;
-    let i32s: &[i32] = blob.section(SEC_I32)?;
-    let patches: &[PatchRec] = blob.section(SEC_PATCHES)?;
-    let qjson: &[u8] = blob.section(SEC_QUADRICS_JSON)?;
-    let mut quadrics: Vec<Vec<QuadricEntry>> = if qjson.is_empty() {
-        vec![]
-    } else {
-        serde_json::from_slice(qjson)
-            .map_err(|e| inconsistent(name, format!("quadric table: {e}")))?
-    };
-    let check_mat = |m: u32| {
-        if m >= n_materials {
-            Err(inconsistent(name, format!("material {m} of {n_materials}")))
-        } else {
-            Ok(())
+    /// A part's nodes (the BVH's nodes `rec.node_begin..` in its numbering).
+    pub fn nodes(&self, p: &PartRec) -> &[BvhNode] {
+        &self.sec::<BvhNode>(SEC_NODES)[p.nodes_at as usize..(p.nodes_at + p.node_count) as usize]
+    }
+
+    /// A part's triangle blocks.
+    pub fn blocks(&self, p: &PartRec) -> &[TriBlock] {
+        &self.sec::<TriBlock>(SEC_BLOCKS)
+            [p.blocks_at as usize..(p.blocks_at + p.block_count) as usize]
+    }
+
+    /// A part's mesh fragments.
+    pub fn frags(&self, p: &PartRec) -> &[FragRec] {
+        &self.sec::<FragRec>(SEC_FRAGS)
+            [p.frag_begin as usize..(p.frag_begin + p.frag_count) as usize]
+    }
+
+    /// A part's quadrics (parts that hold a BVH's root).
+    pub fn quadrics(&self, part_index: usize) -> &[QuadricEntry] {
+        match self.parts().get(part_index) {
+            Some(p) if p.has_quadrics != 0 => self
+                .quadrics
+                .get(part_index)
+                .map(|q| q.as_slice())
+                .unwrap_or(&[]),
+            _ => &[],
         }
-    };
-    let mut out = Vec::with_capacity(recs.len());
-    for (pi, r) in recs.iter().enumerate() {
-        if r.blas as usize >= n_blas {
-            return Err(inconsistent(
-                name,
-                format!("part {pi} names BLAS {} of {n_blas}", r.blas),
-            ));
+    }
+
+    /// A part's patches.
+    pub fn patches(&self, p: &PartRec) -> &[PatchRec] {
+        &self.sec::<PatchRec>(SEC_PATCHES)
+            [p.patch_begin as usize..(p.patch_begin + p.patch_count) as usize]
+    }
+
+    /// Images copied into this treelet, with the pixel pool.
+    pub fn images(&self) -> (&[ImageRec], &[f32]) {
+        (self.sec(SEC_IMAGES), self.sec(SEC_PIXELS))
+    }
+
+    /// A fragment's BVH triangle ids.
+    pub fn frag_prims(&self, f: &FragRec) -> &[u32] {
+        &self.sec::<u32>(SEC_U32)[f.prim as usize..(f.prim + f.n_tris) as usize]
+    }
+
+    /// A fragment as a mesh (copied), with its source-triangle indices.
+    pub fn frag_mesh(&self, f: &FragRec) -> (TriangleMesh, Vec<u32>) {
+        let f32s: &[f32] = self.sec(SEC_F32);
+        let u32s: &[u32] = self.sec(SEC_U32);
+        let i32s: &[i32] = self.sec(SEC_I32);
+        let (nv, nt) = (f.n_verts as usize, f.n_tris as usize);
+        let r3 = |at: u32| -> Vec<Vec3> {
+            bytemuck::cast_slice::<f32, Vec3>(&f32s[at as usize..at as usize + nv * 3]).to_vec()
+        };
+        let mesh = TriangleMesh {
+            positions: r3(f.pos),
+            normals: (f.flags & FRAG_NORMALS != 0).then(|| r3(f.nrm)),
+            uvs: (f.flags & FRAG_UVS != 0).then(|| {
+                bytemuck::cast_slice::<f32, Vec2>(&f32s[f.uv as usize..f.uv as usize + nv * 2])
+                    .to_vec()
+            }),
+            indices: u32s[f.idx as usize..f.idx as usize + nt * 3].to_vec(),
+            face_indices: (f.flags & FRAG_FACES != 0)
+                .then(|| i32s[f.face as usize..f.face as usize + nt].to_vec()),
+            flip_normal: f.flags & FRAG_FLIP != 0,
+        };
+        (mesh, u32s[f.src as usize..f.src as usize + nt].to_vec())
+    }
+
+    /// A patch record as a shape.
+    pub fn patch_shape(pr: &PatchRec) -> BilinearPatch {
+        let v3 = |a: &[f32], k: usize| Vec3::new(a[k * 3], a[k * 3 + 1], a[k * 3 + 2]);
+        BilinearPatch {
+            p: [0, 1, 2, 3].map(|k| v3(&pr.p, k)),
+            n: (pr.flags & PATCH_NORMALS != 0).then(|| [0, 1, 2, 3].map(|k| v3(&pr.n, k))),
+            uv: (pr.flags & PATCH_UVS != 0)
+                .then(|| [0, 1, 2, 3].map(|k| Vec2::new(pr.uv[k * 2], pr.uv[k * 2 + 1]))),
+            flip: pr.flags & PATCH_FLIP != 0,
+            face_index: pr.face_index,
         }
-        let part_nodes = get(nodes, r.nodes_at, r.node_count, name, "nodes")?.to_vec();
-        let part_blocks = get(blocks, r.blocks_at, r.block_count, name, "blocks")?.to_vec();
-        let mut part_frags = Vec::with_capacity(r.frag_count as usize);
-        for f in get(frags, r.frag_begin, r.frag_count, name, "fragments")? {
-            check_mat(f.material)?;
-            let nv = f.n_verts;
-            let nt = f.n_tris;
-            let positions = vec3s(get(f32s, f.pos, nv * 3, name, "positions")?);
-            let normals = if f.flags & FRAG_NORMALS != 0 {
-                Some(vec3s(get(f32s, f.nrm, nv * 3, name, "normals")?))
+    }
+
+    fn check(&self, blas_sizes: &[(u32, u32)], n_materials: u32) -> Result<(), LoadError> {
+        let name = self.name.as_str();
+        let parts: &[PartRec] = self.section(SEC_PARTS)?;
+        let nodes: &[BvhNode] = self.section(SEC_NODES)?;
+        let blocks: &[TriBlock] = self.section(SEC_BLOCKS)?;
+        let frags: &[FragRec] = self.section(SEC_FRAGS)?;
+        let f32s: &[f32] = self.section(SEC_F32)?;
+        let u32s: &[u32] = self.section(SEC_U32)?;
+        let i32s: &[i32] = self.section(SEC_I32)?;
+        let patches: &[PatchRec] = self.section(SEC_PATCHES)?;
+        let mat = |m: u32| {
+            if m < n_materials {
+                Ok(())
             } else {
-                None
-            };
-            let uvs = if f.flags & FRAG_UVS != 0 {
-                Some(vec2s(get(f32s, f.uv, nv * 2, name, "uvs")?))
-            } else {
-                None
-            };
-            let indices = get(u32s, f.idx, nt * 3, name, "indices")?.to_vec();
-            if indices.iter().any(|&i| i >= nv) {
+                Err(inconsistent(name, format!("material {m} of {n_materials}")))
+            }
+        };
+        for (pi, p) in parts.iter().enumerate() {
+            let Some(&(bn, bb)) = blas_sizes.get(p.blas as usize) else {
                 return Err(inconsistent(
                     name,
-                    "a fragment's vertex index is out of range",
+                    format!("part {pi} names BLAS {} of {}", p.blas, blas_sizes.len()),
+                ));
+            };
+            get(nodes, p.nodes_at, p.node_count, name, "nodes")?;
+            get(blocks, p.blocks_at, p.block_count, name, "blocks")?;
+            if p.node_begin as u64 + p.node_count as u64 > bn as u64
+                || p.block_begin as u64 + p.block_count as u64 > bb as u64
+            {
+                return Err(inconsistent(
+                    name,
+                    format!("part {pi}: node or block range outside its BLAS"),
                 ));
             }
-            let source_tris = get(u32s, f.src, nt, name, "source triangles")?.to_vec();
-            let prims = get(u32s, f.prim, nt, name, "prims")?.to_vec();
-            let face_indices = if f.flags & FRAG_FACES != 0 {
-                Some(get(i32s, f.face, nt, name, "face indices")?.to_vec())
-            } else {
-                None
-            };
-            part_frags.push(LoadedFrag {
-                rec: *f,
-                mesh: TriangleMesh {
-                    positions,
-                    normals,
-                    uvs,
-                    indices,
-                    face_indices,
-                    flip_normal: f.flags & FRAG_FLIP != 0,
-                },
-                source_tris,
-                prims,
-            });
+            for n in &nodes[p.nodes_at as usize..(p.nodes_at + p.node_count) as usize] {
+                let children = n.imask.count_ones();
+                let (b0, bc) = super::cut::node_block_range(n);
+                if n.child_base as u64 + children as u64 > bn as u64
+                    || (bc > 0
+                        && (b0 < p.block_begin
+                            || b0 as u64 + bc as u64 > p.block_begin as u64 + p.block_count as u64))
+                {
+                    return Err(inconsistent(
+                        name,
+                        format!("part {pi}: a node's children or triangle blocks are out of range"),
+                    ));
+                }
+            }
+            for f in get(frags, p.frag_begin, p.frag_count, name, "fragments")? {
+                mat(f.material)?;
+                let (nv, nt) = (f.n_verts, f.n_tris);
+                get(f32s, f.pos, nv * 3, name, "positions")?;
+                if f.flags & FRAG_NORMALS != 0 {
+                    get(f32s, f.nrm, nv * 3, name, "normals")?;
+                }
+                if f.flags & FRAG_UVS != 0 {
+                    get(f32s, f.uv, nv * 2, name, "uvs")?;
+                }
+                if get(u32s, f.idx, nt * 3, name, "indices")?
+                    .iter()
+                    .any(|&i| i >= nv)
+                {
+                    return Err(inconsistent(
+                        name,
+                        "a fragment's vertex index is out of range",
+                    ));
+                }
+                get(u32s, f.src, nt, name, "source triangles")?;
+                get(u32s, f.prim, nt, name, "prims")?;
+                if f.flags & FRAG_FACES != 0 {
+                    get(i32s, f.face, nt, name, "face indices")?;
+                }
+            }
+            for pr in get(patches, p.patch_begin, p.patch_count, name, "patches")? {
+                mat(pr.material)?;
+            }
+            if p.has_quadrics != 0 {
+                for q in self.quadrics.get(pi).map(|q| q.as_slice()).unwrap_or(&[]) {
+                    mat(q.material)?;
+                }
+            }
         }
-        let part_quadrics = if r.has_quadrics != 0 {
-            quadrics.get_mut(pi).map(std::mem::take).unwrap_or_default()
-        } else {
-            vec![]
-        };
-        for q in &part_quadrics {
-            check_mat(q.material)?;
+        let (recs, pixels) = (
+            self.section::<ImageRec>(SEC_IMAGES)?,
+            self.section::<f32>(SEC_PIXELS)?,
+        );
+        for r in recs {
+            let n = r.width as u64 * r.channels as u64 * r.rows as u64;
+            if r.offset
+                .checked_add(n)
+                .is_none_or(|e| e > pixels.len() as u64)
+            {
+                return Err(inconsistent(
+                    name,
+                    format!("pixels of image {} lie outside the pool", r.image),
+                ));
+            }
         }
-        let mut part_patches = Vec::with_capacity(r.patch_count as usize);
-        for pr in get(patches, r.patch_begin, r.patch_count, name, "patches")? {
-            check_mat(pr.material)?;
-            let v3 = |a: &[f32], k: usize| Vec3::new(a[k * 3], a[k * 3 + 1], a[k * 3 + 2]);
-            let shape = BilinearPatch {
-                p: [0, 1, 2, 3].map(|k| v3(&pr.p, k)),
-                n: (pr.flags & PATCH_NORMALS != 0).then(|| [0, 1, 2, 3].map(|k| v3(&pr.n, k))),
-                uv: (pr.flags & PATCH_UVS != 0)
-                    .then(|| [0, 1, 2, 3].map(|k| Vec2::new(pr.uv[k * 2], pr.uv[k * 2 + 1]))),
-                flip: pr.flags & PATCH_FLIP != 0,
-                face_index: pr.face_index,
-            };
-            part_patches.push((shape, *pr));
-        }
-        out.push(LoadedPart {
-            rec: *r,
-            nodes: part_nodes,
-            blocks: part_blocks,
-            frags: part_frags,
-            quadrics: part_quadrics,
-            patches: part_patches,
-        });
+        Ok(())
     }
-    Ok(TreeletContents { parts: out })
 }

@@ -10,6 +10,6 @@ pub mod spec;
 pub mod write;
 
 pub use blob::{AlignedBuf, BlobError};
-pub use load::{LoadError, TreeletContents, decode_treelet, load_prepared, parse_manifest};
+pub use load::{LoadError, TreeletView, load_prepared, parse_manifest};
 pub use spec::Manifest;
 pub use write::{PrepareError, PrepareOptions, prepare};
