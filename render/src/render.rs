@@ -3,9 +3,8 @@
 
 use crate::film::PixelBuffer;
 use crate::integrator::{RayCounts, li};
-use crate::sampler::Sampler;
 use crate::scene::Scene;
-use glam::{UVec2, Vec2, Vec3};
+use glam::{UVec2, Vec3};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
@@ -143,12 +142,9 @@ fn render_tile(
 /// One camera sample of `pixel`: its radiance (clamped as the film asks) and filter
 /// weight.
 pub fn render_sample(scene: &Scene, pixel: UVec2, index: u32, st: &mut RenderStats) -> (Vec3, f32) {
-    let mut sampler = Sampler::new(pixel, index, scene.settings.seed, 0);
-    let (offset, w) = scene.film.filter.sample(sampler.get_2d());
-    let u_lens = sampler.get_2d();
-    let p_film = pixel.as_vec2() + Vec2::splat(0.5) + offset;
-    let ray = scene.camera.generate_ray(p_film, u_lens);
-    let mut l = li(scene, ray, &mut sampler, &mut st.rays);
+    let (ray, path) = scene.camera_path(pixel, index);
+    let w = path.weight;
+    let mut l = li(scene, ray, path, &mut st.rays);
     st.samples += 1;
     st.paths += 1;
     if !l.is_finite() {
