@@ -210,13 +210,14 @@ impl PixelBounds {
     }
 }
 
-/// Accumulated weighted radiance of a block of pixels.
+/// Accumulated weighted radiance of a block of pixels, in f64 so that the order in
+/// which contributions arrive (threads, workers) does not measurably change the image.
 #[derive(Clone, Debug)]
 pub struct PixelBuffer {
     /// Size in pixels.
     pub size: UVec2,
     /// Per pixel: Σ w·L (rgb) and Σ w.
-    pub sums: Vec<[f32; 4]>,
+    pub sums: Vec<[f64; 4]>,
 }
 
 impl PixelBuffer {
@@ -232,10 +233,34 @@ impl PixelBuffer {
     #[inline]
     pub fn add(&mut self, p: UVec2, l: Vec3, w: f32) {
         let s = &mut self.sums[(p.y * self.size.x + p.x) as usize];
-        s[0] += w * l.x;
-        s[1] += w * l.y;
-        s[2] += w * l.z;
-        s[3] += w;
+        s[0] += (w * l.x) as f64;
+        s[1] += (w * l.y) as f64;
+        s[2] += (w * l.z) as f64;
+        s[3] += w as f64;
+    }
+
+    /// Add an already weighted contribution `wl` (no weight) to pixel `p`.
+    #[inline]
+    pub fn add_weighted(&mut self, p: UVec2, wl: Vec3) {
+        let s = &mut self.sums[(p.y * self.size.x + p.x) as usize];
+        s[0] += wl.x as f64;
+        s[1] += wl.y as f64;
+        s[2] += wl.z as f64;
+    }
+
+    /// Add a sample's filter weight to pixel `p`.
+    #[inline]
+    pub fn add_weight(&mut self, p: UVec2, w: f64) {
+        self.sums[(p.y * self.size.x + p.x) as usize][3] += w;
+    }
+
+    /// Add another buffer of the same size.
+    pub fn merge(&mut self, o: &PixelBuffer) {
+        for (a, b) in self.sums.iter_mut().zip(&o.sums) {
+            for k in 0..4 {
+                a[k] += b[k];
+            }
+        }
     }
 
     /// The reconstructed pixel values (rgb, row-major), scaled by `imaging_ratio`.

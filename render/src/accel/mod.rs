@@ -235,6 +235,52 @@ impl TriBvh {
         }
     }
 
+    #[inline]
+    fn run_from<Q: Query>(&self, ray: &Ray, q: &mut Q, best: Best) -> Option<RawHit> {
+        if self.s.nodes.is_empty() {
+            return None;
+        }
+        let start = traverse::Start {
+            node: 0,
+            best_t: best.t,
+            best_prim: best.prim,
+        };
+        let g = traverse::Region::whole(&self.s);
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: as in `run`.
+            return unsafe { traverse_avx2::run_region(g, ray, q, start, &mut traverse::NoRemote) };
+        }
+        // SAFETY: as in `run`.
+        unsafe {
+            traverse::traverse_region::<traverse_scalar::Scalar, Q, _>(
+                g,
+                ray,
+                q,
+                start,
+                &mut traverse::NoRemote,
+            )
+        }
+    }
+
+    /// Closest hit that beats `best`: `t < best.t`, or `t == best.t` with a smaller prim
+    /// (`best.prim == u32::MAX`: any prim wins ties). `ray.tmin` still applies.
+    pub fn intersect_beating(&self, ray: &Ray, best: Best) -> Option<TriHit> {
+        self.run_from(ray, &mut Plain::<false>, best)
+            .map(|h| self.finish(h, ray))
+    }
+
+    /// As [`TriBvh::intersect_beating`], for candidates `accept` confirms.
+    pub fn intersect_beating_filtered(
+        &self,
+        ray: &Ray,
+        best: Best,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> Option<TriHit> {
+        self.run_from(ray, &mut Filtered::<false> { f: accept }, best)
+            .map(|h| self.finish(h, ray))
+    }
+
     /// Closest hit with `tmin < t < tmax`; equal distances resolve to the smaller `prim`.
     pub fn intersect(&self, ray: &Ray) -> Option<TriHit> {
         self.run(ray, &mut Plain::<false>)
@@ -265,6 +311,216 @@ impl TriBvh {
         accept: &mut dyn FnMut(u32, f32, f32) -> bool,
     ) -> bool {
         self.run(ray, &mut Filtered::<true> { f: accept }).is_some()
+    }
+}
+
+/// One treelet's run of a BVH's nodes (global indices `node_base..`) with their triangle
+/// blocks: traversed on its own, handing children that lie outside to the caller (they
+/// live in other treelets). Used by the distributed renderer; the arithmetic is the
+/// whole-BVH traversal's, so hits are bit-identical.
+#[derive(Clone, Copy, Debug)]
+pub struct BvhPart<'a> {
+    nodes: &'a [BvhNode],
+    node_base: u32,
+    blocks: &'a [TriBlock],
+    block_base: u32,
+    abs_max: f32,
+    stack_need: usize,
+    simd: bool,
+}
+
+/// The best hit of a ray so far, which a partial traversal must beat.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Best {
+    /// Distance (exclusive upper bound when `prim` is `u32::MAX`).
+    pub t: f32,
+    /// Prim of the hit, or `u32::MAX` if there is none yet.
+    pub prim: u32,
+}
+
+impl<'a> BvhPart<'a> {
+    /// A part: `nodes` are the BVH's nodes `node_base..`, `blocks` its blocks
+    /// `block_base..`. `abs_max` and `stack_need` must be the whole BVH's (they size box
+    /// padding and the stack). Every in-range node's in-range children and its blocks
+    /// must lie in the part: checked here.
+    pub fn new(
+        nodes: &'a [BvhNode],
+        node_base: u32,
+        blocks: &'a [TriBlock],
+        block_base: u32,
+        abs_max: f32,
+        stack_need: usize,
+    ) -> Result<BvhPart<'a>, BvhError> {
+        let (blo, bhi) = (block_base as u64, block_base as u64 + blocks.len() as u64);
+        for (i, n) in nodes.iter().enumerate() {
+            let mut end = 0u32;
+            for slot in 0..8 {
+                let m = n.child_meta[slot];
+                if m != 0 && n.imask & (1 << slot) == 0 {
+                    end = end.max((m & 0x1f) as u32 + (m >> 5).count_ones());
+                }
+            }
+            let nb = end.div_ceil(BLOCK_LANES as u32) as u64;
+            let b0 = n.tri_block_base as u64;
+            if nb > 0 && (b0 < blo || b0 + nb > bhi) {
+                return Err(BvhError::Invalid(format!(
+                    "node {}: triangle blocks outside the part",
+                    node_base as u64 + i as u64
+                )));
+            }
+        }
+        Ok(BvhPart {
+            nodes,
+            node_base,
+            blocks,
+            block_base,
+            abs_max,
+            stack_need: stack_need.max(16),
+            simd: simd_available(),
+        })
+    }
+
+    /// Whether global node `n` is in this part.
+    pub fn contains(&self, n: u32) -> bool {
+        n >= self.node_base && ((n - self.node_base) as usize) < self.nodes.len()
+    }
+
+    fn region(&self) -> traverse::Region {
+        traverse::Region {
+            nodes: self.nodes.as_ptr(),
+            blocks: self.blocks.as_ptr(),
+            lo: self.node_base,
+            hi: self.node_base + self.nodes.len() as u32,
+            block_base: self.block_base,
+            abs_max: self.abs_max,
+            stack_need: self.stack_need,
+        }
+    }
+
+    fn run<Q: Query>(
+        &self,
+        ray: &Ray,
+        q: &mut Q,
+        start: traverse::Start,
+        remote: &mut Vec<(u32, f32)>,
+    ) -> Option<RawHit> {
+        if !self.contains(start.node) {
+            return None;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: features detected; the part was validated in `new`.
+            return unsafe { traverse_avx2::run_region(self.region(), ray, q, start, remote) };
+        }
+        // SAFETY: no features needed; validated in `new`.
+        unsafe {
+            traverse::traverse_region::<traverse_scalar::Scalar, Q, _>(
+                self.region(),
+                ray,
+                q,
+                start,
+                remote,
+            )
+        }
+    }
+
+    fn finish(&self, h: RawHit, ray: &Ray) -> TriHit {
+        let b = &self.blocks[(h.block - self.block_base) as usize];
+        let (u, v) = tri_uv(&b.tri(h.lane as usize), ray.origin, ray.dir);
+        TriHit {
+            t: h.t,
+            prim: b.prim[h.lane as usize],
+            u,
+            v,
+        }
+    }
+
+    fn start(ray: &Ray, node: u32, best: Option<Best>) -> traverse::Start {
+        match best {
+            Some(b) => traverse::Start {
+                node,
+                best_t: b.t,
+                best_prim: b.prim,
+            },
+            None => traverse::Start {
+                node,
+                best_t: ray.tmax.next_down(),
+                best_prim: u32::MAX,
+            },
+        }
+    }
+
+    /// Closest hit below the subtree of `node` that beats `best` (equal `t`: smaller
+    /// prim); children outside the part are appended to `remote` as (node, entry t).
+    pub fn closest(
+        &self,
+        ray: &Ray,
+        node: u32,
+        best: Option<Best>,
+        remote: &mut Vec<(u32, f32)>,
+    ) -> Option<TriHit> {
+        let s = Self::start(ray, node, best);
+        self.run(ray, &mut Plain::<false>, s, remote)
+            .map(|h| self.finish(h, ray))
+    }
+
+    /// As [`BvhPart::closest`], for candidates `accept(prim, u, v)` confirms.
+    pub fn closest_filtered(
+        &self,
+        ray: &Ray,
+        node: u32,
+        best: Option<Best>,
+        remote: &mut Vec<(u32, f32)>,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> Option<TriHit> {
+        let s = Self::start(ray, node, best);
+        self.run(ray, &mut Filtered::<false> { f: accept }, s, remote)
+            .map(|h| self.finish(h, ray))
+    }
+
+    /// Whether anything below `node` in this part blocks the ray; children outside are
+    /// appended to `remote` (only meaningful when this returns false).
+    pub fn occluded(&self, ray: &Ray, node: u32, remote: &mut Vec<(u32, f32)>) -> bool {
+        let s = Self::start(ray, node, None);
+        self.run(ray, &mut Plain::<true>, s, remote).is_some()
+    }
+
+    /// As [`BvhPart::occluded`], for candidates `accept` confirms.
+    pub fn occluded_filtered(
+        &self,
+        ray: &Ray,
+        node: u32,
+        remote: &mut Vec<(u32, f32)>,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> bool {
+        let s = Self::start(ray, node, None);
+        self.run(ray, &mut Filtered::<true> { f: accept }, s, remote)
+            .is_some()
+    }
+}
+
+impl TriBvh {
+    /// The whole BVH as one part (for tests and single-treelet scenes).
+    pub fn as_part(&self) -> BvhPart<'_> {
+        BvhPart {
+            nodes: &self.s.nodes,
+            node_base: 0,
+            blocks: &self.s.blocks,
+            block_base: 0,
+            abs_max: self.s.abs_max,
+            stack_need: self.s.stack_need,
+            simd: self.simd,
+        }
+    }
+
+    /// Largest absolute vertex coordinate (sizes the box-test padding of parts).
+    pub fn abs_max(&self) -> f32 {
+        self.s.abs_max
+    }
+
+    /// Stack entries a traversal may need.
+    pub fn stack_need(&self) -> usize {
+        self.s.stack_need
     }
 }
 

@@ -32,7 +32,6 @@ pub(super) struct RayPre {
     /// 1 where the (clamped) direction component is negative.
     pub neg: [usize; 3],
     pub tmin: f32,
-    pub tmax: f32,
 }
 
 impl RayPre {
@@ -59,7 +58,6 @@ impl RayPre {
             pad_t: (inv_d.abs() * pad).into(),
             neg: [neg & 1, (neg >> 1) & 1, neg >> 2],
             tmin,
-            tmax,
         })
     }
 }
@@ -251,6 +249,82 @@ pub(super) struct RawHit {
 /// Fixed stack size used without heap allocation; deeper trees use a `Vec`.
 pub(super) const INLINE_STACK: usize = 256;
 
+/// The nodes and blocks a traversal may read: a whole BVH, or one contiguous run of a
+/// BVH's nodes `[lo, hi)` and their blocks (a treelet's part). Pointers are biased so
+/// that global indices address them directly; only indices in range are dereferenced.
+#[derive(Clone, Copy)]
+pub(super) struct Region {
+    pub nodes: *const BvhNode,
+    pub blocks: *const TriBlock,
+    pub lo: u32,
+    pub hi: u32,
+    pub block_base: u32,
+    pub abs_max: f32,
+    pub stack_need: usize,
+}
+
+impl Region {
+    /// The whole of a validated storage.
+    pub fn whole(s: &Storage) -> Region {
+        Region {
+            nodes: s.nodes.as_ptr(),
+            blocks: s.blocks.as_ptr(),
+            lo: 0,
+            hi: s.nodes.len() as u32,
+            block_base: 0,
+            abs_max: s.abs_max,
+            stack_need: s.stack_need,
+        }
+    }
+}
+
+/// Where a traversal starts and the best hit it must beat.
+#[derive(Clone, Copy)]
+pub(super) struct Start {
+    /// First node (global index, inside the region).
+    pub node: u32,
+    /// Candidates must have `t <= best_t` (and beat `best_prim` on ties).
+    pub best_t: f32,
+    /// Prim of the best hit so far (`u32::MAX`: none).
+    pub best_prim: u32,
+}
+
+/// Receives children that lie outside the region (a partial traversal).
+pub(super) trait Remote {
+    /// Whether children are checked against the region at all.
+    const PARTIAL: bool;
+    /// Child node `node` (global index) is to be visited elsewhere, entered at `t`.
+    fn push(&mut self, node: u32, t: f32);
+}
+
+/// A whole BVH: every child is local.
+pub(super) struct NoRemote;
+
+impl Remote for NoRemote {
+    const PARTIAL: bool = false;
+    #[inline(always)]
+    fn push(&mut self, _: u32, _: f32) {}
+}
+
+impl Remote for Vec<(u32, f32)> {
+    const PARTIAL: bool = true;
+    #[inline(always)]
+    fn push(&mut self, node: u32, t: f32) {
+        Vec::push(self, (node, t));
+    }
+}
+
+/// Inverse of [`sort_key`].
+#[inline(always)]
+pub(super) fn key_t(k: u32) -> f32 {
+    let b = if k & 0x8000_0000 != 0 {
+        k ^ 0x8000_0000
+    } else {
+        !k
+    };
+    f32::from_bits(b)
+}
+
 /// Traverse `s` with kernel `K` for query `Q`.
 ///
 /// # Safety
@@ -262,23 +336,50 @@ pub(super) unsafe fn traverse<K: Kernel, Q: Query>(
     ray: &Ray,
     q: &mut Q,
 ) -> Option<RawHit> {
-    let r = &RayPre::new(ray.origin, ray.dir, ray.tmin, ray.tmax, s.abs_max)?;
-    if s.stack_need <= INLINE_STACK {
+    let start = Start {
+        node: 0,
+        best_t: ray.tmax.next_down(),
+        best_prim: u32::MAX,
+    };
+    unsafe { traverse_region::<K, Q, NoRemote>(Region::whole(s), ray, q, start, &mut NoRemote) }
+}
+
+/// Traverse a region from `start`, sending children outside it to `remote`.
+///
+/// # Safety
+/// As for [`traverse`]; the region's pointers and range must describe validated nodes
+/// whose in-range children and blocks are in range too.
+#[inline(always)]
+pub(super) unsafe fn traverse_region<K: Kernel, Q: Query, R: Remote>(
+    g: Region,
+    ray: &Ray,
+    q: &mut Q,
+    start: Start,
+    remote: &mut R,
+) -> Option<RawHit> {
+    let r = &RayPre::new(ray.origin, ray.dir, ray.tmin, ray.tmax, g.abs_max)?;
+    if g.stack_need <= INLINE_STACK {
         let mut st = [const { std::mem::MaybeUninit::<u64>::uninit() }; INLINE_STACK];
-        unsafe { traverse_with::<K, Q>(s, r, q, st.as_mut_ptr() as *mut u64) }
+        unsafe { traverse_with::<K, Q, R>(g, r, q, st.as_mut_ptr() as *mut u64, start, remote) }
     } else {
-        unsafe { traverse_deep::<K, Q>(s, r, q) }
+        unsafe { traverse_deep::<K, Q, R>(g, r, q, start, remote) }
     }
 }
 
 /// Heap-stack variant for pathologically deep trees (kept out of line).
 ///
 /// # Safety
-/// As for [`traverse`].
+/// As for [`traverse_region`].
 #[inline(never)]
-unsafe fn traverse_deep<K: Kernel, Q: Query>(s: &Storage, r: &RayPre, q: &mut Q) -> Option<RawHit> {
-    let mut st = vec![0u64; s.stack_need];
-    unsafe { traverse_with::<K, Q>(s, r, q, st.as_mut_ptr()) }
+unsafe fn traverse_deep<K: Kernel, Q: Query, R: Remote>(
+    g: Region,
+    r: &RayPre,
+    q: &mut Q,
+    start: Start,
+    remote: &mut R,
+) -> Option<RawHit> {
+    let mut st = vec![0u64; g.stack_need];
+    unsafe { traverse_with::<K, Q, R>(g, r, q, st.as_mut_ptr(), start, remote) }
 }
 
 /// Compare-exchange so that `a >= b` afterwards.
@@ -354,28 +455,31 @@ unsafe fn order<Q: Query>(k: &mut [u64; 8], nk: usize, st: *mut u64, sp: &mut us
 }
 
 #[inline(always)]
-unsafe fn traverse_with<K: Kernel, Q: Query>(
-    s: &Storage,
+unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
+    g: Region,
     r: &RayPre,
     q: &mut Q,
     st: *mut u64,
+    start: Start,
+    remote: &mut R,
 ) -> Option<RawHit> {
     let rk = unsafe { K::setup(r) };
-    let nodes = s.nodes.as_ptr();
-    // Node at reference `r` (= index * NODE_UNITS).
-    let at = |r: u32| unsafe { (nodes as *const u64).add(r as usize) } as *const BvhNode;
-    let blocks = s.blocks.as_ptr();
+    let nodes = g.nodes.wrapping_sub(g.lo as usize);
+    // Node at reference `r` (= index * NODE_UNITS); only dereferenced in range.
+    let at = |r: u32| (nodes as *const u64).wrapping_add(r as usize) as *const BvhNode;
+    let blocks = g.blocks.wrapping_sub(g.block_base as usize);
+    let (lo_ref, hi_ref) = (g.lo * NODE_UNITS, g.hi * NODE_UNITS);
     let mut sp = 0usize;
     // `t <= best_t` is the candidate test, so start just below tmax (exclusive bound).
     // Ties on equal t go to the smaller prim id; real prims are < u32::MAX.
-    let mut best_t = r.tmax.next_down();
+    let mut best_t = start.best_t;
     // Integer form of `best_t` for culling stack entries: `entry_key <= best_key` iff
     // `t <= best_t` (with -0 mapped to +0 so that the two zeros compare equal).
     let cull_key = |t: f32| sort_key(if t == 0.0 { 0.0 } else { t });
     let mut best_key = cull_key(best_t);
-    let mut best_prim = u32::MAX;
+    let mut best_prim = start.best_prim;
     let mut best: Option<RawHit> = None;
-    let mut cur = 0u32;
+    let mut cur = start.node * NODE_UNITS;
     let mut tt = [0f32; 8];
     let mut h = NodeHits {
         kids: [0; 8],
@@ -390,10 +494,35 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
         } else {
             unsafe { K::node::<false>(node, &rk, best_t, &mut h) };
         }
-        let nk = h.nk as usize;
+        let mut nk = h.nk as usize;
+        if R::PARTIAL && nk != 0 {
+            // Children outside the region are visited elsewhere: hand them over with
+            // their entry distance (any-hit queries key by exit, so pass 0: they are
+            // culled by tmax only, which they already passed).
+            let mut kept = 0;
+            for i in 0..nk {
+                let e = h.kids[i];
+                let nref = e as u32;
+                if nref < lo_ref || nref >= hi_ref {
+                    let t = if Q::ANY_HIT {
+                        0.0
+                    } else {
+                        key_t((e >> 32) as u32)
+                    };
+                    remote.push(nref / NODE_UNITS, t);
+                } else {
+                    h.kids[kept] = e;
+                    kept += 1;
+                }
+            }
+            for k in &mut h.kids[kept..nk] {
+                *k = 0;
+            }
+            nk = kept;
+        }
         let mut tri_mask = h.tri_mask;
         if tri_mask != 0 {
-            let b0 = unsafe { blocks.add(node.tri_block_base as usize) } as *const u8;
+            let b0 = blocks.wrapping_add(node.tri_block_base as usize) as *const u8;
             K::prefetch_block(b0);
             if tri_mask > 0xff {
                 K::prefetch_block(b0.wrapping_add(320));
@@ -426,7 +555,7 @@ unsafe fn traverse_with<K: Kernel, Q: Query>(
                 if lanes != 0 {
                     let bi = node.tri_block_base + g;
                     // SAFETY: leaf ranges were validated against the block count.
-                    let b = unsafe { &*blocks.add(bi as usize) };
+                    let b = unsafe { &*blocks.wrapping_add(bi as usize) };
                     let mut ok = unsafe { K::block(b, &rk, best_t, lanes, &mut tt) } & lanes;
                     if ok != 0 {
                         if Q::ANY_HIT && !Q::FILTERED {

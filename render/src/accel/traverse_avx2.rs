@@ -13,7 +13,8 @@ use std::arch::x86_64::*;
 
 use super::Ray;
 use super::traverse::{
-    COMPRESS_LUT, Kernel, NODE_UNITS, NodeHits, PREFIX_LUT, Query, RawHit, RayPre, traverse,
+    COMPRESS_LUT, Kernel, NODE_UNITS, NodeHits, PREFIX_LUT, Query, RawHit, RayPre, Region, Remote,
+    Start, traverse, traverse_region,
 };
 use super::tri_bvh::{BvhNode, Storage, TriBlock};
 
@@ -278,4 +279,19 @@ pub(super) fn available() -> bool {
 #[target_feature(enable = "avx2,fma,bmi1,bmi2,popcnt,lzcnt")]
 pub(super) unsafe fn run<Q: Query>(s: &Storage, ray: &Ray, q: &mut Q) -> Option<RawHit> {
     unsafe { traverse::<Avx2, Q>(s, ray, q) }
+}
+
+/// Partial traversal entry point compiled with AVX2 + FMA.
+///
+/// # Safety
+/// [`available`] must be true; the region must be validated.
+#[target_feature(enable = "avx2,fma,bmi1,bmi2,popcnt,lzcnt")]
+pub(super) unsafe fn run_region<Q: Query, R: Remote>(
+    g: Region,
+    ray: &Ray,
+    q: &mut Q,
+    start: Start,
+    remote: &mut R,
+) -> Option<RawHit> {
+    unsafe { traverse_region::<Avx2, Q, R>(g, ray, q, start, remote) }
 }

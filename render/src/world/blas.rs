@@ -2,7 +2,7 @@
 //! plus analytic shapes, with the primitive attributes shading needs.
 
 use super::analytic::AnalyticSet;
-use super::{BlasDesc, MeshPrim, PrimAttrs, PrimHit, ShapePrim};
+use super::{BlasDesc, Bound, MeshPrim, PrimAttrs, PrimHit, ShapePrim};
 use crate::accel::{Ray as TriRay, TriBvh};
 use crate::geometry::bilinear::BilinearPatch;
 use crate::geometry::quadric::Quadric;
@@ -218,24 +218,29 @@ impl Blas {
     }
 
     /// Closest hit in (0, tmax), in this BLAS's space.
-    pub fn intersect(&self, o: Vec3, d: Vec3, tmax: f32) -> Option<(f32, PrimHit)> {
+    pub fn intersect(&self, o: Vec3, d: Vec3, bound: Bound) -> Option<(f32, PrimHit)> {
         let ray = TriRay {
             origin: o,
             dir: d,
             tmin: 0.0,
-            tmax,
+            tmax: bound.limit(),
         };
+        let tb = bound.tri_best();
         let th = if self.has_alpha {
             self.tris
-                .intersect_filtered(&ray, &mut |p, u, v| self.tri_alpha_keeps(p, u, v, o, d))
+                .intersect_beating_filtered(&ray, tb, &mut |p, u, v| {
+                    self.tri_alpha_keeps(p, u, v, o, d)
+                })
         } else {
-            self.tris.intersect(&ray)
+            self.tris.intersect_beating(&ray, tb)
         };
+        let mut bound = bound;
         let mut best = th.map(|h| {
             let (mesh, tri) = self.locate(h.prim);
             (
                 h.t,
                 PrimHit::Tri {
+                    prim: h.prim,
                     mesh,
                     tri,
                     b1: h.u,
@@ -243,19 +248,26 @@ impl Blas {
                 },
             )
         });
+        if let Some((t, p)) = &best {
+            bound = Bound {
+                t: *t,
+                key: Some(p.key()),
+            };
+        }
         if !self.analytic.bounds.is_empty() {
-            let tmax2 = best.map(|b| b.0).unwrap_or(tmax);
-            let mut found: Option<(f32, PrimHit)> = None;
-            self.analytic.visit(o, d, tmax2, false, &mut |i, tm| {
-                let r = self.analytic_test(i, o, d, tm)?;
-                if found.is_none_or(|f| r.0 < f.0) {
-                    found = Some(r);
-                }
-                Some(r.0)
-            });
-            if let Some(f) = found {
-                best = Some(f);
-            }
+            self.analytic
+                .visit(o, d, bound.limit(), false, &mut |i, _| {
+                    let r = self.analytic_test(i, o, d, bound.limit())?;
+                    if !bound.beaten_by(r.0, r.1.key()) {
+                        return None;
+                    }
+                    bound = Bound {
+                        t: r.0,
+                        key: Some(r.1.key()),
+                    };
+                    best = Some(r);
+                    Some(r.0.next_up())
+                });
         }
         best
     }
@@ -289,7 +301,9 @@ impl Blas {
     /// Surface geometry and attributes at a hit (in this BLAS's space).
     pub fn surface(&self, prim: &PrimHit) -> (SurfaceGeom, &PrimAttrs, Option<u32>) {
         match *prim {
-            PrimHit::Tri { mesh, tri, b1, b2 } => {
+            PrimHit::Tri {
+                mesh, tri, b1, b2, ..
+            } => {
                 let m = &self.meshes[mesh as usize];
                 (
                     m.mesh.interaction(tri, b1, b2),

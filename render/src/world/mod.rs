@@ -101,6 +101,8 @@ impl BlasDesc {
 pub enum PrimHit {
     /// A triangle, with barycentrics of its second and third vertex.
     Tri {
+        /// The triangle's id in the BLAS's BVH (breaks ties between equal distances).
+        prim: u32,
         /// Mesh index in the BLAS.
         mesh: u32,
         /// Triangle index in the mesh.
@@ -126,6 +128,82 @@ pub enum PrimHit {
         /// Patch v.
         v: f32,
     },
+}
+
+impl PrimHit {
+    /// Order among hits at the same distance in one BLAS: triangles (by prim) before
+    /// quadrics before patches (by index). With the instance index in front, this makes
+    /// the closest hit independent of the order anything is visited in.
+    pub fn key(&self) -> (u8, u32) {
+        match *self {
+            PrimHit::Tri { prim, .. } => (0, prim),
+            PrimHit::Quadric { idx, .. } => (1, idx),
+            PrimHit::Patch { idx, .. } => (2, idx),
+        }
+    }
+}
+
+/// The hit a candidate must beat: closer, or as close with a smaller key.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bound {
+    /// Distance of the best hit, or the exclusive end of the ray.
+    pub t: f32,
+    /// Key of the best hit; candidates at equal distance win with a smaller key. `None`:
+    /// there is no hit yet and `t` is exclusive.
+    pub key: Option<(u8, u32)>,
+}
+
+impl Bound {
+    /// No hit yet; hits must lie before `tmax`.
+    pub fn open(tmax: f32) -> Bound {
+        Bound { t: tmax, key: None }
+    }
+
+    /// The bound, for candidates of instance `inst`, set by `best` (a hit in instance
+    /// `best_inst`): ties go to the smaller instance, then to the smaller key.
+    pub fn for_instance(best: Option<(f32, u32, (u8, u32))>, inst: u32, tmax: f32) -> Bound {
+        match best {
+            None => Bound::open(tmax),
+            Some((t, bi, key)) => Bound {
+                t,
+                key: Some(match bi.cmp(&inst) {
+                    std::cmp::Ordering::Less => (0, 0),
+                    std::cmp::Ordering::Greater => (u8::MAX, u32::MAX),
+                    std::cmp::Ordering::Equal => key,
+                }),
+            },
+        }
+    }
+
+    /// Whether a candidate at `t` with `key` beats this bound.
+    #[inline]
+    pub fn beaten_by(&self, t: f32, key: (u8, u32)) -> bool {
+        t < self.t || self.key.is_some_and(|k| t == self.t && key < k)
+    }
+
+    /// The same bound in the triangle kernel's terms.
+    pub fn tri_best(&self) -> crate::accel::Best {
+        match self.key {
+            None => crate::accel::Best {
+                t: self.t.next_down(),
+                prim: u32::MAX,
+            },
+            Some((0, p)) => crate::accel::Best { t: self.t, prim: p },
+            Some((_, _)) => crate::accel::Best {
+                t: self.t,
+                prim: u32::MAX,
+            },
+        }
+    }
+
+    /// An exclusive distance limit that keeps every candidate that could beat the bound.
+    pub fn limit(&self) -> f32 {
+        if self.key.is_some() {
+            self.t.next_up()
+        } else {
+            self.t
+        }
+    }
 }
 
 /// A closest hit.
@@ -220,26 +298,29 @@ impl World {
         }
     }
 
-    /// Closest hit of o + t·d in (0, tmax).
+    /// Closest hit of o + t·d in (0, tmax). Equal distances resolve by instance, then
+    /// by [`PrimHit::key`], so the result does not depend on traversal order.
     pub fn intersect(&self, o: Vec3, d: Vec3, tmax: f32) -> Option<Hit> {
         if self.instances.len() == 1 {
             let inst = &self.instances[0];
             let (oo, od) = self.to_object(inst, o, d);
             return self.blases[inst.blas as usize]
-                .intersect(oo, od, tmax)
+                .intersect(oo, od, Bound::open(tmax))
                 .map(|(t, prim)| Hit { t, inst: 0, prim });
         }
         let mut best: Option<Hit> = None;
-        self.tlas.visit(o, d, tmax, false, &mut |i, tm| {
+        self.tlas.visit(o, d, tmax, false, &mut |i, _| {
             let inst = &self.instances[i];
             let (oo, od) = self.to_object(inst, o, d);
-            let (t, prim) = self.blases[inst.blas as usize].intersect(oo, od, tm)?;
+            let bound =
+                Bound::for_instance(best.map(|h| (h.t, h.inst, h.prim.key())), i as u32, tmax);
+            let (t, prim) = self.blases[inst.blas as usize].intersect(oo, od, bound)?;
             best = Some(Hit {
                 t,
                 inst: i as u32,
                 prim,
             });
-            Some(t)
+            Some(t.next_up())
         });
         best
     }
