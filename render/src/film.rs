@@ -268,11 +268,11 @@ impl PixelBuffer {
         let mut out = Vec::with_capacity(self.sums.len() * 3);
         for s in &self.sums {
             let k = if s[3] != 0.0 {
-                imaging_ratio / s[3]
+                imaging_ratio as f64 / s[3]
             } else {
                 0.0
             };
-            out.extend_from_slice(&[s[0] * k, s[1] * k, s[2] * k]);
+            out.extend_from_slice(&[(s[0] * k) as f32, (s[1] * k) as f32, (s[2] * k) as f32]);
         }
         out
     }
