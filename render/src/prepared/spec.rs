@@ -301,6 +301,12 @@ pub struct BlasSpec {
     pub bounds: [Vec3; 2],
     /// Copied whole into the root treelet (small instanced object).
     pub copied: bool,
+    /// Index of its root node in the renumbered node array (`u32::MAX`: no triangles).
+    pub root_node: u32,
+    /// Largest absolute vertex coordinate (box-test padding of partial traversals).
+    pub abs_max: f32,
+    /// Traversal stack entries its BVH may need.
+    pub stack_need: u32,
 }
 
 /// A placed BLAS.

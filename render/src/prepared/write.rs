@@ -308,6 +308,12 @@ fn prepare_with(
     for (p, &bin) in others.into_iter().zip(&bins) {
         treelets[bin].push(p);
     }
+    // Within a treelet, keep each BLAS's pieces together (the root piece first): then its
+    // nodes and blocks in the treelet are one contiguous run, in the numbering and in
+    // the blob.
+    for pieces in &mut treelets {
+        pieces.sort_by_key(|p| (p.blas, !p.analytic));
+    }
 
     // Renumber every BLAS's nodes and blocks in treelet order.
     let mut tables = SpecTables::default();
@@ -326,24 +332,34 @@ fn prepare_with(
     let mut blas_root_treelet = vec![0u32; blases.len()];
     for (ti, pieces) in treelets.iter().enumerate() {
         for p in pieces {
-            let b = p.blas as usize;
             if p.analytic {
-                blas_root_treelet[b] = ti as u32;
+                blas_root_treelet[p.blas as usize] = ti as u32;
             }
-            for &g in &p.groups {
-                let grp = trees[b].groups[g as usize];
-                for n in grp.first..grp.first + grp.count {
-                    node_map[b][n as usize] = next_node[b];
-                    next_node[b] += 1;
+        }
+    }
+    // Each BLAS is numbered treelet by treelet, starting with the treelet that holds its
+    // root (and the root's piece first), so that its root is node 0 and its nodes in any
+    // one treelet are contiguous.
+    for b in 0..blases.len() {
+        let first = blas_root_treelet[b] as usize;
+        let order = std::iter::once(first).chain((0..treelets.len()).filter(|&t| t != first));
+        for ti in order {
+            for p in treelets[ti].iter().filter(|p| p.blas as usize == b) {
+                for &g in &p.groups {
+                    let grp = trees[b].groups[g as usize];
+                    for n in grp.first..grp.first + grp.count {
+                        node_map[b][n as usize] = next_node[b];
+                        next_node[b] += 1;
+                    }
                 }
-            }
-            for &g in &p.groups {
-                let grp = trees[b].groups[g as usize];
-                for n in grp.first..grp.first + grp.count {
-                    let (bb, bc) = trees[b].node_blocks[n as usize];
-                    for blk in bb..bb + bc {
-                        block_map[b][blk as usize] = next_block[b];
-                        next_block[b] += 1;
+                for &g in &p.groups {
+                    let grp = trees[b].groups[g as usize];
+                    for n in grp.first..grp.first + grp.count {
+                        let (bb, bc) = trees[b].node_blocks[n as usize];
+                        for blk in bb..bb + bc {
+                            block_map[b][blk as usize] = next_block[b];
+                            next_block[b] += 1;
+                        }
                     }
                 }
             }
@@ -560,6 +576,9 @@ fn prepare_with(
             analytic: (blas.quadrics.len() + blas.patches.len()) as u32,
             bounds: [blas.bounds.min, blas.bounds.max],
             copied: copied[b],
+            root_node: if trees[b].groups.is_empty() { NONE } else { node_map[b][0] },
+            abs_max: blas.tri_bvh().abs_max(),
+            stack_need: blas.tri_bvh().stack_need() as u32,
         })
         .collect();
     let instances = world
