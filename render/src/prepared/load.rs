@@ -296,7 +296,10 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
             )));
         }
         if spec.root_node != 0 && spec.root_node != NONE {
-            return Err(LoadError::Manifest(format!("BLAS '{}': root node is {}, expected 0", spec.name, spec.root_node)));
+            return Err(LoadError::Manifest(format!(
+                "BLAS '{}': root node is {}, expected 0",
+                spec.name, spec.root_node
+            )));
         }
         let tris = TriBvh::from_parts(bp.nodes, bp.blocks)
             .map_err(|e| LoadError::Manifest(format!("BLAS '{}': {e}", spec.name)))?;

@@ -576,7 +576,11 @@ fn prepare_with(
             analytic: (blas.quadrics.len() + blas.patches.len()) as u32,
             bounds: [blas.bounds.min, blas.bounds.max],
             copied: copied[b],
-            root_node: if trees[b].groups.is_empty() { NONE } else { node_map[b][0] },
+            root_node: if trees[b].groups.is_empty() {
+                NONE
+            } else {
+                node_map[b][0]
+            },
             abs_max: blas.tri_bvh().abs_max(),
             stack_need: blas.tri_bvh().stack_need() as u32,
         })
