@@ -143,27 +143,39 @@ impl Scene {
 
     /// The camera ray of sample `index` of `pixel` with the path's initial state.
     pub fn camera_path(&self, pixel: UVec2, index: u32) -> (Ray, PathState) {
-        let mut sampler = Sampler::new(pixel, index, self.settings.seed, 0);
-        let (offset, w) = self.film.filter.sample(sampler.get_2d());
-        let u_lens = sampler.get_2d();
-        let p_film = pixel.as_vec2() + Vec2::splat(0.5) + offset;
-        let ray = self.camera.generate_ray(p_film, u_lens);
-        let st = PathState {
-            pixel,
-            sample: index,
-            dim: sampler.dimension(),
-            weight: w,
-            beta: Vec3::ONE,
-            depth: 0,
-            skips: 0,
-            eta_scale: 1.0,
-            any_non_specular: false,
-            prev_p: ray.o,
-            prev_pdf: 0.0,
-            prev_specular: true,
-        };
-        (ray, st)
+        camera_path(&self.camera, &self.film.filter, &self.settings, pixel, index)
     }
+}
+
+/// The camera ray of sample `index` of `pixel` with the path's initial state (also used
+/// by distributed workers, which hold a camera but no [`Scene`]).
+pub fn camera_path(
+    camera: &crate::camera::PerspectiveCamera,
+    filter: &crate::film::Filter,
+    settings: &RenderSettings,
+    pixel: UVec2,
+    index: u32,
+) -> (Ray, PathState) {
+    let mut sampler = Sampler::new(pixel, index, settings.seed, 0);
+    let (offset, w) = filter.sample(sampler.get_2d());
+    let u_lens = sampler.get_2d();
+    let p_film = pixel.as_vec2() + Vec2::splat(0.5) + offset;
+    let ray = camera.generate_ray(p_film, u_lens);
+    let st = PathState {
+        pixel,
+        sample: index,
+        dim: sampler.dimension(),
+        weight: w,
+        beta: Vec3::ONE,
+        depth: 0,
+        skips: 0,
+        eta_scale: 1.0,
+        any_non_specular: false,
+        prev_p: ray.o,
+        prev_pdf: 0.0,
+        prev_specular: true,
+    };
+    (ray, st)
 }
 
 /// A ray of the path escaped the scene in direction `d`: the environment's contribution.

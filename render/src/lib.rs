@@ -9,6 +9,7 @@ pub mod bsdf;
 pub mod build;
 pub mod camera;
 pub mod diag;
+pub mod dist;
 pub mod film;
 pub mod geometry;
 pub mod imageio;

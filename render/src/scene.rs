@@ -28,6 +28,22 @@ pub struct FilmSettings {
     pub crop: Option<[f32; 4]>,
 }
 
+impl FilmSettings {
+    /// Change the resolution, keeping the crop window (or the full frame) in proportion.
+    pub fn set_resolution(&mut self, res: UVec2) {
+        let was_full = self.bounds == PixelBounds::full(self.resolution);
+        self.bounds = match self.crop {
+            Some(c) => PixelBounds::from_crop(res, c),
+            None if was_full => PixelBounds::full(res),
+            None => PixelBounds {
+                min: self.bounds.min.min(res),
+                max: self.bounds.max.min(res),
+            },
+        };
+        self.resolution = res;
+    }
+}
+
 /// Sampling and integration settings.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct RenderSettings {
@@ -82,17 +98,7 @@ impl Scene {
             self.settings.seed = s;
         }
         if let Some(res) = ov.resolution {
-            let f = &mut self.film;
-            let was_full = f.bounds == PixelBounds::full(f.resolution);
-            f.bounds = match f.crop {
-                Some(c) => PixelBounds::from_crop(res, c),
-                None if was_full => PixelBounds::full(res),
-                None => PixelBounds {
-                    min: f.bounds.min.min(res),
-                    max: f.bounds.max.min(res),
-                },
-            };
-            f.resolution = res;
+            self.film.set_resolution(res);
             self.camera_spec.params.resolution = res;
             self.camera = self.camera_spec.camera();
         }

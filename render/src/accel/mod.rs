@@ -499,6 +499,62 @@ impl<'a> BvhPart<'a> {
     }
 }
 
+/// A validated [`BvhPart`] that owns its nodes and blocks: what a worker keeps resident
+/// for one BVH's share of its treelet.
+#[derive(Clone, Debug)]
+pub struct OwnedPart {
+    nodes: Vec<BvhNode>,
+    node_base: u32,
+    blocks: Vec<TriBlock>,
+    block_base: u32,
+    abs_max: f32,
+    stack_need: usize,
+    simd: bool,
+}
+
+impl OwnedPart {
+    /// Validate and keep a part (arguments as [`BvhPart::new`]).
+    pub fn new(
+        nodes: Vec<BvhNode>,
+        node_base: u32,
+        blocks: Vec<TriBlock>,
+        block_base: u32,
+        abs_max: f32,
+        stack_need: usize,
+    ) -> Result<OwnedPart, BvhError> {
+        let p = BvhPart::new(&nodes, node_base, &blocks, block_base, abs_max, stack_need)?;
+        let (stack_need, simd) = (p.stack_need, p.simd);
+        Ok(OwnedPart {
+            nodes,
+            node_base,
+            blocks,
+            block_base,
+            abs_max,
+            stack_need,
+            simd,
+        })
+    }
+
+    /// The part, for traversal (validated once, in [`OwnedPart::new`]).
+    #[inline]
+    pub fn part(&self) -> BvhPart<'_> {
+        BvhPart {
+            nodes: &self.nodes,
+            node_base: self.node_base,
+            blocks: &self.blocks,
+            block_base: self.block_base,
+            abs_max: self.abs_max,
+            stack_need: self.stack_need,
+            simd: self.simd,
+        }
+    }
+
+    /// Bytes held.
+    pub fn memory_bytes(&self) -> usize {
+        std::mem::size_of_val(&self.nodes[..]) + std::mem::size_of_val(&self.blocks[..])
+    }
+}
+
 impl TriBvh {
     /// The whole BVH as one part (for tests and single-treelet scenes).
     pub fn as_part(&self) -> BvhPart<'_> {

@@ -88,6 +88,15 @@ pub struct TriangleMesh {
 }
 
 impl TriangleMesh {
+    /// Bytes held (for memory accounting).
+    pub fn memory_bytes(&self) -> usize {
+        std::mem::size_of_val(&self.positions[..])
+            + self.normals.as_ref().map_or(0, |n| std::mem::size_of_val(&n[..]))
+            + self.uvs.as_ref().map_or(0, |u| std::mem::size_of_val(&u[..]))
+            + std::mem::size_of_val(&self.indices[..])
+            + self.face_indices.as_ref().map_or(0, |f| std::mem::size_of_val(&f[..]))
+    }
+
     /// Number of triangles.
     pub fn len(&self) -> usize {
         self.indices.len() / 3

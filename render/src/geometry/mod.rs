@@ -11,7 +11,7 @@ use glam::{Mat3, Mat4, Vec2, Vec3};
 
 /// The differential geometry of a surface point: what shading, texturing and light
 /// sampling need to know about a hit.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SurfaceGeom {
     /// Position.
     pub p: Vec3,

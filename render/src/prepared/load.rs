@@ -146,21 +146,6 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     }
 
     // Images: from copies or partition tiles; every row must arrive.
-    let mut images: Vec<Image> = m
-        .images
-        .iter()
-        .map(|s| Image {
-            width: s.width,
-            height: s.height,
-            channels: s.channels,
-            pixels: Vec::new(),
-        })
-        .collect();
-    let mut rows_seen: Vec<Vec<bool>> = m
-        .images
-        .iter()
-        .map(|s| vec![false; s.height as usize])
-        .collect();
     let mut sources: Vec<(&str, &[ImageRec], &[f32])> = Vec::new();
     for t in &treelets {
         let (recs, pixels) = t.images();
@@ -169,49 +154,7 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     for p in &partitions {
         sources.push((p.name(), p.section(SEC_IMAGES)?, p.section(SEC_PIXELS)?));
     }
-    for (blob_name, recs, pixels) in sources {
-        for r in recs {
-            let Some(img) = images.get_mut(r.image as usize) else {
-                return Err(inconsistent(
-                    blob_name,
-                    format!("holds image {} of {}", r.image, m.images.len()),
-                ));
-            };
-            if r.width != img.width
-                || r.channels != img.channels
-                || r.y as u64 + r.rows as u64 > img.height as u64
-            {
-                return Err(inconsistent(
-                    blob_name,
-                    format!("image {} has a band that does not fit its size", r.image),
-                ));
-            }
-            let stride = (img.width * img.channels) as usize;
-            if img.pixels.is_empty() {
-                img.pixels = vec![0.0; stride * img.height as usize];
-            }
-            let n = stride * r.rows as usize;
-            let src = pixels
-                .get(r.offset as usize..r.offset as usize + n)
-                .ok_or_else(|| {
-                    inconsistent(
-                        blob_name,
-                        format!("pixels of image {} lie outside the pool", r.image),
-                    )
-                })?;
-            img.pixels[r.y as usize * stride..r.y as usize * stride + n].copy_from_slice(src);
-            for y in r.y..r.y + r.rows {
-                rows_seen[r.image as usize][y as usize] = true;
-            }
-        }
-    }
-    for (i, seen) in rows_seen.iter().enumerate() {
-        if seen.iter().any(|&s| !s) {
-            return Err(LoadError::Manifest(format!(
-                "image {i}: some rows are in no blob"
-            )));
-        }
-    }
+    let images = assemble_images(m, &sources, &|_| true)?;
     let images: Vec<Arc<Image>> = images.into_iter().map(Arc::new).collect();
 
     let mut resolver = Resolver::new(m, &images);
@@ -355,6 +298,78 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
         center,
         radius,
     })
+}
+
+/// Assemble the images of `m` that `wanted` selects from the bands that `sources` (blob
+/// name, image records, pixel pool) hold; every row of a wanted image must arrive. Images
+/// not wanted are returned without pixels.
+pub(crate) fn assemble_images(
+    m: &Manifest,
+    sources: &[(&str, &[ImageRec], &[f32])],
+    wanted: &dyn Fn(u32) -> bool,
+) -> Result<Vec<Image>, LoadError> {
+    let mut images: Vec<Image> = m
+        .images
+        .iter()
+        .map(|s| Image {
+            width: s.width,
+            height: s.height,
+            channels: s.channels,
+            pixels: Vec::new(),
+        })
+        .collect();
+    let mut rows_seen: Vec<Vec<bool>> = m
+        .images
+        .iter()
+        .map(|s| vec![false; s.height as usize])
+        .collect();
+    for &(blob_name, recs, pixels) in sources {
+        for r in recs {
+            if !wanted(r.image) {
+                continue;
+            }
+            let Some(img) = images.get_mut(r.image as usize) else {
+                return Err(inconsistent(
+                    blob_name,
+                    format!("holds image {} of {}", r.image, m.images.len()),
+                ));
+            };
+            if r.width != img.width
+                || r.channels != img.channels
+                || r.y as u64 + r.rows as u64 > img.height as u64
+            {
+                return Err(inconsistent(
+                    blob_name,
+                    format!("image {} has a band that does not fit its size", r.image),
+                ));
+            }
+            let stride = (img.width * img.channels) as usize;
+            if img.pixels.is_empty() {
+                img.pixels = vec![0.0; stride * img.height as usize];
+            }
+            let n = stride * r.rows as usize;
+            let src = pixels
+                .get(r.offset as usize..r.offset as usize + n)
+                .ok_or_else(|| {
+                    inconsistent(
+                        blob_name,
+                        format!("pixels of image {} lie outside the pool", r.image),
+                    )
+                })?;
+            img.pixels[r.y as usize * stride..r.y as usize * stride + n].copy_from_slice(src);
+            for y in r.y..r.y + r.rows {
+                rows_seen[r.image as usize][y as usize] = true;
+            }
+        }
+    }
+    for (i, seen) in rows_seen.iter().enumerate() {
+        if wanted(i as u32) && seen.iter().any(|&s| !s) {
+            return Err(LoadError::Manifest(format!(
+                "image {i}: some rows are in no blob"
+            )));
+        }
+    }
+    Ok(images)
 }
 
 /// A validated treelet whose sections are used in place: what a worker holding the

@@ -393,7 +393,7 @@ fn prepare_with(
     for (ti, d) in datas.iter().enumerate() {
         let mut used = BTreeSet::new();
         for &m in &d.materials {
-            material_images(&materials, &tables, m, &mut used, 0);
+            material_images(&materials, &TexTables::of(&tables), m, &mut used, 0);
         }
         for &a in &d.alpha {
             tex_images(
@@ -853,7 +853,23 @@ fn entry_attrs(a: &PrimAttrs, tables: &mut SpecTables) -> (u32, u32, u32) {
 }
 
 /// Images a texture uses (recursively; depth-limited against malformed tables).
-fn tex_images(
+/// The texture tables a material refers into (of a manifest, or of one being written).
+pub(crate) struct TexTables<'a> {
+    pub(crate) float_textures: &'a [TexSpec<f32>],
+    pub(crate) color_textures: &'a [TexSpec<Vec3>],
+}
+
+impl<'a> TexTables<'a> {
+    fn of(t: &'a SpecTables) -> TexTables<'a> {
+        TexTables {
+            float_textures: &t.float_textures,
+            color_textures: &t.color_textures,
+        }
+    }
+}
+
+/// The images texture `i` (float or color) reads, added to `out`.
+pub(crate) fn tex_images(
     floats: &[TexSpec<f32>],
     colors: &[TexSpec<Vec3>],
     is_float: bool,
@@ -896,9 +912,10 @@ fn tex_images(
     }
 }
 
-fn material_images(
+/// The images material `m` (and, for a mix, its components) reads, added to `out`.
+pub(crate) fn material_images(
     materials: &[MaterialSpec],
-    t: &SpecTables,
+    t: &TexTables,
     m: u32,
     out: &mut BTreeSet<u32>,
     depth: u32,

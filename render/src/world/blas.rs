@@ -173,7 +173,8 @@ impl Blas {
         self.prim_map.locate(prim).unwrap_or((0, 0))
     }
 
-    fn tri_alpha_keeps(&self, prim: u32, b1: f32, b2: f32, o: Vec3, d: Vec3) -> bool {
+    /// Whether the alpha mask (if any) keeps the candidate hit on triangle `prim`.
+    pub fn tri_alpha_keeps(&self, prim: u32, b1: f32, b2: f32, o: Vec3, d: Vec3) -> bool {
         let (m, t) = self.locate(prim);
         let mp = &self.meshes[m as usize];
         match &mp.attrs.alpha {
@@ -234,8 +235,7 @@ impl Blas {
         } else {
             self.tris.intersect_beating(&ray, tb)
         };
-        let mut bound = bound;
-        let mut best = th.map(|h| {
+        let best = th.map(|h| {
             let (mesh, tri) = self.locate(h.prim);
             (
                 h.t,
@@ -248,12 +248,25 @@ impl Blas {
                 },
             )
         });
-        if let Some((t, p)) = &best {
-            bound = Bound {
+        let bound = match &best {
+            Some((t, p)) => Bound {
                 t: *t,
                 key: Some(p.key()),
-            };
-        }
+            },
+            None => bound,
+        };
+        self.intersect_analytic(o, d, bound).or(best)
+    }
+
+    /// Whether the BLAS has triangles with alpha masks (their hits need a filter).
+    pub fn has_alpha(&self) -> bool {
+        self.has_alpha
+    }
+
+    /// Closest analytic-shape hit that beats `bound`.
+    pub fn intersect_analytic(&self, o: Vec3, d: Vec3, bound: Bound) -> Option<(f32, PrimHit)> {
+        let mut bound = bound;
+        let mut best = None;
         if !self.analytic.bounds.is_empty() {
             self.analytic
                 .visit(o, d, bound.limit(), false, &mut |i, _| {
@@ -272,6 +285,17 @@ impl Blas {
         best
     }
 
+    /// Whether an analytic shape blocks (0, tmax).
+    pub fn occluded_analytic(&self, o: Vec3, d: Vec3, tmax: f32) -> bool {
+        !self.analytic.bounds.is_empty()
+            && self
+                .analytic
+                .visit(o, d, tmax, true, &mut |i, tm| {
+                    self.analytic_test(i, o, d, tm).map(|r| r.0)
+                })
+                .is_some()
+    }
+
     /// Whether anything blocks (0, tmax).
     pub fn occluded(&self, o: Vec3, d: Vec3, tmax: f32) -> bool {
         let ray = TriRay {
@@ -286,16 +310,7 @@ impl Blas {
         } else {
             self.tris.occluded(&ray)
         };
-        if hit {
-            return true;
-        }
-        !self.analytic.bounds.is_empty()
-            && self
-                .analytic
-                .visit(o, d, tmax, true, &mut |i, tm| {
-                    self.analytic_test(i, o, d, tm).map(|r| r.0)
-                })
-                .is_some()
+        hit || self.occluded_analytic(o, d, tmax)
     }
 
     /// Surface geometry and attributes at a hit (in this BLAS's space).

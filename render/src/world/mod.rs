@@ -2,7 +2,7 @@
 //! traversal of obvhs's compressed wide BVH, plus analytic shapes) placed by instances,
 //! and the ray queries the integrator makes (closest hit, occlusion, alpha cut-outs).
 
-mod analytic;
+pub(crate) mod analytic;
 mod blas;
 
 pub use blas::{Blas, PrimMap};
@@ -230,6 +230,47 @@ pub struct Instance {
     bounds: Bounds,
 }
 
+impl Instance {
+    /// Place BLAS `blas` (whose bounds are `blas_bounds`) with `world_from_object`.
+    pub fn new(blas: u32, world_from_object: Mat4, blas_bounds: &Bounds) -> Instance {
+        Instance {
+            blas,
+            world_from_object,
+            object_from_world: world_from_object.inverse(),
+            normal_m: normal_matrix(&world_from_object),
+            identity: world_from_object == Mat4::IDENTITY,
+            bounds: blas_bounds.transformed(&world_from_object),
+        }
+    }
+
+    /// A world-space ray in the instance's object space (the parameter `t` is unchanged).
+    #[inline]
+    pub fn to_object(&self, o: Vec3, d: Vec3) -> (Vec3, Vec3) {
+        if self.identity {
+            (o, d)
+        } else {
+            (
+                self.object_from_world.transform_point3(o),
+                self.object_from_world.transform_vector3(d),
+            )
+        }
+    }
+
+    /// An object-space surface in world space.
+    pub fn to_world(&self, g: SurfaceGeom) -> SurfaceGeom {
+        if self.identity {
+            g
+        } else {
+            g.transformed(&self.world_from_object, &self.normal_m)
+        }
+    }
+
+    /// World-space bounds.
+    pub fn bounds(&self) -> &Bounds {
+        &self.bounds
+    }
+}
+
 /// All the scene's geometry.
 pub struct World {
     /// Bottom-level BVHs.
@@ -264,14 +305,7 @@ impl World {
         let instances: Vec<Instance> = instances
             .into_iter()
             .filter(|(b, _)| !blases[*b as usize].bounds.is_empty())
-            .map(|(b, m)| Instance {
-                blas: b,
-                world_from_object: m,
-                object_from_world: m.inverse(),
-                normal_m: normal_matrix(&m),
-                identity: m == Mat4::IDENTITY,
-                bounds: blases[b as usize].bounds.transformed(&m),
-            })
+            .map(|(b, m)| Instance::new(b, m, &blases[b as usize].bounds))
             .collect();
         let mut bounds = Bounds::EMPTY;
         for i in &instances {
@@ -286,24 +320,12 @@ impl World {
         }
     }
 
-    #[inline]
-    fn to_object(&self, inst: &Instance, o: Vec3, d: Vec3) -> (Vec3, Vec3) {
-        if inst.identity {
-            (o, d)
-        } else {
-            (
-                inst.object_from_world.transform_point3(o),
-                inst.object_from_world.transform_vector3(d),
-            )
-        }
-    }
-
     /// Closest hit of o + t·d in (0, tmax). Equal distances resolve by instance, then
     /// by [`PrimHit::key`], so the result does not depend on traversal order.
     pub fn intersect(&self, o: Vec3, d: Vec3, tmax: f32) -> Option<Hit> {
         if self.instances.len() == 1 {
             let inst = &self.instances[0];
-            let (oo, od) = self.to_object(inst, o, d);
+            let (oo, od) = inst.to_object(o, d);
             return self.blases[inst.blas as usize]
                 .intersect(oo, od, Bound::open(tmax))
                 .map(|(t, prim)| Hit { t, inst: 0, prim });
@@ -311,7 +333,7 @@ impl World {
         let mut best: Option<Hit> = None;
         self.tlas.visit(o, d, tmax, false, &mut |i, _| {
             let inst = &self.instances[i];
-            let (oo, od) = self.to_object(inst, o, d);
+            let (oo, od) = inst.to_object(o, d);
             let bound =
                 Bound::for_instance(best.map(|h| (h.t, h.inst, h.prim.key())), i as u32, tmax);
             let (t, prim) = self.blases[inst.blas as usize].intersect(oo, od, bound)?;
@@ -329,13 +351,13 @@ impl World {
     pub fn occluded(&self, o: Vec3, d: Vec3, tmax: f32) -> bool {
         if self.instances.len() == 1 {
             let inst = &self.instances[0];
-            let (oo, od) = self.to_object(inst, o, d);
+            let (oo, od) = inst.to_object(o, d);
             return self.blases[inst.blas as usize].occluded(oo, od, tmax);
         }
         self.tlas
             .visit(o, d, tmax, true, &mut |i, tm| {
                 let inst = &self.instances[i];
-                let (oo, od) = self.to_object(inst, o, d);
+                let (oo, od) = inst.to_object(o, d);
                 if self.blases[inst.blas as usize].occluded(oo, od, tm) {
                     Some(0.0)
                 } else {
@@ -349,11 +371,7 @@ impl World {
     pub fn surface(&self, hit: &Hit) -> SurfaceHit<'_> {
         let inst = &self.instances[hit.inst as usize];
         let (g, attrs, light) = self.blases[inst.blas as usize].surface(&hit.prim);
-        let geom = if inst.identity {
-            g
-        } else {
-            g.transformed(&inst.world_from_object, &inst.normal_m)
-        };
+        let geom = inst.to_world(g);
         SurfaceHit { geom, attrs, light }
     }
 

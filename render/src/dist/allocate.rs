@@ -1,0 +1,417 @@
+//! Profiling-based worker allocation: how many workers each service gets.
+//!
+//! A profiling run measures, per service, how many bags it processed, the compute time
+//! spent and the bytes received. A service's work `W_s` is the time it keeps workers busy,
+//! bounded below by both compute and communication (a worker's network link is a shared
+//! resource just like its cores). Workers are then split in proportion to `W_s`; with
+//! fewer workers than services, services are packed onto workers to balance total work.
+
+use serde::{Serialize, Serializer};
+
+use super::service::Service;
+
+/// Measured demand of one service during profiling; the input to [`allocate`].
+#[derive(Clone, Debug, Serialize)]
+pub struct ServiceLoad {
+    /// The service measured.
+    #[serde(serialize_with = "ser_service")]
+    pub service: Service,
+    /// Requests (bags) it processed.
+    pub requests: u64,
+    /// Total compute time spent on them.
+    pub compute_seconds: f64,
+    /// Total bytes it received.
+    pub bytes: u64,
+}
+
+/// Machine parameters that turn measured bytes into time.
+#[derive(Clone, Copy, Debug)]
+pub struct CostModel {
+    /// Sustained network bandwidth of one worker.
+    pub bandwidth_bytes_per_second: f64,
+}
+
+impl Default for CostModel {
+    /// 10 Gbit/s per worker.
+    fn default() -> Self {
+        CostModel {
+            bandwidth_bytes_per_second: 1.25e9,
+        }
+    }
+}
+
+/// The work `W_s` of a service: `requests × max(T_comp, T_comm)` with per-request compute
+/// and transfer times, i.e. `max(compute_seconds, bytes / bandwidth)`; 0 with no requests.
+/// Negative or NaN compute counts as 0; a non-positive or NaN bandwidth ignores transfers.
+pub fn work(load: &ServiceLoad, m: &CostModel) -> f64 {
+    if load.requests == 0 {
+        return 0.0;
+    }
+    let per_req = |total: f64| total / load.requests as f64;
+    let t_comp = per_req(load.compute_seconds);
+    let bw = m.bandwidth_bytes_per_second;
+    let t_comm = if bw > 0.0 {
+        per_req(load.bytes as f64) / bw
+    } else {
+        0.0
+    };
+    let t = t_comp.max(t_comm); // `max` drops a NaN operand
+    if t.is_nan() || t < 0.0 {
+        0.0
+    } else {
+        load.requests as f64 * t
+    }
+}
+
+/// Why an allocation could not be made.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum AllocError {
+    /// There are no workers to allocate.
+    #[error("cannot allocate services onto zero workers")]
+    NoWorkers,
+    /// There are no services to allocate.
+    #[error("no services to allocate")]
+    NoServices,
+    /// A service's measured work is infinite, so proportions are meaningless.
+    #[error("service {0} has non-finite work")]
+    NonFiniteWork(Service),
+}
+
+/// Which services each worker hosts, decided by [`allocate`].
+#[derive(Clone, Debug, Serialize)]
+pub struct Allocation {
+    /// The services each worker hosts (worker index = position), each list sorted.
+    #[serde(serialize_with = "ser_workers")]
+    pub workers: Vec<Vec<Service>>,
+    /// Workers per service, sorted by service.
+    #[serde(serialize_with = "ser_pairs")]
+    pub per_service: Vec<(Service, u32)>,
+    /// The work `W_s` used for each service, sorted by service.
+    #[serde(serialize_with = "ser_pairs")]
+    pub work: Vec<(Service, f64)>,
+}
+
+impl Allocation {
+    /// A one-line human summary for logs, e.g. `trace[0]×3 trace[1]×1 shade×1 accum×1`.
+    /// When services share workers, the packing is appended, e.g.
+    /// `trace[0]×1 shade×1 accum×1 on 2 workers: trace[0] | accum+shade`.
+    pub fn summary(&self) -> String {
+        let mut out: Vec<String> = self
+            .per_service
+            .iter()
+            .map(|(s, n)| format!("{s}×{n}"))
+            .collect();
+        if self.workers.iter().any(|w| w.len() > 1) {
+            let packing: Vec<String> = self
+                .workers
+                .iter()
+                .map(|w| {
+                    let names: Vec<String> = w.iter().map(Service::to_string).collect();
+                    names.join("+")
+                })
+                .collect();
+            out.push(format!(
+                "on {} workers: {}",
+                self.workers.len(),
+                packing.join(" | ")
+            ));
+        }
+        out.join(" ")
+    }
+
+    /// The indices of the workers hosting `s` (ascending); empty if none does.
+    pub fn hosts(&self, s: Service) -> Vec<u32> {
+        (0u32..)
+            .zip(&self.workers)
+            .filter(|(_, w)| w.contains(&s))
+            .map(|(i, _)| i)
+            .collect()
+    }
+}
+
+/// Allocates `n_workers` workers to `services` (every service that must exist; duplicates
+/// are merged, order does not matter) from profiled `loads` (entries for the same service
+/// are summed; entries for services not listed are ignored).
+///
+/// With at least one worker per service, each service gets one dedicated worker and the
+/// rest are split in proportion to `W_s` by largest remainder (ties: larger `W_s`, then
+/// smaller service; all-zero work spreads them round-robin); every worker hosts one
+/// service. With fewer workers than services, services are packed by LPT: by `W_s`
+/// descending (ties: service order) onto the worker with the least total work so far
+/// (ties: fewer services, so zero-work services spread out, then smaller index).
+pub fn allocate(
+    loads: &[ServiceLoad],
+    services: &[Service],
+    n_workers: u32,
+    m: &CostModel,
+) -> Result<Allocation, AllocError> {
+    if n_workers == 0 {
+        return Err(AllocError::NoWorkers);
+    }
+    let mut svcs = services.to_vec();
+    svcs.sort();
+    svcs.dedup();
+    if svcs.is_empty() {
+        return Err(AllocError::NoServices);
+    }
+    let mut w = vec![0.0f64; svcs.len()];
+    for l in loads {
+        if let Ok(i) = svcs.binary_search(&l.service) {
+            w[i] += work(l, m);
+        }
+    }
+    if let Some(i) = w.iter().position(|x| !x.is_finite()) {
+        return Err(AllocError::NonFiniteWork(svcs[i]));
+    }
+    let work: Vec<(Service, f64)> = svcs.iter().copied().zip(w.iter().copied()).collect();
+    let n = n_workers as usize;
+    let (workers, per_service) = if n >= svcs.len() {
+        let counts = proportional(&w, n - svcs.len());
+        let mut workers = Vec::with_capacity(n);
+        for (s, &c) in svcs.iter().zip(&counts) {
+            workers.extend((0..=c).map(|_| vec![*s]));
+        }
+        let per = svcs.iter().copied().zip(counts.iter().map(|c| c + 1));
+        (workers, per.collect())
+    } else {
+        (lpt(&svcs, &w, n), svcs.iter().map(|&s| (s, 1)).collect())
+    };
+    Ok(Allocation {
+        workers,
+        per_service,
+        work,
+    })
+}
+
+/// Splits `extra` workers over entries with weights `w` by the largest-remainder method.
+fn proportional(w: &[f64], extra: usize) -> Vec<u32> {
+    let total: f64 = w.iter().sum();
+    let mut counts = vec![0u32; w.len()];
+    if extra == 0 {
+        return counts;
+    }
+    if total <= 0.0 {
+        for k in 0..extra {
+            counts[k % w.len()] += 1;
+        }
+        return counts;
+    }
+    // Quotas, with a small tolerance so exact shares (e.g. 10 × 6/10) floor correctly.
+    let quota: Vec<f64> = w.iter().map(|&x| extra as f64 * x / total).collect();
+    let mut given = 0usize;
+    let mut frac = Vec::with_capacity(w.len());
+    for (i, &q) in quota.iter().enumerate() {
+        let f = (q + 1e-9).floor().max(0.0);
+        counts[i] = f as u32;
+        given += f as usize;
+        frac.push(((q - f).max(0.0), i));
+    }
+    // Largest remainder first; ties by larger W, then smaller service (= smaller index).
+    frac.sort_by(|a, b| {
+        b.0.total_cmp(&a.0)
+            .then(w[b.1].total_cmp(&w[a.1]))
+            .then(a.1.cmp(&b.1))
+    });
+    if given <= extra {
+        for &(_, i) in frac.iter().cycle().take(extra - given) {
+            counts[i] += 1;
+        }
+    } else {
+        // Only reachable through rounding: take back from the smallest remainders.
+        let mut over = given - extra;
+        for &(_, i) in frac.iter().rev() {
+            if over == 0 {
+                break;
+            }
+            if counts[i] > 0 {
+                counts[i] -= 1;
+                over -= 1;
+            }
+        }
+    }
+    counts
+}
+
+/// Packs services onto `n` workers, longest processing time first.
+fn lpt(svcs: &[Service], w: &[f64], n: usize) -> Vec<Vec<Service>> {
+    let mut order: Vec<usize> = (0..svcs.len()).collect();
+    order.sort_by(|&a, &b| w[b].total_cmp(&w[a]).then(a.cmp(&b)));
+    let mut workers: Vec<Vec<Service>> = vec![Vec::new(); n];
+    let mut totals = vec![0.0f64; n];
+    for i in order {
+        let best = (0..n)
+            .min_by(|&a, &b| {
+                totals[a]
+                    .total_cmp(&totals[b])
+                    .then(workers[a].len().cmp(&workers[b].len()))
+                    .then(a.cmp(&b))
+            })
+            .unwrap_or(0);
+        totals[best] += w[i];
+        workers[best].push(svcs[i]);
+    }
+    for ws in &mut workers {
+        ws.sort();
+    }
+    workers
+}
+
+fn ser_service<S: Serializer>(s: &Service, ser: S) -> Result<S::Ok, S::Error> {
+    ser.collect_str(s)
+}
+
+fn ser_workers<S: Serializer>(ws: &[Vec<Service>], ser: S) -> Result<S::Ok, S::Error> {
+    ser.collect_seq(
+        ws.iter()
+            .map(|w| w.iter().map(Service::to_string).collect::<Vec<_>>()),
+    )
+}
+
+fn ser_pairs<S: Serializer, T: Serialize>(ps: &[(Service, T)], ser: S) -> Result<S::Ok, S::Error> {
+    ser.collect_seq(ps.iter().map(|(s, v)| (s.to_string(), v)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use Service::{Accum, Shade, Trace};
+
+    fn load(s: Service, compute: f64, bytes: u64) -> ServiceLoad {
+        ServiceLoad {
+            service: s,
+            requests: 10,
+            compute_seconds: compute,
+            bytes,
+        }
+    }
+
+    const SVCS: [Service; 3] = [Trace(0), Shade, Accum];
+    const M: CostModel = CostModel {
+        bandwidth_bytes_per_second: 1.25e9,
+    };
+
+    fn count(a: &Allocation, s: Service) -> u32 {
+        a.per_service.iter().find(|p| p.0 == s).map_or(0, |p| p.1)
+    }
+
+    #[test]
+    fn work_is_max_of_compute_and_comm() {
+        let l = load(Shade, 2.0, 5_000_000_000);
+        assert!((work(&l, &M) - 4.0).abs() < 1e-12); // 5e9 B / 1.25e9 B/s
+        assert_eq!(work(&load(Shade, 7.0, 1000), &M), 7.0);
+        let zero = ServiceLoad {
+            requests: 0,
+            ..load(Shade, 3.0, 1 << 40)
+        };
+        assert_eq!(work(&zero, &M), 0.0);
+        assert_eq!(CostModel::default().bandwidth_bytes_per_second, 1.25e9);
+    }
+
+    #[test]
+    fn proportional_split_6_3_1() {
+        let loads = [
+            load(Trace(0), 6.0, 0),
+            load(Shade, 3.0, 0),
+            load(Accum, 1.0, 0),
+        ];
+        let a = allocate(&loads, &SVCS, 13, &M).unwrap();
+        assert_eq!(a.per_service, vec![(Trace(0), 7), (Shade, 4), (Accum, 2)]);
+        assert_eq!(a.workers.len(), 13);
+        assert!(a.workers.iter().all(|w| w.len() == 1));
+        assert_eq!(a.hosts(Accum), vec![11, 12]);
+        assert_eq!(a.summary(), "trace[0]×7 shade×4 accum×2");
+    }
+
+    #[test]
+    fn busier_gets_more_none_zero_totals_match() {
+        let svcs = [Trace(0), Trace(1), Shade, Accum];
+        let loads = [
+            load(Trace(0), 50.0, 0),
+            load(Trace(1), 20.0, 0),
+            load(Shade, 5.0, 0),
+        ];
+        for n in 4..40 {
+            let a = allocate(&loads, &svcs, n, &M).unwrap();
+            let total: u32 = a.per_service.iter().map(|p| p.1).sum();
+            assert_eq!(total, n);
+            assert_eq!(a.workers.len(), n as usize);
+            assert!(a.per_service.iter().all(|p| p.1 >= 1));
+            assert!(count(&a, Trace(0)) >= count(&a, Trace(1)));
+            assert!(count(&a, Trace(1)) >= count(&a, Shade));
+            assert_eq!(count(&a, Accum), 1); // zero work: only its dedicated worker
+        }
+        let a = allocate(&loads, &svcs, 10, &M).unwrap();
+        assert!(count(&a, Trace(0)) > count(&a, Trace(1)));
+    }
+
+    #[test]
+    fn lpt_packing_covers_each_service_once_and_balances() {
+        let svcs = [Trace(0), Trace(1), Trace(2), Shade, Accum];
+        let loads = [
+            load(Trace(0), 7.0, 0),
+            load(Trace(1), 5.0, 0),
+            load(Trace(2), 4.0, 0),
+            load(Shade, 3.0, 0),
+            load(Accum, 1.0, 0),
+        ];
+        let a = allocate(&loads, &svcs, 2, &M).unwrap();
+        let mut all: Vec<Service> = a.workers.concat();
+        all.sort();
+        assert_eq!(all, svcs.to_vec());
+        assert!(a.per_service.iter().all(|p| p.1 == 1));
+        // LPT: 7→w0, 5→w1, 4→w1 (9), 3→w0 (10), 1→w1 (10).
+        assert_eq!(a.workers[0], vec![Trace(0), Shade]);
+        assert_eq!(a.workers[1], vec![Trace(1), Trace(2), Accum]);
+        assert_eq!(a.hosts(Shade), vec![0]);
+        assert!(
+            a.summary()
+                .ends_with("on 2 workers: trace[0]+shade | trace[1]+trace[2]+accum")
+        );
+    }
+
+    #[test]
+    fn comm_bound_service_weighted_by_bytes() {
+        // Shade: 0.1 s compute but 12.5e9 B = 10 s on the wire; Trace(0): 5 s compute.
+        let loads = [load(Trace(0), 5.0, 0), load(Shade, 0.1, 12_500_000_000)];
+        let a = allocate(&loads, &[Trace(0), Shade], 5, &M).unwrap();
+        assert!((a.work[1].1 - 10.0).abs() < 1e-9);
+        assert_eq!(a.per_service, vec![(Trace(0), 2), (Shade, 3)]);
+    }
+
+    #[test]
+    fn zero_work_and_errors() {
+        let a = allocate(&[], &SVCS, 8, &M).unwrap();
+        assert_eq!(a.per_service, vec![(Trace(0), 3), (Shade, 3), (Accum, 2)]);
+        let p = allocate(&[], &[Trace(0), Trace(1), Shade, Accum], 2, &M).unwrap();
+        assert!(p.workers.iter().all(|w| w.len() == 2)); // zero-work services spread out
+        assert_eq!(
+            allocate(&[], &SVCS, 0, &M).unwrap_err(),
+            AllocError::NoWorkers
+        );
+        assert_eq!(
+            allocate(&[], &[], 3, &M).unwrap_err(),
+            AllocError::NoServices
+        );
+        let inf = [load(Shade, f64::INFINITY, 0)];
+        assert_eq!(
+            allocate(&inf, &SVCS, 3, &M).unwrap_err(),
+            AllocError::NonFiniteWork(Shade)
+        );
+    }
+
+    #[test]
+    fn deterministic_and_order_independent() {
+        let loads = [
+            load(Trace(0), 3.0, 0),
+            load(Shade, 3.0, 0),
+            load(Accum, 1.0, 0),
+        ];
+        let a = allocate(&loads, &SVCS, 6, &M).unwrap();
+        let mut rev = SVCS;
+        rev.reverse();
+        let b = allocate(&loads, &rev, 6, &M).unwrap();
+        assert_eq!(a.workers, b.workers);
+        // 3 extra: quotas 9/7, 9/7, 3/7 → floors 1,1,0, remainders 2/7, 2/7, 3/7.
+        assert_eq!(a.per_service, vec![(Trace(0), 2), (Shade, 2), (Accum, 2)]);
+    }
+}

@@ -1,0 +1,707 @@
+//! The records that move between services, and their compact, versioned wire form.
+//!
+//! Integers are LEB128 varints (ids are small and, sorted, delta-friendly), floats are
+//! raw little-endian f32 (rays are continued bit-exactly, so nothing is quantised), and
+//! fields that a record's flags say are implied (a fresh camera path's throughput, an
+//! infinite `tmax`, an empty hit) are not written at all.
+
+use crate::integrator::PathState;
+use glam::{UVec2, Vec2, Vec3};
+
+/// Why bytes do not decode as records.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("{0}")]
+pub struct CodecError(pub String);
+
+/// Little-endian writer of the wire form.
+#[derive(Default)]
+pub struct Writer {
+    /// The bytes written.
+    pub buf: Vec<u8>,
+}
+
+impl Writer {
+    fn u8(&mut self, v: u8) {
+        self.buf.push(v);
+    }
+    fn var(&mut self, mut v: u64) {
+        loop {
+            let b = (v & 0x7f) as u8;
+            v >>= 7;
+            if v == 0 {
+                self.buf.push(b);
+                return;
+            }
+            self.buf.push(b | 0x80);
+        }
+    }
+    fn f32(&mut self, v: f32) {
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    fn v3(&mut self, v: Vec3) {
+        self.f32(v.x);
+        self.f32(v.y);
+        self.f32(v.z);
+    }
+}
+
+/// Reader of the wire form; every read is bounds-checked.
+pub struct Reader<'a> {
+    b: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    /// Read from `b`.
+    pub fn new(b: &'a [u8]) -> Reader<'a> {
+        Reader { b, pos: 0 }
+    }
+    /// Whether everything was read.
+    pub fn at_end(&self) -> bool {
+        self.pos >= self.b.len()
+    }
+    fn short(&self) -> CodecError {
+        CodecError(format!("record truncated at byte {}", self.pos))
+    }
+    fn u8(&mut self) -> Result<u8, CodecError> {
+        let v = *self.b.get(self.pos).ok_or_else(|| self.short())?;
+        self.pos += 1;
+        Ok(v)
+    }
+    fn var(&mut self) -> Result<u64, CodecError> {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let b = self.u8()?;
+            v |= ((b & 0x7f) as u64) << shift;
+            if b & 0x80 == 0 {
+                return Ok(v);
+            }
+        }
+        Err(CodecError(format!("varint too long at byte {}", self.pos)))
+    }
+    fn var32(&mut self) -> Result<u32, CodecError> {
+        u32::try_from(self.var()?).map_err(|_| CodecError(format!("value out of range at byte {}", self.pos)))
+    }
+    fn f32(&mut self) -> Result<f32, CodecError> {
+        let s = self.b.get(self.pos..self.pos + 4).ok_or_else(|| self.short())?;
+        self.pos += 4;
+        Ok(f32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn f64(&mut self) -> Result<f64, CodecError> {
+        let s = self.b.get(self.pos..self.pos + 8).ok_or_else(|| self.short())?;
+        self.pos += 8;
+        Ok(f64::from_le_bytes(s.try_into().unwrap_or([0; 8])))
+    }
+    fn v3(&mut self) -> Result<Vec3, CodecError> {
+        Ok(Vec3::new(self.f32()?, self.f32()?, self.f32()?))
+    }
+}
+
+/// A node still to visit: instance, node of the instance's BVH (`u32::MAX`: only its
+/// analytic shapes), and the distance at which the ray enters it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Entry {
+    /// Instance.
+    pub inst: u32,
+    /// Node, or `u32::MAX`.
+    pub node: u32,
+    /// Entry distance.
+    pub t: f32,
+}
+
+/// What the best hit so far is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum HitPrim {
+    /// A triangle by BVH prim id, with barycentrics.
+    Tri {
+        /// Prim id.
+        prim: u32,
+        /// Barycentric of vertex 1.
+        b1: f32,
+        /// Barycentric of vertex 2.
+        b2: f32,
+    },
+    /// A quadric with its object-space hit point.
+    Quadric {
+        /// Index in its BLAS.
+        idx: u32,
+        /// Object-space point.
+        p: Vec3,
+    },
+    /// A bilinear patch at (u, v).
+    Patch {
+        /// Index in its BLAS.
+        idx: u32,
+        /// u.
+        u: f32,
+        /// v.
+        v: f32,
+    },
+}
+
+impl HitPrim {
+    /// Tie-breaking key (as [`crate::world::PrimHit::key`]).
+    pub fn key(&self) -> (u8, u32) {
+        match *self {
+            HitPrim::Tri { prim, .. } => (0, prim),
+            HitPrim::Quadric { idx, .. } => (1, idx),
+            HitPrim::Patch { idx, .. } => (2, idx),
+        }
+    }
+}
+
+/// The closest hit found so far, and the treelet that holds its geometry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HitRef {
+    /// Distance.
+    pub t: f32,
+    /// Instance.
+    pub inst: u32,
+    /// Primitive.
+    pub prim: HitPrim,
+    /// Treelet holding the primitive's geometry (where the hit is shaded).
+    pub treelet: u32,
+}
+
+/// A ray in flight: a path's next segment (closest hit) or a shadow ray (any hit), with
+/// everything needed to continue it wherever it goes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RayMsg {
+    /// Shadow ray (any hit) rather than a path segment.
+    pub shadow: bool,
+    /// Origin.
+    pub o: Vec3,
+    /// Direction (shadow rays: to the light point, not normalised).
+    pub d: Vec3,
+    /// End of the ray (exclusive).
+    pub tmax: f32,
+    /// The path (for shadow rays: pixel, sample and weight are what matter).
+    pub path: PathState,
+    /// Shadow rays: the contribution if unoccluded.
+    pub l: Vec3,
+    /// The top level has been visited (entries hold what is left).
+    pub started: bool,
+    /// Traversal is finished; the hit is to be shaded at its treelet.
+    pub done: bool,
+    /// Best hit so far.
+    pub hit: Option<HitRef>,
+    /// Nodes still to visit.
+    pub entries: Vec<Entry>,
+}
+
+/// A finished path hit to be shaded by the Shade service (its material's textures are
+/// not in the hit's treelet): the world-space surface and the path.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HitMsg {
+    /// The surface.
+    pub geom: crate::geometry::SurfaceGeom,
+    /// Material.
+    pub material: u32,
+    /// Light of the surface, if emissive.
+    pub light: Option<u32>,
+    /// Incoming ray.
+    pub o: Vec3,
+    /// Incoming direction.
+    pub d: Vec3,
+    /// The path.
+    pub path: PathState,
+}
+
+/// A path ray that left the scene in direction `d`, for the environment lookup.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MissMsg {
+    /// Direction.
+    pub d: Vec3,
+    /// The path.
+    pub path: PathState,
+}
+
+/// A contribution to a pixel (already multiplied by the sample's filter weight).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SampleMsg {
+    /// Pixel index `y * width + x` (full resolution).
+    pub pixel: u32,
+    /// Weighted radiance.
+    pub rgb: Vec3,
+}
+
+/// The filter weights of the samples of a tile of pixels (sent once per sample: the
+/// film divides by them, so a path counts once however many contributions it makes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WeightTile {
+    /// First pixel.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// Width.
+    pub w: u32,
+    /// Height.
+    pub h: u32,
+    /// Samples taken of every pixel of the tile.
+    pub samples: u32,
+    /// Σ weight per pixel, row-major.
+    pub weights: Vec<f64>,
+}
+
+/// Camera work: samples `s0..s1` of every pixel of a tile.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraTask {
+    /// First pixel.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// Width.
+    pub w: u32,
+    /// Height.
+    pub h: u32,
+    /// First sample.
+    pub s0: u32,
+    /// One past the last sample.
+    pub s1: u32,
+}
+
+/// Any record.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Record {
+    /// A ray to trace.
+    Ray(Box<RayMsg>),
+    /// A hit to shade.
+    Hit(Box<HitMsg>),
+    /// A miss to look up.
+    Miss(Box<MissMsg>),
+    /// A film contribution.
+    Sample(SampleMsg),
+    /// Film weights.
+    Weights(WeightTile),
+    /// Camera work.
+    Camera(CameraTask),
+}
+
+const T_RAY: u8 = 1;
+const T_HIT: u8 = 2;
+const T_MISS: u8 = 3;
+const T_SAMPLE: u8 = 4;
+const T_WEIGHTS: u8 = 5;
+const T_CAMERA: u8 = 6;
+
+const F_SHADOW: u8 = 1;
+const F_STARTED: u8 = 2;
+const F_HIT: u8 = 4;
+const F_DONE: u8 = 8;
+const F_FRESH: u8 = 16;
+const F_TMAX: u8 = 32;
+
+/// Whether a path state is a camera path's initial state (nothing else to write).
+fn fresh(p: &PathState, o: Vec3) -> bool {
+    p.beta == Vec3::ONE
+        && p.depth == 0
+        && p.skips == 0
+        && p.eta_scale == 1.0
+        && !p.any_non_specular
+        && p.prev_p == o
+        && p.prev_pdf == 0.0
+        && p.prev_specular
+}
+
+fn put_path(w: &mut Writer, p: &PathState, width: u32, full: bool) {
+    w.var((p.pixel.y as u64) * width as u64 + p.pixel.x as u64);
+    w.var(p.sample as u64);
+    w.var(p.dim as u64);
+    w.f32(p.weight);
+    if full {
+        w.v3(p.beta);
+        w.var(p.depth as u64);
+        w.var(p.skips as u64);
+        w.f32(p.eta_scale);
+        w.u8(p.any_non_specular as u8 | ((p.prev_specular as u8) << 1));
+        w.v3(p.prev_p);
+        w.f32(p.prev_pdf);
+    }
+}
+
+fn get_path(r: &mut Reader, width: u32, full: bool, o: Vec3) -> Result<PathState, CodecError> {
+    let pix = r.var()?;
+    let width = width.max(1) as u64;
+    let pixel = UVec2::new((pix % width) as u32, u32::try_from(pix / width).map_err(|_| CodecError("pixel out of range".into()))?);
+    let sample = r.var32()?;
+    let dim = r.var32()?;
+    let weight = r.f32()?;
+    let mut p = PathState {
+        pixel,
+        sample,
+        dim,
+        weight,
+        beta: Vec3::ONE,
+        depth: 0,
+        skips: 0,
+        eta_scale: 1.0,
+        any_non_specular: false,
+        prev_p: o,
+        prev_pdf: 0.0,
+        prev_specular: true,
+    };
+    if full {
+        p.beta = r.v3()?;
+        p.depth = r.var32()?;
+        p.skips = r.var32()?;
+        p.eta_scale = r.f32()?;
+        let f = r.u8()?;
+        p.any_non_specular = f & 1 != 0;
+        p.prev_specular = f & 2 != 0;
+        p.prev_p = r.v3()?;
+        p.prev_pdf = r.f32()?;
+    }
+    Ok(p)
+}
+
+fn put_geom(w: &mut Writer, g: &crate::geometry::SurfaceGeom) {
+    for v in [g.p, g.n, g.dpdu, g.dpdv, g.ns, g.dpdus, g.dpdvs, g.dndus, g.dndvs] {
+        w.v3(v);
+    }
+    w.f32(g.uv.x);
+    w.f32(g.uv.y);
+    w.f32(g.err_scale);
+    w.var(g.face_index as u32 as u64);
+}
+
+fn get_geom(r: &mut Reader) -> Result<crate::geometry::SurfaceGeom, CodecError> {
+    let mut v = [Vec3::ZERO; 9];
+    for x in v.iter_mut() {
+        *x = r.v3()?;
+    }
+    let uv = Vec2::new(r.f32()?, r.f32()?);
+    let err_scale = r.f32()?;
+    let face_index = r.var32()? as i32;
+    Ok(crate::geometry::SurfaceGeom {
+        p: v[0],
+        n: v[1],
+        dpdu: v[2],
+        dpdv: v[3],
+        ns: v[4],
+        dpdus: v[5],
+        dpdvs: v[6],
+        dndus: v[7],
+        dndvs: v[8],
+        uv,
+        err_scale,
+        face_index,
+    })
+}
+
+impl Record {
+    /// Append the wire form. `width` is the film width (pixels travel as indices).
+    pub fn encode(&self, w: &mut Writer, width: u32) {
+        match self {
+            Record::Ray(r) => {
+                let full = !r.shadow && !fresh(&r.path, r.o);
+                let mut f = 0u8;
+                if r.shadow {
+                    f |= F_SHADOW;
+                }
+                if r.started {
+                    f |= F_STARTED;
+                }
+                if r.hit.is_some() {
+                    f |= F_HIT;
+                }
+                if r.done {
+                    f |= F_DONE;
+                }
+                if !r.shadow && !full {
+                    f |= F_FRESH;
+                }
+                if r.tmax.is_finite() {
+                    f |= F_TMAX;
+                }
+                w.u8(T_RAY);
+                w.u8(f);
+                w.v3(r.o);
+                w.v3(r.d);
+                if r.tmax.is_finite() {
+                    w.f32(r.tmax);
+                }
+                put_path(w, &r.path, width, full);
+                if r.shadow {
+                    w.v3(r.l);
+                }
+                if let Some(h) = &r.hit {
+                    w.f32(h.t);
+                    w.var(h.inst as u64);
+                    w.var(h.treelet as u64);
+                    match h.prim {
+                        HitPrim::Tri { prim, b1, b2 } => {
+                            w.u8(0);
+                            w.var(prim as u64);
+                            w.f32(b1);
+                            w.f32(b2);
+                        }
+                        HitPrim::Quadric { idx, p } => {
+                            w.u8(1);
+                            w.var(idx as u64);
+                            w.v3(p);
+                        }
+                        HitPrim::Patch { idx, u, v } => {
+                            w.u8(2);
+                            w.var(idx as u64);
+                            w.f32(u);
+                            w.f32(v);
+                        }
+                    }
+                }
+                w.var(r.entries.len() as u64);
+                for e in &r.entries {
+                    w.var(e.inst as u64);
+                    w.var(e.node.wrapping_add(1) as u64);
+                    w.f32(e.t);
+                }
+            }
+            Record::Hit(h) => {
+                w.u8(T_HIT);
+                put_geom(w, &h.geom);
+                w.var(h.material as u64);
+                w.var(h.light.map(|l| l as u64 + 1).unwrap_or(0));
+                w.v3(h.o);
+                w.v3(h.d);
+                put_path(w, &h.path, width, true);
+            }
+            Record::Miss(m) => {
+                w.u8(T_MISS);
+                w.v3(m.d);
+                put_path(w, &m.path, width, true);
+            }
+            Record::Sample(s) => {
+                w.u8(T_SAMPLE);
+                w.var(s.pixel as u64);
+                w.v3(s.rgb);
+            }
+            Record::Weights(t) => {
+                w.u8(T_WEIGHTS);
+                for v in [t.x0, t.y0, t.w, t.h, t.samples] {
+                    w.var(v as u64);
+                }
+                for &x in &t.weights {
+                    w.f64(x);
+                }
+            }
+            Record::Camera(c) => {
+                w.u8(T_CAMERA);
+                for v in [c.x0, c.y0, c.w, c.h, c.s0, c.s1] {
+                    w.var(v as u64);
+                }
+            }
+        }
+    }
+
+    /// Read one record.
+    pub fn decode(r: &mut Reader, width: u32) -> Result<Record, CodecError> {
+        match r.u8()? {
+            T_RAY => {
+                let f = r.u8()?;
+                let o = r.v3()?;
+                let d = r.v3()?;
+                let tmax = if f & F_TMAX != 0 { r.f32()? } else { f32::INFINITY };
+                let shadow = f & F_SHADOW != 0;
+                let full = !shadow && f & F_FRESH == 0;
+                let path = get_path(r, width, full, o)?;
+                let l = if shadow { r.v3()? } else { Vec3::ZERO };
+                let hit = if f & F_HIT != 0 {
+                    let t = r.f32()?;
+                    let inst = r.var32()?;
+                    let treelet = r.var32()?;
+                    let prim = match r.u8()? {
+                        0 => HitPrim::Tri { prim: r.var32()?, b1: r.f32()?, b2: r.f32()? },
+                        1 => HitPrim::Quadric { idx: r.var32()?, p: r.v3()? },
+                        2 => HitPrim::Patch { idx: r.var32()?, u: r.f32()?, v: r.f32()? },
+                        k => return Err(CodecError(format!("unknown hit kind {k}"))),
+                    };
+                    Some(HitRef { t, inst, prim, treelet })
+                } else {
+                    None
+                };
+                let n = r.var()?;
+                if n > 1 << 20 {
+                    return Err(CodecError(format!("{n} traversal entries")));
+                }
+                let mut entries = Vec::with_capacity(n as usize);
+                for _ in 0..n {
+                    let inst = r.var32()?;
+                    let node = r.var32()?.wrapping_sub(1);
+                    let t = r.f32()?;
+                    entries.push(Entry { inst, node, t });
+                }
+                Ok(Record::Ray(Box::new(RayMsg {
+                    shadow,
+                    o,
+                    d,
+                    tmax,
+                    path,
+                    l,
+                    started: f & F_STARTED != 0,
+                    done: f & F_DONE != 0,
+                    hit,
+                    entries,
+                })))
+            }
+            T_HIT => {
+                let geom = get_geom(r)?;
+                let material = r.var32()?;
+                let light = match r.var32()? {
+                    0 => None,
+                    l => Some(l - 1),
+                };
+                let o = r.v3()?;
+                let d = r.v3()?;
+                let path = get_path(r, width, true, o)?;
+                Ok(Record::Hit(Box::new(HitMsg { geom, material, light, o, d, path })))
+            }
+            T_MISS => {
+                let d = r.v3()?;
+                let path = get_path(r, width, true, Vec3::ZERO)?;
+                Ok(Record::Miss(Box::new(MissMsg { d, path })))
+            }
+            T_SAMPLE => Ok(Record::Sample(SampleMsg { pixel: r.var32()?, rgb: r.v3()? })),
+            T_WEIGHTS => {
+                let (x0, y0, w, h) = (r.var32()?, r.var32()?, r.var32()?, r.var32()?);
+                let samples = r.var32()?;
+                let n = w as u64 * h as u64;
+                if n > 1 << 24 {
+                    return Err(CodecError(format!("weight tile of {w}x{h}")));
+                }
+                let mut weights = Vec::with_capacity(n as usize);
+                for _ in 0..n {
+                    weights.push(r.f64()?);
+                }
+                Ok(Record::Weights(WeightTile { x0, y0, w, h, samples, weights }))
+            }
+            T_CAMERA => Ok(Record::Camera(CameraTask {
+                x0: r.var32()?,
+                y0: r.var32()?,
+                w: r.var32()?,
+                h: r.var32()?,
+                s0: r.var32()?,
+                s1: r.var32()?,
+            })),
+            t => Err(CodecError(format!("unknown record type {t}"))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn path() -> PathState {
+        PathState {
+            pixel: UVec2::new(17, 3),
+            sample: 12,
+            dim: 9,
+            weight: 0.93,
+            beta: Vec3::new(0.5, 0.25, 0.125),
+            depth: 2,
+            skips: 1,
+            eta_scale: 2.25,
+            any_non_specular: true,
+            prev_p: Vec3::new(1.0, 2.0, 3.0),
+            prev_pdf: 0.3,
+            prev_specular: false,
+        }
+    }
+
+    fn round(rec: &Record) -> (Record, usize) {
+        let mut w = Writer::default();
+        rec.encode(&mut w, 640);
+        let n = w.buf.len();
+        let mut r = Reader::new(&w.buf);
+        let back = Record::decode(&mut r, 640).unwrap();
+        assert!(r.at_end());
+        (back, n)
+    }
+
+    #[test]
+    fn records_round_trip_exactly() {
+        let mut camera = path();
+        camera.beta = Vec3::ONE;
+        camera.depth = 0;
+        camera.skips = 0;
+        camera.eta_scale = 1.0;
+        camera.any_non_specular = false;
+        camera.prev_specular = true;
+        camera.prev_pdf = 0.0;
+        camera.prev_p = Vec3::new(0.1, 0.2, 0.3);
+        let recs = vec![
+            Record::Ray(Box::new(RayMsg {
+                shadow: false,
+                o: Vec3::new(0.1, 0.2, 0.3),
+                d: Vec3::new(0.0, 0.6, 0.8),
+                tmax: f32::INFINITY,
+                path: camera,
+                l: Vec3::ZERO,
+                started: false,
+                done: false,
+                hit: None,
+                entries: vec![],
+            })),
+            Record::Ray(Box::new(RayMsg {
+                shadow: false,
+                o: Vec3::new(-1.0, 2.0, 3.0),
+                d: Vec3::new(0.6, 0.0, -0.8),
+                tmax: f32::INFINITY,
+                path: path(),
+                l: Vec3::ZERO,
+                started: true,
+                done: false,
+                hit: Some(HitRef { t: 2.5, inst: 3, prim: HitPrim::Tri { prim: 123456, b1: 0.25, b2: 0.5 }, treelet: 7 }),
+                entries: vec![Entry { inst: 0, node: 77, t: 1.0 }, Entry { inst: 2, node: u32::MAX, t: 0.5 }],
+            })),
+            Record::Ray(Box::new(RayMsg {
+                shadow: true,
+                o: Vec3::ONE,
+                d: Vec3::new(2.0, 0.0, 0.0),
+                tmax: 0.9999,
+                path: path(),
+                l: Vec3::new(0.1, 0.2, 0.3),
+                started: false,
+                done: false,
+                hit: None,
+                entries: vec![],
+            })),
+            Record::Miss(Box::new(MissMsg { d: Vec3::Z, path: path() })),
+            Record::Sample(SampleMsg { pixel: 99999, rgb: Vec3::new(1.0, 2.0, 3.0) }),
+            Record::Weights(WeightTile { x0: 1, y0: 2, w: 2, h: 1, samples: 4, weights: vec![0.5, 7.25] }),
+            Record::Camera(CameraTask { x0: 0, y0: 16, w: 16, h: 16, s0: 0, s1: 64 }),
+        ];
+        for rec in &recs {
+            let (back, n) = round(rec);
+            if let Record::Ray(r) = rec {
+                eprintln!("ray record (shadow {}, hit {}, {} entries): {n} bytes", r.shadow, r.hit.is_some(), r.entries.len());
+            }
+            // A camera path's state is implied: pixel, sample, dimension and weight only.
+            assert_eq!(&back, rec);
+        }
+    }
+
+    #[test]
+    fn truncated_and_garbage_records_are_errors() {
+        let rec = Record::Ray(Box::new(RayMsg {
+            shadow: false,
+            o: Vec3::ONE,
+            d: Vec3::X,
+            tmax: 5.0,
+            path: path(),
+            l: Vec3::ZERO,
+            started: true,
+            done: false,
+            hit: None,
+            entries: vec![Entry { inst: 1, node: 2, t: 3.0 }],
+        }));
+        let mut w = Writer::default();
+        rec.encode(&mut w, 64);
+        for n in 0..w.buf.len() {
+            assert!(Record::decode(&mut Reader::new(&w.buf[..n]), 64).is_err(), "cut at {n}");
+        }
+        assert!(Record::decode(&mut Reader::new(&[200, 1, 2]), 64).is_err());
+    }
+}

@@ -1,0 +1,657 @@
+//! One worker: the services it hosts, the data they need resident, and the processing of
+//! a bag's records into outgoing bags. Records for a service the worker itself hosts are
+//! processed on the spot (no bag, no transfer).
+
+use super::bag::{BagBuilder, Codec, SealedBag, open_bag};
+use super::records::{CameraTask, HitMsg, Record, RayMsg, SampleMsg, WeightTile};
+use super::service::Service;
+use super::shading::{ShadingData, light_images};
+use super::treelet::{LocalTreelet, Next, SceneIndex};
+use super::{DistError, Fetch};
+use crate::camera::Ray;
+use crate::film::{PixelBounds, PixelBuffer};
+use crate::geometry::SurfaceGeom;
+use crate::imageio::Image;
+use crate::integrator::{PathState, camera_path, on_hit, on_miss};
+use crate::prepared::blob::{Blob, BlobKind};
+use crate::prepared::load::{TreeletView, assemble_images};
+use crate::prepared::records::{ImageRec, SEC_IMAGES, SEC_PIXELS};
+use crate::prepared::spec::{Manifest, Resolver};
+use crate::prepared::write::{TexTables, tex_images};
+use glam::{UVec2, Vec3};
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+
+/// Camera tile edge in pixels (a camera task is a tile × all its samples, so a pixel's
+/// filter weights are summed in the single-process order).
+pub const CAMERA_TILE: u32 = 16;
+
+/// Per-service work measured by a worker (what profiling allocates by).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ServiceWork {
+    /// Records processed.
+    pub requests: u64,
+    /// Thread CPU seconds spent on them.
+    pub compute_seconds: f64,
+    /// Bag bytes received for the service.
+    pub bytes: u64,
+}
+
+/// What a worker did.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct WorkerStats {
+    /// Bags processed.
+    pub bags_in: u64,
+    /// Records processed (including those made and consumed here).
+    pub records: u64,
+    /// Closest-hit rays started (camera and bounce rays).
+    pub closest_rays: u64,
+    /// Shadow rays started.
+    pub shadow_rays: u64,
+    /// Treelet visits (one per treelet a ray advanced through).
+    pub treelet_visits: u64,
+    /// Camera paths generated.
+    pub paths_generated: u64,
+    /// Paths that ended.
+    pub paths_finished: u64,
+    /// Samples whose filter weight reached the film (Accum).
+    pub film_samples: u64,
+    /// Contributions that were NaN or infinite (discarded).
+    pub bad_contributions: u64,
+    /// Bags sent.
+    pub bags_out: u64,
+    /// Rays in bags sent.
+    pub rays_out: u64,
+    /// Records in bags sent.
+    pub records_out: u64,
+    /// Uncompressed payload bytes sent.
+    pub raw_bytes_out: u64,
+    /// Bytes sent (headers and compressed payloads).
+    pub bytes_out: u64,
+    /// Bytes of ray bags sent (the part of `bytes_out` that moved rays).
+    pub ray_bag_bytes_out: u64,
+    /// Uncompressed bytes of ray bags sent.
+    pub ray_bag_raw_bytes_out: u64,
+    /// Seconds spent compressing.
+    pub compress_seconds: f64,
+    /// Per service hosted.
+    pub work: BTreeMap<String, ServiceWork>,
+}
+
+/// Counters of one bag's processing, reported with its acknowledgement.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BagOutcome {
+    /// Records in the bag.
+    pub records: u32,
+    /// Paths generated (camera tasks).
+    pub paths_generated: u64,
+    /// Paths finished.
+    pub paths_finished: u64,
+}
+
+/// A worker and everything it holds.
+pub struct Worker {
+    /// Worker id.
+    pub id: u32,
+    services: BTreeSet<Service>,
+    idx: Arc<SceneIndex>,
+    treelets: BTreeMap<u32, LocalTreelet>,
+    shading: Option<ShadingData>,
+    film: Option<PixelBuffer>,
+    sample_counts: Vec<u32>,
+    film_bounds: PixelBounds,
+    width: u32,
+    builders: BTreeMap<Service, BagBuilder>,
+    bag_bytes: usize,
+    codec: Codec,
+    next_bag: u64,
+    stack: Vec<Record>,
+    remote: Vec<(u32, f32)>,
+    outcome: BagOutcome,
+    /// Bytes of geometry and images held.
+    pub resident_bytes: u64,
+    /// Statistics.
+    pub stats: WorkerStats,
+}
+
+impl Worker {
+    /// Load what `services` need: their treelets, the images their materials read (and
+    /// the lights'), the film for Accum.
+    pub fn load(
+        id: u32,
+        services: &[Service],
+        m: &Manifest,
+        idx: Arc<SceneIndex>,
+        fetch: &Fetch<'_>,
+        bag_bytes: usize,
+        codec: Codec,
+    ) -> Result<Worker, DistError> {
+        let services: BTreeSet<Service> = services.iter().copied().collect();
+        let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
+        let n_mat = m.materials.len() as u32;
+        let mut views = Vec::new();
+        for s in &services {
+            if let Service::Trace(t) = *s {
+                let spec = m
+                    .treelets
+                    .get(t as usize)
+                    .ok_or_else(|| DistError::Manifest(format!("no treelet {t}")))?;
+                let bytes = fetch(&spec.blob).map_err(|msg| DistError::Fetch {
+                    name: spec.blob.clone(),
+                    msg,
+                })?;
+                let v = TreeletView::open(bytes, &spec.blob, &blas_sizes, n_mat)?;
+                if v.id() != t {
+                    return Err(DistError::Manifest(format!("{} is treelet {}, expected {t}", spec.blob, v.id())));
+                }
+                views.push(v);
+            }
+        }
+        let shades = services.iter().any(|s| matches!(s, Service::Trace(_) | Service::Shade));
+        // Images: light images everywhere shading happens, the treelets' copies, and all
+        // texture partitions for Shade.
+        let mut wanted: BTreeSet<u32> = BTreeSet::new();
+        let mut parts_needed: BTreeSet<u32> = BTreeSet::new();
+        if shades {
+            for i in light_images(m) {
+                wanted.insert(i);
+            }
+        }
+        for (i, img) in m.images.iter().enumerate() {
+            if services.contains(&Service::Shade) || img.copied_into.iter().any(|t| services.contains(&Service::Trace(*t))) {
+                wanted.insert(i as u32);
+            }
+        }
+        // Alpha masks are evaluated during traversal: their images must be here too.
+        let tables = TexTables {
+            float_textures: &m.float_textures,
+            color_textures: &m.color_textures,
+        };
+        for v in &views {
+            for (pi, r) in v.parts().iter().enumerate() {
+                let alphas = v
+                    .frags(r)
+                    .iter()
+                    .map(|f| f.alpha)
+                    .chain(v.patches(r).iter().map(|p| p.alpha))
+                    .chain(v.quadrics(pi).iter().map(|q| q.alpha));
+                for a in alphas.filter(|&a| a != u32::MAX) {
+                    tex_images(tables.float_textures, tables.color_textures, true, a, &mut wanted, 0);
+                }
+            }
+        }
+        for &i in &wanted {
+            let spec = m
+                .images
+                .get(i as usize)
+                .ok_or_else(|| DistError::Manifest(format!("image {i} of {}", m.images.len())))?;
+            for t in &spec.tiles {
+                parts_needed.insert(t.partition);
+            }
+        }
+        let mut part_bytes = Vec::new();
+        for p in &parts_needed {
+            let spec = m
+                .texture_partitions
+                .get(*p as usize)
+                .ok_or_else(|| DistError::Manifest(format!("no texture partition {p}")))?;
+            let b = fetch(&spec.blob).map_err(|msg| DistError::Fetch {
+                name: spec.blob.clone(),
+                msg,
+            })?;
+            part_bytes.push((spec.blob.clone(), b));
+        }
+        let blobs: Vec<Blob> = part_bytes
+            .iter()
+            .map(|(n, b)| Blob::parse(b.as_ref(), n, BlobKind::TexturePartition))
+            .collect::<Result<_, _>>()?;
+        let mut sources: Vec<(&str, &[ImageRec], &[f32])> = Vec::new();
+        for v in &views {
+            let (recs, px) = v.images();
+            sources.push((v.name(), recs, px));
+        }
+        for b in &blobs {
+            sources.push((b.name(), b.section(SEC_IMAGES)?, b.section(SEC_PIXELS)?));
+        }
+        let images: Vec<Arc<Image>> = assemble_images(m, &sources, &|i| wanted.contains(&i))?
+            .into_iter()
+            .map(Arc::new)
+            .collect();
+        let mut resident_bytes: u64 = images.iter().map(|i| (i.pixels.len() * 4) as u64).sum();
+        let shading = if shades {
+            Some(ShadingData::new(m, &idx, &images, &|i| wanted.contains(&i))?)
+        } else {
+            None
+        };
+        let mut treelets = BTreeMap::new();
+        {
+            let mut res = Resolver::new(m, &images);
+            for v in &views {
+                let t = LocalTreelet::load(v, m, &mut res)?;
+                resident_bytes += t.bytes;
+                treelets.insert(t.id, t);
+            }
+        }
+        let film = services.contains(&Service::Accum).then(|| PixelBuffer::new(m.film.bounds.size()));
+        Ok(Worker {
+            id,
+            services,
+            idx,
+            treelets,
+            shading,
+            sample_counts: if film.is_some() {
+                vec![0; m.film.bounds.area() as usize]
+            } else {
+                Vec::new()
+            },
+            film,
+            film_bounds: m.film.bounds,
+            width: m.film.resolution.x,
+            builders: BTreeMap::new(),
+            bag_bytes: bag_bytes.max(64),
+            codec,
+            next_bag: 0,
+            stack: Vec::new(),
+            remote: Vec::new(),
+            outcome: BagOutcome::default(),
+            resident_bytes,
+            stats: WorkerStats::default(),
+        })
+    }
+
+    /// The services hosted.
+    pub fn services(&self) -> &BTreeSet<Service> {
+        &self.services
+    }
+
+    /// The treelets held resident.
+    pub fn treelet_ids(&self) -> Vec<u32> {
+        self.treelets.keys().copied().collect()
+    }
+
+    /// The film (Accum workers).
+    pub fn film(&self) -> Option<&PixelBuffer> {
+        self.film.as_ref()
+    }
+
+    /// Samples counted per film pixel (Accum workers; row-major over the crop window).
+    pub fn sample_counts(&self) -> &[u32] {
+        &self.sample_counts
+    }
+
+    /// Open, check and process a bag, handing sealed outgoing bags to `out`. A bag that
+    /// fails its checks is rejected before any of its records is used.
+    pub fn process_bag(&mut self, id: u64, bytes: &[u8], out: &mut dyn FnMut(SealedBag)) -> Result<BagOutcome, DistError> {
+        let (dest, records) = open_bag(bytes, id, self.width)?;
+        if !self.services.contains(&dest) {
+            return Err(DistError::Bag(super::bag::BagError {
+                id,
+                msg: format!("is for {dest}, which worker {} does not host", self.id),
+            }));
+        }
+        let count = records.len() as u64;
+        self.outcome = BagOutcome {
+            records: records.len() as u32,
+            ..Default::default()
+        };
+        self.stats.bags_in += 1;
+        let t0 = thread_cpu_seconds();
+        self.stack.extend(records.into_iter().rev());
+        while let Some(r) = self.stack.pop() {
+            self.handle(r, out)?;
+        }
+        let w = self.stats.work.entry(dest.to_string()).or_default();
+        w.requests += count;
+        w.compute_seconds += thread_cpu_seconds() - t0;
+        w.bytes += bytes.len() as u64;
+        Ok(self.outcome)
+    }
+
+    /// Seal every partial bag.
+    pub fn flush(&mut self, out: &mut dyn FnMut(SealedBag)) {
+        let dests: Vec<Service> = self.builders.iter().filter(|(_, b)| !b.is_empty()).map(|(s, _)| *s).collect();
+        for d in dests {
+            self.seal(d, out);
+        }
+    }
+
+    /// Whether partial bags are waiting to be sealed.
+    pub fn has_pending(&self) -> bool {
+        self.builders.values().any(|b| !b.is_empty())
+    }
+
+    fn seal(&mut self, d: Service, out: &mut dyn FnMut(SealedBag)) {
+        let Some(b) = self.builders.get_mut(&d) else {
+            return;
+        };
+        let id = ((self.id as u64) << 40) | self.next_bag;
+        self.next_bag += 1;
+        let t0 = thread_cpu_seconds();
+        let bag = b.seal(id, self.codec);
+        self.stats.compress_seconds += thread_cpu_seconds() - t0;
+        let s = &mut self.stats;
+        s.bags_out += 1;
+        s.rays_out += bag.rays as u64;
+        s.records_out += bag.count as u64;
+        s.raw_bytes_out += bag.raw_bytes;
+        s.bytes_out += bag.bytes.len() as u64;
+        if bag.rays > 0 {
+            s.ray_bag_bytes_out += bag.bytes.len() as u64;
+            s.ray_bag_raw_bytes_out += bag.raw_bytes;
+        }
+        out(bag);
+    }
+
+    fn emit(&mut self, dest: Service, r: Record, out: &mut dyn FnMut(SealedBag)) {
+        if self.services.contains(&dest) {
+            self.stack.push(r);
+            return;
+        }
+        let width = self.width;
+        let b = self.builders.entry(dest).or_insert_with(|| BagBuilder::new(dest, width));
+        b.push(&r);
+        if b.len() >= self.bag_bytes {
+            self.seal(dest, out);
+        }
+    }
+
+    fn handle(&mut self, r: Record, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+        self.stats.records += 1;
+        match r {
+            Record::Camera(t) => self.camera(t, out),
+            Record::Ray(ray) => self.trace(*ray, out),
+            Record::Hit(h) => {
+                if !self.services.contains(&Service::Shade) {
+                    return Err(DistError::Record(format!("worker {} got a hit but hosts no shade service", self.id)));
+                }
+                let h = *h;
+                let ray = Ray { o: h.o, d: h.d };
+                self.shade(&h.path, &ray, h.geom, h.material, h.light, out)
+            }
+            Record::Sample(s) => self.accumulate(s),
+            Record::Weights(w) => self.weights(&w),
+            Record::Miss(_) => Err(DistError::Record("miss records are not used by this version".into())),
+        }
+    }
+
+    fn camera(&mut self, t: CameraTask, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+        let root = self.idx.root_treelet;
+        if !self.services.contains(&Service::Trace(root)) {
+            return Err(DistError::Record(format!("worker {} got camera work but does not hold the root treelet", self.id)));
+        }
+        let b = self.film_bounds;
+        if t.x0 < b.min.x || t.y0 < b.min.y || t.x0 + t.w > b.max.x || t.y0 + t.h > b.max.y || t.s1 < t.s0 {
+            return Err(DistError::Record(format!("camera task {t:?} outside the film {b:?}")));
+        }
+        let mut weights = vec![0f64; (t.w * t.h) as usize];
+        for y in 0..t.h {
+            for x in 0..t.w {
+                let pixel = UVec2::new(t.x0 + x, t.y0 + y);
+                for s in t.s0..t.s1 {
+                    let sh = self.shading.as_ref().ok_or_else(|| DistError::Record("no shading data".into()))?;
+                    let (ray, path) = camera_path(&sh.camera, &sh.film.filter, &sh.settings, pixel, s);
+                    weights[(y * t.w + x) as usize] += path.weight as f64;
+                    self.outcome.paths_generated += 1;
+                    self.stats.paths_generated += 1;
+                    self.start_ray(ray.o, ray.d, f32::INFINITY, path, Vec3::ZERO, false, out)?;
+                }
+            }
+        }
+        self.emit(
+            Service::Accum,
+            Record::Weights(WeightTile {
+                x0: t.x0,
+                y0: t.y0,
+                w: t.w,
+                h: t.h,
+                samples: t.s1 - t.s0,
+                weights,
+            }),
+            out,
+        );
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn start_ray(
+        &mut self,
+        o: Vec3,
+        d: Vec3,
+        tmax: f32,
+        path: PathState,
+        l: Vec3,
+        shadow: bool,
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<(), DistError> {
+        if shadow {
+            self.stats.shadow_rays += 1;
+        } else {
+            self.stats.closest_rays += 1;
+        }
+        let msg = RayMsg {
+            shadow,
+            o,
+            d,
+            tmax,
+            path,
+            l,
+            started: false,
+            done: false,
+            hit: None,
+            entries: Vec::new(),
+        };
+        let root = self.idx.root_treelet;
+        if self.treelets.contains_key(&root) {
+            self.trace(msg, out)
+        } else {
+            self.emit(Service::Trace(root), Record::Ray(Box::new(msg)), out);
+            Ok(())
+        }
+    }
+
+    /// Advance a ray through the treelets held here; forward it when it needs one held
+    /// elsewhere; finish it when traversal is done.
+    fn trace(&mut self, mut ray: RayMsg, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+        let idx = self.idx.clone();
+        loop {
+            let at = if ray.done {
+                match &ray.hit {
+                    Some(h) => h.treelet,
+                    None => return Err(DistError::Record("finished ray without a hit".into())),
+                }
+            } else if !ray.started {
+                idx.start(ray.o, ray.d, ray.tmax, &mut ray.entries);
+                ray.started = true;
+                idx.root_treelet
+            } else {
+                match idx.owner_of_nearest(&ray.entries) {
+                    Some(t) => t,
+                    None => {
+                        return self.finish(ray, out);
+                    }
+                }
+            };
+            let Some(tl) = self.treelets.get(&at) else {
+                self.emit(Service::Trace(at), Record::Ray(Box::new(ray)), out);
+                return Ok(());
+            };
+            if ray.done {
+                return self.shade_hit(at, ray, out);
+            }
+            self.stats.treelet_visits += 1;
+            match tl.advance(&idx, &mut ray, &mut self.remote)? {
+                Next::Occluded => return Ok(()),
+                Next::Treelet(_) => continue,
+                Next::Done => return self.finish(ray, out),
+            }
+        }
+    }
+
+    fn finish(&mut self, mut ray: RayMsg, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+        if ray.shadow {
+            self.contribute(&ray.path, ray.l, out);
+            return Ok(());
+        }
+        match ray.hit {
+            None => {
+                let sh = self.shading.as_ref().ok_or_else(|| DistError::Record("no shading data".into()))?;
+                let l = on_miss(&sh.shading(), &ray.path, ray.d);
+                self.contribute(&ray.path, l, out);
+                self.end_path();
+                Ok(())
+            }
+            Some(h) => {
+                ray.done = true;
+                ray.entries.clear();
+                if self.treelets.contains_key(&h.treelet) {
+                    self.shade_hit(h.treelet, ray, out)
+                } else {
+                    self.emit(Service::Trace(h.treelet), Record::Ray(Box::new(ray)), out);
+                    Ok(())
+                }
+            }
+        }
+    }
+
+    fn end_path(&mut self) {
+        self.outcome.paths_finished += 1;
+        self.stats.paths_finished += 1;
+    }
+
+    /// The hit of a finished ray, in the treelet holding its geometry: shade here if the
+    /// material's images are resident, else send the surface to Shade.
+    fn shade_hit(&mut self, at: u32, ray: RayMsg, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+        let h = ray.hit.ok_or_else(|| DistError::Record("finished ray without a hit".into()))?;
+        let tl = self
+            .treelets
+            .get(&at)
+            .ok_or_else(|| DistError::Record(format!("treelet {at} is not here")))?;
+        let s = tl
+            .surface(&self.idx, &h)
+            .ok_or_else(|| DistError::Record(format!("hit on instance {} is not in treelet {at}", h.inst)))?;
+        let (geom, material, light) = (s.geom, s.attrs.material, s.light);
+        let resident = self.shading.as_ref().is_some_and(|sh| sh.resident(material));
+        let r = Ray { o: ray.o, d: ray.d };
+        if resident {
+            self.shade(&ray.path, &r, geom, material, light, out)
+        } else {
+            self.emit(
+                Service::Shade,
+                Record::Hit(Box::new(HitMsg {
+                    geom,
+                    material,
+                    light,
+                    o: ray.o,
+                    d: ray.d,
+                    path: ray.path,
+                })),
+                out,
+            );
+            Ok(())
+        }
+    }
+
+    fn shade(
+        &mut self,
+        path: &PathState,
+        ray: &Ray,
+        geom: SurfaceGeom,
+        material: u32,
+        light: Option<u32>,
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<(), DistError> {
+        let sh = self.shading.as_ref().ok_or_else(|| DistError::Record("no shading data".into()))?;
+        if material as usize >= sh.materials.len() || light.is_some_and(|l| l as usize >= sh.lights.len()) {
+            return Err(DistError::Record(format!("hit with material {material} / light {light:?} out of range")));
+        }
+        let o = on_hit(&sh.shading(), path, ray, geom, material, light);
+        self.contribute(path, o.emitted, out);
+        if let Some(sr) = o.shadow {
+            self.start_ray(sr.o, sr.d, sr.tmax, *path, sr.l, true, out)?;
+        }
+        match o.next {
+            Some((r, st)) => self.start_ray(r.o, r.d, f32::INFINITY, st, Vec3::ZERO, false, out),
+            None => {
+                self.end_path();
+                Ok(())
+            }
+        }
+    }
+
+    /// Send a contribution to the film, weighted by its sample's filter weight.
+    fn contribute(&mut self, path: &PathState, l: Vec3, out: &mut dyn FnMut(SealedBag)) {
+        if l == Vec3::ZERO {
+            return;
+        }
+        if !l.is_finite() {
+            self.stats.bad_contributions += 1;
+            return;
+        }
+        let max = self.shading.as_ref().map_or(f32::INFINITY, |s| s.film.max_component);
+        let m = l.max_element();
+        let l = if m > max { l * (max / m) } else { l };
+        let pixel = path.pixel.y * self.width + path.pixel.x;
+        self.emit(
+            Service::Accum,
+            Record::Sample(SampleMsg {
+                pixel,
+                rgb: path.weight * l,
+            }),
+            out,
+        );
+    }
+
+    fn film_pixel(&self, x: u32, y: u32) -> Option<UVec2> {
+        let b = self.film_bounds;
+        (x >= b.min.x && y >= b.min.y && x < b.max.x && y < b.max.y).then(|| UVec2::new(x - b.min.x, y - b.min.y))
+    }
+
+    fn accumulate(&mut self, s: SampleMsg) -> Result<(), DistError> {
+        let p = self
+            .film_pixel(s.pixel % self.width.max(1), s.pixel / self.width.max(1))
+            .ok_or_else(|| DistError::Record(format!("sample for pixel {} outside the film", s.pixel)))?;
+        let film = self.film.as_mut().ok_or_else(|| DistError::Record("sample at a worker without a film".into()))?;
+        film.add_weighted(p, s.rgb);
+        Ok(())
+    }
+
+    fn weights(&mut self, w: &WeightTile) -> Result<(), DistError> {
+        if w.weights.len() != (w.w * w.h) as usize {
+            return Err(DistError::Record("weight tile of the wrong size".into()));
+        }
+        for y in 0..w.h {
+            for x in 0..w.w {
+                let p = self
+                    .film_pixel(w.x0 + x, w.y0 + y)
+                    .ok_or_else(|| DistError::Record(format!("weights for pixel ({}, {}) outside the film", w.x0 + x, w.y0 + y)))?;
+                let film = self.film.as_mut().ok_or_else(|| DistError::Record("weights at a worker without a film".into()))?;
+                film.add_weight(p, w.weights[(y * w.w + x) as usize]);
+                let width = self.film_bounds.size().x;
+                if let Some(c) = self.sample_counts.get_mut((p.y * width + p.x) as usize) {
+                    *c += w.samples;
+                }
+            }
+        }
+        self.stats.film_samples += w.samples as u64 * w.weights.len() as u64;
+        Ok(())
+    }
+}
+
+/// CPU seconds of the calling thread (profiling measures compute, not waiting).
+pub fn thread_cpu_seconds() -> f64 {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: clock_gettime writes the timespec we pass; the clock id is valid.
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        if rc != 0 {
+            return 0.0;
+        }
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    }
+    #[cfg(not(unix))]
+    {
+        0.0
+    }
+}

@@ -1,0 +1,244 @@
+//! Distributed rendering with the embedded runtime: the image equals the single-process
+//! render, every sample counts once, workers hold only their treelets, profiling favours
+//! the busy services, corrupt bags are rejected and named.
+
+mod common;
+
+use common::{render_scene, scene_from_file, scenes_root};
+use rayfarm_render::build::Overrides;
+use rayfarm_render::dist::embedded::{DistOptions, DistOutput, render_embedded};
+use rayfarm_render::dist::queue::{MemQueue, RayQueue};
+use rayfarm_render::dist::service::Service;
+use rayfarm_render::dist::DistError;
+use rayfarm_render::prepared::blob::BlobBytes;
+use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
+use rayfarm_render::render::Image;
+use rayfarm_render::scene::Scene;
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+fn prepare_mem(scene: &Scene, bytes: u64) -> (Manifest, HashMap<String, Vec<u8>>) {
+    let mut blobs = HashMap::new();
+    let m = prepare(scene, "test.pbrt", &PrepareOptions { treelet_bytes: bytes }, &mut |name, data| {
+        blobs.insert(name.to_string(), data.to_vec());
+        Ok(())
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    (m, blobs)
+}
+
+fn dist(m: &Manifest, blobs: &HashMap<String, Vec<u8>>, opts: &DistOptions, q: &dyn RayQueue) -> Result<DistOutput, DistError> {
+    render_embedded(
+        m,
+        &|name| {
+            blobs
+                .get(name)
+                .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
+                .ok_or_else(|| "not found".to_string())
+        },
+        opts,
+        q,
+    )
+}
+
+fn opts(workers: u32) -> DistOptions {
+    DistOptions {
+        workers,
+        profile_width: 120,
+        bag_bytes: 64 * 1024,
+        ..Default::default()
+    }
+}
+
+/// Pixels equal up to float summation order: relative difference below 1e-5 (with an
+/// absolute floor of 1e-6 for near-black pixels).
+fn assert_close(a: &Image, b: &Image) {
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    let mut worst = 0f64;
+    for (i, (x, y)) in a.rgb.iter().zip(&b.rgb).enumerate() {
+        let (x, y) = (*x as f64, *y as f64);
+        let d = (x - y).abs();
+        let tol = 1e-5 * x.abs().max(y.abs()) + 1e-6;
+        assert!(d <= tol, "pixel {} channel {}: {x} vs {y}", i / 3, i % 3);
+        worst = worst.max(d / x.abs().max(y.abs()).max(1e-6));
+    }
+    eprintln!("largest relative pixel difference: {worst:.3e}");
+}
+
+fn gallery() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/subdiv-gallery/scene.pbrt")
+}
+
+fn check_run(out: &DistOutput, m: &Manifest) {
+    let spp = m.settings.spp;
+    // Every sample is counted exactly once, whatever its number of contributions.
+    assert!(out.sample_counts.iter().all(|&c| c == spp), "per-pixel sample counts differ from spp");
+    let pixels = m.film.bounds.area();
+    assert_eq!(out.run.paths, pixels * spp as u64);
+    assert_eq!(out.run.film_samples, pixels * spp as u64);
+    // A worker holds exactly the treelets of the services it hosts.
+    for w in &out.run.workers {
+        let want: Vec<u32> = w
+            .services
+            .iter()
+            .filter_map(|s| s.strip_prefix("trace[").and_then(|r| r.strip_suffix(']')).and_then(|t| t.parse().ok()))
+            .collect();
+        assert_eq!(w.treelets, want, "worker {} hosting {:?}", w.id, w.services);
+        let total: u64 = m.treelets.iter().map(|t| t.bytes).sum();
+        if m.treelets.len() > 2 && want.len() == 1 {
+            assert!(w.resident_bytes < total, "worker {} holds {} of {total} bytes", w.id, w.resident_bytes);
+        }
+    }
+}
+
+#[test]
+fn distributed_equals_single_process_on_the_gallery() {
+    let ov = Overrides {
+        spp: Some(4),
+        resolution: Some(glam::UVec2::new(64, 40)),
+        max_depth: Some(5),
+        seed: None,
+    };
+    let scene = scene_from_file(&gallery(), &ov);
+    let (single, _) = render_scene(&scene, 2);
+    let (m, blobs) = prepare_mem(&scene, 1 << 20);
+    assert!(m.treelets.len() >= 8, "{} treelets", m.treelets.len());
+    let out = dist(&m, &blobs, &opts(8), &MemQueue::default()).unwrap_or_else(|e| panic!("{e}"));
+    assert_close(&out.image, &single);
+    check_run(&out, &m);
+    assert_eq!(out.run.workers.len(), 8);
+    assert!(out.run.ray_transfers > 0, "no ray crossed a treelet");
+    // Profiling: every service has a worker; the busiest has the most.
+    let per: HashMap<Service, u32> = out.allocation.per_service.iter().copied().collect();
+    assert!(per.values().all(|&n| n >= 1));
+    let (busiest, _) = out
+        .allocation
+        .work
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .copied()
+        .unwrap();
+    assert_eq!(per[&busiest], *per.values().max().unwrap());
+    // Fewer workers than services: packed, same image.
+    let out3 = dist(&m, &blobs, &DistOptions { profile: false, ..opts(3) }, &MemQueue::default()).unwrap();
+    assert_close(&out3.image, &single);
+    check_run(&out3, &m);
+}
+
+#[test]
+fn profiling_gives_the_dominant_root_treelet_more_workers() {
+    // A wide open ground plane fills the view from the root treelet; a dense mesh far
+    // behind the camera fills the other treelets and is almost never reached.
+    let mut s = String::from(
+        "LookAt 0 2 -10  0 0 0  0 1 0\nCamera \"perspective\" \"float fov\" [ 50 ]\n\
+         Film \"rgb\" \"integer xresolution\" [ 48 ] \"integer yresolution\" [ 32 ]\n\
+         Sampler \"independent\" \"integer pixelsamples\" [ 2 ]\nWorldBegin\n\
+         LightSource \"distant\" \"point3 from\" [ 0 10 0 ] \"point3 to\" [ 0 0 0 ] \"rgb L\" [ 2 2 2 ]\n\
+         Material \"diffuse\"\n\
+         Shape \"trianglemesh\" \"point3 P\" [ -100 0 -100 100 0 -100 100 0 100 -100 0 100 ] \"integer indices\" [ 0 1 2 0 2 3 ]\n",
+    );
+    let n = 120;
+    let (mut p, mut idx) = (Vec::new(), Vec::new());
+    for j in 0..=n {
+        for i in 0..=n {
+            p.push(format!("{} {} {}", i as f32 * 0.1 - 6.0, j as f32 * 0.1, -60.0 + ((i * j) % 7) as f32 * 0.01));
+        }
+    }
+    for j in 0..n {
+        for i in 0..n {
+            let a = j * (n + 1) + i;
+            idx.push(format!("{} {} {} {} {} {}", a, a + 1, a + n + 2, a, a + n + 2, a + n + 1));
+        }
+    }
+    s += &format!("Shape \"trianglemesh\" \"point3 P\" [ {} ] \"integer indices\" [ {} ]\n", p.join(" "), idx.join(" "));
+    let scene = common::scene_from_str(&s);
+    let (m, blobs) = prepare_mem(&scene, 256 * 1024);
+    assert!(m.treelets.len() >= 3, "{} treelets", m.treelets.len());
+    let out = dist(&m, &blobs, &opts(m.treelets.len() as u32 + 8), &MemQueue::default()).unwrap();
+    let per: HashMap<Service, u32> = out.allocation.per_service.iter().copied().collect();
+    let root = per[&Service::Trace(m.root_treelet)];
+    for (s, &n) in &per {
+        assert!(n >= 1, "{s} got no worker");
+        if *s != Service::Trace(m.root_treelet) {
+            assert!(root > n, "root treelet got {root} workers, {s} got {n}: {}", out.allocation.summary());
+        }
+    }
+    let (single, _) = render_scene(&scene, 1);
+    assert_close(&out.image, &single);
+}
+
+/// Corrupts the payload of the `n`th worker-made bag it stores.
+struct Corrupting {
+    inner: MemQueue,
+    n: u64,
+    seen: AtomicU64,
+    victim: AtomicU64,
+}
+
+impl RayQueue for Corrupting {
+    fn put(&self, id: u64, mut bytes: Vec<u8>) {
+        if id >> 63 == 0 && self.seen.fetch_add(1, Ordering::SeqCst) == self.n {
+            let last = bytes.len() - 1;
+            bytes[last] ^= 0x5a;
+            self.victim.store(id, Ordering::SeqCst);
+        }
+        self.inner.put(id, bytes)
+    }
+    fn take(&self, id: u64) -> Option<Vec<u8>> {
+        self.inner.take(id)
+    }
+}
+
+#[test]
+fn a_corrupt_bag_is_rejected_named_and_fails_the_job() {
+    let ov = Overrides {
+        spp: Some(1),
+        resolution: Some(glam::UVec2::new(32, 20)),
+        max_depth: Some(3),
+        seed: None,
+    };
+    let scene = scene_from_file(&gallery(), &ov);
+    let (m, blobs) = prepare_mem(&scene, 1 << 20);
+    let q = Corrupting {
+        inner: MemQueue::default(),
+        n: 2,
+        seen: AtomicU64::new(0),
+        victim: AtomicU64::new(u64::MAX),
+    };
+    let e = dist(&m, &blobs, &DistOptions { profile: false, bag_bytes: 4096, ..opts(4) }, &q).err().expect("the job must fail");
+    let victim = q.victim.load(Ordering::SeqCst);
+    assert_ne!(victim, u64::MAX, "no bag was corrupted");
+    let msg = e.to_string();
+    assert!(msg.contains(&format!("{victim:016x}")), "{msg}");
+    assert!(msg.contains("checksum"), "{msg}");
+    assert!(matches!(e, DistError::Job(_)), "{e:?}");
+}
+
+#[test]
+fn bmw_m6_distributed_equals_single_process() {
+    let Some(root) = scenes_root() else {
+        eprintln!("skipped: ../shared/scenes not found");
+        return;
+    };
+    let dir = root.join("bmw-m6");
+    let Some(file) = std::fs::read_dir(&dir).ok().and_then(|d| {
+        d.flatten().map(|e| e.path()).find(|p| p.extension().is_some_and(|x| x == "pbrt"))
+    }) else {
+        eprintln!("skipped: no bmw-m6 scene");
+        return;
+    };
+    let ov = Overrides {
+        spp: Some(2),
+        resolution: Some(glam::UVec2::new(64, 36)),
+        max_depth: Some(5),
+        seed: None,
+    };
+    let scene = scene_from_file(&file, &ov);
+    let (single, _) = render_scene(&scene, 2);
+    let (m, blobs) = prepare_mem(&scene, 4 << 20);
+    assert!(m.treelets.len() >= 8);
+    let out = dist(&m, &blobs, &opts(8), &MemQueue::default()).unwrap_or_else(|e| panic!("{e}"));
+    assert_close(&out.image, &single);
+    check_run(&out, &m);
+}
