@@ -1,6 +1,7 @@
 //! `rayfarm bench`: throughput figures of the render core, printed (never asserted):
 //! single-thread ray queries on bmw-m6's geometry for two ray sets, and path-tracing
-//! speed on cornell-box and bmw-m6.
+//! speed on cornell-box and bmw-m6, treelet load speed, and the distributed renderer
+//! (see `bench_dist`).
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -29,7 +30,13 @@ pub struct BenchArgs {
     /// Threads for the path-tracing figures.
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Which benchmarks: rays, render, load or all.
+    /// Treelet size for the distributed benchmark.
+    #[arg(long, default_value = "4MiB", value_parser = crate::size::parse_size)]
+    pub treelet_bytes_dist: u64,
+    /// Workers for the distributed benchmark.
+    #[arg(long, default_value_t = 8)]
+    pub workers: u32,
+    /// Which benchmarks: rays, render, load, dist or all.
     #[arg(long, default_value = "all")]
     pub only: String,
     /// Treelet size for the load benchmark.
@@ -292,11 +299,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "rays" => bench_rays(&a),
         "render" => bench_render(&a),
         "load" => bench_load(&a),
+        "dist" => crate::bench_dist::bench_dist(&a),
         "all" => {
             bench_rays(&a)?;
             bench_render(&a)?;
-            bench_load(&a)
+            bench_load(&a)?;
+            crate::bench_dist::bench_dist(&a)
         }
-        other => bail!("--only must be rays, render, load or all, not '{other}'"),
+        other => bail!("--only must be rays, render, load, dist or all, not '{other}'"),
     }
 }

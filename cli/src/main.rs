@@ -3,7 +3,9 @@
 #![warn(missing_docs)]
 
 mod bench;
+mod bench_dist;
 mod cpu;
+mod dist_cmd;
 mod prepare_cmd;
 mod render_cmd;
 mod size;

@@ -48,6 +48,23 @@ pub struct RenderArgs {
     /// Do not show the progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Render distributed over this many workers (threads of this process, each holding
+    /// only its treelets); without it, the single-process renderer runs.
+    #[arg(long)]
+    pub workers: Option<u32>,
+    /// Treelet budget when cutting a scene file for `--workers` (e.g. 4MiB; default:
+    /// about one treelet per worker).
+    #[arg(long)]
+    pub treelet_bytes: Option<String>,
+    /// Ray bags are sealed at this many uncompressed bytes.
+    #[arg(long, default_value = "1MiB")]
+    pub bag_bytes: String,
+    /// Bag compression: none, lz4, zstd or zstd:LEVEL.
+    #[arg(long, default_value = "lz4")]
+    pub codec: String,
+    /// Skip the profiling pass (workers are split evenly over the services).
+    #[arg(long)]
+    pub no_profile: bool,
 }
 
 fn parse_resolution(s: &str) -> Result<UVec2, String> {
@@ -95,7 +112,8 @@ struct Stats {
     warnings: usize,
 }
 
-fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
+/// The EXR and PNG paths of a render.
+pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
     let base = args
         .output
         .clone()
@@ -114,6 +132,12 @@ fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
 
 /// Run `rayfarm render`.
 pub fn run(args: RenderArgs) -> Result<()> {
+    if let Some(n) = args.workers {
+        return crate::dist_cmd::run(args, n);
+    }
+    if args.treelet_bytes.is_some() || args.no_profile {
+        bail!("--treelet-bytes and --no-profile apply to distributed renders (--workers N)");
+    }
     let wall = Instant::now();
     let ov = Overrides {
         spp: args.spp,

@@ -143,7 +143,13 @@ impl Scene {
 
     /// The camera ray of sample `index` of `pixel` with the path's initial state.
     pub fn camera_path(&self, pixel: UVec2, index: u32) -> (Ray, PathState) {
-        camera_path(&self.camera, &self.film.filter, &self.settings, pixel, index)
+        camera_path(
+            &self.camera,
+            &self.film.filter,
+            &self.settings,
+            pixel,
+            index,
+        )
     }
 }
 
@@ -282,13 +288,15 @@ pub fn on_hit(
     if bs.is_transmission() {
         st.eta_scale *= bs.eta * bs.eta;
     }
-    st.prev_p = geom.p;
-    st.prev_pdf = p_b;
-    st.prev_specular = specular;
     let next = Ray {
         o: spawn_origin(&geom, bs.wi),
         d: bs.wi,
     };
+    // The MIS reference point is the spawned origin (within the point's rounding error
+    // of the surface point): then a ray in flight need not carry it.
+    st.prev_p = next.o;
+    st.prev_pdf = p_b;
+    st.prev_specular = specular;
     if !st.beta.is_finite() {
         return out;
     }

@@ -6,10 +6,10 @@ mod common;
 
 use common::{render_scene, scene_from_file, scenes_root};
 use rayfarm_render::build::Overrides;
+use rayfarm_render::dist::DistError;
 use rayfarm_render::dist::embedded::{DistOptions, DistOutput, render_embedded};
 use rayfarm_render::dist::queue::{MemQueue, RayQueue};
 use rayfarm_render::dist::service::Service;
-use rayfarm_render::dist::DistError;
 use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
 use rayfarm_render::render::Image;
@@ -20,15 +20,27 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 fn prepare_mem(scene: &Scene, bytes: u64) -> (Manifest, HashMap<String, Vec<u8>>) {
     let mut blobs = HashMap::new();
-    let m = prepare(scene, "test.pbrt", &PrepareOptions { treelet_bytes: bytes }, &mut |name, data| {
-        blobs.insert(name.to_string(), data.to_vec());
-        Ok(())
-    })
+    let m = prepare(
+        scene,
+        "test.pbrt",
+        &PrepareOptions {
+            treelet_bytes: bytes,
+        },
+        &mut |name, data| {
+            blobs.insert(name.to_string(), data.to_vec());
+            Ok(())
+        },
+    )
     .unwrap_or_else(|e| panic!("{e}"));
     (m, blobs)
 }
 
-fn dist(m: &Manifest, blobs: &HashMap<String, Vec<u8>>, opts: &DistOptions, q: &dyn RayQueue) -> Result<DistOutput, DistError> {
+fn dist(
+    m: &Manifest,
+    blobs: &HashMap<String, Vec<u8>>,
+    opts: &DistOptions,
+    q: &dyn RayQueue,
+) -> Result<DistOutput, DistError> {
     render_embedded(
         m,
         &|name| {
@@ -73,7 +85,10 @@ fn gallery() -> PathBuf {
 fn check_run(out: &DistOutput, m: &Manifest) {
     let spp = m.settings.spp;
     // Every sample is counted exactly once, whatever its number of contributions.
-    assert!(out.sample_counts.iter().all(|&c| c == spp), "per-pixel sample counts differ from spp");
+    assert!(
+        out.sample_counts.iter().all(|&c| c == spp),
+        "per-pixel sample counts differ from spp"
+    );
     let pixels = m.film.bounds.area();
     assert_eq!(out.run.paths, pixels * spp as u64);
     assert_eq!(out.run.film_samples, pixels * spp as u64);
@@ -82,12 +97,21 @@ fn check_run(out: &DistOutput, m: &Manifest) {
         let want: Vec<u32> = w
             .services
             .iter()
-            .filter_map(|s| s.strip_prefix("trace[").and_then(|r| r.strip_suffix(']')).and_then(|t| t.parse().ok()))
+            .filter_map(|s| {
+                s.strip_prefix("trace[")
+                    .and_then(|r| r.strip_suffix(']'))
+                    .and_then(|t| t.parse().ok())
+            })
             .collect();
         assert_eq!(w.treelets, want, "worker {} hosting {:?}", w.id, w.services);
         let total: u64 = m.treelets.iter().map(|t| t.bytes).sum();
         if m.treelets.len() > 2 && want.len() == 1 {
-            assert!(w.resident_bytes < total, "worker {} holds {} of {total} bytes", w.id, w.resident_bytes);
+            assert!(
+                w.resident_bytes < total,
+                "worker {} holds {} of {total} bytes",
+                w.id,
+                w.resident_bytes
+            );
         }
     }
 }
@@ -121,7 +145,16 @@ fn distributed_equals_single_process_on_the_gallery() {
         .unwrap();
     assert_eq!(per[&busiest], *per.values().max().unwrap());
     // Fewer workers than services: packed, same image.
-    let out3 = dist(&m, &blobs, &DistOptions { profile: false, ..opts(3) }, &MemQueue::default()).unwrap();
+    let out3 = dist(
+        &m,
+        &blobs,
+        &DistOptions {
+            profile: false,
+            ..opts(3)
+        },
+        &MemQueue::default(),
+    )
+    .unwrap();
     assert_close(&out3.image, &single);
     check_run(&out3, &m);
 }
@@ -142,26 +175,53 @@ fn profiling_gives_the_dominant_root_treelet_more_workers() {
     let (mut p, mut idx) = (Vec::new(), Vec::new());
     for j in 0..=n {
         for i in 0..=n {
-            p.push(format!("{} {} {}", i as f32 * 0.1 - 6.0, j as f32 * 0.1, -60.0 + ((i * j) % 7) as f32 * 0.01));
+            p.push(format!(
+                "{} {} {}",
+                i as f32 * 0.1 - 6.0,
+                j as f32 * 0.1,
+                -60.0 + ((i * j) % 7) as f32 * 0.01
+            ));
         }
     }
     for j in 0..n {
         for i in 0..n {
             let a = j * (n + 1) + i;
-            idx.push(format!("{} {} {} {} {} {}", a, a + 1, a + n + 2, a, a + n + 2, a + n + 1));
+            idx.push(format!(
+                "{} {} {} {} {} {}",
+                a,
+                a + 1,
+                a + n + 2,
+                a,
+                a + n + 2,
+                a + n + 1
+            ));
         }
     }
-    s += &format!("Shape \"trianglemesh\" \"point3 P\" [ {} ] \"integer indices\" [ {} ]\n", p.join(" "), idx.join(" "));
+    s += &format!(
+        "Shape \"trianglemesh\" \"point3 P\" [ {} ] \"integer indices\" [ {} ]\n",
+        p.join(" "),
+        idx.join(" ")
+    );
     let scene = common::scene_from_str(&s);
     let (m, blobs) = prepare_mem(&scene, 256 * 1024);
     assert!(m.treelets.len() >= 3, "{} treelets", m.treelets.len());
-    let out = dist(&m, &blobs, &opts(m.treelets.len() as u32 + 8), &MemQueue::default()).unwrap();
+    let out = dist(
+        &m,
+        &blobs,
+        &opts(m.treelets.len() as u32 + 8),
+        &MemQueue::default(),
+    )
+    .unwrap();
     let per: HashMap<Service, u32> = out.allocation.per_service.iter().copied().collect();
     let root = per[&Service::Trace(m.root_treelet)];
     for (s, &n) in &per {
         assert!(n >= 1, "{s} got no worker");
         if *s != Service::Trace(m.root_treelet) {
-            assert!(root > n, "root treelet got {root} workers, {s} got {n}: {}", out.allocation.summary());
+            assert!(
+                root > n,
+                "root treelet got {root} workers, {s} got {n}: {}",
+                out.allocation.summary()
+            );
         }
     }
     let (single, _) = render_scene(&scene, 1);
@@ -206,7 +266,18 @@ fn a_corrupt_bag_is_rejected_named_and_fails_the_job() {
         seen: AtomicU64::new(0),
         victim: AtomicU64::new(u64::MAX),
     };
-    let e = dist(&m, &blobs, &DistOptions { profile: false, bag_bytes: 4096, ..opts(4) }, &q).err().expect("the job must fail");
+    let e = dist(
+        &m,
+        &blobs,
+        &DistOptions {
+            profile: false,
+            bag_bytes: 4096,
+            ..opts(4)
+        },
+        &q,
+    )
+    .err()
+    .expect("the job must fail");
     let victim = q.victim.load(Ordering::SeqCst);
     assert_ne!(victim, u64::MAX, "no bag was corrupted");
     let msg = e.to_string();
@@ -223,7 +294,9 @@ fn bmw_m6_distributed_equals_single_process() {
     };
     let dir = root.join("bmw-m6");
     let Some(file) = std::fs::read_dir(&dir).ok().and_then(|d| {
-        d.flatten().map(|e| e.path()).find(|p| p.extension().is_some_and(|x| x == "pbrt"))
+        d.flatten()
+            .map(|e| e.path())
+            .find(|p| p.extension().is_some_and(|x| x == "pbrt"))
     }) else {
         eprintln!("skipped: no bmw-m6 scene");
         return;

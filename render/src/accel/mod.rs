@@ -553,6 +553,11 @@ impl OwnedPart {
     pub fn memory_bytes(&self) -> usize {
         std::mem::size_of_val(&self.nodes[..]) + std::mem::size_of_val(&self.blocks[..])
     }
+
+    /// Global index of the first node.
+    pub fn node_base(&self) -> u32 {
+        self.node_base
+    }
 }
 
 impl TriBvh {

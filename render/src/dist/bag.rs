@@ -3,11 +3,10 @@
 //!
 //! Layout: a 40-byte header (magic `RFBAG`, format version, codec, destination service,
 //! record count, uncompressed and compressed lengths, bag id, xxh3-64 of the compressed
-//! payload), then the payload.
+//! header fields and the payload), then the payload.
 
 use super::records::{CodecError, Reader, Record, Writer};
 use super::service::Service;
-use xxhash_rust::xxh3::xxh3_64;
 
 /// First bytes of a bag.
 pub const BAG_MAGIC: [u8; 5] = *b"RFBAG";
@@ -42,7 +41,10 @@ impl Codec {
             "none" => Some(Codec::None),
             "lz4" => Some(Codec::Lz4),
             "zstd" => Some(Codec::Zstd(1)),
-            _ => s.strip_prefix("zstd:").and_then(|l| l.parse().ok()).map(Codec::Zstd),
+            _ => s
+                .strip_prefix("zstd:")
+                .and_then(|l| l.parse().ok())
+                .map(Codec::Zstd),
         }
     }
 }
@@ -55,6 +57,15 @@ pub struct BagError {
     pub id: u64,
     /// What is wrong.
     pub msg: String,
+}
+
+/// xxh3-64 over the header fields before the checksum and the payload: a flipped bit
+/// anywhere in a bag is caught.
+fn checksum(head: &[u8], payload: &[u8]) -> u64 {
+    let mut h = xxhash_rust::xxh3::Xxh3::new();
+    h.update(&head[..32]);
+    h.update(payload);
+    h.digest()
 }
 
 /// Records being collected for one destination.
@@ -88,7 +99,13 @@ pub struct SealedBag {
 impl BagBuilder {
     /// An empty bag for `dest`; `width` is the film width.
     pub fn new(dest: Service, width: u32) -> BagBuilder {
-        BagBuilder { dest, w: Writer::default(), count: 0, rays: 0, width }
+        BagBuilder {
+            dest,
+            w: Writer::default(),
+            count: 0,
+            rays: 0,
+            width,
+        }
     }
 
     /// Add a record.
@@ -119,7 +136,11 @@ impl BagBuilder {
             Codec::Zstd(level) => zstd::bulk::compress(&raw, level).unwrap_or_else(|_| raw.clone()),
         };
         // A codec that did not help is not used.
-        let (codec, payload) = if payload.len() >= raw.len() { (Codec::None, raw.clone()) } else { (codec, payload) };
+        let (codec, payload) = if payload.len() >= raw.len() {
+            (Codec::None, raw.clone())
+        } else {
+            (codec, payload)
+        };
         let mut bytes = Vec::with_capacity(HEADER + payload.len());
         bytes.extend_from_slice(&BAG_MAGIC);
         bytes.push(BAG_VERSION);
@@ -130,7 +151,8 @@ impl BagBuilder {
         bytes.extend_from_slice(&(raw.len() as u32).to_le_bytes());
         bytes.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         bytes.extend_from_slice(&id.to_le_bytes());
-        bytes.extend_from_slice(&xxh3_64(&payload).to_le_bytes());
+        let sum = checksum(&bytes, &payload);
+        bytes.extend_from_slice(&sum.to_le_bytes());
         debug_assert_eq!(bytes.len(), HEADER);
         bytes.extend_from_slice(&payload);
         let sealed = SealedBag {
@@ -153,30 +175,41 @@ impl BagBuilder {
 pub fn open_bag(bytes: &[u8], id: u64, width: u32) -> Result<(Service, Vec<Record>), BagError> {
     let err = |msg: String| BagError { id, msg };
     if bytes.len() < HEADER {
-        return Err(err(format!("truncated: {} bytes, the header alone is {HEADER}", bytes.len())));
+        return Err(err(format!(
+            "truncated: {} bytes, the header alone is {HEADER}",
+            bytes.len()
+        )));
     }
     if bytes[..5] != BAG_MAGIC {
         return Err(err("not a bag (bad magic)".into()));
     }
     if bytes[5] != BAG_VERSION {
-        return Err(err(format!("bag format version {} (this build reads {BAG_VERSION})", bytes[5])));
+        return Err(err(format!(
+            "bag format version {} (this build reads {BAG_VERSION})",
+            bytes[5]
+        )));
     }
-    let u32_at = |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+    let u32_at =
+        |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
     let u64_at = |o: usize| u64::from_le_bytes(bytes[o..o + 8].try_into().unwrap_or([0; 8]));
-    let dest = Service::from_code(u32_at(8)).ok_or_else(|| err(format!("unknown destination {}", u32_at(8))))?;
-    let count = u32_at(12);
-    let raw_len = u32_at(16) as usize;
     let len = u32_at(20) as usize;
+    if bytes.len() != HEADER + len {
+        return Err(err(format!(
+            "truncated or padded: {} payload bytes, the header says {len}",
+            bytes.len() - HEADER
+        )));
+    }
+    let payload = &bytes[HEADER..];
+    if checksum(&bytes[..32], payload) != u64_at(32) {
+        return Err(err("checksum mismatch (corrupt header or payload)".into()));
+    }
     if u64_at(24) != id {
         return Err(err(format!("header names bag {:016x}", u64_at(24))));
     }
-    if bytes.len() != HEADER + len {
-        return Err(err(format!("truncated or padded: {} payload bytes, the header says {len}", bytes.len() - HEADER)));
-    }
-    let payload = &bytes[HEADER..];
-    if xxh3_64(payload) != u64_at(32) {
-        return Err(err("checksum mismatch (corrupt payload)".into()));
-    }
+    let dest = Service::from_code(u32_at(8))
+        .ok_or_else(|| err(format!("unknown destination {}", u32_at(8))))?;
+    let count = u32_at(12);
+    let raw_len = u32_at(16) as usize;
     if raw_len > 1 << 30 {
         return Err(err(format!("implausible size {raw_len}")));
     }
@@ -187,12 +220,18 @@ pub fn open_bag(bytes: &[u8], id: u64, width: u32) -> Result<(Service, Vec<Recor
         c => return Err(err(format!("unknown codec {c}"))),
     };
     if raw.len() != raw_len {
-        return Err(err(format!("decompressed to {} bytes, the header says {raw_len}", raw.len())));
+        return Err(err(format!(
+            "decompressed to {} bytes, the header says {raw_len}",
+            raw.len()
+        )));
     }
     let mut r = Reader::new(&raw);
     let mut out = Vec::with_capacity(count as usize);
     for i in 0..count {
-        out.push(Record::decode(&mut r, width).map_err(|CodecError(m)| err(format!("record {i}: {m}")))?);
+        out.push(
+            Record::decode(&mut r, width)
+                .map_err(|CodecError(m)| err(format!("record {i}: {m}")))?,
+        );
     }
     if !r.at_end() {
         return Err(err("bytes after the last record".into()));
@@ -209,7 +248,10 @@ mod tests {
     fn bag(codec: Codec) -> SealedBag {
         let mut b = BagBuilder::new(Service::Accum, 100);
         for i in 0..500 {
-            b.push(&Record::Sample(SampleMsg { pixel: i, rgb: Vec3::splat(i as f32 * 0.5) }));
+            b.push(&Record::Sample(SampleMsg {
+                pixel: i,
+                rgb: Vec3::splat(i as f32 * 0.5),
+            }));
         }
         b.seal(42, codec)
     }
@@ -221,7 +263,13 @@ mod tests {
             let (dest, recs) = open_bag(&s.bytes, 42, 100).unwrap();
             assert_eq!(dest, Service::Accum);
             assert_eq!(recs.len(), 500);
-            assert_eq!(recs[7], Record::Sample(SampleMsg { pixel: 7, rgb: Vec3::splat(3.5) }));
+            assert_eq!(
+                recs[7],
+                Record::Sample(SampleMsg {
+                    pixel: 7,
+                    rgb: Vec3::splat(3.5)
+                })
+            );
         }
         assert!(bag(Codec::Zstd(3)).bytes.len() < bag(Codec::None).bytes.len());
     }

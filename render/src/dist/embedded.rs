@@ -40,6 +40,9 @@ pub struct DistOptions {
     pub inbox_depth: usize,
     /// Cost model of the allocation.
     pub cost: CostModel,
+    /// Workers processing bags at the same time (0: one per core). Threads beyond the
+    /// cores only time-slice and evict each other's treelets from the caches.
+    pub concurrency: usize,
 }
 
 impl Default for DistOptions {
@@ -53,6 +56,7 @@ impl Default for DistOptions {
             profile_depth: 5,
             inbox_depth: 2,
             cost: CostModel::default(),
+            concurrency: 0,
         }
     }
 }
@@ -70,7 +74,7 @@ pub struct WorkerReport {
     pub resident_bytes: u64,
     /// Seconds to load.
     pub load_seconds: f64,
-    /// Thread CPU seconds (load and work).
+    /// Thread CPU seconds of work (after loading).
     pub cpu_seconds: f64,
     /// What it did.
     pub stats: WorkerStats,
@@ -87,7 +91,7 @@ pub struct RunStats {
     pub seconds: f64,
     /// Longest worker load.
     pub load_seconds: f64,
-    /// Thread CPU seconds over all workers.
+    /// Thread CPU seconds of work over all workers (loading excluded).
     pub cpu_seconds: f64,
     /// Rays in bags that crossed services.
     pub ray_transfers: u64,
@@ -159,10 +163,12 @@ pub fn apply_overrides(m: &mut Manifest, ov: &Overrides) {
 pub fn services_of(m: &Manifest) -> Vec<Service> {
     let mut s: Vec<Service> = (0..m.treelets.len() as u32).map(Service::Trace).collect();
     let lights = light_images(m);
-    let needs_shade = material_image_sets(m)
-        .iter()
-        .flatten()
-        .any(|&i| !lights.contains(&i) && m.images.get(i as usize).is_some_and(|im| im.copied_into.is_empty()));
+    let needs_shade = material_image_sets(m).iter().flatten().any(|&i| {
+        !lights.contains(&i)
+            && m.images
+                .get(i as usize)
+                .is_some_and(|im| im.copied_into.is_empty())
+    });
     if needs_shade {
         s.push(Service::Shade);
     }
@@ -171,7 +177,12 @@ pub fn services_of(m: &Manifest) -> Vec<Service> {
 }
 
 /// Render `m` with the embedded runtime.
-pub fn render_embedded(m: &Manifest, fetch: &Fetch<'_>, opts: &DistOptions, queue: &dyn RayQueue) -> Result<DistOutput, DistError> {
+pub fn render_embedded(
+    m: &Manifest,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+) -> Result<DistOutput, DistError> {
     let idx = Arc::new(SceneIndex::new(m)?);
     let services = services_of(m);
     let (allocation, profile) = if opts.profile {
@@ -260,25 +271,50 @@ fn meta(b: &SealedBag) -> BagMeta {
     }
 }
 
-/// Shared state of a run.
+/// What the scheduler lock guards: the orchestrator and which workers are waiting.
+struct Sched {
+    orch: Orchestrator,
+    waiting: Vec<bool>,
+}
+
+/// Shared state of a run. Each worker waits on its own condition variable and is woken
+/// only when work is assigned to it (or the job ends): no thundering herd.
 struct Shared<'a> {
-    orch: Mutex<Orchestrator>,
-    wake: Condvar,
+    sched: Mutex<Sched>,
+    permits: Mutex<usize>,
+    permit_freed: Condvar,
+    wakes: Vec<Condvar>,
     queue: &'a dyn RayQueue,
     abort: Mutex<Option<String>>,
 }
+
+/// How long a worker with partial bags waits for more work before sealing them.
+const LINGER: std::time::Duration = std::time::Duration::from_millis(2);
 
 impl Shared<'_> {
     fn submit(&self, from: Option<u32>, b: SealedBag) {
         let m = meta(&b);
         self.queue.put(b.id, b.bytes);
-        let r = self.orch.lock().map(|mut o| o.submit(from, m));
+        let r = self.sched.lock().map(|mut s| {
+            let r = s.orch.submit(from, m);
+            self.wake_ready(&s);
+            r
+        });
         match r {
             Ok(Ok(())) => {}
             Ok(Err(e)) => self.abort(e.to_string()),
             Err(_) => self.abort("scheduler lock poisoned".into()),
         }
-        self.wake.notify_all();
+    }
+
+    /// Wake the waiting workers that have work, or all of them if the job is over.
+    fn wake_ready(&self, s: &Sched) {
+        let over = s.orch.status() != JobStatus::Running;
+        for (w, &waiting) in s.waiting.iter().enumerate() {
+            if waiting && (over || s.orch.has_work_for(w as u32)) {
+                self.wakes[w].notify_one();
+            }
+        }
     }
 
     fn abort(&self, msg: String) {
@@ -287,7 +323,29 @@ impl Shared<'_> {
         {
             *a = Some(msg);
         }
-        self.wake.notify_all();
+        for c in &self.wakes {
+            c.notify_all();
+        }
+    }
+
+    /// Wait for a turn to process (bounded concurrency).
+    fn acquire(&self) {
+        if let Ok(mut p) = self.permits.lock() {
+            while *p == 0 {
+                match self.permit_freed.wait(p) {
+                    Ok(g) => p = g,
+                    Err(_) => return,
+                }
+            }
+            *p -= 1;
+        }
+    }
+
+    fn release(&self) {
+        if let Ok(mut p) = self.permits.lock() {
+            *p += 1;
+        }
+        self.permit_freed.notify_one();
     }
 
     fn aborted(&self) -> bool {
@@ -310,8 +368,17 @@ fn run_job(
     let mut orch = Orchestrator::new(opts.inbox_depth.max(1));
     let ids: Vec<u32> = workers.iter().map(|s| orch.add_worker(s.clone())).collect();
     let shared = Shared {
-        orch: Mutex::new(orch),
-        wake: Condvar::new(),
+        sched: Mutex::new(Sched {
+            orch,
+            waiting: vec![false; ids.len()],
+        }),
+        wakes: ids.iter().map(|_| Condvar::new()).collect(),
+        permits: Mutex::new(if opts.concurrency == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            opts.concurrency
+        }),
+        permit_freed: Condvar::new(),
         queue,
         abort: Mutex::new(None),
     };
@@ -343,14 +410,20 @@ fn run_job(
                 let idx = idx.clone();
                 std::thread::Builder::new()
                     .name(format!("rayfarm-worker-{id}"))
-                    .spawn_scoped(scope, move || worker_loop(id, services, m, idx, fetch, opts, shared))
+                    .spawn_scoped(scope, move || {
+                        worker_loop(id, services, m, idx, fetch, opts, shared)
+                    })
             })
             .collect();
         handles
             .into_iter()
             .map(|h| match h {
-                Ok(h) => h.join().unwrap_or_else(|_| Err(DistError::Worker("a worker thread panicked".into()))),
-                Err(e) => Err(DistError::Worker(format!("cannot start a worker thread: {e}"))),
+                Ok(h) => h
+                    .join()
+                    .unwrap_or_else(|_| Err(DistError::Worker("a worker thread panicked".into()))),
+                Err(e) => Err(DistError::Worker(format!(
+                    "cannot start a worker thread: {e}"
+                ))),
             })
             .collect()
     });
@@ -361,11 +434,19 @@ fn run_job(
     if let Ok(Some(msg)) = shared.abort.lock().map(|a| a.clone()) {
         return Err(DistError::Job(msg));
     }
-    let orch = shared.orch.into_inner().map_err(|_| DistError::Worker("scheduler lock poisoned".into()))?;
+    let orch = shared
+        .sched
+        .into_inner()
+        .map_err(|_| DistError::Worker("scheduler lock poisoned".into()))?
+        .orch;
     match orch.status() {
         JobStatus::Complete => {}
         JobStatus::Failed(msg) => return Err(DistError::Job(msg)),
-        JobStatus::Running => return Err(DistError::Job("workers stopped before the job completed".into())),
+        JobStatus::Running => {
+            return Err(DistError::Job(
+                "workers stopped before the job completed".into(),
+            ));
+        }
     }
     let size = b.size();
     let mut film = PixelBuffer::new(size);
@@ -436,7 +517,6 @@ fn worker_loop(
     opts: &DistOptions,
     shared: &Shared,
 ) -> Result<(Worker, f64, f64), DistError> {
-    let cpu0 = thread_cpu_seconds();
     let t0 = Instant::now();
     let mut w = match Worker::load(id, services, m, idx, fetch, opts.bag_bytes, opts.codec) {
         Ok(w) => w,
@@ -446,55 +526,79 @@ fn worker_loop(
         }
     };
     let load = t0.elapsed().as_secs_f64();
+    // Work is measured from here: loading is reported apart (as for the single process,
+    // whose throughput counts rendering only).
+    let cpu0 = thread_cpu_seconds();
     let poisoned = || DistError::Worker("scheduler lock poisoned".into());
+    let me = id as usize;
     'outer: loop {
         let bag = {
-            let mut o = shared.orch.lock().map_err(|_| poisoned())?;
+            let mut s = shared.sched.lock().map_err(|_| poisoned())?;
+            let mut lingered = false;
             loop {
-                if shared.aborted() || o.status() != JobStatus::Running {
+                if shared.aborted() || s.orch.status() != JobStatus::Running {
                     break 'outer;
                 }
-                if let Some(b) = o.take(id)? {
+                if let Some(b) = s.orch.take(id)? {
                     break b;
                 }
                 if w.has_pending() {
-                    drop(o);
+                    if !lingered {
+                        // Low traffic: wait a moment for more work before sealing.
+                        lingered = true;
+                        s.waiting[me] = true;
+                        s = shared.wakes[me]
+                            .wait_timeout(s, LINGER)
+                            .map_err(|_| poisoned())?
+                            .0;
+                        s.waiting[me] = false;
+                        continue;
+                    }
+                    drop(s);
                     w.flush(&mut |b| shared.submit(Some(id), b));
-                    o = shared.orch.lock().map_err(|_| poisoned())?;
+                    s = shared.sched.lock().map_err(|_| poisoned())?;
+                    lingered = false;
                     continue;
                 }
-                o.idle(id)?;
-                shared.wake.notify_all();
-                if o.status() != JobStatus::Running {
+                s.orch.idle(id)?;
+                shared.wake_ready(&s);
+                if s.orch.status() != JobStatus::Running {
                     break 'outer;
                 }
-                o = shared.wake.wait(o).map_err(|_| poisoned())?;
+                s.waiting[me] = true;
+                s = shared.wakes[me].wait(s).map_err(|_| poisoned())?;
+                s.waiting[me] = false;
             }
         };
         let Some(bytes) = shared.queue.take(bag.id) else {
-            let mut o = shared.orch.lock().map_err(|_| poisoned())?;
-            o.fail(id, bag.id, "its payload is not in the queue")?;
-            shared.wake.notify_all();
+            let mut s = shared.sched.lock().map_err(|_| poisoned())?;
+            s.orch.fail(id, bag.id, "its payload is not in the queue")?;
+            shared.wake_ready(&s);
             continue;
         };
+        shared.acquire();
         let r = w.process_bag(bag.id, &bytes, &mut |b| shared.submit(Some(id), b));
-        let mut o = shared.orch.lock().map_err(|_| poisoned())?;
+        shared.release();
+        let mut s = shared.sched.lock().map_err(|_| poisoned())?;
         match r {
             Ok(out) => {
-                o.paths_generated(out.paths_generated);
-                o.paths_finished(out.paths_finished);
-                o.ack(id, bag.id)?;
+                s.orch.paths_generated(out.paths_generated);
+                s.orch.paths_finished(out.paths_finished);
+                s.orch.ack(id, bag.id)?;
             }
             Err(e) => {
                 // The bag is reported and the worker carries on (the job fails).
-                o.fail(id, bag.id, &e.to_string())?;
+                s.orch.fail(id, bag.id, &e.to_string())?;
             }
         }
-        shared.wake.notify_all();
+        shared.wake_ready(&s);
     }
     Ok((w, load, thread_cpu_seconds() - cpu0))
 }
 
 fn list(s: &[Service]) -> String {
-    s.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
+    s.iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }

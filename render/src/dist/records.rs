@@ -83,21 +83,49 @@ impl<'a> Reader<'a> {
         Err(CodecError(format!("varint too long at byte {}", self.pos)))
     }
     fn var32(&mut self) -> Result<u32, CodecError> {
-        u32::try_from(self.var()?).map_err(|_| CodecError(format!("value out of range at byte {}", self.pos)))
+        u32::try_from(self.var()?)
+            .map_err(|_| CodecError(format!("value out of range at byte {}", self.pos)))
+    }
+    fn u16(&mut self) -> Result<u16, CodecError> {
+        let s = self
+            .b
+            .get(self.pos..self.pos + 2)
+            .ok_or_else(|| self.short())?;
+        self.pos += 2;
+        Ok(u16::from_le_bytes([s[0], s[1]]))
     }
     fn f32(&mut self) -> Result<f32, CodecError> {
-        let s = self.b.get(self.pos..self.pos + 4).ok_or_else(|| self.short())?;
+        let s = self
+            .b
+            .get(self.pos..self.pos + 4)
+            .ok_or_else(|| self.short())?;
         self.pos += 4;
         Ok(f32::from_le_bytes([s[0], s[1], s[2], s[3]]))
     }
     fn f64(&mut self) -> Result<f64, CodecError> {
-        let s = self.b.get(self.pos..self.pos + 8).ok_or_else(|| self.short())?;
+        let s = self
+            .b
+            .get(self.pos..self.pos + 8)
+            .ok_or_else(|| self.short())?;
         self.pos += 8;
         Ok(f64::from_le_bytes(s.try_into().unwrap_or([0; 8])))
     }
     fn v3(&mut self) -> Result<Vec3, CodecError> {
         Ok(Vec3::new(self.f32()?, self.f32()?, self.f32()?))
     }
+}
+
+/// A non-negative distance rounded down to its top 16 bits (bfloat16).
+fn t16(t: f32) -> u16 {
+    if t.is_nan() || t <= 0.0 {
+        return 0;
+    }
+    (t.to_bits() >> 16) as u16
+}
+
+/// The distance a [`t16`] stands for: never above the original.
+fn f16_down(b: u16) -> f32 {
+    f32::from_bits((b as u32) << 16)
 }
 
 /// A node still to visit: instance, node of the instance's BVH (`u32::MAX`: only its
@@ -306,34 +334,88 @@ fn fresh(p: &PathState, o: Vec3) -> bool {
         && p.prev_specular
 }
 
-fn put_path(w: &mut Writer, p: &PathState, width: u32, full: bool) {
+/// How much of a path state a record carries.
+#[derive(Clone, Copy, PartialEq)]
+enum PathForm {
+    /// Pixel only (shadow rays: their radiance is already weighted).
+    Pixel,
+    /// A camera path's initial state: pixel, sample, dimension, weight.
+    Fresh,
+    /// Everything (implied fields flagged, not written).
+    Full,
+}
+
+const P_NON_SPECULAR: u8 = 1;
+const P_PREV_SPECULAR: u8 = 2;
+const P_PREV_AT_ORIGIN: u8 = 4;
+const P_ETA_ONE: u8 = 8;
+
+fn put_path(w: &mut Writer, p: &PathState, width: u32, form: PathForm, o: Vec3) {
     w.var((p.pixel.y as u64) * width as u64 + p.pixel.x as u64);
+    if form == PathForm::Pixel {
+        return;
+    }
     w.var(p.sample as u64);
     w.var(p.dim as u64);
-    w.f32(p.weight);
-    if full {
+    // The filter weight is implied by (pixel, sample): the receiver recomputes it.
+    if form == PathForm::Full {
         w.v3(p.beta);
         w.var(p.depth as u64);
         w.var(p.skips as u64);
-        w.f32(p.eta_scale);
-        w.u8(p.any_non_specular as u8 | ((p.prev_specular as u8) << 1));
-        w.v3(p.prev_p);
+        let mut f = 0u8;
+        if p.any_non_specular {
+            f |= P_NON_SPECULAR;
+        }
+        if p.prev_specular {
+            f |= P_PREV_SPECULAR;
+        }
+        if p.prev_p == o {
+            f |= P_PREV_AT_ORIGIN;
+        }
+        if p.eta_scale == 1.0 {
+            f |= P_ETA_ONE;
+        }
+        w.u8(f);
+        if p.eta_scale != 1.0 {
+            w.f32(p.eta_scale);
+        }
+        if p.prev_p != o {
+            w.v3(p.prev_p);
+        }
         w.f32(p.prev_pdf);
     }
 }
 
-fn get_path(r: &mut Reader, width: u32, full: bool, o: Vec3) -> Result<PathState, CodecError> {
+/// The path state a shadow ray carries: its pixel only (its radiance is pre-weighted).
+pub fn shadow_path(pixel: UVec2, o: Vec3) -> PathState {
+    PathState {
+        pixel,
+        sample: 0,
+        dim: 0,
+        weight: 1.0,
+        beta: Vec3::ONE,
+        depth: 0,
+        skips: 0,
+        eta_scale: 1.0,
+        any_non_specular: false,
+        prev_p: o,
+        prev_pdf: 0.0,
+        prev_specular: true,
+    }
+}
+
+fn get_path(r: &mut Reader, width: u32, form: PathForm, o: Vec3) -> Result<PathState, CodecError> {
     let pix = r.var()?;
     let width = width.max(1) as u64;
-    let pixel = UVec2::new((pix % width) as u32, u32::try_from(pix / width).map_err(|_| CodecError("pixel out of range".into()))?);
-    let sample = r.var32()?;
-    let dim = r.var32()?;
-    let weight = r.f32()?;
+    let pixel = UVec2::new(
+        (pix % width) as u32,
+        u32::try_from(pix / width).map_err(|_| CodecError("pixel out of range".into()))?,
+    );
     let mut p = PathState {
         pixel,
-        sample,
-        dim,
-        weight,
+        sample: 0,
+        dim: 0,
+        weight: 1.0,
         beta: Vec3::ONE,
         depth: 0,
         skips: 0,
@@ -343,22 +425,34 @@ fn get_path(r: &mut Reader, width: u32, full: bool, o: Vec3) -> Result<PathState
         prev_pdf: 0.0,
         prev_specular: true,
     };
-    if full {
+    if form == PathForm::Pixel {
+        return Ok(p);
+    }
+    p.sample = r.var32()?;
+    p.dim = r.var32()?;
+    p.weight = f32::NAN;
+    if form == PathForm::Full {
         p.beta = r.v3()?;
         p.depth = r.var32()?;
         p.skips = r.var32()?;
-        p.eta_scale = r.f32()?;
         let f = r.u8()?;
-        p.any_non_specular = f & 1 != 0;
-        p.prev_specular = f & 2 != 0;
-        p.prev_p = r.v3()?;
+        p.any_non_specular = f & P_NON_SPECULAR != 0;
+        p.prev_specular = f & P_PREV_SPECULAR != 0;
+        if f & P_ETA_ONE == 0 {
+            p.eta_scale = r.f32()?;
+        }
+        if f & P_PREV_AT_ORIGIN == 0 {
+            p.prev_p = r.v3()?;
+        }
         p.prev_pdf = r.f32()?;
     }
     Ok(p)
 }
 
 fn put_geom(w: &mut Writer, g: &crate::geometry::SurfaceGeom) {
-    for v in [g.p, g.n, g.dpdu, g.dpdv, g.ns, g.dpdus, g.dpdvs, g.dndus, g.dndvs] {
+    for v in [
+        g.p, g.n, g.dpdu, g.dpdv, g.ns, g.dpdus, g.dpdvs, g.dndus, g.dndvs,
+    ] {
         w.v3(v);
     }
     w.f32(g.uv.x);
@@ -423,7 +517,14 @@ impl Record {
                 if r.tmax.is_finite() {
                     w.f32(r.tmax);
                 }
-                put_path(w, &r.path, width, full);
+                let form = if r.shadow {
+                    PathForm::Pixel
+                } else if full {
+                    PathForm::Full
+                } else {
+                    PathForm::Fresh
+                };
+                put_path(w, &r.path, width, form, r.o);
                 if r.shadow {
                     w.v3(r.l);
                 }
@@ -451,11 +552,24 @@ impl Record {
                         }
                     }
                 }
-                w.var(r.entries.len() as u64);
-                for e in &r.entries {
-                    w.var(e.inst as u64);
-                    w.var(e.node.wrapping_add(1) as u64);
-                    w.f32(e.t);
+                // Entries sorted by (instance, node), delta-coded, with their distances
+                // rounded down to 16 bits (they only order and prune the work).
+                let mut es: Vec<(u32, u32, u16)> = r
+                    .entries
+                    .iter()
+                    .map(|e| (e.inst, e.node.wrapping_add(1), t16(e.t)))
+                    .collect();
+                es.sort_unstable();
+                w.var(es.len() as u64);
+                let (mut pi, mut pn) = (0u32, 0u32);
+                for (inst, node, t) in es {
+                    w.var((inst - pi) as u64);
+                    if inst != pi {
+                        pn = 0;
+                    }
+                    w.var((node - pn) as u64);
+                    w.buf.extend_from_slice(&t.to_le_bytes());
+                    (pi, pn) = (inst, node);
                 }
             }
             Record::Hit(h) => {
@@ -465,12 +579,12 @@ impl Record {
                 w.var(h.light.map(|l| l as u64 + 1).unwrap_or(0));
                 w.v3(h.o);
                 w.v3(h.d);
-                put_path(w, &h.path, width, true);
+                put_path(w, &h.path, width, PathForm::Full, h.o);
             }
             Record::Miss(m) => {
                 w.u8(T_MISS);
                 w.v3(m.d);
-                put_path(w, &m.path, width, true);
+                put_path(w, &m.path, width, PathForm::Full, Vec3::ZERO);
             }
             Record::Sample(s) => {
                 w.u8(T_SAMPLE);
@@ -502,22 +616,49 @@ impl Record {
                 let f = r.u8()?;
                 let o = r.v3()?;
                 let d = r.v3()?;
-                let tmax = if f & F_TMAX != 0 { r.f32()? } else { f32::INFINITY };
+                let tmax = if f & F_TMAX != 0 {
+                    r.f32()?
+                } else {
+                    f32::INFINITY
+                };
                 let shadow = f & F_SHADOW != 0;
                 let full = !shadow && f & F_FRESH == 0;
-                let path = get_path(r, width, full, o)?;
+                let form = if shadow {
+                    PathForm::Pixel
+                } else if full {
+                    PathForm::Full
+                } else {
+                    PathForm::Fresh
+                };
+                let path = get_path(r, width, form, o)?;
                 let l = if shadow { r.v3()? } else { Vec3::ZERO };
                 let hit = if f & F_HIT != 0 {
                     let t = r.f32()?;
                     let inst = r.var32()?;
                     let treelet = r.var32()?;
                     let prim = match r.u8()? {
-                        0 => HitPrim::Tri { prim: r.var32()?, b1: r.f32()?, b2: r.f32()? },
-                        1 => HitPrim::Quadric { idx: r.var32()?, p: r.v3()? },
-                        2 => HitPrim::Patch { idx: r.var32()?, u: r.f32()?, v: r.f32()? },
+                        0 => HitPrim::Tri {
+                            prim: r.var32()?,
+                            b1: r.f32()?,
+                            b2: r.f32()?,
+                        },
+                        1 => HitPrim::Quadric {
+                            idx: r.var32()?,
+                            p: r.v3()?,
+                        },
+                        2 => HitPrim::Patch {
+                            idx: r.var32()?,
+                            u: r.f32()?,
+                            v: r.f32()?,
+                        },
                         k => return Err(CodecError(format!("unknown hit kind {k}"))),
                     };
-                    Some(HitRef { t, inst, prim, treelet })
+                    Some(HitRef {
+                        t,
+                        inst,
+                        prim,
+                        treelet,
+                    })
                 } else {
                     None
                 };
@@ -526,11 +667,25 @@ impl Record {
                     return Err(CodecError(format!("{n} traversal entries")));
                 }
                 let mut entries = Vec::with_capacity(n as usize);
+                let (mut pi, mut pn) = (0u32, 0u32);
                 for _ in 0..n {
-                    let inst = r.var32()?;
-                    let node = r.var32()?.wrapping_sub(1);
-                    let t = r.f32()?;
-                    entries.push(Entry { inst, node, t });
+                    let di = r.var32()?;
+                    let inst = pi
+                        .checked_add(di)
+                        .ok_or_else(|| CodecError("entry instance overflows".into()))?;
+                    if di != 0 {
+                        pn = 0;
+                    }
+                    let node = pn
+                        .checked_add(r.var32()?)
+                        .ok_or_else(|| CodecError("entry node overflows".into()))?;
+                    let t = r.u16()?;
+                    entries.push(Entry {
+                        inst,
+                        node: node.wrapping_sub(1),
+                        t: f16_down(t),
+                    });
+                    (pi, pn) = (inst, node);
                 }
                 Ok(Record::Ray(Box::new(RayMsg {
                     shadow,
@@ -554,15 +709,25 @@ impl Record {
                 };
                 let o = r.v3()?;
                 let d = r.v3()?;
-                let path = get_path(r, width, true, o)?;
-                Ok(Record::Hit(Box::new(HitMsg { geom, material, light, o, d, path })))
+                let path = get_path(r, width, PathForm::Full, o)?;
+                Ok(Record::Hit(Box::new(HitMsg {
+                    geom,
+                    material,
+                    light,
+                    o,
+                    d,
+                    path,
+                })))
             }
             T_MISS => {
                 let d = r.v3()?;
-                let path = get_path(r, width, true, Vec3::ZERO)?;
+                let path = get_path(r, width, PathForm::Full, Vec3::ZERO)?;
                 Ok(Record::Miss(Box::new(MissMsg { d, path })))
             }
-            T_SAMPLE => Ok(Record::Sample(SampleMsg { pixel: r.var32()?, rgb: r.v3()? })),
+            T_SAMPLE => Ok(Record::Sample(SampleMsg {
+                pixel: r.var32()?,
+                rgb: r.v3()?,
+            })),
             T_WEIGHTS => {
                 let (x0, y0, w, h) = (r.var32()?, r.var32()?, r.var32()?, r.var32()?);
                 let samples = r.var32()?;
@@ -574,7 +739,14 @@ impl Record {
                 for _ in 0..n {
                     weights.push(r.f64()?);
                 }
-                Ok(Record::Weights(WeightTile { x0, y0, w, h, samples, weights }))
+                Ok(Record::Weights(WeightTile {
+                    x0,
+                    y0,
+                    w,
+                    h,
+                    samples,
+                    weights,
+                }))
             }
             T_CAMERA => Ok(Record::Camera(CameraTask {
                 x0: r.var32()?,
@@ -615,8 +787,17 @@ mod tests {
         rec.encode(&mut w, 640);
         let n = w.buf.len();
         let mut r = Reader::new(&w.buf);
-        let back = Record::decode(&mut r, 640).unwrap();
+        let mut back = Record::decode(&mut r, 640).unwrap();
         assert!(r.at_end());
+        // The filter weight is not sent (the receiver recomputes it from pixel and sample).
+        match (&mut back, rec) {
+            (Record::Ray(b), Record::Ray(o)) if !o.shadow => {
+                assert!(b.path.weight.is_nan());
+                b.path.weight = o.path.weight;
+            }
+            (Record::Miss(b), Record::Miss(o)) => b.path.weight = o.path.weight,
+            _ => {}
+        }
         (back, n)
     }
 
@@ -653,30 +834,75 @@ mod tests {
                 l: Vec3::ZERO,
                 started: true,
                 done: false,
-                hit: Some(HitRef { t: 2.5, inst: 3, prim: HitPrim::Tri { prim: 123456, b1: 0.25, b2: 0.5 }, treelet: 7 }),
-                entries: vec![Entry { inst: 0, node: 77, t: 1.0 }, Entry { inst: 2, node: u32::MAX, t: 0.5 }],
+                hit: Some(HitRef {
+                    t: 2.5,
+                    inst: 3,
+                    prim: HitPrim::Tri {
+                        prim: 123456,
+                        b1: 0.25,
+                        b2: 0.5,
+                    },
+                    treelet: 7,
+                }),
+                entries: vec![
+                    Entry {
+                        inst: 0,
+                        node: 77,
+                        t: 1.0,
+                    },
+                    Entry {
+                        inst: 2,
+                        node: u32::MAX,
+                        t: 0.5,
+                    },
+                ],
             })),
             Record::Ray(Box::new(RayMsg {
                 shadow: true,
                 o: Vec3::ONE,
                 d: Vec3::new(2.0, 0.0, 0.0),
                 tmax: 0.9999,
-                path: path(),
+                path: shadow_path(UVec2::new(5, 6), Vec3::ONE),
                 l: Vec3::new(0.1, 0.2, 0.3),
                 started: false,
                 done: false,
                 hit: None,
                 entries: vec![],
             })),
-            Record::Miss(Box::new(MissMsg { d: Vec3::Z, path: path() })),
-            Record::Sample(SampleMsg { pixel: 99999, rgb: Vec3::new(1.0, 2.0, 3.0) }),
-            Record::Weights(WeightTile { x0: 1, y0: 2, w: 2, h: 1, samples: 4, weights: vec![0.5, 7.25] }),
-            Record::Camera(CameraTask { x0: 0, y0: 16, w: 16, h: 16, s0: 0, s1: 64 }),
+            Record::Miss(Box::new(MissMsg {
+                d: Vec3::Z,
+                path: path(),
+            })),
+            Record::Sample(SampleMsg {
+                pixel: 99999,
+                rgb: Vec3::new(1.0, 2.0, 3.0),
+            }),
+            Record::Weights(WeightTile {
+                x0: 1,
+                y0: 2,
+                w: 2,
+                h: 1,
+                samples: 4,
+                weights: vec![0.5, 7.25],
+            }),
+            Record::Camera(CameraTask {
+                x0: 0,
+                y0: 16,
+                w: 16,
+                h: 16,
+                s0: 0,
+                s1: 64,
+            }),
         ];
         for rec in &recs {
             let (back, n) = round(rec);
             if let Record::Ray(r) = rec {
-                eprintln!("ray record (shadow {}, hit {}, {} entries): {n} bytes", r.shadow, r.hit.is_some(), r.entries.len());
+                eprintln!(
+                    "ray record (shadow {}, hit {}, {} entries): {n} bytes",
+                    r.shadow,
+                    r.hit.is_some(),
+                    r.entries.len()
+                );
             }
             // A camera path's state is implied: pixel, sample, dimension and weight only.
             assert_eq!(&back, rec);
@@ -695,12 +921,19 @@ mod tests {
             started: true,
             done: false,
             hit: None,
-            entries: vec![Entry { inst: 1, node: 2, t: 3.0 }],
+            entries: vec![Entry {
+                inst: 1,
+                node: 2,
+                t: 3.0,
+            }],
         }));
         let mut w = Writer::default();
         rec.encode(&mut w, 64);
         for n in 0..w.buf.len() {
-            assert!(Record::decode(&mut Reader::new(&w.buf[..n]), 64).is_err(), "cut at {n}");
+            assert!(
+                Record::decode(&mut Reader::new(&w.buf[..n]), 64).is_err(),
+                "cut at {n}"
+            );
         }
         assert!(Record::decode(&mut Reader::new(&[200, 1, 2]), 64).is_err());
     }

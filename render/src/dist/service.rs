@@ -56,7 +56,12 @@ mod tests {
 
     #[test]
     fn codes_round_trip() {
-        for s in [Service::Shade, Service::Accum, Service::Trace(0), Service::Trace(77)] {
+        for s in [
+            Service::Shade,
+            Service::Accum,
+            Service::Trace(0),
+            Service::Trace(77),
+        ] {
             assert_eq!(Service::from_code(s.code()), Some(s));
         }
         assert_eq!(Service::from_code(9), None);

@@ -3,8 +3,8 @@
 //! and the [`LocalTreelet`]s it holds resident, with the treelet-local traversal that
 //! advances a ray as far as the treelet allows.
 
-use super::records::{Entry, HitPrim, HitRef, RayMsg};
 use super::DistError;
+use super::records::{Entry, HitPrim, HitRef, RayMsg};
 use crate::accel::{OwnedPart, Ray as TriRay, TriBvh};
 use crate::geometry::Bounds;
 use crate::prepared::load::TreeletView;
@@ -80,9 +80,7 @@ impl SceneIndex {
         for i in &m.instances {
             let b = i.blas as usize;
             if b >= nb {
-                return Err(DistError::Manifest(format!(
-                    "instance of BLAS {b} of {nb}"
-                )));
+                return Err(DistError::Manifest(format!("instance of BLAS {b} of {nb}")));
             }
             // As World::from_blases: instances of empty BLASes are dropped.
             if spec_bounds(b).is_empty() {
@@ -183,6 +181,14 @@ pub struct LocalTreelet {
     pub bytes: u64,
 }
 
+/// Reusable buffers of [`LocalTreelet::advance`] (no allocation per ray).
+#[derive(Default)]
+pub struct Scratch {
+    local: Vec<Entry>,
+    found: Vec<Entry>,
+    remote: Vec<(u32, f32)>,
+}
+
 /// Where a ray goes after a treelet has advanced it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Next {
@@ -200,10 +206,19 @@ fn opt(v: u32) -> Option<u32> {
 
 impl LocalTreelet {
     /// Take the geometry of an opened treelet out of its blob.
-    pub fn load(view: &TreeletView, m: &Manifest, res: &mut Resolver) -> Result<LocalTreelet, DistError> {
+    pub fn load(
+        view: &TreeletView,
+        m: &Manifest,
+        res: &mut Resolver,
+    ) -> Result<LocalTreelet, DistError> {
         let nb = m.blases.len();
-        struct Acc {
-            parts: Vec<OwnedPart>,
+        struct Acc<'v> {
+            runs: Vec<(
+                u32,
+                u32,
+                &'v [crate::accel::BvhNode],
+                &'v [crate::accel::TriBlock],
+            )>,
             meshes: Vec<MeshPrim>,
             table: Vec<(u32, u32, u32)>,
             quadrics: Vec<ShapePrim<crate::geometry::quadric::Quadric>>,
@@ -214,31 +229,24 @@ impl LocalTreelet {
             Ok(PrimAttrs {
                 material,
                 light: opt(light),
-                alpha: opt(alpha).map(|a| res.float(a)).transpose().map_err(|e| DistError::Manifest(e.0))?,
+                alpha: opt(alpha)
+                    .map(|a| res.float(a))
+                    .transpose()
+                    .map_err(|e| DistError::Manifest(e.0))?,
             })
         };
         let mut bytes = 0u64;
         for (pi, r) in view.parts().iter().enumerate() {
-            let spec = &m.blases[r.blas as usize];
             let a = acc[r.blas as usize].get_or_insert_with(|| Acc {
-                parts: Vec::new(),
+                runs: Vec::new(),
                 meshes: Vec::new(),
                 table: Vec::new(),
                 quadrics: Vec::new(),
                 patches: Vec::new(),
             });
             if r.node_count > 0 {
-                let part = OwnedPart::new(
-                    view.nodes(r).to_vec(),
-                    r.node_begin,
-                    view.blocks(r).to_vec(),
-                    r.block_begin,
-                    spec.abs_max,
-                    spec.stack_need as usize,
-                )
-                .map_err(|e| DistError::Manifest(format!("{}: {e}", view.name())))?;
-                bytes += part.memory_bytes() as u64;
-                a.parts.push(part);
+                a.runs
+                    .push((r.node_begin, r.block_begin, view.nodes(r), view.blocks(r)));
             }
             for f in view.frags(r) {
                 let mesh_id = a.meshes.len() as u32;
@@ -266,31 +274,52 @@ impl LocalTreelet {
                 });
             }
         }
-        let blases = acc
-            .into_iter()
-            .enumerate()
-            .map(|(b, a)| {
-                a.map(|mut a| {
-                    a.table.sort_unstable();
-                    let spec = &m.blases[b];
-                    LocalBlas {
-                        parts: a.parts,
-                        shapes: Blas::from_parts(
-                            spec.name.clone(),
-                            TriBvh::build(&[]),
-                            a.meshes,
-                            PrimMap::Table(a.table),
-                            a.quadrics,
-                            a.patches,
-                            Bounds {
-                                min: spec.bounds[0],
-                                max: spec.bounds[1],
-                            },
-                        ),
-                    }
-                })
-            })
-            .collect();
+        let mut blases = Vec::with_capacity(nb);
+        for (b, a) in acc.into_iter().enumerate() {
+            let Some(mut a) = a else {
+                blases.push(None);
+                continue;
+            };
+            let spec = &m.blases[b];
+            // The pieces of one BVH in a treelet are numbered contiguously: merge them
+            // into as few parts as possible (one, normally).
+            a.runs.sort_unstable_by_key(|r| r.0);
+            let mut parts = Vec::new();
+            let mut i = 0;
+            while i < a.runs.len() {
+                let (n0, b0, nodes, blocks) = a.runs[i];
+                let (mut nv, mut bv) = (nodes.to_vec(), blocks.to_vec());
+                i += 1;
+                while i < a.runs.len()
+                    && a.runs[i].0 as usize == n0 as usize + nv.len()
+                    && a.runs[i].1 as usize == b0 as usize + bv.len()
+                {
+                    nv.extend_from_slice(a.runs[i].2);
+                    bv.extend_from_slice(a.runs[i].3);
+                    i += 1;
+                }
+                let part = OwnedPart::new(nv, n0, bv, b0, spec.abs_max, spec.stack_need as usize)
+                    .map_err(|e| DistError::Manifest(format!("{}: {e}", view.name())))?;
+                bytes += part.memory_bytes() as u64;
+                parts.push(part);
+            }
+            a.table.sort_unstable();
+            blases.push(Some(LocalBlas {
+                parts,
+                shapes: Blas::from_parts(
+                    spec.name.clone(),
+                    TriBvh::build(&[]),
+                    a.meshes,
+                    PrimMap::from_table(a.table),
+                    a.quadrics,
+                    a.patches,
+                    Bounds {
+                        min: spec.bounds[0],
+                        max: spec.bounds[1],
+                    },
+                ),
+            }));
+        }
         Ok(LocalTreelet {
             id: view.id(),
             blases,
@@ -339,65 +368,107 @@ impl LocalTreelet {
 
     /// Advance `ray` through every entry this treelet owns (nearest first), adding the
     /// children that lie in other treelets to its entries, and say where it goes next.
-    pub fn advance(&self, idx: &SceneIndex, ray: &mut RayMsg, remote: &mut Vec<(u32, f32)>) -> Result<Next, DistError> {
-        loop {
-            if !ray.shadow
-                && let Some(h) = &ray.hit
-            {
-                // Entries beyond the best hit cannot hold a closer one.
-                let t = h.t;
-                ray.entries.retain(|e| e.t <= t);
+    pub fn advance(
+        &self,
+        idx: &SceneIndex,
+        ray: &mut RayMsg,
+        scratch: &mut Scratch,
+    ) -> Result<Next, DistError> {
+        // The entries this treelet owns are taken out once; children found here that
+        // live elsewhere go back to the ray, those that live here join the local list.
+        let Scratch {
+            local,
+            found,
+            remote,
+        } = scratch;
+        local.clear();
+        ray.entries.retain(|e| {
+            if idx.owner(e) == Some(self.id) {
+                local.push(*e);
+                false
+            } else {
+                true
             }
-            let mut pick: Option<usize> = None;
-            for (i, e) in ray.entries.iter().enumerate() {
-                if idx.owner(e) == Some(self.id) && pick.is_none_or(|p| e.t < ray.entries[p].t) {
-                    pick = Some(i);
+        });
+        while !local.is_empty() {
+            let mut i = 0;
+            for (k, e) in local.iter().enumerate() {
+                if e.t < local[i].t {
+                    i = k;
                 }
             }
-            let Some(i) = pick else {
-                break;
-            };
-            let e = ray.entries.swap_remove(i);
-            if self.visit(idx, ray, e, remote)? {
+            let e = local.swap_remove(i);
+            // Entries beyond the best hit cannot hold a closer one.
+            if !ray.shadow
+                && let Some(h) = &ray.hit
+                && e.t > h.t
+            {
+                continue;
+            }
+            found.clear();
+            if self.visit(idx, ray, e, remote, found)? {
                 return Ok(Next::Occluded);
             }
-        }
-        // Nearest remaining entry decides where to go.
-        let mut best: Option<&Entry> = None;
-        for e in &ray.entries {
-            if best.is_none_or(|b| e.t < b.t) {
-                best = Some(e);
+            for f in found.drain(..) {
+                if idx.owner(&f) == Some(self.id) {
+                    local.push(f);
+                } else {
+                    ray.entries.push(f);
+                }
             }
         }
-        match best {
-            None => Ok(Next::Done),
-            Some(e) => idx
-                .owner(e)
-                .map(Next::Treelet)
-                .ok_or_else(|| DistError::Record(format!("entry of instance {} node {} has no treelet", e.inst, e.node))),
+        if !ray.shadow
+            && let Some(h) = &ray.hit
+        {
+            let t = h.t;
+            ray.entries.retain(|e| e.t <= t);
+        }
+        match idx.owner_of_nearest(&ray.entries) {
+            None if ray.entries.is_empty() => Ok(Next::Done),
+            None => Err(DistError::Record("a traversal entry has no treelet".into())),
+            Some(t) => Ok(Next::Treelet(t)),
         }
     }
 
     /// Visit one entry; true if a shadow ray is occluded.
-    fn visit(&self, idx: &SceneIndex, ray: &mut RayMsg, e: Entry, remote: &mut Vec<(u32, f32)>) -> Result<bool, DistError> {
-        let inst = idx
-            .instances
-            .get(e.inst as usize)
-            .ok_or_else(|| DistError::Record(format!("instance {} of {}", e.inst, idx.instances.len())))?;
+    fn visit(
+        &self,
+        idx: &SceneIndex,
+        ray: &mut RayMsg,
+        e: Entry,
+        remote: &mut Vec<(u32, f32)>,
+        found: &mut Vec<Entry>,
+    ) -> Result<bool, DistError> {
+        let inst = idx.instances.get(e.inst as usize).ok_or_else(|| {
+            DistError::Record(format!("instance {} of {}", e.inst, idx.instances.len()))
+        })?;
         let lb = self
             .blases
             .get(inst.blas as usize)
             .and_then(|b| b.as_ref())
-            .ok_or_else(|| DistError::Record(format!("treelet {} holds nothing of BLAS {}", self.id, inst.blas)))?;
+            .ok_or_else(|| {
+                DistError::Record(format!(
+                    "treelet {} holds nothing of BLAS {}",
+                    self.id, inst.blas
+                ))
+            })?;
         let (o, d) = inst.to_object(ray.o, ray.d);
         let blas = &lb.shapes;
         let alpha = blas.has_alpha();
         remote.clear();
-        let part = (e.node != NO_NODE)
-            .then(|| lb.parts.iter().find(|p| p.part().contains(e.node)))
-            .flatten();
+        let part = if e.node == NO_NODE {
+            None
+        } else {
+            let i = lb.parts.partition_point(|p| p.node_base() <= e.node);
+            i.checked_sub(1)
+                .map(|i| &lb.parts[i])
+                .filter(|p| p.part().contains(e.node))
+        };
         if e.node != NO_NODE && part.is_none() {
-            return Err(DistError::Record(format!("node {} of BLAS {} is not in treelet {}", e.node, inst.blas, self.id)));
+            return Err(DistError::Record(format!(
+                "node {} of BLAS {} is not in treelet {}",
+                e.node, inst.blas, self.id
+            )));
         }
         let analytic = e.node == NO_NODE || e.node == 0;
         if ray.shadow {
@@ -410,7 +481,9 @@ impl LocalTreelet {
             if let Some(p) = part {
                 let p = p.part();
                 let hit = if alpha {
-                    p.occluded_filtered(&tr, e.node, remote, &mut |q, u, v| blas.tri_alpha_keeps(q, u, v, o, d))
+                    p.occluded_filtered(&tr, e.node, remote, &mut |q, u, v| {
+                        blas.tri_alpha_keeps(q, u, v, o, d)
+                    })
                 } else {
                     p.occluded(&tr, e.node, remote)
                 };
@@ -423,7 +496,11 @@ impl LocalTreelet {
             }
         } else {
             let bound = |ray: &RayMsg| {
-                Bound::for_instance(ray.hit.map(|h| (h.t, h.inst, h.prim.key())), e.inst, ray.tmax)
+                Bound::for_instance(
+                    ray.hit.map(|h| (h.t, h.inst, h.prim.key())),
+                    e.inst,
+                    ray.tmax,
+                )
             };
             if let Some(p) = part {
                 let b = bound(ray);
@@ -468,7 +545,11 @@ impl LocalTreelet {
             }
         }
         for &(node, t) in remote.iter() {
-            ray.entries.push(Entry { inst: e.inst, node, t });
+            found.push(Entry {
+                inst: e.inst,
+                node,
+                t,
+            });
         }
         Ok(false)
     }

@@ -3,10 +3,10 @@
 //! processed on the spot (no bag, no transfer).
 
 use super::bag::{BagBuilder, Codec, SealedBag, open_bag};
-use super::records::{CameraTask, HitMsg, Record, RayMsg, SampleMsg, WeightTile};
+use super::records::{CameraTask, HitMsg, RayMsg, Record, SampleMsg, WeightTile, shadow_path};
 use super::service::Service;
 use super::shading::{ShadingData, light_images};
-use super::treelet::{LocalTreelet, Next, SceneIndex};
+use super::treelet::{LocalTreelet, Next, SceneIndex, Scratch};
 use super::{DistError, Fetch};
 use crate::camera::Ray;
 use crate::film::{PixelBounds, PixelBuffer};
@@ -73,6 +73,10 @@ pub struct WorkerStats {
     pub ray_bag_bytes_out: u64,
     /// Uncompressed bytes of ray bags sent.
     pub ray_bag_raw_bytes_out: u64,
+    /// Rays sent by kind: new (not yet started), mid-traversal, finished (to be shaded).
+    pub rays_out_kind: [u64; 3],
+    /// Uncompressed bytes of those rays by kind.
+    pub ray_bytes_kind: [u64; 3],
     /// Seconds spent compressing.
     pub compress_seconds: f64,
     /// Per service hosted.
@@ -96,7 +100,9 @@ pub struct Worker {
     pub id: u32,
     services: BTreeSet<Service>,
     idx: Arc<SceneIndex>,
-    treelets: BTreeMap<u32, LocalTreelet>,
+    treelets: Vec<Option<LocalTreelet>>,
+    /// Hosted services by slot ([`Worker::slot`]): the hot-path membership test.
+    hosted: Vec<bool>,
     shading: Option<ShadingData>,
     film: Option<PixelBuffer>,
     sample_counts: Vec<u32>,
@@ -107,7 +113,7 @@ pub struct Worker {
     codec: Codec,
     next_bag: u64,
     stack: Vec<Record>,
-    remote: Vec<(u32, f32)>,
+    scratch: Scratch,
     outcome: BagOutcome,
     /// Bytes of geometry and images held.
     pub resident_bytes: u64,
@@ -143,12 +149,18 @@ impl Worker {
                 })?;
                 let v = TreeletView::open(bytes, &spec.blob, &blas_sizes, n_mat)?;
                 if v.id() != t {
-                    return Err(DistError::Manifest(format!("{} is treelet {}, expected {t}", spec.blob, v.id())));
+                    return Err(DistError::Manifest(format!(
+                        "{} is treelet {}, expected {t}",
+                        spec.blob,
+                        v.id()
+                    )));
                 }
                 views.push(v);
             }
         }
-        let shades = services.iter().any(|s| matches!(s, Service::Trace(_) | Service::Shade));
+        let shades = services
+            .iter()
+            .any(|s| matches!(s, Service::Trace(_) | Service::Shade));
         // Images: light images everywhere shading happens, the treelets' copies, and all
         // texture partitions for Shade.
         let mut wanted: BTreeSet<u32> = BTreeSet::new();
@@ -159,7 +171,12 @@ impl Worker {
             }
         }
         for (i, img) in m.images.iter().enumerate() {
-            if services.contains(&Service::Shade) || img.copied_into.iter().any(|t| services.contains(&Service::Trace(*t))) {
+            if services.contains(&Service::Shade)
+                || img
+                    .copied_into
+                    .iter()
+                    .any(|t| services.contains(&Service::Trace(*t)))
+            {
                 wanted.insert(i as u32);
             }
         }
@@ -177,7 +194,14 @@ impl Worker {
                     .chain(v.patches(r).iter().map(|p| p.alpha))
                     .chain(v.quadrics(pi).iter().map(|q| q.alpha));
                 for a in alphas.filter(|&a| a != u32::MAX) {
-                    tex_images(tables.float_textures, tables.color_textures, true, a, &mut wanted, 0);
+                    tex_images(
+                        tables.float_textures,
+                        tables.color_textures,
+                        true,
+                        a,
+                        &mut wanted,
+                        0,
+                    );
                 }
             }
         }
@@ -220,22 +244,35 @@ impl Worker {
             .collect();
         let mut resident_bytes: u64 = images.iter().map(|i| (i.pixels.len() * 4) as u64).sum();
         let shading = if shades {
-            Some(ShadingData::new(m, &idx, &images, &|i| wanted.contains(&i))?)
+            Some(ShadingData::new(m, &idx, &images, &|i| {
+                wanted.contains(&i)
+            })?)
         } else {
             None
         };
-        let mut treelets = BTreeMap::new();
+        let mut treelets: Vec<Option<LocalTreelet>> = (0..m.treelets.len()).map(|_| None).collect();
         {
             let mut res = Resolver::new(m, &images);
             for v in &views {
                 let t = LocalTreelet::load(v, m, &mut res)?;
                 resident_bytes += t.bytes;
-                treelets.insert(t.id, t);
+                let id = t.id as usize;
+                treelets[id] = Some(t);
             }
         }
-        let film = services.contains(&Service::Accum).then(|| PixelBuffer::new(m.film.bounds.size()));
+        let film = services
+            .contains(&Service::Accum)
+            .then(|| PixelBuffer::new(m.film.bounds.size()));
+        let n = m.treelets.len();
+        let mut hosted = vec![false; n + 2];
+        for s in &services {
+            if let Some(i) = Self::slot_in(n, *s) {
+                hosted[i] = true;
+            }
+        }
         Ok(Worker {
             id,
+            hosted,
             services,
             idx,
             treelets,
@@ -253,11 +290,29 @@ impl Worker {
             codec,
             next_bag: 0,
             stack: Vec::new(),
-            remote: Vec::new(),
+            scratch: Scratch::default(),
             outcome: BagOutcome::default(),
             resident_bytes,
             stats: WorkerStats::default(),
         })
+    }
+
+    fn slot_in(n: usize, s: Service) -> Option<usize> {
+        match s {
+            Service::Trace(t) => ((t as usize) < n).then_some(t as usize),
+            Service::Shade => Some(n),
+            Service::Accum => Some(n + 1),
+        }
+    }
+
+    #[inline]
+    fn hosts(&self, s: Service) -> bool {
+        Self::slot_in(self.treelets.len(), s).is_some_and(|i| self.hosted[i])
+    }
+
+    #[inline]
+    fn local(&self, t: u32) -> Option<&LocalTreelet> {
+        self.treelets.get(t as usize).and_then(|t| t.as_ref())
     }
 
     /// The services hosted.
@@ -267,7 +322,7 @@ impl Worker {
 
     /// The treelets held resident.
     pub fn treelet_ids(&self) -> Vec<u32> {
-        self.treelets.keys().copied().collect()
+        self.treelets.iter().flatten().map(|t| t.id).collect()
     }
 
     /// The film (Accum workers).
@@ -282,15 +337,28 @@ impl Worker {
 
     /// Open, check and process a bag, handing sealed outgoing bags to `out`. A bag that
     /// fails its checks is rejected before any of its records is used.
-    pub fn process_bag(&mut self, id: u64, bytes: &[u8], out: &mut dyn FnMut(SealedBag)) -> Result<BagOutcome, DistError> {
+    pub fn process_bag(
+        &mut self,
+        id: u64,
+        bytes: &[u8],
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<BagOutcome, DistError> {
         let (dest, records) = open_bag(bytes, id, self.width)?;
-        if !self.services.contains(&dest) {
+        if !self.hosts(dest) {
             return Err(DistError::Bag(super::bag::BagError {
                 id,
                 msg: format!("is for {dest}, which worker {} does not host", self.id),
             }));
         }
         let count = records.len() as u64;
+        let mut records = records;
+        for r in &mut records {
+            match r {
+                Record::Ray(ray) if !ray.shadow => self.restore_weight(&mut ray.path)?,
+                Record::Hit(h) => self.restore_weight(&mut h.path)?,
+                _ => {}
+            }
+        }
         self.outcome = BagOutcome {
             records: records.len() as u32,
             ..Default::default()
@@ -308,9 +376,24 @@ impl Worker {
         Ok(self.outcome)
     }
 
+    /// Recompute a received path's filter weight (implied by its pixel and sample).
+    fn restore_weight(&self, p: &mut PathState) -> Result<(), DistError> {
+        let sh = self.shading.as_ref().ok_or_else(|| {
+            DistError::Record("a path arrived at a worker that cannot shade".into())
+        })?;
+        let mut sampler = crate::sampler::Sampler::new(p.pixel, p.sample, sh.settings.seed, 0);
+        p.weight = sh.film.filter.sample(sampler.get_2d()).1;
+        Ok(())
+    }
+
     /// Seal every partial bag.
     pub fn flush(&mut self, out: &mut dyn FnMut(SealedBag)) {
-        let dests: Vec<Service> = self.builders.iter().filter(|(_, b)| !b.is_empty()).map(|(s, _)| *s).collect();
+        let dests: Vec<Service> = self
+            .builders
+            .iter()
+            .filter(|(_, b)| !b.is_empty())
+            .map(|(s, _)| *s)
+            .collect();
         for d in dests {
             self.seal(d, out);
         }
@@ -344,13 +427,28 @@ impl Worker {
     }
 
     fn emit(&mut self, dest: Service, r: Record, out: &mut dyn FnMut(SealedBag)) {
-        if self.services.contains(&dest) {
+        if self.hosts(dest) {
             self.stack.push(r);
             return;
         }
         let width = self.width;
-        let b = self.builders.entry(dest).or_insert_with(|| BagBuilder::new(dest, width));
+        let b = self
+            .builders
+            .entry(dest)
+            .or_insert_with(|| BagBuilder::new(dest, width));
+        let before = b.len();
         b.push(&r);
+        if let Record::Ray(ray) = &r {
+            let k = if ray.done {
+                2
+            } else if ray.started {
+                1
+            } else {
+                0
+            };
+            self.stats.rays_out_kind[k] += 1;
+            self.stats.ray_bytes_kind[k] += (b.len() - before) as u64;
+        }
         if b.len() >= self.bag_bytes {
             self.seal(dest, out);
         }
@@ -362,8 +460,11 @@ impl Worker {
             Record::Camera(t) => self.camera(t, out),
             Record::Ray(ray) => self.trace(*ray, out),
             Record::Hit(h) => {
-                if !self.services.contains(&Service::Shade) {
-                    return Err(DistError::Record(format!("worker {} got a hit but hosts no shade service", self.id)));
+                if !self.hosts(Service::Shade) {
+                    return Err(DistError::Record(format!(
+                        "worker {} got a hit but hosts no shade service",
+                        self.id
+                    )));
                 }
                 let h = *h;
                 let ray = Ray { o: h.o, d: h.d };
@@ -371,26 +472,42 @@ impl Worker {
             }
             Record::Sample(s) => self.accumulate(s),
             Record::Weights(w) => self.weights(&w),
-            Record::Miss(_) => Err(DistError::Record("miss records are not used by this version".into())),
+            Record::Miss(_) => Err(DistError::Record(
+                "miss records are not used by this version".into(),
+            )),
         }
     }
 
     fn camera(&mut self, t: CameraTask, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
         let root = self.idx.root_treelet;
-        if !self.services.contains(&Service::Trace(root)) {
-            return Err(DistError::Record(format!("worker {} got camera work but does not hold the root treelet", self.id)));
+        if !self.hosts(Service::Trace(root)) {
+            return Err(DistError::Record(format!(
+                "worker {} got camera work but does not hold the root treelet",
+                self.id
+            )));
         }
         let b = self.film_bounds;
-        if t.x0 < b.min.x || t.y0 < b.min.y || t.x0 + t.w > b.max.x || t.y0 + t.h > b.max.y || t.s1 < t.s0 {
-            return Err(DistError::Record(format!("camera task {t:?} outside the film {b:?}")));
+        if t.x0 < b.min.x
+            || t.y0 < b.min.y
+            || t.x0 + t.w > b.max.x
+            || t.y0 + t.h > b.max.y
+            || t.s1 < t.s0
+        {
+            return Err(DistError::Record(format!(
+                "camera task {t:?} outside the film {b:?}"
+            )));
         }
         let mut weights = vec![0f64; (t.w * t.h) as usize];
         for y in 0..t.h {
             for x in 0..t.w {
                 let pixel = UVec2::new(t.x0 + x, t.y0 + y);
                 for s in t.s0..t.s1 {
-                    let sh = self.shading.as_ref().ok_or_else(|| DistError::Record("no shading data".into()))?;
-                    let (ray, path) = camera_path(&sh.camera, &sh.film.filter, &sh.settings, pixel, s);
+                    let sh = self
+                        .shading
+                        .as_ref()
+                        .ok_or_else(|| DistError::Record("no shading data".into()))?;
+                    let (ray, path) =
+                        camera_path(&sh.camera, &sh.film.filter, &sh.settings, pixel, s);
                     weights[(y * t.w + x) as usize] += path.weight as f64;
                     self.outcome.paths_generated += 1;
                     self.stats.paths_generated += 1;
@@ -442,7 +559,7 @@ impl Worker {
             entries: Vec::new(),
         };
         let root = self.idx.root_treelet;
-        if self.treelets.contains_key(&root) {
+        if self.local(root).is_some() {
             self.trace(msg, out)
         } else {
             self.emit(Service::Trace(root), Record::Ray(Box::new(msg)), out);
@@ -472,7 +589,7 @@ impl Worker {
                     }
                 }
             };
-            let Some(tl) = self.treelets.get(&at) else {
+            let Some(tl) = self.treelets.get(at as usize).and_then(|t| t.as_ref()) else {
                 self.emit(Service::Trace(at), Record::Ray(Box::new(ray)), out);
                 return Ok(());
             };
@@ -480,7 +597,7 @@ impl Worker {
                 return self.shade_hit(at, ray, out);
             }
             self.stats.treelet_visits += 1;
-            match tl.advance(&idx, &mut ray, &mut self.remote)? {
+            match tl.advance(&idx, &mut ray, &mut self.scratch)? {
                 Next::Occluded => return Ok(()),
                 Next::Treelet(_) => continue,
                 Next::Done => return self.finish(ray, out),
@@ -495,7 +612,10 @@ impl Worker {
         }
         match ray.hit {
             None => {
-                let sh = self.shading.as_ref().ok_or_else(|| DistError::Record("no shading data".into()))?;
+                let sh = self
+                    .shading
+                    .as_ref()
+                    .ok_or_else(|| DistError::Record("no shading data".into()))?;
                 let l = on_miss(&sh.shading(), &ray.path, ray.d);
                 self.contribute(&ray.path, l, out);
                 self.end_path();
@@ -504,7 +624,7 @@ impl Worker {
             Some(h) => {
                 ray.done = true;
                 ray.entries.clear();
-                if self.treelets.contains_key(&h.treelet) {
+                if self.local(h.treelet).is_some() {
                     self.shade_hit(h.treelet, ray, out)
                 } else {
                     self.emit(Service::Trace(h.treelet), Record::Ray(Box::new(ray)), out);
@@ -521,17 +641,26 @@ impl Worker {
 
     /// The hit of a finished ray, in the treelet holding its geometry: shade here if the
     /// material's images are resident, else send the surface to Shade.
-    fn shade_hit(&mut self, at: u32, ray: RayMsg, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
-        let h = ray.hit.ok_or_else(|| DistError::Record("finished ray without a hit".into()))?;
+    fn shade_hit(
+        &mut self,
+        at: u32,
+        ray: RayMsg,
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<(), DistError> {
+        let h = ray
+            .hit
+            .ok_or_else(|| DistError::Record("finished ray without a hit".into()))?;
         let tl = self
-            .treelets
-            .get(&at)
+            .local(at)
             .ok_or_else(|| DistError::Record(format!("treelet {at} is not here")))?;
-        let s = tl
-            .surface(&self.idx, &h)
-            .ok_or_else(|| DistError::Record(format!("hit on instance {} is not in treelet {at}", h.inst)))?;
+        let s = tl.surface(&self.idx, &h).ok_or_else(|| {
+            DistError::Record(format!("hit on instance {} is not in treelet {at}", h.inst))
+        })?;
         let (geom, material, light) = (s.geom, s.attrs.material, s.light);
-        let resident = self.shading.as_ref().is_some_and(|sh| sh.resident(material));
+        let resident = self
+            .shading
+            .as_ref()
+            .is_some_and(|sh| sh.resident(material));
         let r = Ray { o: ray.o, d: ray.d };
         if resident {
             self.shade(&ray.path, &r, geom, material, light, out)
@@ -561,14 +690,23 @@ impl Worker {
         light: Option<u32>,
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<(), DistError> {
-        let sh = self.shading.as_ref().ok_or_else(|| DistError::Record("no shading data".into()))?;
-        if material as usize >= sh.materials.len() || light.is_some_and(|l| l as usize >= sh.lights.len()) {
-            return Err(DistError::Record(format!("hit with material {material} / light {light:?} out of range")));
+        let sh = self
+            .shading
+            .as_ref()
+            .ok_or_else(|| DistError::Record("no shading data".into()))?;
+        if material as usize >= sh.materials.len()
+            || light.is_some_and(|l| l as usize >= sh.lights.len())
+        {
+            return Err(DistError::Record(format!(
+                "hit with material {material} / light {light:?} out of range"
+            )));
         }
         let o = on_hit(&sh.shading(), path, ray, geom, material, light);
         self.contribute(path, o.emitted, out);
         if let Some(sr) = o.shadow {
-            self.start_ray(sr.o, sr.d, sr.tmax, *path, sr.l, true, out)?;
+            // A shadow ray carries its pixel and its radiance, already weighted.
+            let sp = shadow_path(path.pixel, sr.o);
+            self.start_ray(sr.o, sr.d, sr.tmax, sp, sr.l * path.weight, true, out)?;
         }
         match o.next {
             Some((r, st)) => self.start_ray(r.o, r.d, f32::INFINITY, st, Vec3::ZERO, false, out),
@@ -588,7 +726,10 @@ impl Worker {
             self.stats.bad_contributions += 1;
             return;
         }
-        let max = self.shading.as_ref().map_or(f32::INFINITY, |s| s.film.max_component);
+        let max = self
+            .shading
+            .as_ref()
+            .map_or(f32::INFINITY, |s| s.film.max_component);
         let m = l.max_element();
         let l = if m > max { l * (max / m) } else { l };
         let pixel = path.pixel.y * self.width + path.pixel.x;
@@ -604,14 +745,20 @@ impl Worker {
 
     fn film_pixel(&self, x: u32, y: u32) -> Option<UVec2> {
         let b = self.film_bounds;
-        (x >= b.min.x && y >= b.min.y && x < b.max.x && y < b.max.y).then(|| UVec2::new(x - b.min.x, y - b.min.y))
+        (x >= b.min.x && y >= b.min.y && x < b.max.x && y < b.max.y)
+            .then(|| UVec2::new(x - b.min.x, y - b.min.y))
     }
 
     fn accumulate(&mut self, s: SampleMsg) -> Result<(), DistError> {
         let p = self
             .film_pixel(s.pixel % self.width.max(1), s.pixel / self.width.max(1))
-            .ok_or_else(|| DistError::Record(format!("sample for pixel {} outside the film", s.pixel)))?;
-        let film = self.film.as_mut().ok_or_else(|| DistError::Record("sample at a worker without a film".into()))?;
+            .ok_or_else(|| {
+                DistError::Record(format!("sample for pixel {} outside the film", s.pixel))
+            })?;
+        let film = self
+            .film
+            .as_mut()
+            .ok_or_else(|| DistError::Record("sample at a worker without a film".into()))?;
         film.add_weighted(p, s.rgb);
         Ok(())
     }
@@ -622,10 +769,16 @@ impl Worker {
         }
         for y in 0..w.h {
             for x in 0..w.w {
-                let p = self
-                    .film_pixel(w.x0 + x, w.y0 + y)
-                    .ok_or_else(|| DistError::Record(format!("weights for pixel ({}, {}) outside the film", w.x0 + x, w.y0 + y)))?;
-                let film = self.film.as_mut().ok_or_else(|| DistError::Record("weights at a worker without a film".into()))?;
+                let p = self.film_pixel(w.x0 + x, w.y0 + y).ok_or_else(|| {
+                    DistError::Record(format!(
+                        "weights for pixel ({}, {}) outside the film",
+                        w.x0 + x,
+                        w.y0 + y
+                    ))
+                })?;
+                let film = self.film.as_mut().ok_or_else(|| {
+                    DistError::Record("weights at a worker without a film".into())
+                })?;
                 film.add_weight(p, w.weights[(y * w.w + x) as usize]);
                 let width = self.film_bounds.size().x;
                 if let Some(c) = self.sample_counts.get_mut((p.y * width + p.x) as usize) {
@@ -642,7 +795,10 @@ impl Worker {
 pub fn thread_cpu_seconds() -> f64 {
     #[cfg(unix)]
     {
-        let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
         // SAFETY: clock_gettime writes the timespec we pass; the clock id is valid.
         let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
         if rc != 0 {

@@ -91,10 +91,19 @@ impl TriangleMesh {
     /// Bytes held (for memory accounting).
     pub fn memory_bytes(&self) -> usize {
         std::mem::size_of_val(&self.positions[..])
-            + self.normals.as_ref().map_or(0, |n| std::mem::size_of_val(&n[..]))
-            + self.uvs.as_ref().map_or(0, |u| std::mem::size_of_val(&u[..]))
+            + self
+                .normals
+                .as_ref()
+                .map_or(0, |n| std::mem::size_of_val(&n[..]))
+            + self
+                .uvs
+                .as_ref()
+                .map_or(0, |u| std::mem::size_of_val(&u[..]))
             + std::mem::size_of_val(&self.indices[..])
-            + self.face_indices.as_ref().map_or(0, |f| std::mem::size_of_val(&f[..]))
+            + self
+                .face_indices
+                .as_ref()
+                .map_or(0, |f| std::mem::size_of_val(&f[..]))
     }
 
     /// Number of triangles.

@@ -412,6 +412,32 @@ impl AlignedBuf {
     }
 }
 
+/// Section `kind` of validated blob bytes, as a slice of `T` (see [`Blob::ranges`]).
+pub fn section_in<'a, T: Pod>(
+    bytes: &'a [u8],
+    ranges: &[SectionRange],
+    kind: u32,
+    name: &str,
+) -> Result<&'a [T], BlobError> {
+    let Some(s) = ranges.iter().find(|s| s.kind == kind) else {
+        return Ok(&[]);
+    };
+    if s.elem_size != std::mem::size_of::<T>() {
+        return Err(err(
+            name,
+            format!(
+                "section kind {kind} has {}-byte elements, expected {}",
+                s.elem_size,
+                std::mem::size_of::<T>()
+            ),
+        ));
+    }
+    let b = bytes
+        .get(s.offset..s.offset + s.count * s.elem_size)
+        .ok_or_else(|| err(name, "section out of range"))?;
+    bytemuck::try_cast_slice(b).map_err(|e| err(name, format!("section kind {kind}: {e}")))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -457,30 +483,4 @@ mod tests {
         }
         assert_ne!(content_name(&good), content_name(&good[1..]));
     }
-}
-
-/// Section `kind` of validated blob bytes, as a slice of `T` (see [`Blob::ranges`]).
-pub fn section_in<'a, T: Pod>(
-    bytes: &'a [u8],
-    ranges: &[SectionRange],
-    kind: u32,
-    name: &str,
-) -> Result<&'a [T], BlobError> {
-    let Some(s) = ranges.iter().find(|s| s.kind == kind) else {
-        return Ok(&[]);
-    };
-    if s.elem_size != std::mem::size_of::<T>() {
-        return Err(err(
-            name,
-            format!(
-                "section kind {kind} has {}-byte elements, expected {}",
-                s.elem_size,
-                std::mem::size_of::<T>()
-            ),
-        ));
-    }
-    let b = bytes
-        .get(s.offset..s.offset + s.count * s.elem_size)
-        .ok_or_else(|| err(name, "section out of range"))?;
-    bytemuck::try_cast_slice(b).map_err(|e| err(name, format!("section kind {kind}: {e}")))
 }

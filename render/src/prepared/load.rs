@@ -255,7 +255,7 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
             spec.name.clone(),
             tris,
             bp.meshes,
-            PrimMap::Table(bp.table),
+            PrimMap::from_table(bp.table),
             bp.quadrics,
             bp.patches,
             bounds,

@@ -20,6 +20,14 @@ pub enum PrimMap {
     /// Sorted `(prim, mesh, local triangle)`: a BLAS assembled from treelets, whose mesh
     /// fragments hold arbitrary subsets of the triangles.
     Table(Vec<(u32, u32, u32)>),
+    /// `map[prim - base]` is (mesh, local triangle), `u32::MAX` mesh if absent: the
+    /// table's fast form when its prims span a compact range.
+    Dense {
+        /// Smallest prim.
+        base: u32,
+        /// Entries from `base` on.
+        map: Vec<(u32, u32)>,
+    },
 }
 
 impl PrimMap {
@@ -38,7 +46,28 @@ impl PrimMap {
                 let i = t.binary_search_by_key(&prim, |e| e.0).ok()?;
                 Some((t[i].1, t[i].2))
             }
+            PrimMap::Dense { base, map } => {
+                let &(m, t) = map.get(prim.checked_sub(*base)? as usize)?;
+                (m != u32::MAX).then_some((m, t))
+            }
         }
+    }
+
+    /// A map for sorted `(prim, mesh, local triangle)` entries: dense when the prims span
+    /// at most four times their number, else the table.
+    pub fn from_table(t: Vec<(u32, u32, u32)>) -> PrimMap {
+        let (Some(first), Some(last)) = (t.first(), t.last()) else {
+            return PrimMap::Table(t);
+        };
+        let span = (last.0 - first.0) as usize + 1;
+        if span > 4 * t.len() {
+            return PrimMap::Table(t);
+        }
+        let mut map = vec![(u32::MAX, 0); span];
+        for &(p, m, l) in &t {
+            map[(p - first.0) as usize] = (m, l);
+        }
+        PrimMap::Dense { base: first.0, map }
     }
 }
 

@@ -1,0 +1,117 @@
+//! `rayfarm bench --only dist`: the distributed renderer against the single-process one
+//! on bmw-m6 cut into treelets: bytes per ray transfer after compression, compression
+//! ratio and speed, ray transfers per path, and efficiency (rays traced per CPU-second,
+//! distributed, over the same for the single-process renderer, same image).
+
+use crate::bench::BenchArgs;
+use crate::cpu::process_cpu_seconds;
+use anyhow::{Result, bail};
+use rayfarm_render::build::{Overrides, load_scene};
+use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::dist::bag::Codec;
+use rayfarm_render::dist::embedded::{DistOptions, render_embedded};
+use rayfarm_render::dist::queue::MemQueue;
+use rayfarm_render::prepared::blob::{AlignedBuf, BlobBytes};
+use rayfarm_render::prepared::{PrepareOptions, prepare};
+use rayfarm_render::render::{Progress, render};
+use std::collections::HashMap;
+
+/// Run the distributed benchmark.
+pub fn bench_dist(a: &BenchArgs) -> Result<()> {
+    let path = a.scenes.join("bmw-m6").join("scene.pbrt");
+    if !path.exists() {
+        bail!(
+            "{} not found (pass --scenes or set RAYFARM_SCENES)",
+            path.display()
+        );
+    }
+    let ov = Overrides {
+        spp: Some(8),
+        resolution: Some(glam::UVec2::new(480, 270)),
+        max_depth: Some(5),
+        seed: None,
+    };
+    let mut diag = Diagnostics::default();
+    let (scene, _) = load_scene(&path, &ov, &mut diag).map_err(anyhow::Error::from)?;
+    let mut blobs: HashMap<String, Vec<u8>> = HashMap::new();
+    let m = prepare(
+        &scene,
+        "bmw-m6",
+        &PrepareOptions {
+            treelet_bytes: a.treelet_bytes_dist,
+        },
+        &mut |n, d| {
+            blobs.insert(n.to_string(), d.to_vec());
+            Ok(())
+        },
+    )?;
+    println!(
+        "bmw-m6 at 480x270, 8 spp, depth 5: {} treelets of at most {}, {} workers on {} cores",
+        m.treelets.len(),
+        crate::size::show_size(a.treelet_bytes_dist),
+        a.workers,
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    // Single process, one thread: the baseline, best of `repeat`.
+    let mut single = f64::INFINITY;
+    let mut single_rays = 0u64;
+    for _ in 0..a.repeat {
+        let c0 = process_cpu_seconds();
+        let (_, st) = render(&scene, 1, &Progress::default())?;
+        let cpu = process_cpu_seconds() - c0;
+        single_rays = st.rays.closest + st.rays.shadow;
+        single = single.min(cpu);
+    }
+    let single_rate = single_rays as f64 / single;
+    println!(
+        "single process: {:.2} Mrays per CPU-second ({single_rays} rays, {single:.2} CPU-s)",
+        single_rate / 1e6
+    );
+    let fetch = |name: &str| -> Result<BlobBytes, String> {
+        blobs
+            .get(name)
+            .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
+            .ok_or_else(|| format!("no blob {name}"))
+    };
+    for codec in [Codec::Lz4, Codec::Zstd(1)] {
+        let opts = DistOptions {
+            workers: a.workers,
+            codec,
+            ..Default::default()
+        };
+        let mut best: Option<rayfarm_render::dist::embedded::DistOutput> = None;
+        for _ in 0..a.repeat {
+            let out = render_embedded(&m, &fetch, &opts, &MemQueue::default())?;
+            if best
+                .as_ref()
+                .is_none_or(|b| out.run.cpu_seconds < b.run.cpu_seconds)
+            {
+                best = Some(out);
+            }
+        }
+        let Some(out) = best else { continue };
+        let r = &out.run;
+        let rays = r.closest_rays + r.shadow_rays;
+        let rate = rays as f64 / r.cpu_seconds;
+        println!(
+            "distributed, {codec:?}: {:.1} B per ray transfer ({:.1} B uncompressed, ratio {:.2}), \
+             compression {:.2} GB/s per core, {:.3} ray transfers per path, {} bags",
+            r.ray_bag_bytes as f64 / r.ray_transfers.max(1) as f64,
+            r.ray_bag_bytes_uncompressed as f64 / r.ray_transfers.max(1) as f64,
+            r.bytes_uncompressed as f64 / r.bytes_compressed.max(1) as f64,
+            r.bytes_uncompressed as f64 / r.compress_seconds.max(1e-9) / 1e9,
+            r.ray_transfers as f64 / r.paths.max(1) as f64,
+            r.bags
+        );
+        println!(
+            "  {:.2} Mrays per CPU-second ({rays} rays, {:.2} CPU-s over {} worker threads): \
+             efficiency {:.0}% of the single process; allocation {}",
+            rate / 1e6,
+            r.cpu_seconds,
+            r.workers.len(),
+            100.0 * rate / single_rate,
+            out.allocation.summary()
+        );
+    }
+    Ok(())
+}

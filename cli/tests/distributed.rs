@@ -1,0 +1,133 @@
+//! `rayfarm render --workers N`: the embedded distributed renderer as users run it.
+
+use rayfarm_render::imageio::{ColorEncoding, read_image};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rayfarm(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rayfarm"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("run rayfarm")
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rayfarm-dist-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn gallery() -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples/subdiv-gallery/scene.pbrt")
+        .display()
+        .to_string()
+}
+
+fn pixels(p: &Path) -> Vec<f32> {
+    read_image(p, ColorEncoding::Linear)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .pixels
+}
+
+#[test]
+fn workers_render_the_single_process_image_and_report_transfers() {
+    let d = tmpdir("same");
+    let scene = gallery();
+    let common = [
+        "--spp",
+        "2",
+        "--resolution",
+        "48x32",
+        "--max-depth",
+        "4",
+        "--quiet",
+    ];
+    let mut single = vec!["render", &scene, "-o", "single.exr"];
+    single.extend(common);
+    let out = rayfarm(&single, &d);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut dist = vec![
+        "render",
+        &scene,
+        "-o",
+        "dist.exr",
+        "--workers",
+        "8",
+        "--treelet-bytes",
+        "1MiB",
+        "--bag-bytes",
+        "64KiB",
+        "--stats",
+        "s.json",
+    ];
+    dist.extend(common);
+    let out = rayfarm(&dist, &d);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (a, b) = (pixels(&d.join("single.exr")), pixels(&d.join("dist.exr")));
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert!(
+            (x - y).abs() <= 1e-5 * x.abs().max(y.abs()) + 1e-6,
+            "value {i}: {x} vs {y}"
+        );
+    }
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("s.json")).unwrap()).unwrap();
+    assert_eq!(s["workers"], 8);
+    assert!(s["treelets"].as_u64().unwrap() >= 8, "{}", s["treelets"]);
+    assert!(s["ray_transfers"].as_u64().unwrap() > 0);
+    assert!(s["bags"].as_u64().unwrap() > 0);
+    let (raw, packed) = (
+        s["bytes_uncompressed"].as_u64().unwrap(),
+        s["bytes_compressed"].as_u64().unwrap(),
+    );
+    assert!(raw > 0 && packed > 0, "{raw} {packed}");
+    assert_eq!(s["paths"], 48 * 32 * 2);
+    let alloc = &s["allocation"]["per_service"];
+    assert!(alloc.as_array().unwrap().len() >= 9, "{alloc}");
+    assert_eq!(s["allocation"]["workers"].as_array().unwrap().len(), 8);
+    assert_eq!(s["render"]["workers"].as_array().unwrap().len(), 8);
+}
+
+fn fails(args: &[&str]) -> String {
+    let d = tmpdir("bad");
+    let out = rayfarm(args, &d);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "must fail: {args:?}");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+#[test]
+fn bad_distributed_options_are_named() {
+    let scene = gallery();
+    assert!(fails(&["render", &scene, "--workers", "0"]).contains("--workers"));
+    assert!(
+        fails(&["render", &scene, "--workers", "2", "--bag-bytes", "lots"]).contains("--bag-bytes")
+    );
+    assert!(fails(&["render", &scene, "--workers", "2", "--codec", "gzip"]).contains("--codec"));
+    assert!(
+        fails(&[
+            "render",
+            &scene,
+            "--workers",
+            "2",
+            "--treelet-bytes",
+            "1KiB"
+        ])
+        .contains("too small")
+    );
+    assert!(fails(&["render", &scene, "--no-profile"]).contains("--workers"));
+}
