@@ -46,37 +46,49 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
         },
     )?;
     println!(
-        "bmw-m6 at 480x270, 8 spp, depth 5: {} treelets of at most {}, {} workers on {} cores",
+        "bmw-m6 at 480x270, 8 spp, depth 5: {} treelets of at most {}, {} workers",
         m.treelets.len(),
         crate::size::show_size(a.treelet_bytes_dist),
         a.workers,
-        std::thread::available_parallelism().map_or(1, |n| n.get())
     );
-    // Single process, one thread: the baseline, best of `repeat`.
-    let mut single = f64::INFINITY;
-    let mut single_rays = 0u64;
-    for _ in 0..a.repeat {
-        let c0 = process_cpu_seconds();
-        let (_, st) = render(&scene, 1, &Progress::default())?;
-        let cpu = process_cpu_seconds() - c0;
-        single_rays = st.rays.closest + st.rays.shadow;
-        single = single.min(cpu);
+    // The single process, best of `repeat`, on one thread and on every core: on a VM
+    // whose cores share a physical core or memory bandwidth, per-CPU throughput drops
+    // when all cores work, so each distributed run is compared with the single process
+    // at the same concurrency.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut single_rate = HashMap::new();
+    for threads in [1, cores] {
+        let mut best = f64::INFINITY;
+        let mut rays = 0u64;
+        for _ in 0..a.repeat {
+            let c0 = process_cpu_seconds();
+            let (_, st) = render(&scene, threads, &Progress::default())?;
+            best = best.min(process_cpu_seconds() - c0);
+            rays = st.rays.closest + st.rays.shadow;
+        }
+        single_rate.insert(threads, rays as f64 / best);
+        println!(
+            "single process, {threads} thread(s): {:.3} Mrays per CPU-second ({rays} rays, {best:.2} CPU-s)",
+            rays as f64 / best / 1e6
+        );
     }
-    let single_rate = single_rays as f64 / single;
-    println!(
-        "single process: {:.2} Mrays per CPU-second ({single_rays} rays, {single:.2} CPU-s)",
-        single_rate / 1e6
-    );
     let fetch = |name: &str| -> Result<BlobBytes, String> {
         blobs
             .get(name)
             .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
             .ok_or_else(|| format!("no blob {name}"))
     };
-    for codec in [Codec::Lz4, Codec::Zstd(1)] {
+    for (codec, concurrency, rep) in [
+        (Codec::Lz4, cores, true),
+        (Codec::Lz4, cores, false),
+        (Codec::Zstd(1), cores, false),
+        (Codec::Lz4, 1, false),
+    ] {
         let opts = DistOptions {
             workers: a.workers,
             codec,
+            concurrency,
+            replicate_root: rep,
             ..Default::default()
         };
         let mut best: Option<rayfarm_render::dist::embedded::DistOutput> = None;
@@ -94,8 +106,8 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
         let rays = r.closest_rays + r.shadow_rays;
         let rate = rays as f64 / r.cpu_seconds;
         println!(
-            "distributed, {codec:?}: {:.1} B per ray transfer ({:.1} B uncompressed, ratio {:.2}), \
-             compression {:.2} GB/s per core, {:.3} ray transfers per path, {} bags",
+            "distributed, {codec:?}, {concurrency} at a time, root replicated {rep}: {:.1} B per ray transfer ({:.1} B uncompressed, \
+             ratio {:.2}), compression {:.2} GB/s per core, {:.3} ray transfers per path, {} bags",
             r.ray_bag_bytes as f64 / r.ray_transfers.max(1) as f64,
             r.ray_bag_bytes_uncompressed as f64 / r.ray_transfers.max(1) as f64,
             r.bytes_uncompressed as f64 / r.bytes_compressed.max(1) as f64,
@@ -104,14 +116,17 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
             r.bags
         );
         println!(
-            "  {:.2} Mrays per CPU-second ({rays} rays, {:.2} CPU-s over {} worker threads): \
-             efficiency {:.0}% of the single process; allocation {}",
+            "  {:.3} Mrays per CPU-second ({rays} rays, {:.2} CPU-s over {} workers, loading excluded): \
+             efficiency {:.0}% of the single process at the same concurrency ({:.0}% of one thread)",
             rate / 1e6,
             r.cpu_seconds,
             r.workers.len(),
-            100.0 * rate / single_rate,
-            out.allocation.summary()
+            100.0 * rate / single_rate[&concurrency],
+            100.0 * rate / single_rate[&1],
         );
+        if concurrency == cores && codec == Codec::Lz4 {
+            println!("  allocation: {}", out.allocation.summary());
+        }
     }
     Ok(())
 }

@@ -585,6 +585,13 @@ impl TriBvh {
     }
 }
 
+/// The barycentrics (of vertices 1 and 2) at which the ray o + t·d meets the plane of
+/// `tri`, computed exactly as the BVH reports them for a hit: a hit that travelled
+/// without them gets them back bit for bit.
+pub fn triangle_barycentrics(tri: &[Vec3; 3], o: Vec3, d: Vec3) -> (f32, f32) {
+    tri_uv(&tri_bvh::PreTri::new(tri), o, d)
+}
+
 /// Reference single-triangle test used by the BVH (exposed for brute-force checks and
 /// for callers that intersect a known triangle): `Some((t, u, v))` when `tmin < t < tmax`.
 pub fn intersect_triangle(tri: &[Vec3; 3], ray: &Ray) -> Option<(f32, f32, f32)> {

@@ -119,7 +119,7 @@ impl BagBuilder {
 
     /// Uncompressed payload size so far.
     pub fn len(&self) -> usize {
-        self.w.buf.len()
+        self.w.len()
     }
 
     /// Whether nothing was added.
@@ -129,7 +129,7 @@ impl BagBuilder {
 
     /// Compress and seal as bag `id`; the builder is emptied for reuse.
     pub fn seal(&mut self, id: u64, codec: Codec) -> SealedBag {
-        let raw = std::mem::take(&mut self.w.buf);
+        let raw = self.w.finish();
         let payload = match codec {
             Codec::None => raw.clone(),
             Codec::Lz4 => lz4_flex::compress(&raw),
@@ -165,8 +165,6 @@ impl BagBuilder {
         };
         self.count = 0;
         self.rays = 0;
-        self.w.buf = raw;
-        self.w.buf.clear();
         sealed
     }
 }
@@ -225,7 +223,7 @@ pub fn open_bag(bytes: &[u8], id: u64, width: u32) -> Result<(Service, Vec<Recor
             raw.len()
         )));
     }
-    let mut r = Reader::new(&raw);
+    let mut r = Reader::open(&raw).map_err(|CodecError(m)| err(m))?;
     let mut out = Vec::with_capacity(count as usize);
     for i in 0..count {
         out.push(

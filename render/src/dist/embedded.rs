@@ -43,6 +43,9 @@ pub struct DistOptions {
     /// Workers processing bags at the same time (0: one per core). Threads beyond the
     /// cores only time-slice and evict each other's treelets from the caches.
     pub concurrency: usize,
+    /// Every worker also hosts the root treelet (the top of the scene's BVH), so rays
+    /// spawned anywhere start tracing where they are.
+    pub replicate_root: bool,
 }
 
 impl Default for DistOptions {
@@ -57,6 +60,7 @@ impl Default for DistOptions {
             inbox_depth: 2,
             cost: CostModel::default(),
             concurrency: 0,
+            replicate_root: false,
         }
     }
 }
@@ -195,6 +199,16 @@ pub fn render_embedded(
     } else {
         (allocate(&[], &services, opts.workers, &opts.cost)?, None)
     };
+    let mut allocation = allocation;
+    if opts.replicate_root {
+        let root = Service::Trace(m.root_treelet);
+        for w in &mut allocation.workers {
+            if !w.contains(&root) {
+                w.push(root);
+                w.sort();
+            }
+        }
+    }
     let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, queue)?;
     let size = m.film.bounds.size();
     let image = Image {

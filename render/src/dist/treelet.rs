@@ -40,7 +40,10 @@ impl SceneIndex {
     pub fn new(m: &Manifest) -> Result<SceneIndex, DistError> {
         let nb = m.blases.len();
         let mut owners: Vec<Vec<(u32, u32, u32)>> = vec![Vec::new(); nb];
-        for t in &m.treelets {
+        for (i, t) in m.treelets.iter().enumerate() {
+            if t.id as usize != i {
+                return Err(DistError::Manifest(format!("treelet {i} has id {}", t.id)));
+            }
             for p in &t.parts {
                 let b = p.blas as usize;
                 if b >= nb {
@@ -341,12 +344,25 @@ impl LocalTreelet {
 
     /// The surface of a hit found in this treelet: world-space geometry, attributes and
     /// the emitting light, exactly as [`crate::world::World::surface`] computes it.
-    pub fn surface(&self, idx: &SceneIndex, h: &HitRef) -> Option<crate::world::SurfaceHit<'_>> {
+    pub fn surface(
+        &self,
+        idx: &SceneIndex,
+        h: &HitRef,
+        o: Vec3,
+        d: Vec3,
+    ) -> Option<crate::world::SurfaceHit<'_>> {
         let inst = idx.instances.get(h.inst as usize)?;
         let lb = self.blases.get(inst.blas as usize)?.as_ref()?;
         let prim = match h.prim {
             HitPrim::Tri { prim, b1, b2 } => {
                 let (mesh, tri) = lb.shapes.prim_map().locate(prim)?;
+                let (b1, b2) = if b1.is_nan() || b2.is_nan() {
+                    let (oo, od) = inst.to_object(o, d);
+                    let corners = lb.shapes.meshes.get(mesh as usize)?.mesh.corners(tri);
+                    crate::accel::triangle_barycentrics(&corners, oo, od)
+                } else {
+                    (b1, b2)
+                };
                 PrimHit::Tri {
                     prim,
                     mesh,

@@ -108,7 +108,9 @@ pub struct Worker {
     sample_counts: Vec<u32>,
     film_bounds: PixelBounds,
     width: u32,
-    builders: BTreeMap<Service, BagBuilder>,
+    /// Partial bags by destination slot.
+    builders: Vec<Option<BagBuilder>>,
+    misrouted: u64,
     bag_bytes: usize,
     codec: Codec,
     next_bag: u64,
@@ -285,7 +287,8 @@ impl Worker {
             film,
             film_bounds: m.film.bounds,
             width: m.film.resolution.x,
-            builders: BTreeMap::new(),
+            builders: (0..n + 2).map(|_| None).collect(),
+            misrouted: 0,
             bag_bytes: bag_bytes.max(64),
             codec,
             next_bag: 0,
@@ -369,6 +372,12 @@ impl Worker {
         while let Some(r) = self.stack.pop() {
             self.handle(r, out)?;
         }
+        if self.misrouted > 0 {
+            return Err(DistError::Record(format!(
+                "{} records were addressed to services this scene does not have",
+                self.misrouted
+            )));
+        }
         let w = self.stats.work.entry(dest.to_string()).or_default();
         w.requests += count;
         w.compute_seconds += thread_cpu_seconds() - t0;
@@ -388,24 +397,20 @@ impl Worker {
 
     /// Seal every partial bag.
     pub fn flush(&mut self, out: &mut dyn FnMut(SealedBag)) {
-        let dests: Vec<Service> = self
-            .builders
-            .iter()
-            .filter(|(_, b)| !b.is_empty())
-            .map(|(s, _)| *s)
-            .collect();
-        for d in dests {
-            self.seal(d, out);
+        for i in 0..self.builders.len() {
+            if self.builders[i].as_ref().is_some_and(|b| !b.is_empty()) {
+                self.seal(i, out);
+            }
         }
     }
 
     /// Whether partial bags are waiting to be sealed.
     pub fn has_pending(&self) -> bool {
-        self.builders.values().any(|b| !b.is_empty())
+        self.builders.iter().flatten().any(|b| !b.is_empty())
     }
 
-    fn seal(&mut self, d: Service, out: &mut dyn FnMut(SealedBag)) {
-        let Some(b) = self.builders.get_mut(&d) else {
+    fn seal(&mut self, slot: usize, out: &mut dyn FnMut(SealedBag)) {
+        let Some(b) = self.builders.get_mut(slot).and_then(|b| b.as_mut()) else {
             return;
         };
         let id = ((self.id as u64) << 40) | self.next_bag;
@@ -432,10 +437,12 @@ impl Worker {
             return;
         }
         let width = self.width;
-        let b = self
-            .builders
-            .entry(dest)
-            .or_insert_with(|| BagBuilder::new(dest, width));
+        let Some(slot) = Self::slot_in(self.treelets.len(), dest) else {
+            // Cannot happen for a validated manifest; the bag in hand fails if it does.
+            self.misrouted += 1;
+            return;
+        };
+        let b = self.builders[slot].get_or_insert_with(|| BagBuilder::new(dest, width));
         let before = b.len();
         b.push(&r);
         if let Record::Ray(ray) = &r {
@@ -450,7 +457,7 @@ impl Worker {
             self.stats.ray_bytes_kind[k] += (b.len() - before) as u64;
         }
         if b.len() >= self.bag_bytes {
-            self.seal(dest, out);
+            self.seal(slot, out);
         }
     }
 
@@ -653,7 +660,7 @@ impl Worker {
         let tl = self
             .local(at)
             .ok_or_else(|| DistError::Record(format!("treelet {at} is not here")))?;
-        let s = tl.surface(&self.idx, &h).ok_or_else(|| {
+        let s = tl.surface(&self.idx, &h, ray.o, ray.d).ok_or_else(|| {
             DistError::Record(format!("hit on instance {} is not in treelet {at}", h.inst))
         })?;
         let (geom, material, light) = (s.geom, s.attrs.material, s.light);

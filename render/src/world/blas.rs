@@ -20,6 +20,15 @@ pub enum PrimMap {
     /// Sorted `(prim, mesh, local triangle)`: a BLAS assembled from treelets, whose mesh
     /// fragments hold arbitrary subsets of the triangles.
     Table(Vec<(u32, u32, u32)>),
+    /// Open-addressing hash table of `(prim, mesh, local triangle)` (`u32::MAX` prim:
+    /// empty slot), `2^bits` slots: one or two cache lines per lookup where a binary
+    /// search over a scattered table would miss the cache at every step.
+    Hashed {
+        /// log2 of the slot count.
+        bits: u32,
+        /// Slots.
+        slots: Vec<(u32, u32, u32)>,
+    },
     /// `map[prim - base]` is (mesh, local triangle), `u32::MAX` mesh if absent: the
     /// table's fast form when its prims span a compact range.
     Dense {
@@ -46,6 +55,20 @@ impl PrimMap {
                 let i = t.binary_search_by_key(&prim, |e| e.0).ok()?;
                 Some((t[i].1, t[i].2))
             }
+            PrimMap::Hashed { bits, slots } => {
+                let mask = (1usize << bits) - 1;
+                let mut i = hash_slot(prim, *bits);
+                loop {
+                    let e = slots.get(i)?;
+                    if e.0 == prim {
+                        return Some((e.1, e.2));
+                    }
+                    if e.0 == u32::MAX {
+                        return None;
+                    }
+                    i = (i + 1) & mask;
+                }
+            }
             PrimMap::Dense { base, map } => {
                 let &(m, t) = map.get(prim.checked_sub(*base)? as usize)?;
                 (m != u32::MAX).then_some((m, t))
@@ -54,14 +77,25 @@ impl PrimMap {
     }
 
     /// A map for sorted `(prim, mesh, local triangle)` entries: dense when the prims span
-    /// at most four times their number, else the table.
+    /// at most four times their number, else hashed.
     pub fn from_table(t: Vec<(u32, u32, u32)>) -> PrimMap {
         let (Some(first), Some(last)) = (t.first(), t.last()) else {
             return PrimMap::Table(t);
         };
         let span = (last.0 - first.0) as usize + 1;
         if span > 4 * t.len() {
-            return PrimMap::Table(t);
+            // Load factor at most 1/2; prims are unique and never u32::MAX (EMPTY_PRIM).
+            let bits = (2 * t.len()).next_power_of_two().trailing_zeros().max(4);
+            let mask = (1usize << bits) - 1;
+            let mut slots = vec![(u32::MAX, 0, 0); 1 << bits];
+            for &e in &t {
+                let mut i = hash_slot(e.0, bits);
+                while slots[i].0 != u32::MAX {
+                    i = (i + 1) & mask;
+                }
+                slots[i] = e;
+            }
+            return PrimMap::Hashed { bits, slots };
         }
         let mut map = vec![(u32::MAX, 0); span];
         for &(p, m, l) in &t {
@@ -69,6 +103,13 @@ impl PrimMap {
         }
         PrimMap::Dense { base: first.0, map }
     }
+}
+
+/// Slot of `prim` in a table of `2^bits` slots (Fibonacci hashing).
+#[inline]
+fn hash_slot(prim: u32, bits: u32) -> usize {
+    ((prim.wrapping_mul(0x9E37_79B9) as u64) >> (32 - bits.min(32))) as usize
+        & ((1usize << bits) - 1)
 }
 
 /// A bottom-level BVH.
@@ -363,6 +404,28 @@ impl Blas {
                 let q = &self.patches[idx as usize];
                 (q.shape.interaction(u, v), &q.attrs, q.attrs.light)
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PrimMap;
+
+    #[test]
+    fn prim_maps_agree_whatever_their_form() {
+        // Compact (dense) and scattered (hashed) prim sets, with misses around them.
+        for (step, n) in [(1u32, 1000u32), (3, 1000), (97, 5000), (1 << 20, 40)] {
+            let table: Vec<(u32, u32, u32)> = (0..n).map(|i| (7 + i * step, i % 5, i)).collect();
+            let map = PrimMap::from_table(table.clone());
+            let reference = PrimMap::Table(table.clone());
+            for p in (0..n * step + 20)
+                .step_by(step.max(1) as usize / 2 + 1)
+                .chain(table.iter().map(|e| e.0))
+            {
+                assert_eq!(map.locate(p), reference.locate(p), "prim {p}, step {step}");
+            }
+            assert_eq!(map.locate(u32::MAX - 1), None);
         }
     }
 }
