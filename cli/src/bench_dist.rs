@@ -124,6 +124,22 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
             100.0 * rate / single_rate[&concurrency],
             100.0 * rate / single_rate[&1],
         );
+        let kinds: Vec<(u64, u64)> = (0..3)
+            .map(|k| {
+                r.workers.iter().fold((0, 0), |(n, b), w| {
+                    (n + w.stats.rays_out_kind[k], b + w.stats.ray_bytes_kind[k])
+                })
+            })
+            .collect();
+        println!(
+            "  ray records (uncompressed): new {:.1} B ×{}, mid-traversal {:.1} B ×{}, finished (to shade) {:.1} B ×{}",
+            kinds[0].1 as f64 / kinds[0].0.max(1) as f64,
+            kinds[0].0,
+            kinds[1].1 as f64 / kinds[1].0.max(1) as f64,
+            kinds[1].0,
+            kinds[2].1 as f64 / kinds[2].0.max(1) as f64,
+            kinds[2].0
+        );
         if concurrency == cores && codec == Codec::Lz4 {
             println!("  allocation: {}", out.allocation.summary());
         }

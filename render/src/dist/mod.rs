@@ -13,6 +13,7 @@ pub mod records;
 pub mod service;
 pub mod shading;
 pub mod treelet;
+pub mod wire;
 pub mod worker;
 
 use crate::prepared::blob::{BlobBytes, BlobError};
