@@ -4,7 +4,7 @@
 
 use crate::cpu::process_cpu_seconds;
 use crate::prepare_cmd::{is_prepared, open_prepared};
-use crate::render_cmd::{RenderArgs, output_paths};
+use crate::render_cmd::{RenderArgs, output_paths, write_outputs};
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result, anyhow, bail};
 use rayfarm_render::build::{Overrides, load_scene};
@@ -13,7 +13,6 @@ use rayfarm_render::dist::allocate::{Allocation, ServiceLoad};
 use rayfarm_render::dist::bag::Codec;
 use rayfarm_render::dist::embedded::{DistOptions, RunStats, apply_overrides, render_embedded};
 use rayfarm_render::dist::queue::MemQueue;
-use rayfarm_render::imageio::{write_exr, write_png_srgb};
 use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::write::MIN_TREELET_BYTES;
 use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
@@ -185,14 +184,8 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
     let out =
         render_embedded(&m, &fetch, &opts, &MemQueue::default()).context("distributed render")?;
     let render_seconds = t.elapsed().as_secs_f64();
-    if let Some(dir) = exr_path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
     let img = &out.image;
-    write_exr(&exr_path, img.width, img.height, &img.rgb)
-        .with_context(|| format!("writing {}", exr_path.display()))?;
-    write_png_srgb(&png_path, img.width, img.height, &img.rgb)
-        .with_context(|| format!("writing {}", png_path.display()))?;
+    write_outputs(&exr_path, &png_path, img)?;
     let r = &out.run;
     let rays = r.closest_rays + r.shadow_rays;
     let per_transfer = if r.ray_transfers > 0 {

@@ -11,7 +11,7 @@ use rayfarm_render::build::{Overrides, SceneInfo, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::imageio::{write_exr, write_png_srgb};
 use rayfarm_render::prepared::load_prepared;
-use rayfarm_render::render::{Progress, render};
+use rayfarm_render::render::{Image, Progress, render};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -112,6 +112,18 @@ struct Stats {
     warnings: usize,
 }
 
+/// Write a rendered image as EXR and PNG preview, creating the output folder.
+pub fn write_outputs(exr_path: &Path, png_path: &Path, image: &Image) -> Result<()> {
+    if let Some(dir) = exr_path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    write_exr(exr_path, image.width, image.height, &image.rgb)
+        .with_context(|| format!("writing {}", exr_path.display()))?;
+    write_png_srgb(png_path, image.width, image.height, &image.rgb)
+        .with_context(|| format!("writing {}", png_path.display()))?;
+    Ok(())
+}
+
 /// The EXR and PNG paths of a render.
 pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
     let base = args
@@ -193,13 +205,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         pb.finish_and_clear();
     }
     let (image, st) = result.context("cannot start the render threads")?;
-    if let Some(dir) = exr_path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    write_exr(&exr_path, image.width, image.height, &image.rgb)
-        .with_context(|| format!("writing {}", exr_path.display()))?;
-    write_png_srgb(&png_path, image.width, image.height, &image.rgb)
-        .with_context(|| format!("writing {}", png_path.display()))?;
+    write_outputs(&exr_path, &png_path, &image)?;
     let rays = st.rays.closest + st.rays.shadow;
     if !args.quiet {
         eprintln!(

@@ -1,23 +1,10 @@
 //! The `rayfarm` binary as users run it: outputs, statistics, determinism and the
 //! handling of bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn rayfarm(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rayfarm"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run rayfarm")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rayfarm-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{rayfarm, tmpdir};
+use std::path::PathBuf;
 
 fn example() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/cornell-glass/scene.pbrt")

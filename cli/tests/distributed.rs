@@ -1,30 +1,10 @@
 //! `rayfarm render --workers N`: the embedded distributed renderer as users run it.
 
 use rayfarm_render::imageio::{ColorEncoding, read_image};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn rayfarm(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_rayfarm"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .expect("run rayfarm")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rayfarm-dist-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn gallery() -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples/subdiv-gallery/scene.pbrt")
-        .display()
-        .to_string()
-}
+use common::{gallery, rayfarm, tmpdir};
+use std::path::Path;
 
 fn pixels(p: &Path) -> Vec<f32> {
     read_image(p, ColorEncoding::Linear)

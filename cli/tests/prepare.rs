@@ -2,36 +2,16 @@
 //! from a real S3-compatible server on 127.0.0.1.
 
 use rayfarm_store::testserver::TestS3;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn rayfarm(args: &[&str], cwd: &Path, env: &[(String, String)]) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_rayfarm"));
-    c.args(args).current_dir(cwd);
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().expect("run rayfarm")
-}
+use common::{gallery, rayfarm_env as rayfarm, tmpdir};
+use std::path::Path;
+use std::process::Output;
 
 fn ok(o: &Output) -> String {
     let err = String::from_utf8_lossy(&o.stderr).to_string();
     assert!(o.status.success(), "failed: {err}");
     String::from_utf8_lossy(&o.stdout).to_string()
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("rayfarm-prep-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn gallery() -> String {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples/subdiv-gallery/scene.pbrt")
-        .display()
-        .to_string()
 }
 
 const RENDER: &[&str] = &[

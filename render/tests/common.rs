@@ -58,3 +58,28 @@ pub fn render_scene(scene: &Scene, threads: usize) -> (Image, RenderStats) {
 pub fn lum(c: &[f32]) -> f64 {
     0.2126 * c[0] as f64 + 0.7152 * c[1] as f64 + 0.0722 * c[2] as f64
 }
+
+/// Prepare `scene` into memory with treelets of at most `bytes`: the manifest and the
+/// blobs by name.
+pub fn prepare_mem(
+    scene: &Scene,
+    bytes: u64,
+) -> (
+    rayfarm_render::prepared::Manifest,
+    std::collections::HashMap<String, Vec<u8>>,
+) {
+    let mut blobs = std::collections::HashMap::new();
+    let m = rayfarm_render::prepared::prepare(
+        scene,
+        "test.pbrt",
+        &rayfarm_render::prepared::PrepareOptions {
+            treelet_bytes: bytes,
+        },
+        &mut |name, data| {
+            blobs.insert(name.to_string(), data.to_vec());
+            Ok(())
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    (m, blobs)
+}

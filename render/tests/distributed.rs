@@ -4,36 +4,18 @@
 
 mod common;
 
-use common::{render_scene, scene_from_file, scenes_root};
+use common::{prepare_mem, render_scene, scene_from_file, scenes_root};
 use rayfarm_render::build::Overrides;
 use rayfarm_render::dist::DistError;
 use rayfarm_render::dist::embedded::{DistOptions, DistOutput, render_embedded};
 use rayfarm_render::dist::queue::{MemQueue, RayQueue};
 use rayfarm_render::dist::service::Service;
 use rayfarm_render::prepared::blob::BlobBytes;
-use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
+use rayfarm_render::prepared::{AlignedBuf, Manifest};
 use rayfarm_render::render::Image;
-use rayfarm_render::scene::Scene;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
-
-fn prepare_mem(scene: &Scene, bytes: u64) -> (Manifest, HashMap<String, Vec<u8>>) {
-    let mut blobs = HashMap::new();
-    let m = prepare(
-        scene,
-        "test.pbrt",
-        &PrepareOptions {
-            treelet_bytes: bytes,
-        },
-        &mut |name, data| {
-            blobs.insert(name.to_string(), data.to_vec());
-            Ok(())
-        },
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    (m, blobs)
-}
 
 fn dist(
     m: &Manifest,

@@ -3,28 +3,11 @@
 
 mod common;
 
-use common::{render_scene, scene_from_str};
-use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, load_prepared, prepare};
+use common::{prepare_mem, render_scene, scene_from_str};
+use rayfarm_render::prepared::{AlignedBuf, Manifest, load_prepared};
 use rayfarm_render::scene::Scene;
 use std::collections::HashMap;
 use std::sync::Mutex;
-
-fn prepare_mem(scene: &Scene, bytes: u64) -> (Manifest, HashMap<String, Vec<u8>>) {
-    let mut blobs = HashMap::new();
-    let m = prepare(
-        scene,
-        "test.pbrt",
-        &PrepareOptions {
-            treelet_bytes: bytes,
-        },
-        &mut |name, data| {
-            blobs.insert(name.to_string(), data.to_vec());
-            Ok(())
-        },
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    (m, blobs)
-}
 
 fn load_mem(m: &Manifest, blobs: &HashMap<String, Vec<u8>>) -> Result<Scene, String> {
     let blobs = Mutex::new(blobs.clone());

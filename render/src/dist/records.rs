@@ -240,6 +240,20 @@ enum PathForm {
     Full,
 }
 
+impl PathForm {
+    /// The form a ray's path takes: shadow rays their pixel, fresh camera paths their
+    /// identity, the rest everything.
+    fn of(shadow: bool, full: bool) -> PathForm {
+        if shadow {
+            PathForm::Pixel
+        } else if full {
+            PathForm::Full
+        } else {
+            PathForm::Fresh
+        }
+    }
+}
+
 const P_NON_SPECULAR: u8 = 1;
 const P_PREV_SPECULAR: u8 = 2;
 const P_PREV_AT_ORIGIN: u8 = 4;
@@ -412,14 +426,7 @@ impl Record {
                 if r.tmax.is_finite() {
                     w.f32(r.tmax);
                 }
-                let form = if r.shadow {
-                    PathForm::Pixel
-                } else if full {
-                    PathForm::Full
-                } else {
-                    PathForm::Fresh
-                };
-                put_path(w, &r.path, width, form, r.o);
+                put_path(w, &r.path, width, PathForm::of(r.shadow, full), r.o);
                 if r.shadow {
                     w.v3(r.l);
                 }
@@ -520,14 +527,7 @@ impl Record {
                 };
                 let shadow = f & F_SHADOW != 0;
                 let full = !shadow && f & F_FRESH == 0;
-                let form = if shadow {
-                    PathForm::Pixel
-                } else if full {
-                    PathForm::Full
-                } else {
-                    PathForm::Fresh
-                };
-                let path = get_path(r, width, form, o)?;
+                let path = get_path(r, width, PathForm::of(shadow, full), o)?;
                 let l = if shadow { r.v3()? } else { Vec3::ZERO };
                 let hit = if f & F_HIT != 0 {
                     let t = r.f32()?;
