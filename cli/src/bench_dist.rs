@@ -4,7 +4,6 @@
 //! distributed, over the same for the single-process renderer, same image).
 
 use crate::bench::BenchArgs;
-use crate::cpu::process_cpu_seconds;
 use anyhow::{Result, bail};
 use rayfarm_render::build::{Overrides, load_scene};
 use rayfarm_render::diag::Diagnostics;
@@ -14,6 +13,7 @@ use rayfarm_render::dist::queue::MemQueue;
 use rayfarm_render::prepared::blob::{AlignedBuf, BlobBytes};
 use rayfarm_render::prepared::{PrepareOptions, prepare};
 use rayfarm_render::render::{Progress, render};
+use rayfarm_worker::cpu::process_cpu_seconds;
 use std::collections::HashMap;
 
 /// Run the distributed benchmark.

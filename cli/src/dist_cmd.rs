@@ -2,7 +2,6 @@
 //! file, cut into treelets in memory, or a prepared scene from a store) is rendered by N
 //! worker threads that each hold only their treelets and pass rays in bags.
 
-use crate::cpu::process_cpu_seconds;
 use crate::prepare_cmd::{is_prepared, open_prepared};
 use crate::render_cmd::{RenderArgs, output_paths, write_outputs};
 use crate::size::{parse_size, show_size};
@@ -17,6 +16,7 @@ use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::write::MIN_TREELET_BYTES;
 use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
 use rayfarm_render::scene::Scene;
+use rayfarm_worker::cpu::process_cpu_seconds;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::time::Instant;
@@ -56,7 +56,7 @@ struct DistStats<'a> {
 }
 
 /// A byte budget large enough that the scene cuts into about one treelet per worker.
-fn default_budget(scene: &Scene, workers: u32) -> u64 {
+pub(crate) fn default_budget(scene: &Scene, workers: u32) -> u64 {
     let est: u64 = scene
         .world
         .blases

@@ -4,9 +4,9 @@
 
 mod bench;
 mod bench_dist;
-mod cpu;
 mod dist_cmd;
 mod prepare_cmd;
+mod process_cmd;
 mod render_cmd;
 mod size;
 
@@ -30,6 +30,9 @@ enum Command {
     Inspect(prepare_cmd::InspectArgs),
     /// Measure the render core: ray throughput and path-tracing speed.
     Bench(bench::BenchArgs),
+    /// Run a worker process of a distributed render (what `--processes` starts).
+    #[command(hide = true)]
+    Worker(rayfarm_worker::cli::WorkerArgs),
 }
 
 fn main() {
@@ -39,6 +42,10 @@ fn main() {
         Command::Prepare(a) => prepare_cmd::run_prepare(a),
         Command::Inspect(a) => prepare_cmd::run_inspect(a),
         Command::Bench(a) => bench::run(a),
+        Command::Worker(a) => std::process::exit(match rayfarm_worker::cli::main(a) {
+            std::process::ExitCode::SUCCESS => 0,
+            _ => 1,
+        }),
     };
     if let Err(e) = result {
         eprintln!("error: {}", one_line(&e));

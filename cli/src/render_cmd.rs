@@ -1,7 +1,6 @@
 //! `rayfarm render`: load a scene, render it with a progress bar, write EXR + PNG and
 //! optional statistics.
 
-use crate::cpu::process_cpu_seconds;
 use crate::prepare_cmd::{is_prepared, open_prepared};
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -12,6 +11,7 @@ use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::imageio::{write_exr, write_png_srgb};
 use rayfarm_render::prepared::load_prepared;
 use rayfarm_render::render::{Image, Progress, render};
+use rayfarm_worker::cpu::process_cpu_seconds;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -65,6 +65,16 @@ pub struct RenderArgs {
     /// Skip the profiling pass (workers are split evenly over the services).
     #[arg(long)]
     pub no_profile: bool,
+    /// Render with this many worker processes passing rays through Redis shards (the
+    /// topology of a cluster, on this machine).
+    #[arg(long, conflicts_with = "workers")]
+    pub processes: Option<u32>,
+    /// Local `redis-server` shards to start for `--processes`.
+    #[arg(long, default_value_t = 1, requires = "processes")]
+    pub redis_shards: u32,
+    /// Use these Redis servers (comma-separated redis:// URLs) as shards instead.
+    #[arg(long, value_delimiter = ',', requires = "processes")]
+    pub redis: Vec<String>,
 }
 
 fn parse_resolution(s: &str) -> Result<UVec2, String> {
@@ -147,8 +157,18 @@ pub fn run(args: RenderArgs) -> Result<()> {
     if let Some(n) = args.workers {
         return crate::dist_cmd::run(args, n);
     }
+    if let Some(n) = args.processes {
+        let p = crate::process_cmd::ProcessArgs {
+            processes: n,
+            redis_shards: args.redis_shards,
+            redis: args.redis.clone(),
+        };
+        return crate::process_cmd::run(args, p);
+    }
     if args.treelet_bytes.is_some() || args.no_profile {
-        bail!("--treelet-bytes and --no-profile apply to distributed renders (--workers N)");
+        bail!(
+            "--treelet-bytes and --no-profile apply to distributed renders (--workers N or --processes N)"
+        );
     }
     let wall = Instant::now();
     let ov = Overrides {

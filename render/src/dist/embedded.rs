@@ -66,7 +66,7 @@ impl Default for DistOptions {
 }
 
 /// One worker's account of a run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct WorkerReport {
     /// Worker id.
     pub id: u32,
@@ -125,6 +125,57 @@ pub struct RunStats {
     pub workers: Vec<WorkerReport>,
     /// The scheduler's counts.
     pub orchestrator: OrchStats,
+}
+
+impl RunStats {
+    /// Sum the workers' accounts of a run of `m` that took `seconds`.
+    pub fn from_reports(
+        m: &Manifest,
+        seconds: f64,
+        workers: Vec<WorkerReport>,
+        orchestrator: OrchStats,
+    ) -> RunStats {
+        let mut run = RunStats {
+            resolution: m.film.resolution,
+            spp: m.settings.spp,
+            seconds,
+            load_seconds: 0.0,
+            cpu_seconds: 0.0,
+            ray_transfers: 0,
+            bags: 0,
+            bytes_uncompressed: 0,
+            bytes_compressed: 0,
+            ray_bag_bytes: 0,
+            ray_bag_bytes_uncompressed: 0,
+            closest_rays: 0,
+            shadow_rays: 0,
+            paths: 0,
+            film_samples: 0,
+            bad_contributions: 0,
+            compress_seconds: 0.0,
+            workers: Vec::new(),
+            orchestrator,
+        };
+        for w in &workers {
+            let s = &w.stats;
+            run.load_seconds = run.load_seconds.max(w.load_seconds);
+            run.cpu_seconds += w.cpu_seconds;
+            run.ray_transfers += s.rays_out;
+            run.bags += s.bags_out;
+            run.bytes_uncompressed += s.raw_bytes_out;
+            run.bytes_compressed += s.bytes_out;
+            run.ray_bag_bytes += s.ray_bag_bytes_out;
+            run.ray_bag_bytes_uncompressed += s.ray_bag_raw_bytes_out;
+            run.closest_rays += s.closest_rays;
+            run.shadow_rays += s.shadow_rays;
+            run.paths += s.paths_generated;
+            run.film_samples += s.film_samples;
+            run.bad_contributions += s.bad_contributions;
+            run.compress_seconds += s.compress_seconds;
+        }
+        run.workers = workers;
+        run
+    }
 }
 
 /// The result of a distributed render.
@@ -229,27 +280,33 @@ pub fn render_embedded(
 /// The profiling job: low resolution in the scene's aspect, 1 spp, limited depth.
 fn profile_manifest(m: &Manifest, opts: &DistOptions) -> Manifest {
     let mut pm = m.clone();
-    let res = m.film.resolution;
-    let w = opts.profile_width.min(res.x).max(1);
-    let h = ((w as f64 * res.y as f64 / res.x as f64).round() as u32).max(1);
     apply_overrides(
         &mut pm,
-        &Overrides {
-            spp: Some(1),
-            resolution: Some(UVec2::new(w, h)),
-            max_depth: Some(opts.profile_depth),
-            seed: None,
-        },
+        &profile_overrides(m, opts.profile_width, opts.profile_depth),
     );
     pm
 }
 
+/// The overrides that turn a job into its profiling pass: `width` pixels wide (at most
+/// the film's) in the film's aspect, 1 spp, paths of at most `depth` bounces.
+pub fn profile_overrides(m: &Manifest, width: u32, depth: u32) -> Overrides {
+    let res = m.film.resolution;
+    let w = width.min(res.x).max(1);
+    let h = ((w as f64 * res.y as f64 / res.x as f64).round() as u32).max(1);
+    Overrides {
+        spp: Some(1),
+        resolution: Some(UVec2::new(w, h)),
+        max_depth: Some(depth),
+        seed: None,
+    }
+}
+
 /// Per-service loads measured by a profiling run (one service per worker).
-fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
+pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
     let mut out = Vec::new();
     for w in &run.workers {
         for (name, work) in &w.stats.work {
-            if let Some(s) = parse_service(name) {
+            if let Some(s) = Service::parse(name) {
                 out.push(ServiceLoad {
                     service: s,
                     requests: work.requests,
@@ -262,19 +319,8 @@ fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
     out
 }
 
-fn parse_service(s: &str) -> Option<Service> {
-    match s {
-        "shade" => Some(Service::Shade),
-        "accum" => Some(Service::Accum),
-        _ => s
-            .strip_prefix("trace[")
-            .and_then(|r| r.strip_suffix(']'))
-            .and_then(|t| t.parse().ok())
-            .map(Service::Trace),
-    }
-}
-
-fn meta(b: &SealedBag) -> BagMeta {
+/// The metadata the scheduler keeps of a sealed bag.
+pub fn meta(b: &SealedBag) -> BagMeta {
     BagMeta {
         id: b.id,
         dest: b.dest,
@@ -369,6 +415,29 @@ impl Shared<'_> {
 
 type JobResult = (PixelBuffer, RunStats, Vec<u32>);
 
+/// The job's input: one bag per camera tile (all of its samples) for the root treelet,
+/// with ids `1 << 63 | n` (workers number their bags below that).
+pub fn camera_bags(m: &Manifest) -> Vec<SealedBag> {
+    let b = m.film.bounds;
+    let root = Service::Trace(m.root_treelet);
+    let mut out = Vec::new();
+    for y0 in (b.min.y..b.max.y).step_by(CAMERA_TILE as usize) {
+        for x0 in (b.min.x..b.max.x).step_by(CAMERA_TILE as usize) {
+            let mut bb = BagBuilder::new(root, m.film.resolution.x);
+            bb.push(&Record::Camera(CameraTask {
+                x0,
+                y0,
+                w: CAMERA_TILE.min(b.max.x - x0),
+                h: CAMERA_TILE.min(b.max.y - y0),
+                s0: 0,
+                s1: m.settings.spp,
+            }));
+            out.push(bb.seal((1 << 63) | out.len() as u64, Codec::None));
+        }
+    }
+    out
+}
+
 /// Run one job with workers hosting `workers[i]`.
 fn run_job(
     m: &Manifest,
@@ -396,25 +465,10 @@ fn run_job(
         queue,
         abort: Mutex::new(None),
     };
-    // Camera work: one bag per tile (all of its samples), to the root treelet.
-    let b = m.film.bounds;
-    let root = Service::Trace(m.root_treelet);
-    let mut n = 0u64;
-    for y0 in (b.min.y..b.max.y).step_by(CAMERA_TILE as usize) {
-        for x0 in (b.min.x..b.max.x).step_by(CAMERA_TILE as usize) {
-            let mut bb = BagBuilder::new(root, m.film.resolution.x);
-            bb.push(&Record::Camera(CameraTask {
-                x0,
-                y0,
-                w: CAMERA_TILE.min(b.max.x - x0),
-                h: CAMERA_TILE.min(b.max.y - y0),
-                s0: 0,
-                s1: m.settings.spp,
-            }));
-            shared.submit(None, bb.seal((1 << 63) | n, Codec::None));
-            n += 1;
-        }
+    for bag in camera_bags(m) {
+        shared.submit(None, bag);
     }
+    let b = m.film.bounds;
     let results: Vec<Result<(Worker, f64, f64), DistError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = ids
             .iter()
@@ -462,30 +516,9 @@ fn run_job(
             ));
         }
     }
-    let size = b.size();
-    let mut film = PixelBuffer::new(size);
+    let mut film = PixelBuffer::new(b.size());
     let mut counts = vec![0u32; b.area() as usize];
-    let mut run = RunStats {
-        resolution: m.film.resolution,
-        spp: m.settings.spp,
-        seconds: start.elapsed().as_secs_f64(),
-        load_seconds: 0.0,
-        cpu_seconds: 0.0,
-        ray_transfers: 0,
-        bags: 0,
-        bytes_uncompressed: 0,
-        bytes_compressed: 0,
-        ray_bag_bytes: 0,
-        ray_bag_bytes_uncompressed: 0,
-        closest_rays: 0,
-        shadow_rays: 0,
-        paths: 0,
-        film_samples: 0,
-        bad_contributions: 0,
-        compress_seconds: 0.0,
-        workers: Vec::new(),
-        orchestrator: orch.stats(),
-    };
+    let mut reports = Vec::new();
     for (w, load, cpu) in done {
         if let Some(f) = w.film() {
             film.merge(f);
@@ -493,22 +526,7 @@ fn run_job(
                 *c += x;
             }
         }
-        let s = &w.stats;
-        run.load_seconds = run.load_seconds.max(load);
-        run.cpu_seconds += cpu;
-        run.ray_transfers += s.rays_out;
-        run.bags += s.bags_out;
-        run.bytes_uncompressed += s.raw_bytes_out;
-        run.bytes_compressed += s.bytes_out;
-        run.ray_bag_bytes += s.ray_bag_bytes_out;
-        run.ray_bag_bytes_uncompressed += s.ray_bag_raw_bytes_out;
-        run.closest_rays += s.closest_rays;
-        run.shadow_rays += s.shadow_rays;
-        run.paths += s.paths_generated;
-        run.film_samples += s.film_samples;
-        run.bad_contributions += s.bad_contributions;
-        run.compress_seconds += s.compress_seconds;
-        run.workers.push(WorkerReport {
+        reports.push(WorkerReport {
             id: w.id,
             services: w.services().iter().map(|s| s.to_string()).collect(),
             treelets: w.treelet_ids(),
@@ -518,6 +536,7 @@ fn run_job(
             stats: w.stats.clone(),
         });
     }
+    let run = RunStats::from_reports(m, start.elapsed().as_secs_f64(), reports, orch.stats());
     Ok((film, run, counts))
 }
 

@@ -7,6 +7,7 @@
 pub mod allocate;
 pub mod bag;
 pub mod embedded;
+pub mod film_bytes;
 pub mod orchestrator;
 pub mod queue;
 pub mod records;

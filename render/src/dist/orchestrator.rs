@@ -224,6 +224,45 @@ impl Orchestrator {
         id
     }
 
+    /// Adds services to a live worker (it took over those of a worker that died) and
+    /// assigns their queued bags. Unknown ids are an error.
+    pub fn add_services(&mut self, w: WorkerId, services: &[Service]) -> Result<(), OrchError> {
+        let worker = self.worker_mut(w)?;
+        for &s in services {
+            if !worker.services.contains(&s) {
+                worker.services.push(s);
+            }
+        }
+        worker.services.sort();
+        for &s in services {
+            self.hosts.entry(s).or_default().insert(w);
+            self.queues.entry(s).or_default();
+        }
+        self.assign();
+        Ok(())
+    }
+
+    /// Services that have queued bags, or are known, but no live host.
+    pub fn unhosted(&self) -> Vec<Service> {
+        self.queues
+            .keys()
+            .filter(|s| !self.hosts.contains_key(s))
+            .copied()
+            .collect()
+    }
+
+    /// Whether `bag` is in the hand of worker `w` (taken, not yet acked or failed).
+    pub fn holds(&self, w: WorkerId, bag: BagId) -> bool {
+        self.workers
+            .get(&w)
+            .is_some_and(|wk| wk.in_hand.contains_key(&bag))
+    }
+
+    /// Ids of the registered workers.
+    pub fn worker_ids(&self) -> Vec<WorkerId> {
+        self.workers.keys().copied().collect()
+    }
+
     /// Forgets a dead worker. Its in-hand bags (in take order) then its inbox bags go back
     /// to the front of their service queues, so they are redone first; returns their ids.
     /// Bags of a service nobody hosts any more stay queued until a host is added.

@@ -50,9 +50,39 @@ impl fmt::Display for Service {
     }
 }
 
+impl Service {
+    /// Parse the [`Display`](fmt::Display) form (`trace[3]`, `shade`, `accum`): how
+    /// services are named on the command line, in gRPC messages and in metrics.
+    pub fn parse(s: &str) -> Option<Service> {
+        match s.trim() {
+            "shade" => Some(Service::Shade),
+            "accum" => Some(Service::Accum),
+            t => t
+                .strip_prefix("trace[")
+                .and_then(|r| r.strip_suffix(']'))
+                .and_then(|t| t.parse().ok())
+                .map(Service::Trace),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for s in [
+            Service::Trace(0),
+            Service::Trace(17),
+            Service::Shade,
+            Service::Accum,
+        ] {
+            assert_eq!(Service::parse(&s.to_string()), Some(s));
+        }
+        assert_eq!(Service::parse("trace[x]"), None);
+        assert_eq!(Service::parse("render"), None);
+    }
 
     #[test]
     fn codes_round_trip() {

@@ -26,7 +26,7 @@ use std::sync::Arc;
 pub const CAMERA_TILE: u32 = 16;
 
 /// Per-service work measured by a worker (what profiling allocates by).
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize)]
 pub struct ServiceWork {
     /// Records processed.
     pub requests: u64,
@@ -37,7 +37,7 @@ pub struct ServiceWork {
 }
 
 /// What a worker did.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize)]
 pub struct WorkerStats {
     /// Bags processed.
     pub bags_in: u64,
@@ -109,6 +109,7 @@ pub struct Worker {
     /// Partial bags by destination slot.
     builders: Vec<Option<BagBuilder>>,
     misrouted: u64,
+    durable_accum: bool,
     bag_bytes: usize,
     codec: Codec,
     next_bag: u64,
@@ -133,6 +134,33 @@ impl Worker {
     #[inline]
     fn hosts(&self, s: Service) -> bool {
         Self::slot_in(self.treelets.len(), s).is_some_and(|i| self.hosted[i])
+    }
+
+    /// Whether records for `s` made here are processed on the spot.
+    #[inline]
+    fn processes_locally(&self, s: Service) -> bool {
+        self.hosts(s) && !(self.durable_accum && s == Service::Accum)
+    }
+
+    /// Send samples to Accum in bags even when this worker hosts Accum. The process mode
+    /// needs it: a film is rebuilt after a crash by replaying the sample bags it was made
+    /// of, which works only if every sample arrived in a bag.
+    pub fn set_durable_accum(&mut self, on: bool) {
+        self.durable_accum = on;
+    }
+
+    /// Take over the film, sample counts, statistics and bag numbering of `old` (the same
+    /// worker before it was reloaded to host more services), so nothing it accumulated is
+    /// lost and bag ids stay unique.
+    pub fn take_state_from(&mut self, old: &mut Worker) {
+        if let (Some(f), Some(o)) = (self.film.as_mut(), old.film.as_ref()) {
+            f.merge(o);
+            for (c, x) in self.sample_counts.iter_mut().zip(&old.sample_counts) {
+                *c += x;
+            }
+        }
+        self.stats = std::mem::take(&mut old.stats);
+        self.next_bag = self.next_bag.max(old.next_bag);
     }
 
     #[inline]
@@ -254,7 +282,7 @@ impl Worker {
     }
 
     fn emit(&mut self, dest: Service, r: Record, out: &mut dyn FnMut(SealedBag)) {
-        if self.hosts(dest) {
+        if self.processes_locally(dest) {
             self.stack.push(r);
             return;
         }

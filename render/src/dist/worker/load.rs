@@ -186,6 +186,7 @@ impl Worker {
             bag_bytes: bag_bytes.max(64),
             codec,
             next_bag: 0,
+            durable_accum: false,
             stack: Vec::new(),
             scratch: Scratch::default(),
             outcome: BagOutcome::default(),

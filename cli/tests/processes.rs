@@ -1,0 +1,98 @@
+//! `rayfarm render --processes N`: worker processes and Redis shards as users run them.
+
+use rayfarm_render::imageio::{ColorEncoding, read_image};
+mod common;
+
+use common::{gallery, rayfarm, tmpdir};
+use std::path::Path;
+
+fn pixels(p: &Path) -> Vec<f32> {
+    read_image(p, ColorEncoding::Linear)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .pixels
+}
+
+#[test]
+fn processes_render_the_single_process_image_and_report_every_process_cpu() {
+    let d = tmpdir("procs");
+    let scene = gallery();
+    let common = [
+        "--spp",
+        "2",
+        "--resolution",
+        "48x32",
+        "--max-depth",
+        "4",
+        "--quiet",
+    ];
+    let mut single = vec!["render", &scene, "-o", "single.exr"];
+    single.extend(common);
+    let out = rayfarm(&single, &d);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut procs = vec![
+        "render",
+        &scene,
+        "-o",
+        "procs.exr",
+        "--processes",
+        "3",
+        "--redis-shards",
+        "2",
+        "--treelet-bytes",
+        "1MiB",
+        "--stats",
+        "s.json",
+    ];
+    procs.extend(common);
+    let out = rayfarm(&procs, &d);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (a, b) = (pixels(&d.join("single.exr")), pixels(&d.join("procs.exr")));
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        let tol = 1e-5 * x.abs().max(y.abs()) + 1e-6;
+        assert!((x - y).abs() <= tol, "value {i}: {x} vs {y}");
+    }
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("s.json")).unwrap()).unwrap();
+    assert_eq!(s["processes"], 3);
+    assert_eq!(s["redis_shards"], 2);
+    assert_eq!(s["paths"], 48 * 32 * 2);
+    assert_eq!(s["cpu"]["workers"].as_array().unwrap().len(), 3);
+    assert!(s["cpu"]["total"].as_f64().unwrap() > 0.0);
+    assert!(s["redis_bytes"].as_u64().unwrap() > 0);
+    assert!(s["treelets"].as_u64().unwrap() >= 8);
+}
+
+#[test]
+fn bad_process_options_are_named() {
+    let d = tmpdir("procs-bad");
+    let scene = gallery();
+    let out = rayfarm(&["render", &scene, "--processes", "0"], &d);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--processes"));
+    let out = rayfarm(
+        &[
+            "render",
+            &scene,
+            "--processes",
+            "2",
+            "--redis",
+            "redis://127.0.0.1:1/",
+        ],
+        &d,
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("ray-queue shard redis://127.0.0.1:1/"),
+        "{err}"
+    );
+}

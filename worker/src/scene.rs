@@ -1,0 +1,112 @@
+//! What a worker loads for a job phase: the prepared scene's manifest (checked against
+//! the hash the job names), the job's overrides, and the treelets of its services.
+
+use anyhow::{Context, Result, anyhow, bail};
+use rayfarm_proto::v1::Job;
+use rayfarm_render::build::Overrides;
+use rayfarm_render::dist::bag::Codec;
+use rayfarm_render::dist::embedded::apply_overrides;
+use rayfarm_render::dist::service::Service;
+use rayfarm_render::dist::treelet::SceneIndex;
+use rayfarm_render::dist::worker::Worker;
+use rayfarm_render::prepared::blob::BlobBytes;
+use rayfarm_render::prepared::{Manifest, parse_manifest};
+use rayfarm_store::{BlobStore, open_store};
+use std::sync::Arc;
+use xxhash_rust::xxh3::xxh3_64;
+
+/// The manifest's name in a prepared scene's store.
+pub const MANIFEST: &str = "manifest.json";
+
+/// The xxh3-64 of a manifest's bytes, as jobs name it (16 hex digits).
+pub fn manifest_hash(bytes: &[u8]) -> String {
+    format!("{:016x}", xxh3_64(bytes))
+}
+
+/// A prepared scene opened for a job: its store and its manifest with the job's
+/// resolution, samples and depth applied.
+pub struct JobScene {
+    /// Where the blobs are.
+    pub store: Box<dyn BlobStore>,
+    /// The manifest as the job renders it.
+    pub manifest: Manifest,
+    /// The scene's BVH top and treelet ownership.
+    pub index: Arc<SceneIndex>,
+}
+
+/// Open the scene of `job` from `store_url`, refusing a manifest whose hash is not the
+/// job's (a worker pointed at the wrong scene must not render it).
+pub fn open_scene(store_url: &str, job: &Job) -> Result<JobScene> {
+    let store = open_store(store_url).with_context(|| format!("opening store {store_url}"))?;
+    let bytes = store
+        .get(MANIFEST)
+        .with_context(|| format!("reading {MANIFEST} from {}", store.location()))?;
+    let have = manifest_hash(&bytes);
+    if have != job.manifest_hash {
+        bail!(
+            "{}/{MANIFEST} has hash {have} but the job expects {}: this store holds another \
+             scene (check the blob store URL)",
+            store.location(),
+            job.manifest_hash
+        );
+    }
+    let mut manifest = parse_manifest(&bytes, &format!("{}/{MANIFEST}", store.location()))?;
+    apply_overrides(
+        &mut manifest,
+        &Overrides {
+            spp: Some(job.spp),
+            resolution: Some(glam::UVec2::new(job.width, job.height)),
+            max_depth: Some(job.max_depth),
+            seed: None,
+        },
+    );
+    let index = Arc::new(SceneIndex::new(&manifest)?);
+    Ok(JobScene {
+        store,
+        manifest,
+        index,
+    })
+}
+
+/// Parse a job's service names.
+pub fn parse_services(names: &[String]) -> Result<Vec<Service>> {
+    names
+        .iter()
+        .map(|n| {
+            Service::parse(n)
+                .ok_or_else(|| anyhow!("unknown service '{n}' (expected trace[N], shade or accum)"))
+        })
+        .collect()
+}
+
+/// Load a worker hosting `services` of the job's scene.
+pub fn load_worker(id: u32, scene: &JobScene, services: &[Service], job: &Job) -> Result<Worker> {
+    let codec = Codec::parse(&job.codec).ok_or_else(|| anyhow!("job codec '{}'", job.codec))?;
+    let fetch = |name: &str| -> Result<BlobBytes, String> {
+        scene
+            .store
+            .get(name)
+            .map(|b| BlobBytes::Owned(Box::new(b)))
+            .map_err(|e| e.to_string())
+    };
+    let mut w = Worker::load(
+        id,
+        services,
+        &scene.manifest,
+        scene.index.clone(),
+        &fetch,
+        job.bag_bytes.max(1024) as usize,
+        codec,
+    )
+    .with_context(|| format!("loading {}", list(services)))?;
+    w.set_durable_accum(true);
+    Ok(w)
+}
+
+/// Services as a comma-separated list.
+pub fn list(s: &[Service]) -> String {
+    s.iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
+}

@@ -1,0 +1,150 @@
+//! Helpers of the process tests: a prepared scene on disk, the single-process reference,
+//! a local cluster of real worker processes and Redis servers.
+
+#![allow(dead_code)]
+
+use rayfarm_operator::local::{Cluster, LocalOptions};
+use rayfarm_render::build::{Overrides, load_scene};
+use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::prepared::{Manifest, PrepareOptions, prepare};
+use rayfarm_render::render::{Image, Progress, render};
+use rayfarm_store::{BlobStore, LocalStore};
+use rayfarm_worker::scene::{MANIFEST, manifest_hash};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// A fresh directory under the system temp dir.
+pub fn tmpdir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "rayfarm-{tag}-{}-{:x}",
+        std::process::id(),
+        rand_u64()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn rand_u64() -> u64 {
+    use std::hash::{BuildHasher, RandomState};
+    RandomState::new().hash_one(std::time::SystemTime::now())
+}
+
+/// A scene prepared into a directory store, with its single-process render.
+pub struct Prepared {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+    pub hash: String,
+    pub single: Image,
+}
+
+/// Prepare the subdiv gallery at `res`, `spp`, cut at 1 MiB (12 treelets).
+pub fn gallery(res: (u32, u32), spp: u32) -> Prepared {
+    gallery_with(res, spp, true)
+}
+
+/// As [`gallery`]; the single-process reference only if `reference`.
+pub fn gallery_with(res: (u32, u32), spp: u32, reference: bool) -> Prepared {
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/subdiv-gallery/scene.pbrt");
+    let ov = Overrides {
+        spp: Some(spp),
+        resolution: Some(glam::UVec2::new(res.0, res.1)),
+        max_depth: Some(5),
+        seed: None,
+    };
+    let mut diag = Diagnostics::default();
+    let (scene, _) = load_scene(&path, &ov, &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    let single = if reference {
+        render(&scene, 2, &Progress::default()).expect("render").0
+    } else {
+        Image {
+            width: 0,
+            height: 0,
+            rgb: Vec::new(),
+        }
+    };
+    let dir = tmpdir("scene");
+    let store = LocalStore::new(&dir);
+    let manifest = prepare(
+        &scene,
+        "gallery",
+        &PrepareOptions {
+            treelet_bytes: 1 << 20,
+        },
+        &mut |name, data| store.put(name, data).map_err(|e| e.to_string()),
+    )
+    .unwrap();
+    assert!(
+        manifest.treelets.len() >= 8,
+        "{} treelets",
+        manifest.treelets.len()
+    );
+    let json = serde_json::to_vec_pretty(&manifest).unwrap();
+    store.put(MANIFEST, &json).unwrap();
+    Prepared {
+        dir,
+        manifest,
+        hash: manifest_hash(&json),
+        single,
+    }
+}
+
+/// The worker binary of this crate.
+pub fn worker_exe() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_rayfarm-worker"))
+}
+
+/// Options for `n` processes and `k` shards, worker logs in a temp dir.
+pub fn options(n: u32, k: u32) -> LocalOptions {
+    LocalOptions {
+        processes: n,
+        redis_shards: k,
+        worker_command: vec![worker_exe().into()],
+        bag_bytes: 64 << 10,
+        profile: Some((32, 5)),
+        heartbeat: Duration::from_millis(200),
+        dead_after: Duration::from_secs(3),
+        stall_after: Duration::from_secs(60),
+        log_dir: Some(tmpdir("logs")),
+        ..Default::default()
+    }
+}
+
+/// Start a cluster on `p`.
+pub fn cluster(p: &Prepared, opts: LocalOptions) -> Cluster {
+    Cluster::start(p.dir.to_str().unwrap(), p.manifest.clone(), &p.hash, opts)
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Per-pixel equality within the distributed bound.
+pub fn assert_close(a: &Image, b: &Image) {
+    assert_eq!((a.width, a.height), (b.width, b.height));
+    let mut worst = 0f64;
+    for (i, (x, y)) in a.rgb.iter().zip(&b.rgb).enumerate() {
+        let (x, y) = (*x as f64, *y as f64);
+        let d = (x - y).abs();
+        let tol = 1e-5 * x.abs().max(y.abs()) + 1e-6;
+        assert!(d <= tol, "pixel {} channel {}: {x} vs {y}", i / 3, i % 3);
+        worst = worst.max(d / x.abs().max(y.abs()).max(1e-6));
+    }
+    eprintln!("largest relative pixel difference: {worst:.3e}");
+}
+
+/// Every pixel counted exactly `spp` samples.
+pub fn assert_counts(counts: &[u32], spp: u32) {
+    for (i, &c) in counts.iter().enumerate() {
+        assert_eq!(c, spp, "pixel {i} counted {c} samples, expected {spp}");
+    }
+}
+
+/// Print the worker logs (for failures).
+pub fn dump_logs(opts: &LocalOptions) {
+    if let Some(d) = &opts.log_dir
+        && let Ok(rd) = std::fs::read_dir(d)
+    {
+        for e in rd.flatten() {
+            eprintln!("--- {}", e.path().display());
+            eprintln!("{}", std::fs::read_to_string(e.path()).unwrap_or_default());
+        }
+    }
+}
