@@ -36,7 +36,13 @@ pub struct BenchArgs {
     /// Workers for the distributed benchmark.
     #[arg(long, default_value_t = 8)]
     pub workers: u32,
-    /// Which benchmarks: rays, render, load, dist or all.
+    /// Worker process counts for the multi-process benchmark.
+    #[arg(long, default_value = "2,4,8", value_delimiter = ',')]
+    pub processes: Vec<u32>,
+    /// Redis shards for the multi-process benchmark.
+    #[arg(long, default_value_t = 2)]
+    pub redis_shards: u32,
+    /// Which benchmarks: rays, render, load, dist, processes or all.
     #[arg(long, default_value = "all")]
     pub only: String,
     /// Treelet size for the load benchmark.
@@ -300,12 +306,14 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "render" => bench_render(&a),
         "load" => bench_load(&a),
         "dist" => crate::bench_dist::bench_dist(&a),
+        "processes" => crate::bench_procs::bench_processes(&a),
         "all" => {
             bench_rays(&a)?;
             bench_render(&a)?;
             bench_load(&a)?;
-            crate::bench_dist::bench_dist(&a)
+            crate::bench_dist::bench_dist(&a)?;
+            crate::bench_procs::bench_processes(&a)
         }
-        other => bail!("--only must be rays, render, load, dist or all, not '{other}'"),
+        other => bail!("--only must be rays, render, load, dist, processes or all, not '{other}'"),
     }
 }

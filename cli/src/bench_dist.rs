@@ -13,11 +13,37 @@ use rayfarm_render::dist::queue::MemQueue;
 use rayfarm_render::prepared::blob::{AlignedBuf, BlobBytes};
 use rayfarm_render::prepared::{PrepareOptions, prepare};
 use rayfarm_render::render::{Progress, render};
+use rayfarm_render::scene::Scene;
 use rayfarm_worker::cpu::process_cpu_seconds;
 use std::collections::HashMap;
 
-/// Run the distributed benchmark.
-pub fn bench_dist(a: &BenchArgs) -> Result<()> {
+/// Rays per CPU-second of the single-process renderer on `scene`, best of `repeat`, on
+/// one thread and on every core: on a VM whose cores share a physical core or memory
+/// bandwidth, per-CPU throughput drops when all cores work, so distributed runs are
+/// compared with the single process at the same concurrency.
+pub fn single_rates(scene: &Scene, repeat: usize) -> Result<HashMap<usize, f64>> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut single_rate = HashMap::new();
+    for threads in [1, cores] {
+        let mut best = f64::INFINITY;
+        let mut rays = 0u64;
+        for _ in 0..repeat.max(1) {
+            let c0 = process_cpu_seconds();
+            let (_, st) = render(scene, threads, &Progress::default())?;
+            best = best.min(process_cpu_seconds() - c0);
+            rays = st.rays.closest + st.rays.shadow;
+        }
+        single_rate.insert(threads, rays as f64 / best);
+        println!(
+            "single process, {threads} thread(s): {:.3} Mrays per CPU-second ({rays} rays, {best:.2} CPU-s)",
+            rays as f64 / best / 1e6
+        );
+    }
+    Ok(single_rate)
+}
+
+/// bmw-m6 at 480x270, 8 spp, depth 5 (what the distributed benchmarks render).
+pub fn bench_scene(a: &BenchArgs) -> Result<Scene> {
     let path = a.scenes.join("bmw-m6").join("scene.pbrt");
     if !path.exists() {
         bail!(
@@ -33,6 +59,12 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
     };
     let mut diag = Diagnostics::default();
     let (scene, _) = load_scene(&path, &ov, &mut diag).map_err(anyhow::Error::from)?;
+    Ok(scene)
+}
+
+/// Run the distributed benchmark.
+pub fn bench_dist(a: &BenchArgs) -> Result<()> {
+    let scene = bench_scene(a)?;
     let mut blobs: HashMap<String, Vec<u8>> = HashMap::new();
     let m = prepare(
         &scene,
@@ -51,27 +83,8 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
         crate::size::show_size(a.treelet_bytes_dist),
         a.workers,
     );
-    // The single process, best of `repeat`, on one thread and on every core: on a VM
-    // whose cores share a physical core or memory bandwidth, per-CPU throughput drops
-    // when all cores work, so each distributed run is compared with the single process
-    // at the same concurrency.
+    let single_rate = single_rates(&scene, a.repeat)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut single_rate = HashMap::new();
-    for threads in [1, cores] {
-        let mut best = f64::INFINITY;
-        let mut rays = 0u64;
-        for _ in 0..a.repeat {
-            let c0 = process_cpu_seconds();
-            let (_, st) = render(&scene, threads, &Progress::default())?;
-            best = best.min(process_cpu_seconds() - c0);
-            rays = st.rays.closest + st.rays.shadow;
-        }
-        single_rate.insert(threads, rays as f64 / best);
-        println!(
-            "single process, {threads} thread(s): {:.3} Mrays per CPU-second ({rays} rays, {best:.2} CPU-s)",
-            rays as f64 / best / 1e6
-        );
-    }
     let fetch = |name: &str| -> Result<BlobBytes, String> {
         blobs
             .get(name)

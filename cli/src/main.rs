@@ -4,6 +4,8 @@
 
 mod bench;
 mod bench_dist;
+mod bench_procs;
+mod compare_cmd;
 mod dist_cmd;
 mod prepare_cmd;
 mod process_cmd;
@@ -30,6 +32,8 @@ enum Command {
     Inspect(prepare_cmd::InspectArgs),
     /// Measure the render core: ray throughput and path-tracing speed.
     Bench(bench::BenchArgs),
+    /// Check that two images are the same render (within a relative tolerance).
+    Compare(compare_cmd::CompareArgs),
     /// Run a worker process of a distributed render (what `--processes` starts).
     #[command(hide = true)]
     Worker(rayfarm_worker::cli::WorkerArgs),
@@ -42,6 +46,7 @@ fn main() {
         Command::Prepare(a) => prepare_cmd::run_prepare(a),
         Command::Inspect(a) => prepare_cmd::run_inspect(a),
         Command::Bench(a) => bench::run(a),
+        Command::Compare(a) => compare_cmd::run(a),
         Command::Worker(a) => std::process::exit(match rayfarm_worker::cli::main(a) {
             std::process::ExitCode::SUCCESS => 0,
             _ => 1,

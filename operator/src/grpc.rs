@@ -7,8 +7,10 @@ use rayfarm_proto::TOKEN_HEADER;
 use rayfarm_proto::shards::Shards;
 use rayfarm_proto::v1::orchestrator_server::{Orchestrator as Api, OrchestratorServer};
 use rayfarm_proto::v1::*;
+use rayfarm_render::dist::allocate::Allocation;
 use rayfarm_render::dist::embedded::WorkerReport;
 use rayfarm_render::dist::film_bytes::decode_film;
+use rayfarm_render::dist::service::Service;
 use rayfarm_worker::metrics::Metrics;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -54,9 +56,16 @@ impl Api for Svc {
         r: Request<RegisterRequest>,
     ) -> Result<Response<RegisterReply>, Status> {
         let r = r.into_inner();
+        let mut fixed = Vec::new();
+        for name in &r.services {
+            fixed
+                .push(Service::parse(name).ok_or_else(|| {
+                    Status::invalid_argument(format!("unknown service '{name}'"))
+                })?);
+        }
         let hb = self.with(|s| s.plan.heartbeat.as_millis() as u32)?;
         let (id, job) = self.with(|s| {
-            let id = s.register(r.name.clone(), r.pid, r.metrics_addr.clone());
+            let id = s.register(r.name.clone(), r.pid, r.metrics_addr.clone(), fixed);
             (id, s.idle_job())
         })?;
         Ok(Response::new(RegisterReply {
@@ -140,13 +149,24 @@ pub async fn start(
     addr: SocketAddr,
     metrics_addr: SocketAddr,
 ) -> Result<Handle, String> {
-    let shards = Shards::connect(&plan.shards, Duration::from_secs(5))
-        .await
-        .map_err(|e| e.to_string())?;
     let metrics = Arc::new(Metrics::new());
     let metrics_addr = rayfarm_worker::metrics::serve(metrics.clone(), metrics_addr)
         .await
         .map_err(|e| format!("serving /metrics on {metrics_addr}: {e}"))?;
+    start_with_metrics(plan, addr, metrics, metrics_addr).await
+}
+
+/// As [`start`], counting into `metrics` that are served elsewhere (the operator's own
+/// `/metrics` at `metrics_addr`), so one scrape target covers every job.
+pub async fn start_with_metrics(
+    plan: JobPlan,
+    addr: SocketAddr,
+    metrics: Arc<Metrics>,
+    metrics_addr: SocketAddr,
+) -> Result<Handle, String> {
+    let shards = Shards::connect(&plan.shards, Duration::from_secs(5))
+        .await
+        .map_err(|e| e.to_string())?;
     let token = plan.token.clone();
     let state = Arc::new(Mutex::new(State::new(plan, metrics)));
     let changed = Arc::new(Notify::new());
@@ -272,6 +292,16 @@ impl Handle {
             .lock()
             .map(|s| s.pids_hosting(service))
             .unwrap_or_default()
+    }
+
+    /// The result, once, after the job succeeded.
+    pub fn take_result(&self) -> Option<JobResult> {
+        self.state.lock().ok()?.take_result()
+    }
+
+    /// The render phase's allocation, once profiling chose it.
+    pub fn allocation(&self) -> Option<Allocation> {
+        self.state.lock().ok().and_then(|s| s.allocation())
     }
 
     /// The `/metrics` addresses of the registered workers.

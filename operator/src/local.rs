@@ -194,12 +194,44 @@ pub struct ProcessCpu {
     pub total: f64,
 }
 
+/// CPU seconds when the render phase began: this process, each worker (pid), each shard.
+type CpuSnapshot = (f64, Vec<(u32, f64)>, Vec<f64>);
+
+impl ProcessCpu {
+    fn sum(&self) -> f64 {
+        self.orchestrator + self.workers.iter().sum::<f64>() + self.redis.iter().sum::<f64>()
+    }
+}
+
+/// CPU seconds (user + system) of a live process, from `/proc/PID/stat` (0 if unknown).
+fn proc_cpu_seconds(pid: u32) -> f64 {
+    let Ok(s) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command: state is field 3, utime 14, stime 15.
+    let Some((_, rest)) = s.rsplit_once(')') else {
+        return 0.0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| {
+        f.get(i - 3)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    (ticks(14) + ticks(15)) / hz
+}
+
 /// What a local job produced.
 pub struct LocalOutput {
     /// The job's result.
     pub result: JobResult,
     /// CPU seconds of every process.
     pub cpu: ProcessCpu,
+    /// CPU seconds of every process during the render phase only (after profiling and
+    /// the workers' first load): what a long render costs per ray.
+    pub render_cpu: ProcessCpu,
     /// Bytes into and out of all shards during the job.
     pub redis_bytes: u64,
     /// Wall seconds from start to the end of the job.
@@ -267,8 +299,9 @@ impl Cluster {
             cost: CostModel::default(),
             heartbeat: opts.heartbeat,
             dead_after: opts.dead_after,
-            in_hand: 16,
+            in_hand: 256,
             stall_after: opts.stall_after,
+            adopt: true,
         };
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let (handle, shards) = rt.block_on(async {
@@ -345,38 +378,15 @@ impl Cluster {
             *s += 1;
             *s
         };
-        let cmd = &self.opts.worker_command;
-        let mut c = Command::new(&cmd[0]);
-        c.args(&cmd[1..])
-            .arg("--orchestrator")
-            .arg(format!("http://{}", self.handle.addr))
-            .arg("--name")
-            .arg(format!("local-{n}"))
-            .env("RAYFARM_TOKEN", &self.token)
-            .envs(self.opts.worker_env.iter().map(|(k, v)| (k, v)))
-            .stdin(Stdio::null())
-            .stdout(Stdio::null());
-        match &self.opts.log_dir {
-            Some(d) => {
-                let f = std::fs::File::create(d.join(format!("worker-{n}.log"))).map_err(|e| {
-                    LocalError::Spawn {
-                        cmd: format!("{:?}", cmd[0]),
-                        msg: format!("log file in {}: {e}", d.display()),
-                    }
-                })?;
-                c.stderr(f);
-            }
-            None => {
-                c.stderr(Stdio::inherit());
-            }
-        }
-        let child = c.spawn().map_err(|e| LocalError::Spawn {
-            cmd: format!("{:?}", cmd[0]),
-            msg: e.to_string(),
-        })?;
-        let pid = child.id();
-        // Reaped with wait4 below (for its CPU time), not through `Child`.
-        std::mem::forget(child);
+        let pid = spawn_worker_process(
+            &self.opts.worker_command,
+            &format!("http://{}", self.handle.addr),
+            &self.token,
+            &format!("local-{n}"),
+            &[],
+            &self.opts.worker_env,
+            self.opts.log_dir.as_deref(),
+        )?;
         if let Ok(mut p) = self.procs.lock() {
             p.push(Proc { pid, ended: None });
         }
@@ -407,8 +417,22 @@ impl Cluster {
 
     /// Wait for the job to end, calling `tick` with its progress; then stop everything.
     pub fn wait(self, mut tick: impl FnMut(&Progress)) -> Result<LocalOutput, LocalError> {
+        let mut at_render: Option<CpuSnapshot> = None;
         let result = self.rt.block_on(self.handle.wait(|p| {
             self.reap(p.error.is_none() && p.phase != "succeeded");
+            if p.phase == "rendering" && at_render.is_none() {
+                at_render = Some((
+                    rayfarm_worker::cpu::process_cpu_seconds(),
+                    self.worker_pids()
+                        .into_iter()
+                        .map(|pid| (pid, proc_cpu_seconds(pid)))
+                        .collect(),
+                    self.redis
+                        .iter()
+                        .map(|r| proc_cpu_seconds(r.pid()))
+                        .collect(),
+                ));
+            }
             tick(p);
         }));
         let seconds = self.start.elapsed().as_secs_f64();
@@ -434,29 +458,105 @@ impl Cluster {
         if job != 0 {
             let _ = self.rt.block_on(self.shards.delete_job(job));
         }
-        let procs = self
+        let procs: Vec<(u32, f64, String)> = self
             .procs
             .lock()
-            .map(|p| p.iter().filter_map(|p| p.ended.clone()).collect::<Vec<_>>())
+            .map(|p| {
+                p.iter()
+                    .filter_map(|p| p.ended.clone().map(|(c, h)| (p.pid, c, h)))
+                    .collect()
+            })
             .unwrap_or_default();
+        let now = rayfarm_worker::cpu::process_cpu_seconds();
         let mut cpu = ProcessCpu {
-            orchestrator: rayfarm_worker::cpu::process_cpu_seconds() - self.cpu0,
-            workers: procs.iter().map(|p| p.0).collect(),
+            orchestrator: now - self.cpu0,
+            workers: procs.iter().map(|p| p.1).collect(),
             redis: info.iter().map(|i| i.cpu_seconds).collect(),
             total: 0.0,
         };
-        cpu.total =
-            cpu.orchestrator + cpu.workers.iter().sum::<f64>() + cpu.redis.iter().sum::<f64>();
-        let exits = procs.into_iter().map(|p| p.1).collect();
+        cpu.total = cpu.sum();
+        // The render phase: what each process used after the phase began (workers
+        // started later count in full).
+        let (o0, w0, r0) = at_render.unwrap_or((self.cpu0, Vec::new(), Vec::new()));
+        let mut render_cpu = ProcessCpu {
+            orchestrator: now - o0,
+            workers: procs
+                .iter()
+                .map(|(pid, c, _)| c - w0.iter().find(|w| w.0 == *pid).map_or(0.0, |w| w.1))
+                .collect(),
+            redis: cpu
+                .redis
+                .iter()
+                .enumerate()
+                .map(|(i, c)| c - r0.get(i).copied().unwrap_or(0.0))
+                .collect(),
+            total: 0.0,
+        };
+        render_cpu.total = render_cpu.sum();
+        let exits = procs.into_iter().map(|p| p.2).collect();
         let result = result.map_err(LocalError::Job)?;
         Ok(LocalOutput {
             result,
             cpu,
+            render_cpu,
             redis_bytes,
             seconds,
             exits,
         })
     }
+}
+
+/// Start a worker process of `cmd` for the orchestrator at `url`; its stderr goes to
+/// `log_dir/NAME.log` (or is inherited). The caller reaps it (with [`reap_pid`]).
+pub fn spawn_worker_process(
+    cmd: &[OsString],
+    url: &str,
+    token: &str,
+    name: &str,
+    services: &[String],
+    env: &[(String, String)],
+    log_dir: Option<&std::path::Path>,
+) -> Result<u32, LocalError> {
+    let Some(program) = cmd.first() else {
+        return Err(LocalError::Job("no worker command".into()));
+    };
+    let mut c = Command::new(program);
+    c.args(&cmd[1..])
+        .arg("--orchestrator")
+        .arg(url)
+        .arg("--name")
+        .arg(name)
+        .env("RAYFARM_TOKEN", token)
+        .envs(env.iter().map(|(k, v)| (k, v)))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null());
+    if !services.is_empty() {
+        c.arg("--services").arg(services.join(","));
+    }
+    let spawn_err = |msg: String| LocalError::Spawn {
+        cmd: format!("{program:?}"),
+        msg,
+    };
+    match log_dir {
+        Some(d) => {
+            let f = std::fs::File::create(d.join(format!("{name}.log")))
+                .map_err(|e| spawn_err(format!("log file in {}: {e}", d.display())))?;
+            c.stderr(f);
+        }
+        None => {
+            c.stderr(Stdio::inherit());
+        }
+    }
+    let child = c.spawn().map_err(|e| spawn_err(e.to_string()))?;
+    let pid = child.id();
+    // Reaped with wait4 (for its CPU time), not through `Child`.
+    std::mem::forget(child);
+    Ok(pid)
+}
+
+/// Reap `pid` if it exited: its CPU seconds, how it ended, and whether cleanly.
+pub fn reap_pid(pid: u32) -> Option<(f64, String, bool)> {
+    wait4(pid, false)
 }
 
 /// Reap `pid` if it exited (or wait for it when `block`): its CPU seconds, how it

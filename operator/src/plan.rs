@@ -38,6 +38,9 @@ pub struct JobPlan {
     pub in_hand: usize,
     /// Waiting for workers to register, or for any progress, fails after this long.
     pub stall_after: Duration,
+    /// Give the services of a dead worker to live ones (local mode); on Kubernetes the
+    /// Deployment restarts the worker instead.
+    pub adopt: bool,
 }
 
 /// What one phase (profiling or final) produced.

@@ -43,6 +43,9 @@ pub struct Conn {
     pub tx: Option<Outbox>,
     /// Last heartbeat (or any call).
     pub last_seen: Instant,
+    /// Services it was started for (a Kubernetes Deployment per service); empty: the
+    /// orchestrator chooses.
+    fixed: Vec<Service>,
     /// Its id in the current phase's scheduler.
     core: Option<u32>,
     services: Vec<Service>,
@@ -148,7 +151,13 @@ impl State {
     }
 
     /// Register a worker; returns its id.
-    pub fn register(&mut self, name: String, pid: u32, metrics_addr: String) -> u32 {
+    pub fn register(
+        &mut self,
+        name: String,
+        pid: u32,
+        metrics_addr: String,
+        fixed: Vec<Service>,
+    ) -> u32 {
         let id = self.next_id;
         self.next_id += 1;
         self.conns.insert(
@@ -157,6 +166,7 @@ impl State {
                 name,
                 pid,
                 metrics_addr,
+                fixed,
                 tx: None,
                 last_seen: Instant::now(),
                 core: None,
@@ -183,8 +193,17 @@ impl State {
         c.last_seen = Instant::now();
         match self.stage {
             Stage::Waiting => {
-                let ready = self.conns.values().filter(|c| c.tx.is_some()).count();
-                if ready >= self.plan.workers as usize {
+                let ready: Vec<&Conn> = self.conns.values().filter(|c| c.tx.is_some()).collect();
+                let fixed = !ready.is_empty() && ready.iter().all(|c| !c.fixed.is_empty());
+                let start = if fixed {
+                    // Workers of fixed services: start once every service has one.
+                    services_of(&self.plan.manifest)
+                        .iter()
+                        .all(|s| ready.iter().any(|c| c.fixed.contains(s)))
+                } else {
+                    ready.len() >= self.plan.workers as usize
+                };
+                if start {
                     self.start_phase(if self.plan.profile.is_some() {
                         Kind::Profile
                     } else {
@@ -254,11 +273,19 @@ impl State {
             .filter(|(_, c)| c.tx.is_some())
             .map(|(&id, _)| id)
             .collect();
+        let fixed = live
+            .iter()
+            .any(|id| self.conns.get(id).is_some_and(|c| !c.fixed.is_empty()));
+        // With fixed services the allocation sizes the Deployments (the whole budget);
+        // otherwise it assigns services to the live workers.
+        let n = if fixed {
+            self.plan.workers.max(services.len() as u32)
+        } else {
+            live.len() as u32
+        };
         let alloc = match (kind, &self.profile) {
-            (Kind::Render, Some((_, loads))) => {
-                allocate(loads, &services, live.len() as u32, &self.plan.cost)
-            }
-            _ => allocate(&[], &services, live.len() as u32, &self.plan.cost),
+            (Kind::Render, Some((_, loads))) => allocate(loads, &services, n, &self.plan.cost),
+            _ => allocate(&[], &services, n, &self.plan.cost),
         };
         let alloc = match alloc {
             Ok(a) => a,
@@ -294,8 +321,18 @@ impl State {
             c.reported = false;
         }
         self.vacant.clear();
-        for (id, s) in live.iter().zip(&alloc.workers) {
-            self.join_phase(*id, s.clone());
+        for (i, id) in live.iter().enumerate() {
+            let f = self
+                .conns
+                .get(id)
+                .map(|c| c.fixed.clone())
+                .unwrap_or_default();
+            let s = if !f.is_empty() {
+                f
+            } else {
+                alloc.workers.get(i).cloned().unwrap_or_default()
+            };
+            self.join_phase(*id, s);
         }
         self.event(format!(
             "{} phase: {} workers, {}",
@@ -536,6 +573,9 @@ impl State {
 
     /// Give services nobody hosts any more to the live worker with the fewest services.
     fn adopt_orphans(&mut self) {
+        if !self.plan.adopt {
+            return; // a replacement of the same service will come (its Deployment restarts it)
+        }
         let Some(p) = self.phase.as_ref() else { return };
         let orphans = p.orch.unhosted();
         for s in orphans {
@@ -735,6 +775,11 @@ impl State {
                 _ => None,
             },
         }
+    }
+
+    /// The allocation of the render phase, once profiling chose it.
+    pub fn allocation(&self) -> Option<Allocation> {
+        self.allocation.clone()
     }
 
     /// Pids of the workers hosting `service` in the current phase.

@@ -86,6 +86,17 @@ pub fn open_store(url: &str) -> Result<Box<dyn BlobStore>, StoreError> {
     }
 }
 
+/// As [`open_store`], with the S3 configuration given (credentials from a Kubernetes
+/// Secret, say) instead of taken from this process's environment.
+pub fn open_store_with(url: &str, s3: &S3Config) -> Result<Box<dyn BlobStore>, StoreError> {
+    match parse_store_url(url)? {
+        StoreUrl::S3 { bucket, prefix } => {
+            Ok(Box::new(S3Store::with_config(&bucket, &prefix, s3)?))
+        }
+        StoreUrl::Local(dir) => Ok(Box::new(LocalStore::new(dir))),
+    }
+}
+
 /// Split "s3://bucket/prefix/manifest.json" or "/dir/manifest.json" into (store url, object name).
 ///
 /// The object name is the last path segment; the store URL is everything before it

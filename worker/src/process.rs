@@ -73,9 +73,13 @@ type Client = OrchestratorClient<InterceptedService<Channel, Auth>>;
 /// Deadline of a unary call.
 const CALL_TIMEOUT: Duration = Duration::from_secs(30);
 /// Bags processed together (one acknowledgement).
-const BATCH_BAGS: usize = 64;
+const BATCH_BAGS: usize = 256;
 /// Payload bytes processed together.
 const BATCH_BYTES: u64 = 16 << 20;
+/// A batch smaller than this waits up to [`LINGER`] for more bags.
+const LINGER_BYTES: u64 = 256 << 10;
+/// How long a small batch waits.
+const LINGER: Duration = Duration::from_millis(3);
 
 async fn call<T>(
     what: &str,
@@ -302,19 +306,31 @@ pub async fn run(cfg: Config) -> Result<()> {
                 let Some(p) = phase.as_mut() else { continue };
                 let mut batch = vec![first];
                 let mut bytes = batch[0].bytes;
+                // A small batch waits a moment for more: fewer, larger output bags.
+                let linger_until = tokio::time::Instant::now() + LINGER;
                 while batch.len() < BATCH_BAGS && bytes < BATCH_BYTES {
-                    match rx.try_recv() {
-                        Ok(Assignment {
+                    let next = match rx.try_recv() {
+                        Ok(a) => Some(a),
+                        Err(_) if bytes < LINGER_BYTES => {
+                            tokio::time::timeout_at(linger_until, rx.recv())
+                                .await
+                                .ok()
+                                .flatten()
+                        }
+                        Err(_) => None,
+                    };
+                    match next {
+                        Some(Assignment {
                             kind: Some(assignment::Kind::Bag(b)),
                         }) => {
                             bytes += b.bytes;
                             batch.push(b);
                         }
-                        Ok(other) => {
+                        Some(other) => {
                             pending = Some(other);
                             break;
                         }
-                        Err(_) => break,
+                        None => break,
                     }
                 }
                 process_batch(&mut client, id, p, batch, &metrics, &counters).await?;

@@ -44,6 +44,11 @@ pub fn gallery(res: (u32, u32), spp: u32) -> Prepared {
 
 /// As [`gallery`]; the single-process reference only if `reference`.
 pub fn gallery_with(res: (u32, u32), spp: u32, reference: bool) -> Prepared {
+    gallery_cut(res, spp, reference, 1 << 20)
+}
+
+/// As [`gallery_with`], cut into treelets of at most `bytes`.
+pub fn gallery_cut(res: (u32, u32), spp: u32, reference: bool, bytes: u64) -> Prepared {
     let path =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/subdiv-gallery/scene.pbrt");
     let ov = Overrides {
@@ -69,16 +74,18 @@ pub fn gallery_with(res: (u32, u32), spp: u32, reference: bool) -> Prepared {
         &scene,
         "gallery",
         &PrepareOptions {
-            treelet_bytes: 1 << 20,
+            treelet_bytes: bytes,
         },
         &mut |name, data| store.put(name, data).map_err(|e| e.to_string()),
     )
     .unwrap();
-    assert!(
-        manifest.treelets.len() >= 8,
-        "{} treelets",
-        manifest.treelets.len()
-    );
+    if bytes <= 1 << 20 {
+        assert!(
+            manifest.treelets.len() >= 8,
+            "{} treelets",
+            manifest.treelets.len()
+        );
+    }
     let json = serde_json::to_vec_pretty(&manifest).unwrap();
     store.put(MANIFEST, &json).unwrap();
     Prepared {

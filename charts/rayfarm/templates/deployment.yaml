@@ -1,0 +1,119 @@
+{{- /*
+The operator: the RenderJob controller, and the orchestrator (gRPC) of every running
+job. One replica: it keeps each job's bag scheduler in memory, and Recreate makes sure
+two controllers never reconcile the same RenderJobs during an upgrade.
+*/ -}}
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: {{ include "rayfarm.fullname" . }}
+  namespace: {{ .Release.Namespace }}
+  labels:
+    {{- include "rayfarm.labels" . | nindent 4 }}
+spec:
+  replicas: 1
+  strategy:
+    type: Recreate
+  selector:
+    matchLabels:
+      {{- include "rayfarm.selectorLabels" . | nindent 6 }}
+  template:
+    metadata:
+      labels:
+        {{- include "rayfarm.labels" . | nindent 8 }}
+      {{- with .Values.podAnnotations }}
+      annotations:
+        {{- toYaml . | nindent 8 }}
+      {{- end }}
+    spec:
+      serviceAccountName: {{ include "rayfarm.serviceAccountName" . }}
+      automountServiceAccountToken: true
+      {{- with .Values.imagePullSecrets }}
+      imagePullSecrets:
+        {{- toYaml . | nindent 8 }}
+      {{- end }}
+      securityContext:
+        {{- toYaml .Values.podSecurityContext | nindent 8 }}
+      containers:
+        - name: operator
+          image: {{ include "rayfarm.image" (list . .Values.image.operator) | quote }}
+          imagePullPolicy: {{ .Values.image.operator.pullPolicy }}
+          # The image's entrypoint is the rayfarm-operator binary.
+          args:
+            - run
+            - --metrics-addr
+            - "0.0.0.0:{{ .Values.metrics.port }}"
+            - --grpc-port-base
+            - {{ .Values.grpcPortBase | quote }}
+          env:
+            # Images of the pods the operator creates for each RenderJob (a RenderJob's
+            # spec.images overrides them).
+            - name: RAYFARM_WORKER_IMAGE
+              value: {{ include "rayfarm.image" (list . .Values.image.worker) | quote }}
+            - name: RAYFARM_WORKER_IMAGE_PULL_POLICY
+              value: {{ .Values.image.worker.pullPolicy | quote }}
+            - name: RAYFARM_REDIS_IMAGE
+              value: {{ include "rayfarm.image" (list . .Values.image.redis) | quote }}
+            - name: RAYFARM_REDIS_IMAGE_PULL_POLICY
+              value: {{ .Values.image.redis.pullPolicy | quote }}
+            # The operator's namespace, and its pod name (the reporting instance of
+            # the Events it records).
+            - name: RAYFARM_NAMESPACE
+              valueFrom:
+                fieldRef:
+                  fieldPath: metadata.namespace
+            - name: POD_NAME
+              valueFrom:
+                fieldRef:
+                  fieldPath: metadata.name
+            # Log filter, for a tracing subscriber's EnvFilter.
+            - name: RUST_LOG
+              value: {{ .Values.logLevel | quote }}
+          ports:
+            - name: metrics
+              containerPort: {{ .Values.metrics.port }}
+              protocol: TCP
+            - name: grpc
+              containerPort: {{ .Values.grpcPortBase }}
+              protocol: TCP
+          # /metrics is served by the same runtime as the controller: if it stops
+          # answering, the process is wedged.
+          livenessProbe:
+            httpGet:
+              path: /metrics
+              port: metrics
+            initialDelaySeconds: 10
+            periodSeconds: 20
+            timeoutSeconds: 5
+            failureThreshold: 3
+          readinessProbe:
+            httpGet:
+              path: /metrics
+              port: metrics
+            initialDelaySeconds: 2
+            periodSeconds: 10
+            timeoutSeconds: 5
+          resources:
+            {{- toYaml .Values.resources | nindent 12 }}
+          securityContext:
+            {{- toYaml .Values.securityContext | nindent 12 }}
+          volumeMounts:
+            # The root filesystem is read-only; scratch files go to /tmp.
+            - name: tmp
+              mountPath: /tmp
+      volumes:
+        - name: tmp
+          emptyDir:
+            sizeLimit: 256Mi
+      {{- with .Values.nodeSelector }}
+      nodeSelector:
+        {{- toYaml . | nindent 8 }}
+      {{- end }}
+      {{- with .Values.affinity }}
+      affinity:
+        {{- toYaml . | nindent 8 }}
+      {{- end }}
+      {{- with .Values.tolerations }}
+      tolerations:
+        {{- toYaml . | nindent 8 }}
+      {{- end }}

@@ -1,0 +1,26 @@
+{{- if .Values.serviceMonitor.enabled }}
+# Scrapes the operator, which also serves every orchestrator's metrics
+# (rayfarm_queue_bags, rayfarm_workers, rayfarm_paths). The worker pods are scraped by
+# the PodMonitor in podmonitor.yaml.
+apiVersion: monitoring.coreos.com/v1
+kind: ServiceMonitor
+metadata:
+  name: {{ include "rayfarm.fullname" . }}
+  namespace: {{ .Release.Namespace }}
+  labels:
+    {{- include "rayfarm.labels" . | nindent 4 }}
+    {{- with .Values.serviceMonitor.labels }}
+    {{- toYaml . | nindent 4 }}
+    {{- end }}
+spec:
+  selector:
+    matchLabels:
+      {{- include "rayfarm.selectorLabels" . | nindent 6 }}
+  namespaceSelector:
+    matchNames:
+      - {{ .Release.Namespace }}
+  endpoints:
+    - port: metrics
+      path: /metrics
+      interval: {{ .Values.serviceMonitor.interval }}
+{{- end }}

@@ -1,0 +1,210 @@
+//! The `RenderJob` custom resource (`rayfarm.dev/v1alpha1`): what a user applies to
+//! render a prepared scene on the cluster, and the status the operator reports back.
+//! The CRD YAML in `crds/` is generated from these types (`rayfarm-operator crdgen`).
+
+use kube::CustomResource;
+use kube::KubeSchema;
+use serde::{Deserialize, Serialize};
+
+/// A render of a prepared scene by a pool of workers sized by a profiling pass.
+#[derive(CustomResource, KubeSchema, Deserialize, Serialize, Clone, Debug, PartialEq)]
+#[kube(
+    group = "rayfarm.dev",
+    version = "v1alpha1",
+    kind = "RenderJob",
+    plural = "renderjobs",
+    shortname = "rj",
+    namespaced,
+    status = "RenderJobStatus",
+    printcolumn = r#"{"name":"Phase","type":"string","jsonPath":".status.phase"}"#,
+    printcolumn = r#"{"name":"Progress","type":"string","jsonPath":".status.progress.percent"}"#,
+    printcolumn = r#"{"name":"Paths/s","type":"number","jsonPath":".status.progress.pathsPerSecond"}"#,
+    printcolumn = r#"{"name":"Workers","type":"integer","jsonPath":".spec.workers"}"#,
+    printcolumn = r#"{"name":"Age","type":"date","jsonPath":".metadata.creationTimestamp"}"#
+)]
+#[x_kube(validation = Rule::new("!has(self.profiling) || !has(self.resolution) || (self.profiling.width <= self.resolution.width && self.profiling.height <= self.resolution.height)").message("profiling must not be larger than the resolution").field_path(".profiling"))]
+#[serde(rename_all = "camelCase")]
+pub struct RenderJobSpec {
+    /// The prepared scene: `s3://bucket/prefix` or its `manifest.json`.
+    #[x_kube(validation = Rule::new("self.startsWith('s3://')").message("scene must be an s3:// URL of a prepared scene"))]
+    pub scene: String,
+    /// Where the EXR and PNG are written: an `s3://bucket/prefix/`.
+    #[x_kube(validation = Rule::new("self.startsWith('s3://')").message("output must be an s3:// prefix"))]
+    pub output: String,
+    /// Film resolution (default: the scene's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution: Option<Resolution>,
+    /// Samples per pixel (default: the scene's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 1, max = 65536))]
+    pub samples_per_pixel: Option<u32>,
+    /// Longest path (default: the scene's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 1, max = 1024))]
+    pub max_depth: Option<u32>,
+    /// Total worker budget.
+    #[schemars(range(min = 1, max = 10000))]
+    pub workers: u32,
+    /// CPU and memory of each worker pod.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker_resources: Option<WorkerResources>,
+    /// The ray-queue shards.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ray_queue: Option<RayQueue>,
+    /// The profiling pass that sizes the allocation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub profiling: Option<Profiling>,
+    /// Image overrides.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub images: Option<Images>,
+    /// Secret holding `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY` and optionally
+    /// `AWS_REGION` / `AWS_ENDPOINT_URL` for the scene and output stores.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub storage_secret_ref: Option<SecretRef>,
+    /// Scale the job to zero workers (it resumes when unset).
+    #[serde(default)]
+    pub suspend: bool,
+}
+
+/// Width and height in pixels.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+pub struct Resolution {
+    /// Pixels across.
+    #[schemars(range(min = 1, max = 65536))]
+    pub width: u32,
+    /// Pixels down.
+    #[schemars(range(min = 1, max = 65536))]
+    pub height: u32,
+}
+
+/// Resources of a worker pod (Kubernetes quantities).
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+pub struct WorkerResources {
+    /// CPU, e.g. `"2"` or `"500m"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<String>,
+    /// Memory, e.g. `4Gi`; also the worker's memory budget.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub memory: Option<String>,
+}
+
+/// How many Redis shards hold the rays in flight.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct RayQueue {
+    /// One shard per this many workers.
+    #[schemars(range(min = 1, max = 1000))]
+    pub workers_per_shard: u32,
+}
+
+/// The profiling pass.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Profiling {
+    /// Film width of the pass.
+    #[schemars(range(min = 1, max = 65536))]
+    pub width: u32,
+    /// Film height of the pass.
+    #[schemars(range(min = 1, max = 65536))]
+    pub height: u32,
+    /// Samples per pixel of the pass.
+    #[serde(default = "one")]
+    #[schemars(range(min = 1, max = 64))]
+    pub samples_per_pixel: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// Container images to use instead of the operator's defaults.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+pub struct Images {
+    /// The worker image.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker: Option<String>,
+    /// The Redis image of the shards.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub redis: Option<String>,
+}
+
+/// A Secret in the job's namespace.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+pub struct SecretRef {
+    /// Its name.
+    pub name: String,
+}
+
+/// Where a job stands.
+#[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct RenderJobStatus {
+    /// Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase: Option<String>,
+    /// Conditions (Ready, Progressing, Failed).
+    #[serde(default)]
+    pub conditions: Vec<Condition>,
+    /// The spec generation this status describes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_generation: Option<i64>,
+    /// Paths done.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<JobProgress>,
+    /// Workers per service.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub allocation: Option<AllocationStatus>,
+    /// When the job started (RFC 3339).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_time: Option<String>,
+    /// When it ended.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub completion_time: Option<String>,
+    /// The EXR written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub output_url: Option<String>,
+}
+
+/// A status condition, as Kubernetes conventions define it.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct Condition {
+    /// Ready, Progressing or Failed.
+    #[serde(rename = "type")]
+    pub type_: String,
+    /// True, False or Unknown.
+    pub status: String,
+    /// A CamelCase reason.
+    pub reason: String,
+    /// What happened, for humans.
+    pub message: String,
+    /// When the status last changed (RFC 3339).
+    pub last_transition_time: String,
+    /// The generation it was set for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_generation: Option<i64>,
+}
+
+/// Paths done of the current phase.
+#[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct JobProgress {
+    /// Paths completed.
+    pub paths_done: u64,
+    /// Paths of the phase.
+    pub paths_total: u64,
+    /// `"42%"`.
+    pub percent: String,
+    /// Paths per second over the last interval.
+    pub paths_per_second: f64,
+}
+
+/// The allocation the profiling pass chose.
+#[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct AllocationStatus {
+    /// `trace[0]×3 trace[1]×2 … on N workers`.
+    pub summary: String,
+    /// Workers per service.
+    pub per_service: std::collections::BTreeMap<String, u32>,
+}

@@ -1,0 +1,578 @@
+//! The RenderJob lifecycle: Pending → Profiling → Rendering → Succeeded | Failed (and
+//! Suspended), one reconcile step at a time. Platform-neutral: Kubernetes and the local
+//! mode drive the same code through [`Platform`]; the orchestrators run in this process.
+
+use crate::crd::{
+    AllocationStatus, Condition, JobProgress, RenderJob, RenderJobSpec, RenderJobStatus,
+};
+use crate::plan::JobPlan;
+use crate::platform::{
+    JobRef, JobRuntime, Orchestrators, Platform, PlatformError, Pool, WorkerSetup,
+};
+use rayfarm_render::dist::allocate::CostModel;
+use rayfarm_render::dist::embedded::{apply_overrides, services_of};
+use rayfarm_render::prepared::{Manifest, parse_manifest};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The finalizer that stops a job's orchestrator and workers before the RenderJob goes.
+pub const FINALIZER: &str = "rayfarm.dev/cleanup";
+
+/// Operator-wide settings.
+#[derive(Clone, Debug)]
+pub struct OperatorConfig {
+    /// Default worker image.
+    pub worker_image: String,
+    /// Default Redis image.
+    pub redis_image: String,
+    /// Orchestrators listen on ports from here (one per running job); 0: any free port.
+    pub grpc_port_base: u16,
+    /// A silent worker is dead after this long.
+    pub dead_after: Duration,
+    /// Requeue interval while a job runs.
+    pub poll: Duration,
+}
+
+impl Default for OperatorConfig {
+    fn default() -> Self {
+        OperatorConfig {
+            worker_image: "rayfarm/worker:0.1.0".into(),
+            redis_image: "redis:7-alpine".into(),
+            grpc_port_base: 50051,
+            dead_after: Duration::from_secs(10),
+            poll: Duration::from_secs(1),
+        }
+    }
+}
+
+/// What happens after a reconcile step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Next {
+    /// Look again after this long.
+    Requeue(Duration),
+    /// Nothing to do until the object changes.
+    AwaitChange,
+}
+
+/// Why a reconcile step failed (it is retried).
+#[derive(Debug, thiserror::Error)]
+pub enum ReconcileError {
+    /// A platform call failed.
+    #[error(transparent)]
+    Platform(#[from] PlatformError),
+}
+
+struct Running {
+    rt: Box<dyn JobRuntime>,
+    last: (Instant, u64),
+    rate: f64,
+    scaled: bool,
+    port: u16,
+}
+
+/// The reconciler's context: the platform, the orchestrators and the running jobs.
+pub struct Ctx<P: Platform, O: Orchestrators> {
+    /// Where jobs run.
+    pub platform: P,
+    /// Starts orchestrators.
+    pub orchestrators: O,
+    /// Settings.
+    pub config: OperatorConfig,
+    jobs: Mutex<HashMap<String, Running>>,
+}
+
+impl<P: Platform, O: Orchestrators> Ctx<P, O> {
+    /// A context with no running job.
+    pub fn new(platform: P, orchestrators: O, config: OperatorConfig) -> Ctx<P, O> {
+        Ctx {
+            platform,
+            orchestrators,
+            config,
+            jobs: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn take_job(&self, uid: &str) -> Option<Running> {
+        self.jobs.lock().ok()?.remove(uid)
+    }
+
+    fn put_job(&self, uid: &str, r: Running) {
+        if let Ok(mut j) = self.jobs.lock() {
+            j.insert(uid.to_string(), r);
+        }
+    }
+
+    fn free_port(&self) -> u16 {
+        if self.config.grpc_port_base == 0 {
+            return 0;
+        }
+        let used: Vec<u16> = self
+            .jobs
+            .lock()
+            .map(|j| j.values().map(|r| r.port).collect())
+            .unwrap_or_default();
+        (self.config.grpc_port_base..u16::MAX)
+            .find(|p| !used.contains(p))
+            .unwrap_or(0)
+    }
+}
+
+/// A spec the reconciler cannot run: the field and why.
+pub fn validate(spec: &RenderJobSpec) -> Result<(), (String, String)> {
+    let bad = |f: &str, m: String| Err((f.to_string(), m));
+    if spec.scene.trim().is_empty() {
+        return bad("spec.scene", "must name a prepared scene".into());
+    }
+    if spec.output.trim().is_empty() {
+        return bad("spec.output", "must name where the image goes".into());
+    }
+    if spec.workers == 0 {
+        return bad("spec.workers", "must be at least 1".into());
+    }
+    if let Some(r) = &spec.resolution
+        && (r.width == 0 || r.height == 0)
+    {
+        return bad(
+            "spec.resolution",
+            format!("{}x{} has no pixels", r.width, r.height),
+        );
+    }
+    if spec.samples_per_pixel == Some(0) {
+        return bad("spec.samplesPerPixel", "must be at least 1".into());
+    }
+    if spec.max_depth == Some(0) {
+        return bad("spec.maxDepth", "must be at least 1".into());
+    }
+    if let Some(q) = &spec.ray_queue
+        && q.workers_per_shard == 0
+    {
+        return bad("spec.rayQueue.workersPerShard", "must be at least 1".into());
+    }
+    if let (Some(p), Some(r)) = (&spec.profiling, &spec.resolution)
+        && (p.width > r.width || p.height > r.height)
+    {
+        return bad(
+            "spec.profiling",
+            format!(
+                "{}x{} is larger than the resolution {}x{}",
+                p.width, p.height, r.width, r.height
+            ),
+        );
+    }
+    Ok(())
+}
+
+fn now() -> String {
+    k8s_openapi::jiff::Timestamp::now().to_string()
+}
+
+/// Set condition `type_` (keeping its transition time when the status does not change).
+pub fn set_condition(
+    st: &mut RenderJobStatus,
+    type_: &str,
+    status: bool,
+    reason: &str,
+    message: &str,
+    generation: i64,
+) {
+    let s = if status { "True" } else { "False" };
+    let time = match st.conditions.iter().find(|c| c.type_ == type_) {
+        Some(c) if c.status == s => c.last_transition_time.clone(),
+        _ => now(),
+    };
+    st.conditions.retain(|c| c.type_ != type_);
+    st.conditions.push(Condition {
+        type_: type_.into(),
+        status: s.into(),
+        reason: reason.into(),
+        message: message.into(),
+        last_transition_time: time,
+        observed_generation: Some(generation),
+    });
+    st.conditions.sort_by(|a, b| a.type_.cmp(&b.type_));
+}
+
+/// Number of shards for a job.
+pub fn shards_for(spec: &RenderJobSpec) -> u32 {
+    let per = spec
+        .ray_queue
+        .as_ref()
+        .map_or(10, |q| q.workers_per_shard.max(1));
+    spec.workers.div_ceil(per).max(1)
+}
+
+fn manifest_for(spec: &RenderJobSpec, bytes: &[u8], name: &str) -> Result<Manifest, String> {
+    let mut m = parse_manifest(bytes, name).map_err(|e| e.to_string())?;
+    apply_overrides(
+        &mut m,
+        &rayfarm_render::build::Overrides {
+            spp: spec.samples_per_pixel,
+            resolution: spec
+                .resolution
+                .as_ref()
+                .map(|r| glam::UVec2::new(r.width, r.height)),
+            max_depth: spec.max_depth,
+            seed: None,
+        },
+    );
+    Ok(m)
+}
+
+async fn set_phase<P: Platform>(
+    p: &P,
+    job: &JobRef,
+    st: &mut RenderJobStatus,
+    phase: &str,
+    message: &str,
+) -> Result<(), PlatformError> {
+    let changed = st.phase.as_deref() != Some(phase);
+    st.phase = Some(phase.into());
+    st.observed_generation = Some(job.generation);
+    let (ready, progressing, failed) = match phase {
+        "Succeeded" => (true, false, false),
+        "Failed" => (false, false, true),
+        "Suspended" => (false, false, false),
+        _ => (false, true, false),
+    };
+    set_condition(st, "Ready", ready, phase, message, job.generation);
+    set_condition(
+        st,
+        "Progressing",
+        progressing,
+        phase,
+        message,
+        job.generation,
+    );
+    set_condition(st, "Failed", failed, phase, message, job.generation);
+    if phase == "Succeeded" || phase == "Failed" {
+        st.completion_time.get_or_insert_with(now);
+    }
+    p.patch_status(job, st).await?;
+    if changed {
+        p.event(job, phase == "Failed", phase, message).await;
+    }
+    Ok(())
+}
+
+/// One reconcile step of `rj`.
+pub async fn reconcile<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    ctx: &Ctx<P, O>,
+) -> Result<Next, ReconcileError> {
+    let job = JobRef::of(rj);
+    let p = &ctx.platform;
+    if rj.metadata.deletion_timestamp.is_some() {
+        if let Some(r) = ctx.take_job(&job.uid) {
+            r.rt.stop("the RenderJob was deleted");
+        }
+        p.cleanup(&job).await?;
+        p.remove_finalizer(rj).await?;
+        return Ok(Next::AwaitChange);
+    }
+    if p.add_finalizer(rj).await? {
+        return Ok(Next::Requeue(Duration::ZERO));
+    }
+    let mut st = rj.status.clone().unwrap_or_default();
+    let phase = st.phase.clone().unwrap_or_default();
+    if phase == "Succeeded" || phase == "Failed" {
+        return Ok(Next::AwaitChange);
+    }
+    if let Err((field, msg)) = validate(&rj.spec) {
+        let m = format!("{field} {msg}");
+        set_condition(&mut st, "Failed", true, "InvalidSpec", &m, job.generation);
+        set_phase(p, &job, &mut st, "Failed", &m).await?;
+        return Ok(Next::AwaitChange);
+    }
+    let spec = &rj.spec;
+    let secret = spec.storage_secret_ref.as_ref().map(|s| s.name.as_str());
+    let setup = |url: String, token: String| WorkerSetup {
+        orchestrator_url: url,
+        token,
+        image: spec
+            .images
+            .as_ref()
+            .and_then(|i| i.worker.clone())
+            .unwrap_or_else(|| ctx.config.worker_image.clone()),
+        cpu: spec.worker_resources.as_ref().and_then(|r| r.cpu.clone()),
+        memory: spec
+            .worker_resources
+            .as_ref()
+            .and_then(|r| r.memory.clone()),
+        storage_secret: secret.map(str::to_string),
+    };
+    if spec.suspend {
+        if let Some(r) = ctx.take_job(&job.uid) {
+            r.rt.stop("the RenderJob was suspended");
+        }
+        p.cleanup(&job).await?;
+        st.progress = None;
+        set_phase(p, &job, &mut st, "Suspended", "suspended: no workers run").await?;
+        return Ok(Next::AwaitChange);
+    }
+    let Some(mut run) = ctx.take_job(&job.uid) else {
+        // Start: token, shards, scene, orchestrator, one worker per service.
+        if st.phase.is_none()
+            || phase == "Suspended"
+            || phase == "Profiling"
+            || phase == "Rendering"
+        {
+            // A job without a runtime (new, resumed, or the operator restarted) starts over.
+            st.start_time.get_or_insert_with(now);
+            set_phase(p, &job, &mut st, "Pending", "creating the ray-queue shards").await?;
+        }
+        let token = p.ensure_token(&job).await?;
+        let redis_image = spec
+            .images
+            .as_ref()
+            .and_then(|i| i.redis.clone())
+            .unwrap_or_else(|| ctx.config.redis_image.clone());
+        let Some(shards) = p
+            .ensure_shards(&job, shards_for(spec), &token, &redis_image)
+            .await?
+        else {
+            return Ok(Next::Requeue(ctx.config.poll * 2));
+        };
+        let (store_url, bytes) = match p.read_manifest(&job, &spec.scene, secret).await {
+            Ok(x) => x,
+            Err(e) => {
+                let m = format!("spec.scene: {e}");
+                set_phase(p, &job, &mut st, "Failed", &m).await?;
+                p.cleanup(&job).await?;
+                return Ok(Next::AwaitChange);
+            }
+        };
+        let m = match manifest_for(spec, &bytes, &spec.scene) {
+            Ok(m) => m,
+            Err(e) => {
+                let m = format!("spec.scene: {e}");
+                set_phase(p, &job, &mut st, "Failed", &m).await?;
+                p.cleanup(&job).await?;
+                return Ok(Next::AwaitChange);
+            }
+        };
+        let services = services_of(&m);
+        let profile = spec
+            .profiling
+            .as_ref()
+            .map(|pr| (pr.width, 5))
+            .or(Some((960, 5)));
+        let plan = JobPlan {
+            token: token.clone(),
+            store_url,
+            manifest: m,
+            manifest_hash: rayfarm_worker::scene::manifest_hash(&bytes),
+            shards,
+            workers: spec.workers.max(services.len() as u32),
+            bag_bytes: 1 << 20,
+            codec: "lz4".into(),
+            profile,
+            cost: CostModel::default(),
+            heartbeat: Duration::from_millis(500),
+            dead_after: ctx.config.dead_after,
+            in_hand: 256,
+            stall_after: Duration::from_secs(600),
+            adopt: false,
+        };
+        let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
+        let url = p.expose_orchestrator(&job, port).await?;
+        let pools: Vec<Pool> = services
+            .iter()
+            .map(|&s| Pool {
+                service: s,
+                replicas: 1,
+            })
+            .collect();
+        p.scale_workers(&job, &setup(url, token), &pools).await?;
+        ctx.put_job(
+            &job.uid,
+            Running {
+                rt,
+                last: (Instant::now(), 0),
+                rate: 0.0,
+                scaled: false,
+                port,
+            },
+        );
+        set_phase(
+            p,
+            &job,
+            &mut st,
+            "Profiling",
+            &format!(
+                "profiling with one worker per service ({} services)",
+                services.len()
+            ),
+        )
+        .await?;
+        return Ok(Next::Requeue(ctx.config.poll));
+    };
+    // Running: follow the orchestrator.
+    let pr = run.rt.progress();
+    for f in p.worker_failures(&job).await? {
+        p.event(
+            &job,
+            true,
+            "WorkerFailed",
+            &format!("{f}; its bags are reassigned"),
+        )
+        .await;
+    }
+    if let Some(err) = pr.error.clone() {
+        run.rt.stop("failed");
+        p.cleanup(&job).await?;
+        set_phase(p, &job, &mut st, "Failed", &err).await?;
+        return Ok(Next::AwaitChange);
+    }
+    if pr.phase == "succeeded" {
+        let Some(result) = run.rt.take_result() else {
+            return Ok(Next::Requeue(ctx.config.poll));
+        };
+        let files = encode_outputs(&job.name, &result.image)
+            .map_err(|e| PlatformError::Store(format!("encoding the image: {e}")))?;
+        match p.write_output(&job, &spec.output, secret, files).await {
+            Ok(url) => {
+                st.output_url = Some(url.clone());
+                let total = st.progress.as_ref().map_or(0, |x| x.paths_total);
+                st.progress = Some(JobProgress {
+                    paths_done: total,
+                    paths_total: total,
+                    percent: "100%".into(),
+                    paths_per_second: run.rate,
+                });
+                p.cleanup(&job).await?;
+                set_phase(p, &job, &mut st, "Succeeded", &format!("wrote {url}")).await?;
+            }
+            Err(e) => {
+                p.cleanup(&job).await?;
+                set_phase(p, &job, &mut st, "Failed", &format!("spec.output: {e}")).await?;
+            }
+        }
+        return Ok(Next::AwaitChange);
+    }
+    // Progress and paths/s.
+    let dt = run.last.0.elapsed().as_secs_f64();
+    if dt > 0.0 && pr.paths_done >= run.last.1 {
+        run.rate = (pr.paths_done - run.last.1) as f64 / dt;
+    }
+    run.last = (Instant::now(), pr.paths_done);
+    st.progress = Some(JobProgress {
+        paths_done: pr.paths_done,
+        paths_total: pr.paths_total,
+        percent: format!(
+            "{}%",
+            (100 * pr.paths_done)
+                .checked_div(pr.paths_total)
+                .unwrap_or(0)
+        ),
+        paths_per_second: (run.rate * 10.0).round() / 10.0,
+    });
+    if pr.phase == "rendering"
+        && !run.scaled
+        && let Some(a) = run.rt.allocation()
+    {
+        let pools: Vec<Pool> = a
+            .per_service
+            .iter()
+            .map(|&(service, replicas)| Pool { service, replicas })
+            .collect();
+        let token = p.ensure_token(&job).await?;
+        let url = p.expose_orchestrator(&job, run.port).await?;
+        p.scale_workers(&job, &setup(url, token), &pools).await?;
+        st.allocation = Some(AllocationStatus {
+            summary: a.summary(),
+            per_service: a
+                .per_service
+                .iter()
+                .map(|(s, n)| (s.to_string(), *n))
+                .collect(),
+        });
+        run.scaled = true;
+        let msg = format!("rendering on {}", a.summary());
+        ctx.put_job(&job.uid, run);
+        set_phase(p, &job, &mut st, "Rendering", &msg).await?;
+        return Ok(Next::Requeue(ctx.config.poll));
+    }
+    ctx.put_job(&job.uid, run);
+    p.patch_status(&job, &st).await?;
+    Ok(Next::Requeue(ctx.config.poll))
+}
+
+/// The job's EXR and PNG, as named files.
+pub fn encode_outputs(
+    name: &str,
+    img: &rayfarm_render::render::Image,
+) -> Result<Vec<(String, Vec<u8>)>, String> {
+    let dir = std::env::temp_dir().join(format!(
+        "rayfarm-out-{}-{:x}",
+        std::process::id(),
+        rand::random::<u64>()
+    ));
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let exr = dir.join(format!("{name}.exr"));
+    let png = dir.join(format!("{name}.png"));
+    let r = (|| {
+        rayfarm_render::imageio::write_exr(&exr, img.width, img.height, &img.rgb)
+            .map_err(|e| e.to_string())?;
+        rayfarm_render::imageio::write_png_srgb(&png, img.width, img.height, &img.rgb)
+            .map_err(|e| e.to_string())?;
+        Ok(vec![
+            (
+                format!("{name}.exr"),
+                std::fs::read(&exr).map_err(|e| e.to_string())?,
+            ),
+            (
+                format!("{name}.png"),
+                std::fs::read(&png).map_err(|e| e.to_string())?,
+            ),
+        ])
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    r
+}
+
+/// The real orchestrators: the gRPC server of [`crate::grpc`] in this process.
+pub struct InProcess {
+    /// Address to bind (the port comes from the call).
+    pub host: std::net::IpAddr,
+    /// Count into these (served on the operator's `/metrics`) instead of a port per job.
+    pub metrics: Option<(Arc<rayfarm_worker::metrics::Metrics>, std::net::SocketAddr)>,
+}
+
+struct Live(crate::grpc::Handle);
+
+impl JobRuntime for Live {
+    fn progress(&self) -> crate::plan::Progress {
+        self.0.progress()
+    }
+    fn allocation(&self) -> Option<rayfarm_render::dist::allocate::Allocation> {
+        self.0.allocation()
+    }
+    fn take_result(&self) -> Option<crate::plan::JobResult> {
+        self.0.take_result()
+    }
+    fn stop(&self, why: &str) {
+        self.0.fail(why.to_string());
+    }
+}
+
+#[tonic::async_trait]
+impl Orchestrators for InProcess {
+    async fn start(
+        &self,
+        plan: JobPlan,
+        port: u16,
+    ) -> Result<(Box<dyn JobRuntime>, u16), PlatformError> {
+        let addr = std::net::SocketAddr::new(self.host, port);
+        let h = match &self.metrics {
+            Some((m, at)) => crate::grpc::start_with_metrics(plan, addr, m.clone(), *at).await,
+            None => crate::grpc::start(plan, addr, std::net::SocketAddr::new(self.host, 0)).await,
+        }
+        .map_err(PlatformError::Orchestrator)?;
+        let port = h.addr.port();
+        Ok((Box::new(Live(h)), port))
+    }
+}
+
+/// Shared handle type for callers that keep the context in an `Arc`.
+pub type SharedCtx<P, O> = Arc<Ctx<P, O>>;

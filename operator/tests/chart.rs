@@ -1,0 +1,171 @@
+//! The generated CRD matches the Rust types; every YAML file of the chart that is not a
+//! template parses; the example RenderJob is a valid RenderJob; the dashboards' PromQL
+//! names only metrics the code exports.
+
+use rayfarm_operator::crd::RenderJob;
+use serde_json::Value;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+#[test]
+fn the_committed_crd_is_the_one_the_types_generate() {
+    let want = rayfarm_operator::crd_yaml().unwrap();
+    for p in rayfarm_operator::CRD_PATHS {
+        let have = std::fs::read_to_string(root().join(p)).unwrap_or_default();
+        assert!(
+            have == want,
+            "{p} is stale: run `cargo run -p rayfarm-operator -- crdgen --root .`"
+        );
+    }
+    // What users see: group, kind, short name, printer columns, CEL rules.
+    let crd: Value = serde_saphyr::from_str(&want).unwrap();
+    assert_eq!(crd["spec"]["group"], "rayfarm.dev");
+    assert_eq!(crd["spec"]["names"]["kind"], "RenderJob");
+    assert_eq!(crd["spec"]["names"]["shortNames"][0], "rj");
+    let v = &crd["spec"]["versions"][0];
+    assert_eq!(v["name"], "v1alpha1");
+    let cols: Vec<&str> = v["additionalPrinterColumns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(cols, ["Phase", "Progress", "Paths/s", "Workers", "Age"]);
+    assert!(want.contains("x-kubernetes-validations"));
+    assert!(want.contains("self.startsWith('s3://')"));
+    assert!(v["subresources"]["status"].is_object());
+}
+
+fn yaml_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            if p.file_name().is_some_and(|n| n != "templates") {
+                yaml_files(&p, out);
+            }
+        } else if p.extension().is_some_and(|x| x == "yaml" || x == "yml") {
+            out.push(p);
+        }
+    }
+}
+
+#[test]
+fn every_chart_yaml_that_is_not_a_template_parses() {
+    let mut files = Vec::new();
+    yaml_files(&root().join("charts/rayfarm"), &mut files);
+    assert!(files.len() >= 3, "{files:?}");
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let v: Result<Value, _> = serde_saphyr::from_str(&text);
+        assert!(v.is_ok(), "{}: {:?}", f.display(), v.err());
+    }
+    // The values schema is JSON and knows every top-level value.
+    let schema: Value = serde_json::from_str(
+        &std::fs::read_to_string(root().join("charts/rayfarm/values.schema.json")).unwrap(),
+    )
+    .unwrap();
+    let values: Value = serde_saphyr::from_str(
+        &std::fs::read_to_string(root().join("charts/rayfarm/values.yaml")).unwrap(),
+    )
+    .unwrap();
+    for k in values.as_object().unwrap().keys() {
+        assert!(
+            schema["properties"].get(k).is_some(),
+            "values.{k} is not in the schema"
+        );
+    }
+}
+
+#[test]
+fn the_example_renderjob_is_a_valid_renderjob() {
+    let text = std::fs::read_to_string(root().join("examples/renderjob.yaml")).unwrap();
+    let rj: RenderJob = serde_saphyr::from_str(&text).unwrap();
+    assert!(rayfarm_operator::reconcile::validate(&rj.spec).is_ok());
+    assert!(rj.spec.scene.starts_with("s3://"));
+}
+
+/// Metric names `/metrics` exposes (with the `_total` of counters).
+fn exported() -> BTreeSet<String> {
+    use rayfarm_worker::metrics::Metrics;
+    let m = Metrics::new();
+    // Families appear in the text once they have a series.
+    m.rays_traced
+        .get_or_create(&Metrics::service("trace[0]"))
+        .inc();
+    m.queue_bags
+        .get_or_create(&Metrics::service("trace[0]"))
+        .set(1);
+    m.workers
+        .get_or_create(&vec![
+            ("service".into(), "accum".into()),
+            ("state".into(), "idle".into()),
+        ])
+        .set(1);
+    let text = m.render();
+    let mut out = BTreeSet::new();
+    for line in text.lines() {
+        if let Some(rest) = line.strip_prefix("# TYPE ") {
+            let mut it = rest.split_whitespace();
+            let (name, kind) = (it.next().unwrap(), it.next().unwrap());
+            out.insert(if kind == "counter" {
+                format!("{name}_total")
+            } else {
+                name.to_string()
+            });
+        }
+    }
+    out
+}
+
+fn exprs(v: &Value, out: &mut Vec<String>) {
+    match v {
+        Value::Object(m) => {
+            for (k, x) in m {
+                if k == "expr"
+                    && let Some(s) = x.as_str()
+                {
+                    out.push(s.to_string());
+                }
+                exprs(x, out);
+            }
+        }
+        Value::Array(a) => a.iter().for_each(|x| exprs(x, out)),
+        _ => {}
+    }
+}
+
+#[test]
+fn dashboards_query_only_metrics_the_code_exports() {
+    let names = exported();
+    assert!(names.contains("rayfarm_paths_completed_total"), "{names:?}");
+    let dir = root().join("charts/rayfarm/dashboards");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap().flatten() {
+        let text = std::fs::read_to_string(e.path()).unwrap();
+        let dash: Value = serde_json::from_str(&text)
+            .unwrap_or_else(|err| panic!("{}: {err}", e.path().display()));
+        let mut ex = Vec::new();
+        exprs(&dash, &mut ex);
+        assert!(!ex.is_empty(), "{} has no queries", e.path().display());
+        for q in ex {
+            let used: Vec<&str> = q
+                .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                .filter(|w| w.starts_with("rayfarm_"))
+                .collect();
+            assert!(!used.is_empty(), "{q} names no rayfarm metric");
+            for m in used {
+                assert!(
+                    names.contains(m),
+                    "{}: {m} is not exported ({q})",
+                    e.path().display()
+                );
+            }
+            n += 1;
+        }
+    }
+    assert!(n >= 5, "{n} queries");
+}

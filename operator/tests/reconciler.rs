@@ -1,0 +1,649 @@
+//! The reconciler against a mocked Kubernetes API (`tower-test`): every request it makes
+//! is recorded (method, path, body) and answered by a small in-memory API server, and
+//! each test asserts the requests of one lifecycle step. The orchestrator is scripted.
+
+use http::{Request, Response, StatusCode};
+use kube::Client;
+use kube::client::Body;
+use rayfarm_operator::crd::{RenderJob, RenderJobSpec};
+use rayfarm_operator::k8s::Kube;
+use rayfarm_operator::plan::{JobPlan, JobResult, PhaseResult, Progress};
+use rayfarm_operator::platform::{JobRuntime, Orchestrators, PlatformError};
+use rayfarm_operator::reconcile::{Ctx, FINALIZER, Next, OperatorConfig, reconcile};
+use rayfarm_render::dist::allocate::Allocation;
+use rayfarm_render::dist::embedded::RunStats;
+use rayfarm_render::dist::orchestrator::Orchestrator;
+use rayfarm_render::dist::service::Service;
+use serde_json::{Value, json};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+/// One request the reconciler made.
+#[derive(Clone, Debug)]
+struct Req {
+    method: String,
+    path: String,
+    query: String,
+    body: Value,
+}
+
+/// What the fake API server holds and answers.
+#[derive(Default)]
+struct World {
+    objects: HashMap<String, Value>,
+    pods: Vec<Value>,
+    log: Vec<Req>,
+    /// Ready replicas reported for StatefulSets.
+    ready: bool,
+}
+
+fn object_path(path: &str) -> String {
+    path.trim_end_matches("/status").to_string()
+}
+
+async fn serve(
+    mut handle: tower_test::mock::Handle<Request<Body>, Response<Body>>,
+    w: Arc<Mutex<World>>,
+) {
+    while let Some((req, send)) = handle.next_request().await {
+        let method = req.method().to_string();
+        let path = req.uri().path().to_string();
+        let query = req.uri().query().unwrap_or_default().to_string();
+        let bytes = req.into_body().collect_bytes().await.unwrap_or_default();
+        let body: Value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+        let mut world = w.lock().unwrap();
+        world.log.push(Req {
+            method: method.clone(),
+            path: path.clone(),
+            query,
+            body: body.clone(),
+        });
+        let key = object_path(&path);
+        let (status, out) = match method.as_str() {
+            "GET" if path.ends_with("/pods") => (
+                StatusCode::OK,
+                json!({"apiVersion": "v1", "kind": "PodList", "metadata": {}, "items": world.pods}),
+            ),
+            "GET" => match world.objects.get(&key) {
+                Some(o) => {
+                    let mut o = o.clone();
+                    if path.contains("/statefulsets/") && world.ready {
+                        let n = o["spec"]["replicas"].clone();
+                        o["status"] = json!({"replicas": n, "readyReplicas": n});
+                    }
+                    (StatusCode::OK, o)
+                }
+                None => (
+                    StatusCode::NOT_FOUND,
+                    json!({"kind": "Status", "apiVersion": "v1", "status": "Failure", "reason": "NotFound", "code": 404, "message": "not found"}),
+                ),
+            },
+            "PATCH" => {
+                let mut o = world
+                    .objects
+                    .get(&key)
+                    .cloned()
+                    .unwrap_or_else(|| body.clone());
+                merge(&mut o, &body);
+                if o.get("metadata").is_none() {
+                    o["metadata"] = json!({});
+                }
+                o["metadata"]["name"] = json!(key.rsplit('/').next().unwrap_or_default());
+                world.objects.insert(key, o.clone());
+                (StatusCode::OK, o)
+            }
+            "POST" => {
+                let mut o = body.clone();
+                o["metadata"]["name"].as_str().is_none().then(|| {
+                    o["metadata"]["name"] = json!("generated");
+                });
+                (StatusCode::CREATED, o)
+            }
+            "DELETE" => {
+                world.objects.retain(|k, _| !k.starts_with(&key));
+                (
+                    StatusCode::OK,
+                    json!({"kind": "Status", "apiVersion": "v1", "status": "Success", "metadata": {}}),
+                )
+            }
+            _ => (StatusCode::METHOD_NOT_ALLOWED, json!({})),
+        };
+        drop(world);
+        let resp = Response::builder()
+            .status(status)
+            .header("content-type", "application/json")
+            .body(Body::from(serde_json::to_vec(&out).unwrap()))
+            .unwrap();
+        send.send_response(resp);
+    }
+}
+
+fn merge(a: &mut Value, b: &Value) {
+    match (a, b) {
+        (Value::Object(a), Value::Object(b)) => {
+            for (k, v) in b {
+                merge(a.entry(k.clone()).or_insert(Value::Null), v);
+            }
+        }
+        (a, b) => *a = b.clone(),
+    }
+}
+
+/// The scripted orchestrator.
+#[derive(Default)]
+struct Script {
+    progress: Mutex<Option<Progress>>,
+    allocation: Mutex<Option<Allocation>>,
+    result: Mutex<Option<JobResult>>,
+    plans: Mutex<Vec<JobPlan>>,
+    stopped: Mutex<Vec<String>>,
+}
+
+struct Fake(Arc<Script>);
+
+impl JobRuntime for Fake {
+    fn progress(&self) -> Progress {
+        self.0.progress.lock().unwrap().clone().unwrap_or(Progress {
+            phase: "profiling".into(),
+            paths_done: 0,
+            paths_total: 100,
+            workers: 0,
+            deaths: 0,
+            error: None,
+        })
+    }
+    fn allocation(&self) -> Option<Allocation> {
+        self.0.allocation.lock().unwrap().clone()
+    }
+    fn take_result(&self) -> Option<JobResult> {
+        self.0.result.lock().unwrap().take()
+    }
+    fn stop(&self, why: &str) {
+        self.0.stopped.lock().unwrap().push(why.into());
+    }
+}
+
+struct FakeOrchestrators(Arc<Script>);
+
+#[tonic::async_trait]
+impl Orchestrators for FakeOrchestrators {
+    async fn start(
+        &self,
+        plan: JobPlan,
+        _port: u16,
+    ) -> Result<(Box<dyn JobRuntime>, u16), PlatformError> {
+        self.0.plans.lock().unwrap().push(plan);
+        Ok((Box::new(Fake(self.0.clone())), 50051))
+    }
+}
+
+struct Env {
+    ctx: Ctx<Kube, FakeOrchestrators>,
+    world: Arc<Mutex<World>>,
+    script: Arc<Script>,
+    scene: PathBuf,
+    out: PathBuf,
+}
+
+fn tmpdir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "rayfarm-rec-{tag}-{}-{:x}",
+        std::process::id(),
+        rand::random::<u64>()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The bundled Cornell box prepared into a directory (one treelet: trace[0] and accum).
+fn prepared_scene() -> PathBuf {
+    use rayfarm_store::BlobStore;
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/cornell-glass/scene.pbrt");
+    let mut diag = rayfarm_render::diag::Diagnostics::default();
+    let ov = rayfarm_render::build::Overrides {
+        spp: Some(1),
+        resolution: Some(glam::UVec2::new(16, 16)),
+        max_depth: Some(2),
+        seed: None,
+    };
+    let (scene, _) = rayfarm_render::build::load_scene(&path, &ov, &mut diag).unwrap();
+    let dir = tmpdir("scene");
+    let store = rayfarm_store::LocalStore::new(&dir);
+    let m = rayfarm_render::prepared::prepare(
+        &scene,
+        "cornell",
+        &rayfarm_render::prepared::PrepareOptions {
+            treelet_bytes: 1 << 30,
+        },
+        &mut |n, d| store.put(n, d).map_err(|e| e.to_string()),
+    )
+    .unwrap();
+    store
+        .put("manifest.json", &serde_json::to_vec(&m).unwrap())
+        .unwrap();
+    dir
+}
+
+fn env() -> Env {
+    let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
+    let world = Arc::new(Mutex::new(World {
+        ready: true,
+        ..Default::default()
+    }));
+    tokio::spawn(serve(handle, world.clone()));
+    let client = Client::new(svc, "default");
+    let script = Arc::new(Script::default());
+    Env {
+        ctx: Ctx::new(
+            Kube::new(client, "rayfarm-operator"),
+            FakeOrchestrators(script.clone()),
+            OperatorConfig::default(),
+        ),
+        world,
+        script,
+        scene: prepared_scene(),
+        out: tmpdir("out"),
+    }
+}
+
+fn job(e: &Env, spec: Value) -> RenderJob {
+    let mut base = json!({
+        "scene": e.scene.display().to_string(),
+        "output": e.out.display().to_string(),
+        "workers": 4,
+        "rayQueue": {"workersPerShard": 2},
+        "resolution": {"width": 16, "height": 16},
+    });
+    merge(&mut base, &spec);
+    let spec: RenderJobSpec = serde_json::from_value(base).unwrap();
+    let mut rj = RenderJob::new("gallery", spec);
+    rj.metadata.namespace = Some("renders".into());
+    rj.metadata.uid = Some("uid-1".into());
+    rj.metadata.generation = Some(3);
+    rj.metadata.finalizers = Some(vec![FINALIZER.into()]);
+    // The API server holds the object the reconciler patches.
+    e.world
+        .lock()
+        .unwrap()
+        .objects
+        .insert(RJ.to_string(), serde_json::to_value(&rj).unwrap());
+    rj
+}
+
+fn take_log(e: &Env) -> Vec<Req> {
+    std::mem::take(&mut e.world.lock().unwrap().log)
+}
+
+fn calls(log: &[Req]) -> Vec<String> {
+    log.iter()
+        .map(|r| format!("{} {}", r.method, r.path))
+        .collect()
+}
+
+fn status_of(e: &Env) -> Value {
+    e.world
+        .lock()
+        .unwrap()
+        .objects
+        .get("/apis/rayfarm.dev/v1alpha1/namespaces/renders/renderjobs/gallery")
+        .map(|o| o["status"].clone())
+        .unwrap_or(Value::Null)
+}
+
+fn with_status(e: &Env, mut rj: RenderJob) -> RenderJob {
+    let st = status_of(e);
+    if !st.is_null() {
+        rj.status = Some(serde_json::from_value(st).unwrap());
+    }
+    rj
+}
+
+const NS: &str = "/api/v1/namespaces/renders";
+const APPS: &str = "/apis/apps/v1/namespaces/renders";
+const RJ: &str = "/apis/rayfarm.dev/v1alpha1/namespaces/renders/renderjobs/gallery";
+const EVENTS: &str = "/apis/events.k8s.io/v1/namespaces/renders/events";
+
+/// First reconcile: shards, orchestrator Service, one worker Deployment per service with
+/// one replica, status Profiling.
+async fn start(e: &Env) -> RenderJob {
+    let rj = job(e, json!({}));
+    let next = reconcile(&rj, &e.ctx).await.unwrap();
+    assert_eq!(next, Next::Requeue(OperatorConfig::default().poll));
+    let log = take_log(e);
+    assert_eq!(
+        calls(&log),
+        vec![
+            format!("PATCH {RJ}/status"),
+            format!("POST {EVENTS}"),
+            format!("GET {NS}/secrets/gallery-token"),
+            format!("PATCH {NS}/secrets/gallery-token"),
+            format!("PATCH {NS}/services/gallery-redis"),
+            format!("PATCH {APPS}/statefulsets/gallery-redis"),
+            format!("GET {APPS}/statefulsets/gallery-redis"),
+            format!("PATCH {NS}/services/gallery-orchestrator"),
+            format!("PATCH {APPS}/deployments/gallery-trace-0"),
+            format!("PATCH {APPS}/deployments/gallery-accum"),
+            format!("PATCH {RJ}/status"),
+            format!("POST {EVENTS}"),
+        ]
+    );
+    assert_eq!(log[0].body["status"]["phase"], "Pending");
+    assert!(
+        log[3].query.contains("fieldManager=rayfarm-operator"),
+        "{}",
+        log[3].query
+    );
+    assert!(log[3].query.contains("force=true"));
+    // Two shards for 4 workers at 2 per shard, owned by the RenderJob, password from the token.
+    let sts = &log[5].body;
+    assert_eq!(sts["spec"]["replicas"], 2);
+    assert_eq!(sts["metadata"]["ownerReferences"][0]["kind"], "RenderJob");
+    assert_eq!(sts["metadata"]["ownerReferences"][0]["uid"], "uid-1");
+    assert_eq!(log[4].body["spec"]["clusterIP"], "None");
+    assert_eq!(log[7].body["spec"]["ports"][0]["port"], 50051);
+    for d in [&log[8].body, &log[9].body] {
+        assert_eq!(d["spec"]["replicas"], 1);
+        let env = d["spec"]["template"]["spec"]["containers"][0]["env"]
+            .as_array()
+            .unwrap();
+        let get = |n: &str| env.iter().find(|v| v["name"] == n).cloned().unwrap();
+        assert_eq!(
+            get("RAYFARM_ORCHESTRATOR")["value"],
+            "http://gallery-orchestrator.renders.svc:50051"
+        );
+        assert_eq!(
+            get("RAYFARM_TOKEN")["valueFrom"]["secretKeyRef"]["name"],
+            "gallery-token"
+        );
+        assert_eq!(
+            d["spec"]["template"]["spec"]["containers"][0]["securityContext"]["readOnlyRootFilesystem"],
+            true
+        );
+    }
+    let svc_env = |i: usize| {
+        log[i].body["spec"]["template"]["spec"]["containers"][0]["env"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|v| v["name"] == "RAYFARM_SERVICES")
+            .unwrap()["value"]
+            .clone()
+    };
+    assert_eq!(svc_env(8), "trace[0]");
+    assert_eq!(svc_env(9), "accum");
+    let st = &log[10].body["status"];
+    assert_eq!(st["phase"], "Profiling");
+    assert_eq!(st["observedGeneration"], 3);
+    let cond = st["conditions"].as_array().unwrap();
+    assert!(
+        cond.iter()
+            .any(|c| c["type"] == "Progressing" && c["status"] == "True")
+    );
+    assert_eq!(log[11].body["reason"], "Profiling");
+    // The orchestrator got the shards (with the token as password) and fixed-service mode.
+    let plan = e.script.plans.lock().unwrap()[0].clone();
+    assert_eq!(plan.shards.len(), 2);
+    assert!(plan.shards[0].starts_with("redis://:"));
+    assert!(plan.shards[0].ends_with("@gallery-redis-0.gallery-redis.renders.svc:6379/"));
+    assert!(!plan.adopt);
+    with_status(e, rj)
+}
+
+fn allocation() -> Allocation {
+    Allocation {
+        workers: vec![
+            vec![Service::Trace(0)],
+            vec![Service::Trace(0)],
+            vec![Service::Trace(0)],
+            vec![Service::Accum],
+        ],
+        per_service: vec![(Service::Trace(0), 3), (Service::Accum, 1)],
+        work: vec![(Service::Trace(0), 3.0), (Service::Accum, 1.0)],
+    }
+}
+
+fn progress(phase: &str, done: u64) -> Progress {
+    Progress {
+        phase: phase.into(),
+        paths_done: done,
+        paths_total: 1000,
+        workers: 4,
+        deaths: 0,
+        error: None,
+    }
+}
+
+async fn to_rendering(e: &Env, rj: RenderJob) -> RenderJob {
+    *e.script.progress.lock().unwrap() = Some(progress("rendering", 100));
+    *e.script.allocation.lock().unwrap() = Some(allocation());
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let log = take_log(e);
+    assert_eq!(
+        calls(&log),
+        vec![
+            format!("GET {NS}/pods"),
+            format!("GET {NS}/secrets/gallery-token"),
+            format!("PATCH {NS}/services/gallery-orchestrator"),
+            format!("PATCH {APPS}/deployments/gallery-trace-0"),
+            format!("PATCH {APPS}/deployments/gallery-accum"),
+            format!("PATCH {RJ}/status"),
+            format!("POST {EVENTS}"),
+        ]
+    );
+    assert!(
+        log[0]
+            .query
+            .contains("labelSelector=rayfarm.dev%2Fjob%3Dgallery"),
+        "{}",
+        log[0].query
+    );
+    assert_eq!(log[3].body["spec"]["replicas"], 3);
+    assert_eq!(log[4].body["spec"]["replicas"], 1);
+    let st = &log[5].body["status"];
+    assert_eq!(st["phase"], "Rendering");
+    assert_eq!(st["allocation"]["perService"]["trace[0]"], 3);
+    assert_eq!(st["progress"]["pathsDone"], 100);
+    assert_eq!(st["progress"]["percent"], "10%");
+    with_status(e, rj)
+}
+
+#[tokio::test]
+async fn first_reconcile_creates_shards_and_one_worker_per_service() {
+    let e = env();
+    start(&e).await;
+}
+
+#[tokio::test]
+async fn a_missing_finalizer_is_added_first() {
+    let e = env();
+    let mut rj = job(&e, json!({}));
+    rj.metadata.finalizers = None;
+    assert_eq!(
+        reconcile(&rj, &e.ctx).await.unwrap(),
+        Next::Requeue(std::time::Duration::ZERO)
+    );
+    let log = take_log(&e);
+    assert_eq!(calls(&log), vec![format!("PATCH {RJ}")]);
+    assert_eq!(log[0].body["metadata"]["finalizers"][0], FINALIZER);
+}
+
+#[tokio::test]
+async fn profiling_done_scales_the_deployments_to_the_allocation() {
+    let e = env();
+    let rj = start(&e).await;
+    to_rendering(&e, rj).await;
+}
+
+#[tokio::test]
+async fn render_done_writes_the_output_succeeds_and_cleans_up() {
+    let e = env();
+    let rj = start(&e).await;
+    let rj = to_rendering(&e, rj).await;
+    let img = rayfarm_render::render::Image {
+        width: 2,
+        height: 1,
+        rgb: vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125],
+    };
+    let m = e.script.plans.lock().unwrap()[0].manifest.clone();
+    let run = RunStats::from_reports(&m, 1.0, Vec::new(), Orchestrator::new(1).stats());
+    *e.script.result.lock().unwrap() = Some(JobResult {
+        image: img,
+        film: rayfarm_render::film::PixelBuffer::new(glam::UVec2::new(2, 1)),
+        sample_counts: vec![1, 1],
+        allocation: allocation(),
+        profile: None,
+        render: PhaseResult { run, deaths: 0 },
+        events: Vec::new(),
+    });
+    *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    assert_eq!(
+        calls(&log),
+        vec![
+            format!("GET {NS}/pods"),
+            format!("DELETE {APPS}/deployments"),
+            format!("DELETE {APPS}/statefulsets"),
+            format!("DELETE {NS}/services/gallery-redis"),
+            format!("DELETE {NS}/services/gallery-orchestrator"),
+            format!("PATCH {RJ}/status"),
+            format!("POST {EVENTS}"),
+        ]
+    );
+    assert!(
+        log[1]
+            .query
+            .contains("labelSelector=rayfarm.dev%2Fjob%3Dgallery")
+    );
+    let st = &log[5].body["status"];
+    assert_eq!(st["phase"], "Succeeded");
+    let url = st["outputUrl"].as_str().unwrap();
+    assert!(url.ends_with("/gallery.exr"), "{url}");
+    assert!(st["completionTime"].is_string());
+    let exr = rayfarm_render::imageio::read_image(
+        &e.out.join("gallery.exr"),
+        rayfarm_render::imageio::ColorEncoding::Linear,
+    )
+    .unwrap();
+    assert_eq!(exr.pixels, vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125]);
+    assert!(e.out.join("gallery.png").exists());
+    // A finished job is left alone.
+    let rj = with_status(&e, rj);
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    assert!(take_log(&e).is_empty());
+}
+
+#[tokio::test]
+async fn a_worker_pod_failure_is_reported_and_the_job_continues() {
+    let e = env();
+    let rj = start(&e).await;
+    let rj = to_rendering(&e, rj).await;
+    e.world.lock().unwrap().pods = vec![json!({
+        "apiVersion": "v1", "kind": "Pod",
+        "metadata": {"name": "gallery-trace-0-abc", "namespace": "renders"},
+        "status": {"phase": "Running", "containerStatuses": [{
+            "name": "worker", "restartCount": 1, "ready": true, "image": "w", "imageID": "w",
+        }]},
+    })];
+    *e.script.progress.lock().unwrap() = Some(progress("rendering", 400));
+    let next = reconcile(&rj, &e.ctx).await.unwrap();
+    assert!(matches!(next, Next::Requeue(_)));
+    let log = take_log(&e);
+    assert_eq!(
+        calls(&log),
+        vec![
+            format!("GET {NS}/pods"),
+            format!("POST {EVENTS}"),
+            format!("PATCH {RJ}/status")
+        ]
+    );
+    assert_eq!(log[1].body["type"], "Warning");
+    assert_eq!(log[1].body["reason"], "WorkerFailed");
+    assert!(
+        log[1].body["note"]
+            .as_str()
+            .unwrap()
+            .contains("gallery-trace-0-abc")
+    );
+    assert_eq!(log[2].body["status"]["phase"], "Rendering");
+    assert_eq!(log[2].body["status"]["progress"]["pathsDone"], 400);
+}
+
+#[tokio::test]
+async fn an_invalid_spec_fails_with_a_condition_naming_the_field() {
+    let e = env();
+    let rj = job(&e, json!({"workers": 0}));
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    assert_eq!(
+        calls(&log),
+        vec![format!("PATCH {RJ}/status"), format!("POST {EVENTS}")]
+    );
+    let st = &log[0].body["status"];
+    assert_eq!(st["phase"], "Failed");
+    let failed = st["conditions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["type"] == "Failed")
+        .unwrap()
+        .clone();
+    assert_eq!(failed["status"], "True");
+    assert!(
+        failed["message"].as_str().unwrap().contains("spec.workers"),
+        "{failed}"
+    );
+    assert_eq!(log[1].body["type"], "Warning");
+    assert!(
+        e.script.plans.lock().unwrap().is_empty(),
+        "nothing was started"
+    );
+}
+
+#[tokio::test]
+async fn deletion_stops_the_job_cleans_up_and_removes_the_finalizer() {
+    let e = env();
+    let mut rj = start(&e).await;
+    rj.metadata.deletion_timestamp = Some(k8s_openapi::apimachinery::pkg::apis::meta::v1::Time(
+        k8s_openapi::jiff::Timestamp::now(),
+    ));
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    assert_eq!(
+        calls(&log),
+        vec![
+            format!("DELETE {APPS}/deployments"),
+            format!("DELETE {APPS}/statefulsets"),
+            format!("DELETE {NS}/services/gallery-redis"),
+            format!("DELETE {NS}/services/gallery-orchestrator"),
+            format!("PATCH {RJ}"),
+        ]
+    );
+    assert_eq!(log[4].body["metadata"]["finalizers"], json!([]));
+    assert_eq!(e.script.stopped.lock().unwrap().len(), 1);
+}
+
+#[tokio::test]
+async fn a_suspended_job_scales_to_zero_and_resumes() {
+    let e = env();
+    let rj = start(&e).await;
+    let mut sus = rj.clone();
+    sus.spec.suspend = true;
+    assert_eq!(reconcile(&sus, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    assert_eq!(
+        log.last().map(|r| r.body["reason"].clone()),
+        Some(json!("Suspended"))
+    );
+    assert!(calls(&log).contains(&format!("DELETE {APPS}/deployments")));
+    assert_eq!(status_of(&e)["phase"], "Suspended");
+    // Resume: starts again from Pending with fresh workers.
+    let rj = with_status(&e, rj);
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let log = take_log(&e);
+    assert_eq!(log[0].body["status"]["phase"], "Pending");
+    assert_eq!(status_of(&e)["phase"], "Profiling");
+    assert_eq!(e.script.plans.lock().unwrap().len(), 2);
+}

@@ -1,0 +1,75 @@
+//! The operator's reconciler run locally (`rayfarm-operator local`): the same lifecycle
+//! as on Kubernetes — shards, one worker pool per service, profiling, scaling to the
+//! allocation, output, cleanup — with processes on this machine.
+
+mod common;
+use common::*;
+use rayfarm_operator::crd::RenderJob;
+
+#[test]
+fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
+    let p = gallery_cut((64, 40), 4, true, 4 << 20);
+    let services = p.manifest.treelets.len() + 1;
+    let out = tmpdir("rj-out");
+    let yaml = format!(
+        "apiVersion: rayfarm.dev/v1alpha1\nkind: RenderJob\nmetadata:\n  name: gallery\nspec:\n  scene: {}\n  output: {}\n  resolution: {{width: 64, height: 40}}\n  samplesPerPixel: 4\n  maxDepth: 5\n  workers: {}\n  rayQueue: {{workersPerShard: 4}}\n  profiling: {{width: 32, height: 20}}\n",
+        p.dir.display(),
+        out.display(),
+        services + 2
+    );
+    let rj: RenderJob = serde_saphyr::from_str(&yaml).unwrap();
+    let logs = tmpdir("rj-logs");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (st, events) = rt
+        .block_on(rayfarm_operator::localplatform::run_local(
+            rj,
+            vec![worker_exe().into()],
+            Some(logs.clone()),
+        ))
+        .unwrap();
+    if st.phase.as_deref() != Some("Succeeded") {
+        for e in std::fs::read_dir(&logs).unwrap().flatten() {
+            eprintln!(
+                "--- {}\n{}",
+                e.path().display(),
+                std::fs::read_to_string(e.path()).unwrap()
+            );
+        }
+        panic!("{st:?}");
+    }
+    let phases: Vec<&str> = events
+        .iter()
+        .filter_map(|e| e.split_whitespace().nth(1))
+        .collect();
+    assert_eq!(
+        phases,
+        ["Pending", "Profiling", "Rendering", "Succeeded"],
+        "{events:?}"
+    );
+    let alloc = st.allocation.expect("allocation in the status");
+    assert_eq!(alloc.per_service.len(), services);
+    assert_eq!(
+        alloc.per_service.values().sum::<u32>() as usize,
+        services + 2
+    );
+    let url = st.output_url.unwrap();
+    assert!(url.ends_with("gallery.exr"), "{url}");
+    let img = rayfarm_render::imageio::read_image(
+        &out.join("gallery.exr"),
+        rayfarm_render::imageio::ColorEncoding::Linear,
+    )
+    .unwrap();
+    let rgb: Vec<f32> = img
+        .pixels
+        .chunks(img.channels as usize)
+        .flat_map(|c| c[..3].to_vec())
+        .collect();
+    let got = rayfarm_render::render::Image {
+        width: img.width,
+        height: img.height,
+        rgb,
+    };
+    assert_close(&got, &p.single);
+    std::fs::remove_dir_all(&p.dir).ok();
+    std::fs::remove_dir_all(&out).ok();
+}
