@@ -153,17 +153,23 @@ pub async fn start(
     let metrics_addr = rayfarm_worker::metrics::serve(metrics.clone(), metrics_addr)
         .await
         .map_err(|e| format!("serving /metrics on {metrics_addr}: {e}"))?;
-    start_with_metrics(plan, addr, metrics, metrics_addr).await
+    start_with_metrics(plan, addr, &metrics, metrics_addr).await
 }
 
 /// As [`start`], counting into `metrics` that are served elsewhere (the operator's own
-/// `/metrics` at `metrics_addr`), so one scrape target covers every job.
+/// `/metrics` at `metrics_addr`), so one scrape target covers every job; the job's series
+/// carry `renderjob="<plan.name>"` unless the name is empty.
 pub async fn start_with_metrics(
     plan: JobPlan,
     addr: SocketAddr,
-    metrics: Arc<Metrics>,
+    metrics: &Arc<Metrics>,
     metrics_addr: SocketAddr,
 ) -> Result<Handle, String> {
+    let metrics = if plan.name.is_empty() {
+        metrics.scope(&[])
+    } else {
+        metrics.scope(&[("renderjob", &plan.name)])
+    };
     let shards = Shards::connect(&plan.shards, Duration::from_secs(5))
         .await
         .map_err(|e| e.to_string())?;

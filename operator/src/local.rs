@@ -287,6 +287,7 @@ impl Cluster {
             opts.redis_urls.clone()
         };
         let plan = JobPlan {
+            name: String::new(),
             token: token.clone(),
             store_url: store_url.to_string(),
             manifest,

@@ -10,6 +10,9 @@ use std::time::Duration;
 /// A render job as the orchestrator runs it.
 #[derive(Clone)]
 pub struct JobPlan {
+    /// The job's name in metrics (`namespace/name` of a RenderJob; empty for the one job
+    /// of a `--processes` render).
+    pub name: String,
     /// Workers must present this token.
     pub token: String,
     /// Blob store URL of the prepared scene.

@@ -358,6 +358,7 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
             .map(|pr| (pr.width, 5))
             .or(Some((960, 5)));
         let plan = JobPlan {
+            name: format!("{}/{}", job.namespace, job.name),
             token: token.clone(),
             store_url,
             manifest: m,
@@ -565,7 +566,7 @@ impl Orchestrators for InProcess {
     ) -> Result<(Box<dyn JobRuntime>, u16), PlatformError> {
         let addr = std::net::SocketAddr::new(self.host, port);
         let h = match &self.metrics {
-            Some((m, at)) => crate::grpc::start_with_metrics(plan, addr, m.clone(), *at).await,
+            Some((m, at)) => crate::grpc::start_with_metrics(plan, addr, m, *at).await,
             None => crate::grpc::start(plan, addr, std::net::SocketAddr::new(self.host, 0)).await,
         }
         .map_err(PlatformError::Orchestrator)?;

@@ -21,9 +21,8 @@ use rayfarm_render::dist::service::Service;
 use rayfarm_render::film::PixelBuffer;
 use rayfarm_render::prepared::Manifest;
 use rayfarm_render::render::Image;
-use rayfarm_worker::metrics::Metrics;
+use rayfarm_worker::metrics::Scope;
 use std::collections::{BTreeMap, HashMap};
-use std::sync::Arc;
 use std::time::Instant;
 use tokio::sync::mpsc::UnboundedSender;
 use tonic::Status;
@@ -103,7 +102,7 @@ pub struct State {
     /// The job.
     pub plan: JobPlan,
     /// The orchestrator's metrics.
-    pub metrics: Arc<Metrics>,
+    pub metrics: Scope,
     /// Registered workers by id.
     pub conns: BTreeMap<u32, Conn>,
     next_id: u32,
@@ -127,7 +126,7 @@ fn job_id() -> u64 {
 
 impl State {
     /// A job waiting for its workers.
-    pub fn new(plan: JobPlan, metrics: Arc<Metrics>) -> State {
+    pub fn new(plan: JobPlan, metrics: Scope) -> State {
         State {
             plan,
             metrics,
@@ -310,7 +309,7 @@ impl State {
             start: Instant::now(),
             deaths: 0,
         });
-        self.metrics.paths_total.set(paths_total as i64);
+        self.metrics.paths_total().set(paths_total as i64);
         self.stage = Stage::Running;
         self.last_progress = Instant::now();
         for c in self.conns.values_mut() {
@@ -411,10 +410,7 @@ impl State {
             by_service.insert(s.to_string(), p.orch.queued(s) as i64);
         }
         for (s, n) in by_service {
-            self.metrics
-                .queue_bags
-                .get_or_create(&Metrics::service(&s))
-                .set(n);
+            self.metrics.queue_bags(&s).set(n);
         }
     }
 
@@ -437,13 +433,7 @@ impl State {
             }
         }
         for ((s, st), n) in counts {
-            self.metrics
-                .workers
-                .get_or_create(&vec![
-                    ("service".to_string(), s),
-                    ("state".to_string(), st.to_string()),
-                ])
-                .set(n);
+            self.metrics.workers(&s, st).set(n);
         }
     }
 
@@ -502,11 +492,11 @@ impl State {
         if p.orch.worker(core).is_some_and(|w| w.in_hand == 0) {
             let _ = p.orch.idle(core);
         }
-        self.metrics.paths_completed.inc_by(r.paths_finished);
-        self.metrics.bags_processed.inc_by(r.bags.len() as u64);
-        self.metrics.bags_enqueued.inc_by(r.produced.len() as u64);
+        self.metrics.paths_completed().inc_by(r.paths_finished);
+        self.metrics.bags_processed().inc_by(r.bags.len() as u64);
+        self.metrics.bags_enqueued().inc_by(r.produced.len() as u64);
         self.metrics
-            .bytes_received
+            .bytes_received()
             .inc_by(r.produced.iter().map(|m| m.bytes).sum());
         self.last_progress = Instant::now();
         self.pump();

@@ -91,20 +91,19 @@ fn the_example_renderjob_is_a_valid_renderjob() {
 /// Metric names `/metrics` exposes (with the `_total` of counters).
 fn exported() -> BTreeSet<String> {
     use rayfarm_worker::metrics::Metrics;
-    let m = Metrics::new();
-    // Families appear in the text once they have a series.
-    m.rays_traced
-        .get_or_create(&Metrics::service("trace[0]"))
-        .inc();
-    m.queue_bags
-        .get_or_create(&Metrics::service("trace[0]"))
-        .set(1);
-    m.workers
-        .get_or_create(&vec![
-            ("service".into(), "accum".into()),
-            ("state".into(), "idle".into()),
-        ])
-        .set(1);
+    let m = std::sync::Arc::new(Metrics::new());
+    // Families appear in the text once they have a series: touch every one.
+    let s = m.scope(&[("renderjob", "ns/job")]);
+    s.paths_completed().inc();
+    s.rays_traced("trace[0]").inc();
+    s.bytes_sent().inc();
+    s.bytes_received().inc();
+    s.bags_enqueued().inc();
+    s.bags_processed().inc();
+    s.busy_seconds().inc();
+    s.queue_bags("trace[0]").set(1);
+    s.workers("accum", "idle").set(1);
+    s.paths_total().set(1);
     let text = m.render();
     let mut out = BTreeSet::new();
     for line in text.lines() {

@@ -1,43 +1,43 @@
 //! The Prometheus metrics every rayfarm process serves on `/metrics` (DESIGN.md §6),
 //! with the Prometheus project's own client. Workers count what they process and send;
 //! the orchestrator also reports queue depths and workers per service and state.
+//!
+//! Every series lives in a [`Scope`]: a label set fixed for one job. A worker or a
+//! `--processes` render has one job and an empty scope; the operator serves every
+//! RenderJob's orchestrator on its one `/metrics` and scopes each by `renderjob`, so
+//! two jobs at once never overwrite each other's gauges. Dropping a scope removes its
+//! series, so a finished job's queue depths do not linger.
 
 use prometheus_client::encoding::text::encode;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::Registry;
+use std::collections::HashSet;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
 
-/// Label set of per-service series.
+/// A label set: the scope's labels, then the series' own (`service`, `state`).
 pub type Labels = Vec<(String, String)>;
 
-/// One process's metrics (names get the `rayfarm_` prefix; counters a `_total` suffix).
+/// Seconds counter (float).
+pub type SecondsCounter = Counter<f64, AtomicU64>;
+
+/// One process's metric families (names get the `rayfarm_` prefix; counters a `_total`
+/// suffix). Count through a [`Scope`].
 pub struct Metrics {
     registry: Registry,
-    /// Camera paths that ended (at the worker that ended them / accepted by the
-    /// orchestrator).
-    pub paths_completed: Counter,
-    /// Rays advanced through a treelet, by service (`trace[t]`).
-    pub rays_traced: Family<Labels, Counter>,
-    /// Bag bytes written to ray-queue shards.
-    pub bytes_sent: Counter,
-    /// Bag bytes read from ray-queue shards.
-    pub bytes_received: Counter,
-    /// Bags written to shards (workers) or entered into service queues (orchestrator).
-    pub bags_enqueued: Counter,
-    /// Bags processed (workers) or acknowledged (orchestrator).
-    pub bags_processed: Counter,
-    /// Seconds spent processing bags.
-    pub busy_seconds: Counter<f64, AtomicU64>,
-    /// Bags waiting in each service's queue (orchestrator).
-    pub queue_bags: Family<Labels, Gauge>,
-    /// Workers by service and state (orchestrator).
-    pub workers: Family<Labels, Gauge>,
-    /// Paths the job will trace in the current phase (orchestrator).
-    pub paths_total: Gauge,
+    paths_completed: Family<Labels, Counter>,
+    rays_traced: Family<Labels, Counter>,
+    bytes_sent: Family<Labels, Counter>,
+    bytes_received: Family<Labels, Counter>,
+    bags_enqueued: Family<Labels, Counter>,
+    bags_processed: Family<Labels, Counter>,
+    busy_seconds: Family<Labels, SecondsCounter>,
+    queue_bags: Family<Labels, Gauge>,
+    workers: Family<Labels, Gauge>,
+    paths_total: Family<Labels, Gauge>,
 }
 
 impl Default for Metrics {
@@ -47,20 +47,20 @@ impl Default for Metrics {
 }
 
 impl Metrics {
-    /// A fresh set of metrics in its own registry.
+    /// A fresh set of metric families in their own registry.
     pub fn new() -> Metrics {
         let mut registry = Registry::with_prefix("rayfarm");
         let m = Metrics {
-            paths_completed: Counter::default(),
+            paths_completed: Family::default(),
             rays_traced: Family::default(),
-            bytes_sent: Counter::default(),
-            bytes_received: Counter::default(),
-            bags_enqueued: Counter::default(),
-            bags_processed: Counter::default(),
-            busy_seconds: Counter::default(),
+            bytes_sent: Family::default(),
+            bytes_received: Family::default(),
+            bags_enqueued: Family::default(),
+            bags_processed: Family::default(),
+            busy_seconds: Family::default(),
             queue_bags: Family::default(),
             workers: Family::default(),
-            paths_total: Gauge::default(),
+            paths_total: Family::default(),
             registry: Registry::default(),
         };
         registry.register(
@@ -112,9 +112,16 @@ impl Metrics {
         Metrics { registry, ..m }
     }
 
-    /// The label set `{service="..."}`.
-    pub fn service(s: &str) -> Labels {
-        vec![("service".into(), s.into())]
+    /// A scope whose series carry `labels` (empty: the process's only job).
+    pub fn scope(self: &Arc<Self>, labels: &[(&str, &str)]) -> Scope {
+        Scope {
+            metrics: self.clone(),
+            base: labels
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            made: Mutex::new(HashSet::new()),
+        }
     }
 
     /// The Prometheus text exposition of every metric.
@@ -123,6 +130,123 @@ impl Metrics {
         // Writing into a String cannot fail.
         let _ = encode(&mut out, &self.registry);
         out
+    }
+}
+
+/// Which family a series belongs to (so a scope can remove what it created).
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+enum Kind {
+    PathsCompleted,
+    RaysTraced,
+    BytesSent,
+    BytesReceived,
+    BagsEnqueued,
+    BagsProcessed,
+    BusySeconds,
+    QueueBags,
+    Workers,
+    PathsTotal,
+}
+
+/// The series of one job: handles into [`Metrics`] with the job's labels.
+pub struct Scope {
+    metrics: Arc<Metrics>,
+    base: Labels,
+    made: Mutex<HashSet<(Kind, Labels)>>,
+}
+
+impl Scope {
+    fn labels(&self, kind: Kind, extra: &[(&str, &str)]) -> Labels {
+        let mut l = self.base.clone();
+        l.extend(extra.iter().map(|(k, v)| (k.to_string(), v.to_string())));
+        if let Ok(mut made) = self.made.lock() {
+            made.insert((kind, l.clone()));
+        }
+        l
+    }
+
+    fn counter(&self, kind: Kind, f: &Family<Labels, Counter>, extra: &[(&str, &str)]) -> Counter {
+        f.get_or_create(&self.labels(kind, extra)).clone()
+    }
+
+    fn gauge(&self, kind: Kind, f: &Family<Labels, Gauge>, extra: &[(&str, &str)]) -> Gauge {
+        f.get_or_create(&self.labels(kind, extra)).clone()
+    }
+
+    /// Camera paths that ended (at the worker that ended them / accepted by the
+    /// orchestrator).
+    pub fn paths_completed(&self) -> Counter {
+        self.counter(Kind::PathsCompleted, &self.metrics.paths_completed, &[])
+    }
+
+    /// Rays advanced through a treelet, by service (`trace[t]`).
+    pub fn rays_traced(&self, service: &str) -> Counter {
+        let f = &self.metrics.rays_traced;
+        self.counter(Kind::RaysTraced, f, &[("service", service)])
+    }
+
+    /// Bag bytes written to ray-queue shards.
+    pub fn bytes_sent(&self) -> Counter {
+        self.counter(Kind::BytesSent, &self.metrics.bytes_sent, &[])
+    }
+
+    /// Bag bytes read from ray-queue shards.
+    pub fn bytes_received(&self) -> Counter {
+        self.counter(Kind::BytesReceived, &self.metrics.bytes_received, &[])
+    }
+
+    /// Bags written to shards (workers) or entered into service queues (orchestrator).
+    pub fn bags_enqueued(&self) -> Counter {
+        self.counter(Kind::BagsEnqueued, &self.metrics.bags_enqueued, &[])
+    }
+
+    /// Bags processed (workers) or acknowledged (orchestrator).
+    pub fn bags_processed(&self) -> Counter {
+        self.counter(Kind::BagsProcessed, &self.metrics.bags_processed, &[])
+    }
+
+    /// Seconds spent processing bags.
+    pub fn busy_seconds(&self) -> SecondsCounter {
+        let l = self.labels(Kind::BusySeconds, &[]);
+        self.metrics.busy_seconds.get_or_create(&l).clone()
+    }
+
+    /// Bags waiting in a service's queue (orchestrator).
+    pub fn queue_bags(&self, service: &str) -> Gauge {
+        let f = &self.metrics.queue_bags;
+        self.gauge(Kind::QueueBags, f, &[("service", service)])
+    }
+
+    /// Workers hosting a service, by state `busy` or `idle` (orchestrator).
+    pub fn workers(&self, service: &str, state: &str) -> Gauge {
+        let f = &self.metrics.workers;
+        self.gauge(Kind::Workers, f, &[("service", service), ("state", state)])
+    }
+
+    /// Paths the job will trace in the current phase (orchestrator).
+    pub fn paths_total(&self) -> Gauge {
+        self.gauge(Kind::PathsTotal, &self.metrics.paths_total, &[])
+    }
+}
+
+impl Drop for Scope {
+    fn drop(&mut self) {
+        let made = std::mem::take(self.made.get_mut().unwrap_or_else(|e| e.into_inner()));
+        let m = &self.metrics;
+        for (kind, l) in made {
+            match kind {
+                Kind::PathsCompleted => m.paths_completed.remove(&l),
+                Kind::RaysTraced => m.rays_traced.remove(&l),
+                Kind::BytesSent => m.bytes_sent.remove(&l),
+                Kind::BytesReceived => m.bytes_received.remove(&l),
+                Kind::BagsEnqueued => m.bags_enqueued.remove(&l),
+                Kind::BagsProcessed => m.bags_processed.remove(&l),
+                Kind::BusySeconds => m.busy_seconds.remove(&l),
+                Kind::QueueBags => m.queue_bags.remove(&l),
+                Kind::Workers => m.workers.remove(&l),
+                Kind::PathsTotal => m.paths_total.remove(&l),
+            };
+        }
     }
 }
 
@@ -158,14 +282,11 @@ mod tests {
 
     #[test]
     fn names_carry_the_prefix_and_labels() {
-        let m = Metrics::new();
-        m.paths_completed.inc_by(7);
-        m.rays_traced
-            .get_or_create(&Metrics::service("trace[2]"))
-            .inc();
-        m.queue_bags
-            .get_or_create(&Metrics::service("shade"))
-            .set(3);
+        let m = Arc::new(Metrics::new());
+        let s = m.scope(&[]);
+        s.paths_completed().inc_by(7);
+        s.rays_traced("trace[2]").inc();
+        s.queue_bags("shade").set(3);
         let t = m.render();
         assert!(t.contains("rayfarm_paths_completed_total 7"), "{t}");
         assert!(
@@ -173,5 +294,43 @@ mod tests {
             "{t}"
         );
         assert!(t.contains("rayfarm_queue_bags{service=\"shade\"} 3"), "{t}");
+    }
+
+    #[test]
+    fn jobs_in_one_registry_keep_their_own_series_and_drop_them_when_done() {
+        let m = Arc::new(Metrics::new());
+        let a = m.scope(&[("renderjob", "ns/a")]);
+        let b = m.scope(&[("renderjob", "ns/b")]);
+        a.queue_bags("shade").set(5);
+        b.queue_bags("shade").set(9);
+        a.paths_completed().inc_by(2);
+        a.paths_completed().inc_by(3);
+        b.workers("trace[0]", "busy").set(4);
+        let t = m.render();
+        assert!(
+            t.contains("rayfarm_queue_bags{renderjob=\"ns/a\",service=\"shade\"} 5"),
+            "{t}"
+        );
+        assert!(
+            t.contains("rayfarm_queue_bags{renderjob=\"ns/b\",service=\"shade\"} 9"),
+            "{t}"
+        );
+        assert!(
+            t.contains("rayfarm_paths_completed_total{renderjob=\"ns/a\"} 5"),
+            "{t}"
+        );
+        assert!(
+            t.contains(
+                "rayfarm_workers{renderjob=\"ns/b\",service=\"trace[0]\",state=\"busy\"} 4"
+            ),
+            "{t}"
+        );
+        drop(a);
+        let t = m.render();
+        assert!(!t.contains("ns/a"), "{t}");
+        assert!(
+            t.contains("rayfarm_queue_bags{renderjob=\"ns/b\",service=\"shade\"} 9"),
+            "{t}"
+        );
     }
 }

@@ -7,7 +7,7 @@
 //! orchestrator refuses it (the bags were reassigned because this worker was declared
 //! dead), the outputs are deleted again and the worker exits.
 
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, Scope};
 use crate::scene::{JobScene, list, load_worker, open_scene, parse_services};
 use anyhow::{Context, Result, anyhow, bail};
 use rayfarm_proto::TOKEN_HEADER;
@@ -165,6 +165,8 @@ pub async fn run(cfg: Config) -> Result<()> {
     let metrics_addr = crate::metrics::serve(metrics.clone(), cfg.metrics_addr)
         .await
         .with_context(|| format!("serving /metrics on {}", cfg.metrics_addr))?;
+    // A worker serves one job at a time; its pod's labels say which.
+    let scope = metrics.scope(&[]);
     let mut client = connect(&cfg).await?;
     let reg = call(
         "register",
@@ -333,7 +335,7 @@ pub async fn run(cfg: Config) -> Result<()> {
                         None => break,
                     }
                 }
-                process_batch(&mut client, id, p, batch, &metrics, &counters).await?;
+                process_batch(&mut client, id, p, batch, &scope, &counters).await?;
                 if dead.load(Ordering::SeqCst) {
                     bail!("worker {id}: declared dead by the orchestrator");
                 }
@@ -442,7 +444,7 @@ async fn process_batch(
     id: u32,
     p: &mut Phase,
     batch: Vec<Bag>,
-    metrics: &Metrics,
+    metrics: &Scope,
     counters: &Counters,
 ) -> Result<()> {
     let job_id = p.job.job_id;
@@ -546,12 +548,14 @@ async fn process_batch(
     p.shards.delete_bags(job_id, &done).await?;
 
     // Metrics.
-    metrics.bags_processed.inc_by(batch.len() as u64);
-    metrics.bags_enqueued.inc_by(produced.len() as u64);
-    metrics.bytes_sent.inc_by(sent);
-    metrics.bytes_received.inc_by(received);
-    metrics.paths_completed.inc_by(finished);
-    metrics.busy_seconds.inc_by(started.elapsed().as_secs_f64());
+    metrics.bags_processed().inc_by(batch.len() as u64);
+    metrics.bags_enqueued().inc_by(produced.len() as u64);
+    metrics.bytes_sent().inc_by(sent);
+    metrics.bytes_received().inc_by(received);
+    metrics.paths_completed().inc_by(finished);
+    metrics
+        .busy_seconds()
+        .inc_by(started.elapsed().as_secs_f64());
     let mut rays = 0;
     for (name, work) in &w_work(&p.worker) {
         let last = p.last_work.entry(name.clone()).or_default();
@@ -559,10 +563,7 @@ async fn process_batch(
         *last = *work;
         if name.starts_with("trace[") {
             rays += d;
-            metrics
-                .rays_traced
-                .get_or_create(&Metrics::service(name))
-                .inc_by(d);
+            metrics.rays_traced(name).inc_by(d);
         }
     }
     counters

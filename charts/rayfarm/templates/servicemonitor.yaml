@@ -1,7 +1,9 @@
 {{- if .Values.serviceMonitor.enabled }}
 # Scrapes the operator, which also serves every orchestrator's metrics
 # (rayfarm_queue_bags, rayfarm_workers, rayfarm_paths). The worker pods are scraped by
-# the PodMonitor in podmonitor.yaml.
+# the PodMonitor in podmonitor.yaml. Each orchestrator's series carry
+# renderjob="<namespace>/<name>"; role="orchestrator" tells them from the
+# workers' own counters (the dashboards count paths once, at the orchestrator).
 apiVersion: monitoring.coreos.com/v1
 kind: ServiceMonitor
 metadata:
@@ -23,4 +25,7 @@ spec:
     - port: metrics
       path: /metrics
       interval: {{ .Values.serviceMonitor.interval }}
+      relabelings:
+        - targetLabel: role
+          replacement: orchestrator
 {{- end }}
