@@ -20,6 +20,8 @@ pub const MANAGER: &str = "rayfarm-operator";
 pub const JOB_LABEL: &str = "rayfarm.dev/job";
 /// Label: the service a worker Deployment runs.
 pub const SERVICE_LABEL: &str = "rayfarm.dev/service";
+/// Label with the RenderJob's namespace, on objects kept in the operator's namespace.
+pub const JOB_NAMESPACE_LABEL: &str = "rayfarm.dev/job-namespace";
 
 /// Kubernetes as a [`Platform`].
 pub struct Kube {
@@ -27,6 +29,8 @@ pub struct Kube {
     recorder: Recorder,
     /// Restart counts of worker containers already reported.
     restarts: Mutex<HashMap<String, i32>>,
+    /// The operator's own namespace, where its pod (and so every orchestrator) runs.
+    home: Option<String>,
 }
 
 impl Kube {
@@ -43,7 +47,16 @@ impl Kube {
             client,
             recorder,
             restarts: Mutex::new(HashMap::new()),
+            home: None,
         }
+    }
+
+    /// The operator runs in `namespace` (`RAYFARM_NAMESPACE`, from the downward API): the
+    /// orchestrator Services of RenderJobs in other namespaces go there, since a Service
+    /// only selects pods of its own namespace.
+    pub fn with_home(mut self, namespace: Option<String>) -> Kube {
+        self.home = namespace.filter(|n| !n.is_empty());
+        self
     }
 
     fn api<K>(&self, ns: &str) -> Api<K>
@@ -163,16 +176,43 @@ pub fn shard_objects(job: &JobRef, n: u32, image: &str) -> (Value, Value) {
 }
 
 /// The Service workers reach the job's orchestrator through (it runs in the operator pod).
-pub fn orchestrator_service(job: &JobRef, port: u16) -> Value {
+pub fn orchestrator_service(job: &JobRef, port: u16, home: Option<&str>) -> Value {
+    let (ns, name) = orchestrator_place(job, home);
+    let metadata = if ns == job.namespace {
+        meta(job, &name, "orchestrator")
+    } else {
+        // Owner references cannot cross namespaces: the finalizer's cleanup deletes it.
+        let mut l = labels(job, "orchestrator");
+        l[JOB_NAMESPACE_LABEL] = json!(job.namespace);
+        json!({ "name": name, "namespace": ns, "labels": l })
+    };
     json!({
         "apiVersion": "v1",
         "kind": "Service",
-        "metadata": meta(job, &format!("{}-orchestrator", job.name), "orchestrator"),
+        "metadata": metadata,
         "spec": {
             "selector": { "app.kubernetes.io/part-of": "rayfarm", "app.kubernetes.io/component": "operator" },
             "ports": [{ "name": "grpc", "port": port, "targetPort": port }],
         },
     })
+}
+
+/// Namespace and name of a job's orchestrator Service: `<job>-orchestrator` in the job's
+/// namespace when the operator runs there (or its namespace is unknown), else in the
+/// operator's namespace `home`, named after both (hashed when too long for a name).
+pub fn orchestrator_place(job: &JobRef, home: Option<&str>) -> (String, String) {
+    match home {
+        Some(h) if h != job.namespace => {
+            let mut base = format!("{}-{}", job.namespace, job.name);
+            if base.len() > 50 {
+                let hash = xxhash_rust::xxh3::xxh3_64(base.as_bytes());
+                base.truncate(41);
+                base = format!("{}-{:08x}", base.trim_end_matches('-'), hash as u32);
+            }
+            (h.to_string(), format!("{base}-orchestrator"))
+        }
+        _ => (job.namespace.clone(), format!("{}-orchestrator", job.name)),
+    }
 }
 
 /// The Deployment of one service's workers.
@@ -331,14 +371,15 @@ impl Platform for Kube {
     }
 
     async fn expose_orchestrator(&self, job: &JobRef, port: u16) -> Result<String, PlatformError> {
-        let name = format!("{}-orchestrator", job.name);
+        let home = self.home.as_deref();
+        let (ns, name) = orchestrator_place(job, home);
         apply(
-            &self.api::<Service>(&job.namespace),
+            &self.api::<Service>(&ns),
             &name,
-            &orchestrator_service(job, port),
+            &orchestrator_service(job, port, home),
         )
         .await?;
-        Ok(format!("http://{name}.{}.svc:{port}", job.namespace))
+        Ok(format!("http://{name}.{ns}.svc:{port}"))
     }
 
     async fn scale_workers(
@@ -454,11 +495,9 @@ impl Platform for Kube {
             .delete_collection(&dp, &lp)
             .await
             .map_err(kerr)?;
-        for name in [
-            format!("{}-redis", job.name),
-            format!("{}-orchestrator", job.name),
-        ] {
-            match self.api::<Service>(ns).delete(&name, &dp).await {
+        let orchestrator = orchestrator_place(job, self.home.as_deref());
+        for (ns, name) in [(ns.clone(), format!("{}-redis", job.name)), orchestrator] {
+            match self.api::<Service>(&ns).delete(&name, &dp).await {
                 Ok(_) => {}
                 Err(kube::Error::Api(e)) if e.code == 404 => {}
                 Err(e) => return Err(kerr(e)),

@@ -158,7 +158,8 @@ async fn run(cli: Cli) -> Result<()> {
             let metrics = Arc::new(rayfarm_worker::metrics::Metrics::new());
             let bound = rayfarm_worker::metrics::serve(metrics.clone(), metrics_addr).await?;
             let ctx = Arc::new(Ctx::new(
-                Kube::new(client.clone(), "rayfarm-operator"),
+                Kube::new(client.clone(), "rayfarm-operator")
+                    .with_home(std::env::var("RAYFARM_NAMESPACE").ok()),
                 InProcess {
                     host: std::net::IpAddr::from([0, 0, 0, 0]),
                     metrics: Some((metrics, bound)),

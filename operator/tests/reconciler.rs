@@ -227,6 +227,11 @@ fn prepared_scene() -> PathBuf {
 }
 
 fn env() -> Env {
+    env_with_home(None)
+}
+
+/// An operator running in namespace `home` (None: unknown, as outside a pod).
+fn env_with_home(home: Option<&str>) -> Env {
     let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
     let world = Arc::new(Mutex::new(World {
         ready: true,
@@ -237,7 +242,7 @@ fn env() -> Env {
     let script = Arc::new(Script::default());
     Env {
         ctx: Ctx::new(
-            Kube::new(client, "rayfarm-operator"),
+            Kube::new(client, "rayfarm-operator").with_home(home.map(String::from)),
             FakeOrchestrators(script.clone()),
             OperatorConfig::default(),
         ),
@@ -646,4 +651,57 @@ async fn a_suspended_job_scales_to_zero_and_resumes() {
     assert_eq!(log[0].body["status"]["phase"], "Pending");
     assert_eq!(status_of(&e)["phase"], "Profiling");
     assert_eq!(e.script.plans.lock().unwrap().len(), 2);
+}
+
+#[tokio::test]
+async fn a_job_outside_the_operators_namespace_gets_its_orchestrator_service_there() {
+    let e = env_with_home(Some("rayfarm"));
+    let rj = job(&e, json!({}));
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let log = take_log(&e);
+    let svc = "/api/v1/namespaces/rayfarm/services/renders-gallery-orchestrator";
+    let at = log
+        .iter()
+        .position(|r| r.method == "PATCH" && r.path == svc)
+        .unwrap_or_else(|| panic!("no {svc} in {:?}", calls(&log)));
+    let body = &log[at].body;
+    assert_eq!(body["metadata"]["namespace"], "rayfarm");
+    assert_eq!(body["metadata"]["ownerReferences"], Value::Null);
+    assert_eq!(
+        body["metadata"]["labels"]["rayfarm.dev/job-namespace"],
+        "renders"
+    );
+    assert_eq!(
+        body["spec"]["selector"]["app.kubernetes.io/component"],
+        "operator"
+    );
+    // Everything else stays in the job's namespace, and the workers dial the Service there.
+    assert!(!calls(&log).contains(&format!("PATCH {NS}/services/gallery-orchestrator")));
+    let d = log
+        .iter()
+        .find(|r| r.path == format!("{APPS}/deployments/gallery-accum"))
+        .unwrap();
+    let env = d.body["spec"]["template"]["spec"]["containers"][0]["env"]
+        .as_array()
+        .unwrap();
+    let url = env
+        .iter()
+        .find(|v| v["name"] == "RAYFARM_ORCHESTRATOR")
+        .unwrap();
+    assert_eq!(
+        url["value"],
+        "http://renders-gallery-orchestrator.rayfarm.svc:50051"
+    );
+    // Deletion removes it from the operator's namespace (no owner reference would).
+    let mut rj = with_status(&e, rj);
+    rj.metadata.deletion_timestamp = Some(k8s_openapi::apimachinery::pkg::apis::meta::v1::Time(
+        k8s_openapi::jiff::Timestamp::now(),
+    ));
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let log = take_log(&e);
+    assert!(
+        calls(&log).contains(&format!("DELETE {svc}")),
+        "{:?}",
+        calls(&log)
+    );
 }

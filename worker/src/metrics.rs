@@ -320,9 +320,7 @@ mod tests {
             "{t}"
         );
         assert!(
-            t.contains(
-                "rayfarm_workers{renderjob=\"ns/b\",service=\"trace[0]\",state=\"busy\"} 4"
-            ),
+            t.contains("rayfarm_workers{renderjob=\"ns/b\",service=\"trace[0]\",state=\"busy\"} 4"),
             "{t}"
         );
         drop(a);
