@@ -42,9 +42,35 @@ pub struct BenchArgs {
     /// Redis shards for the multi-process benchmark.
     #[arg(long, default_value_t = 2)]
     pub redis_shards: u32,
-    /// Which benchmarks: rays, render, load, dist, processes or all.
+    /// Which benchmarks: rays, render, load, dist, processes, all, or suite (the scaling
+    /// matrix of docs/benchmarks.md, not part of all).
     #[arg(long, default_value = "all")]
     pub only: String,
+    /// Suite: generated scene sizes in GB.
+    #[arg(long, default_value = "0.5,1,2,4,8", value_delimiter = ',')]
+    pub sizes: Vec<f64>,
+    /// Suite: worker counts.
+    #[arg(long, default_value = "2,4,8,16", value_delimiter = ',')]
+    pub suite_workers: Vec<u32>,
+    /// Suite: runtimes, embedded and/or processes.
+    #[arg(long, default_value = "embedded,processes", value_delimiter = ',')]
+    pub modes: Vec<String>,
+    /// Suite: image size of every render.
+    #[arg(long, default_value = "320x180", value_parser = crate::generate::parse_wxh)]
+    pub suite_resolution: (u32, u32),
+    /// Suite: samples per pixel.
+    #[arg(long, default_value_t = 8)]
+    pub suite_spp: u32,
+    /// Suite: where the result JSON and its plots go.
+    #[arg(long, default_value = "bench/results")]
+    pub results: PathBuf,
+    /// Suite: where generated and prepared scenes are kept between runs (default: a
+    /// folder in the temporary directory).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+    /// Suite: only redraw the plots of this result file.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Treelet size for the load benchmark.
     #[arg(long, default_value = "256MiB", value_parser = crate::size::parse_size)]
     pub treelet_bytes: u64,
@@ -307,6 +333,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "load" => bench_load(&a),
         "dist" => crate::bench_dist::bench_dist(&a),
         "processes" => crate::bench_procs::bench_processes(&a),
+        "suite" => crate::suite::run(&a),
         "all" => {
             bench_rays(&a)?;
             bench_render(&a)?;
@@ -314,6 +341,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
             crate::bench_dist::bench_dist(&a)?;
             crate::bench_procs::bench_processes(&a)
         }
-        other => bail!("--only must be rays, render, load, dist, processes or all, not '{other}'"),
+        other => {
+            bail!("--only must be rays, render, load, dist, processes, all or suite, not '{other}'")
+        }
     }
 }

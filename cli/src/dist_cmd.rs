@@ -53,10 +53,22 @@ struct DistStats<'a> {
     wall_seconds: f64,
     cpu_seconds: f64,
     mrays_per_cpu_second: f64,
+    worker_memory: Option<u64>,
+    /// Workers are threads here: their scene data is `render.workers[].resident_bytes`;
+    /// this is the whole process's peak.
+    process_peak_rss_bytes: u64,
 }
 
-/// A byte budget large enough that the scene cuts into about one treelet per worker.
-pub(crate) fn default_budget(scene: &Scene, workers: u32) -> u64 {
+/// A byte budget large enough that the scene cuts into about one treelet per worker,
+/// and no larger than a worker's memory budget holds.
+pub(crate) fn default_budget(scene: &Scene, workers: u32, worker_memory: Option<u64>) -> u64 {
+    let fits = worker_memory.map_or(u64::MAX, |b| {
+        rayfarm_render::dist::memory::data_budget(b).max(MIN_TREELET_BYTES)
+    });
+    per_worker_budget(scene, workers).min(fits)
+}
+
+fn per_worker_budget(scene: &Scene, workers: u32) -> u64 {
     let est: u64 = scene
         .world
         .blases
@@ -119,7 +131,7 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
         let (scene, _) = loaded.map_err(anyhow::Error::from)?;
         let budget = match &args.treelet_bytes {
             Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
-            None => default_budget(&scene, workers),
+            None => default_budget(&scene, workers, args.worker_memory),
         };
         let mut blobs = HashMap::new();
         m = prepare(
@@ -162,6 +174,7 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
         bag_bytes,
         codec,
         profile: !args.no_profile,
+        worker_memory: args.worker_memory,
         ..Default::default()
     };
     let (exr_path, png_path) = output_paths(&args, &m.film.filename);
@@ -243,6 +256,8 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
             wall_seconds: wall.elapsed().as_secs_f64(),
             cpu_seconds: process_cpu_seconds(),
             mrays_per_cpu_second: rays as f64 / cpu.max(1e-9) / 1e6,
+            worker_memory: args.worker_memory,
+            process_peak_rss_bytes: rayfarm_worker::cpu::peak_rss_bytes(),
         };
         let json = serde_json::to_string_pretty(&stats)?;
         std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;

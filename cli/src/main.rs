@@ -7,10 +7,12 @@ mod bench_dist;
 mod bench_procs;
 mod compare_cmd;
 mod dist_cmd;
+mod generate;
 mod prepare_cmd;
 mod process_cmd;
 mod render_cmd;
 mod size;
+mod suite;
 
 use clap::{Parser, Subcommand};
 
@@ -32,6 +34,8 @@ enum Command {
     Inspect(prepare_cmd::InspectArgs),
     /// Measure the render core: ray throughput and path-tracing speed.
     Bench(bench::BenchArgs),
+    /// Write large test scenes (terrain, grid of copies) and print their size in memory.
+    Generate(generate::GenerateArgs),
     /// Check that two images are the same render (within a relative tolerance).
     Compare(compare_cmd::CompareArgs),
     /// Run a worker process of a distributed render (what `--processes` starts).
@@ -47,6 +51,7 @@ fn main() {
         Command::Inspect(a) => prepare_cmd::run_inspect(a),
         Command::Bench(a) => bench::run(a),
         Command::Compare(a) => compare_cmd::run(a),
+        Command::Generate(a) => generate::run(&a),
         Command::Worker(a) => std::process::exit(match rayfarm_worker::cli::main(a) {
             std::process::ExitCode::SUCCESS => 0,
             _ => 1,

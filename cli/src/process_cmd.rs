@@ -48,7 +48,9 @@ struct ProcessStats<'a> {
     render: &'a RunStats,
     deaths: u32,
     events: &'a [String],
-    worker_exits: &'a [String],
+    worker_memory: Option<u64>,
+    peak_worker_rss_bytes: u64,
+    worker_processes: &'a [rayfarm_operator::local::Ended],
     wall_seconds: f64,
 }
 
@@ -116,7 +118,7 @@ pub fn run(args: RenderArgs, p: ProcessArgs) -> Result<()> {
         let (scene, _) = loaded.map_err(anyhow::Error::from)?;
         let budget = match &args.treelet_bytes {
             Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
-            None => default_budget(&scene, p.processes),
+            None => default_budget(&scene, p.processes, args.worker_memory),
         };
         let dir = std::env::temp_dir().join(format!("rayfarm-scene-{}", std::process::id()));
         let store = LocalStore::new(&dir);
@@ -170,6 +172,7 @@ fn render(
         codec: args.codec.clone(),
         profile: (!args.no_profile).then_some((960, 5)),
         dead_after: Duration::from_secs(5),
+        worker_memory: args.worker_memory,
         ..Default::default()
     };
     let size = m.film.bounds.size();
@@ -266,7 +269,16 @@ fn render(
             render: run,
             deaths: r.render.deaths,
             events: &r.events,
-            worker_exits: &out.exits,
+            worker_memory: args.worker_memory,
+            peak_worker_rss_bytes: r
+                .profile
+                .iter()
+                .map(|p| &p.0.run)
+                .chain([run])
+                .flat_map(|s| s.workers.iter().map(|w| w.peak_rss_bytes))
+                .max()
+                .unwrap_or(0),
+            worker_processes: &out.workers,
             wall_seconds: wall.elapsed().as_secs_f64(),
         };
         let json = serde_json::to_string_pretty(&stats)?;

@@ -2,6 +2,7 @@
 //! optional statistics.
 
 use crate::prepare_cmd::{is_prepared, open_prepared};
+use crate::size::parse_size;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use glam::UVec2;
@@ -65,6 +66,11 @@ pub struct RenderArgs {
     /// Skip the profiling pass (workers are split evenly over the services).
     #[arg(long)]
     pub no_profile: bool,
+    /// Memory budget of one worker (e.g. 1.5GiB) for `--workers` and `--processes`: the
+    /// allocation keeps every worker's scene data within it (less a reserve for the
+    /// runtime) and a worker refuses more.
+    #[arg(long, value_parser = parse_size)]
+    pub worker_memory: Option<u64>,
     /// Render with this many worker processes passing rays through Redis shards (the
     /// topology of a cluster, on this machine).
     #[arg(long, conflicts_with = "workers")]
@@ -165,9 +171,10 @@ pub fn run(args: RenderArgs) -> Result<()> {
         };
         return crate::process_cmd::run(args, p);
     }
-    if args.treelet_bytes.is_some() || args.no_profile {
+    if args.treelet_bytes.is_some() || args.no_profile || args.worker_memory.is_some() {
         bail!(
-            "--treelet-bytes and --no-profile apply to distributed renders (--workers N or --processes N)"
+            "--treelet-bytes, --no-profile and --worker-memory apply to distributed renders \
+             (--workers N or --processes N)"
         );
     }
     let wall = Instant::now();

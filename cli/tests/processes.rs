@@ -1,16 +1,8 @@
 //! `rayfarm render --processes N`: worker processes and Redis shards as users run them.
 
-use rayfarm_render::imageio::{ColorEncoding, read_image};
 mod common;
 
-use common::{gallery, rayfarm, tmpdir};
-use std::path::Path;
-
-fn pixels(p: &Path) -> Vec<f32> {
-    read_image(p, ColorEncoding::Linear)
-        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-        .pixels
-}
+use common::{assert_same_image, gallery, rayfarm, tmpdir};
 
 #[test]
 fn processes_render_the_single_process_image_and_report_every_process_cpu() {
@@ -54,12 +46,7 @@ fn processes_render_the_single_process_image_and_report_every_process_cpu() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let (a, b) = (pixels(&d.join("single.exr")), pixels(&d.join("procs.exr")));
-    assert_eq!(a.len(), b.len());
-    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
-        let tol = 1e-5 * x.abs().max(y.abs()) + 1e-6;
-        assert!((x - y).abs() <= tol, "value {i}: {x} vs {y}");
-    }
+    assert_same_image(&d.join("single.exr"), &d.join("procs.exr"));
     let s: serde_json::Value =
         serde_json::from_slice(&std::fs::read(d.join("s.json")).unwrap()).unwrap();
     assert_eq!(s["processes"], 3);

@@ -62,6 +62,8 @@ pub struct LocalOptions {
     pub stall_after: Duration,
     /// Where the workers' stderr goes (`None`: inherited).
     pub log_dir: Option<PathBuf>,
+    /// Memory budget of one worker process in bytes.
+    pub worker_memory: Option<u64>,
 }
 
 impl Default for LocalOptions {
@@ -80,6 +82,7 @@ impl Default for LocalOptions {
             dead_after: Duration::from_secs(3),
             stall_after: Duration::from_secs(120),
             log_dir: None,
+            worker_memory: None,
         }
     }
 }
@@ -177,8 +180,26 @@ fn random_token() -> String {
 /// One worker process.
 struct Proc {
     pid: u32,
-    /// CPU seconds and how it ended, once reaped.
-    ended: Option<(f64, String)>,
+    /// How it ended, once reaped.
+    ended: Option<Ended>,
+}
+
+/// How a worker process ended, from `wait4`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Ended {
+    /// Its pid.
+    pub pid: u32,
+    /// CPU seconds (user + system).
+    pub cpu_seconds: f64,
+    /// Peak resident memory in bytes from `wait4` (`ru_maxrss`): an upper bound, as
+    /// Linux keeps the parent's high-water mark at fork across exec. The worker's own
+    /// figure (`VmHWM`) is in its phase reports (`WorkerReport::peak_rss_bytes`).
+    pub max_rss_bound_bytes: u64,
+    /// How it ended.
+    pub exit: String,
+    /// Whether that was a clean exit.
+    #[serde(skip)]
+    pub ok: bool,
 }
 
 /// CPU seconds by process group.
@@ -236,8 +257,8 @@ pub struct LocalOutput {
     pub redis_bytes: u64,
     /// Wall seconds from start to the end of the job.
     pub seconds: f64,
-    /// How each worker process ended.
-    pub exits: Vec<String>,
+    /// How each worker process ended, with its CPU time and peak memory.
+    pub workers: Vec<Ended>,
 }
 
 /// A running local job.
@@ -300,6 +321,7 @@ impl Cluster {
             cost: CostModel::default(),
             heartbeat: opts.heartbeat,
             dead_after: opts.dead_after,
+            worker_memory: opts.worker_memory,
             in_hand: 256,
             stall_after: opts.stall_after,
             adopt: true,
@@ -399,11 +421,11 @@ impl Cluster {
         let mut died = 0;
         if let Ok(mut procs) = self.procs.lock() {
             for p in procs.iter_mut().filter(|p| p.ended.is_none()) {
-                if let Some((cpu, how, ok)) = wait4(p.pid, false) {
-                    if !ok {
+                if let Some(e) = wait4(p.pid, false) {
+                    if !e.ok {
                         died += 1;
                     }
-                    p.ended = Some((cpu, how));
+                    p.ended = Some(e);
                 }
             }
         }
@@ -459,19 +481,15 @@ impl Cluster {
         if job != 0 {
             let _ = self.rt.block_on(self.shards.delete_job(job));
         }
-        let procs: Vec<(u32, f64, String)> = self
+        let procs: Vec<Ended> = self
             .procs
             .lock()
-            .map(|p| {
-                p.iter()
-                    .filter_map(|p| p.ended.clone().map(|(c, h)| (p.pid, c, h)))
-                    .collect()
-            })
+            .map(|p| p.iter().filter_map(|p| p.ended.clone()).collect())
             .unwrap_or_default();
         let now = rayfarm_worker::cpu::process_cpu_seconds();
         let mut cpu = ProcessCpu {
             orchestrator: now - self.cpu0,
-            workers: procs.iter().map(|p| p.1).collect(),
+            workers: procs.iter().map(|p| p.cpu_seconds).collect(),
             redis: info.iter().map(|i| i.cpu_seconds).collect(),
             total: 0.0,
         };
@@ -483,7 +501,7 @@ impl Cluster {
             orchestrator: now - o0,
             workers: procs
                 .iter()
-                .map(|(pid, c, _)| c - w0.iter().find(|w| w.0 == *pid).map_or(0.0, |w| w.1))
+                .map(|e| e.cpu_seconds - w0.iter().find(|w| w.0 == e.pid).map_or(0.0, |w| w.1))
                 .collect(),
             redis: cpu
                 .redis
@@ -494,7 +512,6 @@ impl Cluster {
             total: 0.0,
         };
         render_cpu.total = render_cpu.sum();
-        let exits = procs.into_iter().map(|p| p.2).collect();
         let result = result.map_err(LocalError::Job)?;
         Ok(LocalOutput {
             result,
@@ -502,7 +519,7 @@ impl Cluster {
             render_cpu,
             redis_bytes,
             seconds,
-            exits,
+            workers: procs,
         })
     }
 }
@@ -557,12 +574,11 @@ pub fn spawn_worker_process(
 
 /// Reap `pid` if it exited: its CPU seconds, how it ended, and whether cleanly.
 pub fn reap_pid(pid: u32) -> Option<(f64, String, bool)> {
-    wait4(pid, false)
+    wait4(pid, false).map(|e| (e.cpu_seconds, e.exit, e.ok))
 }
 
-/// Reap `pid` if it exited (or wait for it when `block`): its CPU seconds, how it
-/// ended, and whether that was a clean exit.
-fn wait4(pid: u32, block: bool) -> Option<(f64, String, bool)> {
+/// Reap `pid` if it exited (or wait for it when `block`).
+fn wait4(pid: u32, block: bool) -> Option<Ended> {
     let mut status = 0i32;
     let mut ru = std::mem::MaybeUninit::<libc::rusage>::zeroed();
     let flags = if block { 0 } else { libc::WNOHANG };
@@ -575,16 +591,21 @@ fn wait4(pid: u32, block: bool) -> Option<(f64, String, bool)> {
     let ru = unsafe { ru.assume_init() };
     let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     let cpu = tv(ru.ru_utime) + tv(ru.ru_stime);
-    if libc::WIFEXITED(status) {
+    let (exit, ok) = if libc::WIFEXITED(status) {
         let code = libc::WEXITSTATUS(status);
-        Some((cpu, format!("pid {pid} exited with {code}"), code == 0))
+        (format!("pid {pid} exited with {code}"), code == 0)
     } else if libc::WIFSIGNALED(status) {
-        Some((
-            cpu,
-            format!("pid {pid} killed by signal {}", libc::WTERMSIG(status)),
-            false,
-        ))
+        let sig = libc::WTERMSIG(status);
+        (format!("pid {pid} killed by signal {sig}"), false)
     } else {
-        Some((cpu, format!("pid {pid} ended ({status})"), false))
-    }
+        (format!("pid {pid} ended ({status})"), false)
+    };
+    Some(Ended {
+        pid,
+        cpu_seconds: cpu,
+        // Linux reports kilobytes.
+        max_rss_bound_bytes: (ru.ru_maxrss.max(0) as u64) * 1024,
+        exit,
+        ok,
+    })
 }

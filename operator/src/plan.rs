@@ -41,6 +41,9 @@ pub struct JobPlan {
     pub in_hand: usize,
     /// Waiting for workers to register, or for any progress, fails after this long.
     pub stall_after: Duration,
+    /// Memory budget of one worker in bytes: the allocation respects it and workers
+    /// refuse more (`--worker-memory`; on Kubernetes the worker's memory limit).
+    pub worker_memory: Option<u64>,
     /// Give the services of a dead worker to live ones (local mode); on Kubernetes the
     /// Deployment restarts the worker instead.
     pub adopt: bool,

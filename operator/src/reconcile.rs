@@ -160,7 +160,45 @@ pub fn validate(spec: &RenderJobSpec) -> Result<(), (String, String)> {
             ),
         );
     }
+    if let Some(m) = spec
+        .worker_resources
+        .as_ref()
+        .and_then(|r| r.memory.as_deref())
+        && parse_quantity(m).is_none()
+    {
+        return bad(
+            "spec.workerResources.memory",
+            format!("'{m}' is not a memory quantity (e.g. 1536Mi, 4Gi)"),
+        );
+    }
     Ok(())
+}
+
+/// Bytes of a Kubernetes memory quantity (`4Gi`, `1536Mi`, `2G`, `500M`, `1e9`); `None`
+/// for anything else.
+pub fn parse_quantity(q: &str) -> Option<u64> {
+    let q = q.trim();
+    let units: [(&str, f64); 12] = [
+        ("Ki", 1024.0),
+        ("Mi", 1024f64.powi(2)),
+        ("Gi", 1024f64.powi(3)),
+        ("Ti", 1024f64.powi(4)),
+        ("Pi", 1024f64.powi(5)),
+        ("Ei", 1024f64.powi(6)),
+        ("k", 1e3),
+        ("M", 1e6),
+        ("G", 1e9),
+        ("T", 1e12),
+        ("P", 1e15),
+        ("E", 1e18),
+    ];
+    let (num, mult) = units
+        .iter()
+        .find_map(|(u, m)| q.strip_suffix(u).map(|n| (n, *m)))
+        .unwrap_or((q, 1.0));
+    let v: f64 = num.parse().ok()?;
+    let b = v * mult;
+    (b.is_finite() && (1.0..1.8e19).contains(&b)).then(|| b.round() as u64)
 }
 
 fn now() -> String {
@@ -371,6 +409,12 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
             cost: CostModel::default(),
             heartbeat: Duration::from_millis(500),
             dead_after: ctx.config.dead_after,
+            // The pod's memory limit is the worker's budget (validated above).
+            worker_memory: spec
+                .worker_resources
+                .as_ref()
+                .and_then(|r| r.memory.as_deref())
+                .and_then(parse_quantity),
             in_hand: 256,
             stall_after: Duration::from_secs(600),
             adopt: false,

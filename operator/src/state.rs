@@ -11,11 +11,12 @@ use crate::plan::{JobPlan, JobResult, PhaseResult, Progress};
 use rayfarm_proto::v1::{
     AckRequest, Assignment, Bag, BagMeta as WireMeta, CommitFilm, Job, Stop, assignment,
 };
-use rayfarm_render::dist::allocate::{Allocation, ServiceLoad, allocate};
+use rayfarm_render::dist::allocate::{Allocation, Fit, ServiceLoad, allocate_within};
 use rayfarm_render::dist::embedded::{
     RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, meta, profile_overrides,
     services_of,
 };
+use rayfarm_render::dist::memory::{data_budget, load_peak_bytes};
 use rayfarm_render::dist::orchestrator::{BagMeta, JobStatus, Orchestrator};
 use rayfarm_render::dist::service::Service;
 use rayfarm_render::film::PixelBuffer;
@@ -249,6 +250,7 @@ impl State {
                 Some(Kind::Profile) => "profile".into(),
                 _ => "render".into(),
             },
+            worker_memory: self.plan.worker_memory.unwrap_or(0),
         }
     }
 
@@ -282,10 +284,17 @@ impl State {
         } else {
             live.len() as u32
         };
-        let alloc = match (kind, &self.profile) {
-            (Kind::Render, Some((_, loads))) => allocate(loads, &services, n, &self.plan.cost),
-            _ => allocate(&[], &services, n, &self.plan.cost),
+        let m = &self.plan.manifest;
+        let bytes = |ss: &[Service]| load_peak_bytes(m, ss);
+        let fit = self.plan.worker_memory.map(|b| Fit {
+            bytes: &bytes,
+            budget: data_budget(b),
+        });
+        let loads = match (kind, &self.profile) {
+            (Kind::Render, Some((_, loads))) => loads.as_slice(),
+            _ => &[],
         };
+        let alloc = allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref());
         let alloc = match alloc {
             Ok(a) => a,
             Err(e) => return self.fail(format!("allocation: {e}")),

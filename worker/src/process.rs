@@ -381,6 +381,10 @@ async fn start_phase(
             )
         }
     };
+    // A new job's worker replaces the old one: free the old treelets before the new
+    // ones load, so the two never share the memory budget.
+    let prev = prev.filter(|p| p.job.job_id == job.job_id);
+    crate::cpu::release_free_memory();
     let (s2, j2, sv) = (scene.clone(), job.clone(), services.clone());
     let mut worker = tokio::task::spawn_blocking(move || load_worker(id, &s2, &sv, &j2))
         .await
@@ -594,6 +598,7 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
         load_seconds: p.load_seconds,
         cpu_seconds: thread_cpu_seconds() - p.cpu0,
         stats: w.stats.clone(),
+        peak_rss_bytes: crate::cpu::peak_rss_bytes(),
     };
     let mut req = ReportRequest {
         worker_id: id,

@@ -6,6 +6,7 @@ use rayfarm_proto::v1::Job;
 use rayfarm_render::build::Overrides;
 use rayfarm_render::dist::bag::Codec;
 use rayfarm_render::dist::embedded::apply_overrides;
+use rayfarm_render::dist::memory::load_within;
 use rayfarm_render::dist::service::Service;
 use rayfarm_render::dist::treelet::SceneIndex;
 use rayfarm_render::dist::worker::Worker;
@@ -89,16 +90,22 @@ pub fn load_worker(id: u32, scene: &JobScene, services: &[Service], job: &Job) -
             .map(|b| BlobBytes::Owned(Box::new(b)))
             .map_err(|e| e.to_string())
     };
-    let mut w = Worker::load(
-        id,
-        services,
-        &scene.manifest,
-        scene.index.clone(),
-        &fetch,
-        job.bag_bytes.max(1024) as usize,
-        codec,
-    )
-    .with_context(|| format!("loading {}", list(services)))?;
+    let m = &scene.manifest;
+    let budget = (job.worker_memory > 0).then_some(job.worker_memory);
+    let load = || {
+        let bag_bytes = job.bag_bytes.max(1024) as usize;
+        Worker::load(
+            id,
+            services,
+            m,
+            scene.index.clone(),
+            &fetch,
+            bag_bytes,
+            codec,
+        )
+    };
+    let mut w = load_within(m, id, services, budget, load)
+        .with_context(|| format!("loading {}", list(services)))?;
     w.set_durable_accum(true);
     Ok(w)
 }

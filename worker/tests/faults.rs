@@ -93,8 +93,12 @@ fn kill_three_times(replace: bool) {
     assert_close(&r.image, &p.single);
     assert_counts(&r.sample_counts, 16);
     assert!(r.render.deaths >= 3, "{} deaths", r.render.deaths);
-    let killed = out.exits.iter().filter(|e| e.contains("signal 9")).count();
-    assert_eq!(killed, 3, "{:?}", out.exits);
+    let killed = out
+        .workers
+        .iter()
+        .filter(|e| e.exit.contains("signal 9"))
+        .count();
+    assert_eq!(killed, 3, "{:?}", out.workers);
     if replace {
         assert_eq!(out.cpu.workers.len(), 11, "3 replacements were started");
     } else {
@@ -142,9 +146,11 @@ fn a_sigtermed_worker_drains_and_the_job_continues() {
         r.events
     );
     assert!(
-        out.exits.iter().all(|e| e.ends_with("exited with 0")),
+        out.workers
+            .iter()
+            .all(|e| e.exit.ends_with("exited with 0")),
         "{:?}",
-        out.exits
+        out.workers
     );
     std::fs::remove_dir_all(&p.dir).ok();
 }

@@ -32,9 +32,11 @@ fn eight_processes_and_two_shards_render_the_single_process_image() {
     assert!(out.cpu.workers.iter().all(|&s| s > 0.0));
     assert!(out.redis_bytes > 0);
     assert!(
-        out.exits.iter().all(|e| e.ends_with("exited with 0")),
+        out.workers
+            .iter()
+            .all(|e| e.exit.ends_with("exited with 0")),
         "{:?}",
-        out.exits
+        out.workers
     );
     std::fs::remove_dir_all(&p.dir).ok();
 }

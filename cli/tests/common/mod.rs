@@ -35,3 +35,39 @@ pub fn gallery() -> String {
         .display()
         .to_string()
 }
+
+/// The linear pixels of an image file.
+pub fn pixels(p: &Path) -> Vec<f32> {
+    use rayfarm_render::imageio::{ColorEncoding, read_image};
+    read_image(p, ColorEncoding::Linear)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .pixels
+}
+
+/// Two renders are the same image: every value equal up to float summation order
+/// (relative 1e-5, absolute floor 1e-6).
+pub fn assert_same_image(a: &Path, b: &Path) {
+    let (a, b) = (pixels(a), pixels(b));
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        let tol = 1e-5 * x.abs().max(y.abs()) + 1e-6;
+        assert!((x - y).abs() <= tol, "value {i}: {x} vs {y}");
+    }
+}
+
+/// Run `rayfarm` and insist it succeeds.
+pub fn ok(args: &[&str], cwd: &Path) -> Output {
+    let out = rayfarm(args, cwd);
+    assert!(
+        out.status.success(),
+        "rayfarm {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A JSON file.
+pub fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}

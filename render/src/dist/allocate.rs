@@ -75,6 +75,40 @@ pub enum AllocError {
     /// A service's measured work is infinite, so proportions are meaningless.
     #[error("service {0} has non-finite work")]
     NonFiniteWork(Service),
+    /// One service alone needs more memory than a worker's budget.
+    #[error(
+        "{service} needs {bytes} bytes of scene data, more than a worker's budget leaves \
+         ({budget} bytes): prepare the scene with smaller treelets or give workers more memory"
+    )]
+    ServiceTooBig {
+        /// The service.
+        service: Service,
+        /// Its bytes.
+        bytes: u64,
+        /// What a worker may hold.
+        budget: u64,
+    },
+    /// The services cannot be packed onto the workers within their budget.
+    #[error(
+        "the services need {bytes} bytes of scene data in all; {workers} workers holding at \
+         most {budget} bytes each cannot hold them: add workers or memory"
+    )]
+    DoesNotFit {
+        /// All services' bytes.
+        bytes: u64,
+        /// Workers available.
+        workers: u32,
+        /// What a worker may hold.
+        budget: u64,
+    },
+}
+
+/// A memory budget an allocation must respect.
+pub struct Fit<'a> {
+    /// Scene bytes a worker hosting a set of services holds.
+    pub bytes: &'a (dyn Fn(&[Service]) -> u64 + Sync),
+    /// The most scene bytes one worker may hold.
+    pub budget: u64,
 }
 
 /// Which services each worker hosts, decided by [`allocate`].
@@ -145,6 +179,20 @@ pub fn allocate(
     n_workers: u32,
     m: &CostModel,
 ) -> Result<Allocation, AllocError> {
+    allocate_within(loads, services, n_workers, m, None)
+}
+
+/// As [`allocate`], keeping every worker's scene bytes within `fit` (when given): each
+/// service must fit a worker alone, and packed services go to the least-loaded worker
+/// with room; if that greedy packing fails, services are placed largest first where
+/// most room is left, which packs tighter but balances work less.
+pub fn allocate_within(
+    loads: &[ServiceLoad],
+    services: &[Service],
+    n_workers: u32,
+    m: &CostModel,
+    fit: Option<&Fit<'_>>,
+) -> Result<Allocation, AllocError> {
     if n_workers == 0 {
         return Err(AllocError::NoWorkers);
     }
@@ -164,6 +212,18 @@ pub fn allocate(
         return Err(AllocError::NonFiniteWork(svcs[i]));
     }
     let work: Vec<(Service, f64)> = svcs.iter().copied().zip(w.iter().copied()).collect();
+    if let Some(f) = fit {
+        for &s in &svcs {
+            let bytes = (f.bytes)(&[s]);
+            if bytes > f.budget {
+                return Err(AllocError::ServiceTooBig {
+                    service: s,
+                    bytes,
+                    budget: f.budget,
+                });
+            }
+        }
+    }
     let n = n_workers as usize;
     let (workers, per_service) = if n >= svcs.len() {
         let counts = proportional(&w, n - svcs.len());
@@ -174,7 +234,18 @@ pub fn allocate(
         let per = svcs.iter().copied().zip(counts.iter().map(|c| c + 1));
         (workers, per.collect())
     } else {
-        (lpt(&svcs, &w, n), svcs.iter().map(|&s| (s, 1)).collect())
+        let packed = match fit {
+            // Without a budget every service finds a worker.
+            None => lpt(&svcs, &w, n, None).unwrap_or_default(),
+            Some(f) => lpt(&svcs, &w, n, Some(f))
+                .or_else(|| roomiest_first(&svcs, n, f))
+                .ok_or_else(|| AllocError::DoesNotFit {
+                    bytes: (f.bytes)(&svcs),
+                    workers: n_workers,
+                    budget: f.budget,
+                })?,
+        };
+        (packed, svcs.iter().map(|&s| (s, 1)).collect())
     };
     Ok(Allocation {
         workers,
@@ -232,28 +303,57 @@ fn proportional(w: &[f64], extra: usize) -> Vec<u32> {
     counts
 }
 
-/// Packs services onto `n` workers, longest processing time first.
-fn lpt(svcs: &[Service], w: &[f64], n: usize) -> Vec<Vec<Service>> {
+/// Packs services onto `n` workers, longest processing time first, onto workers with
+/// room under `fit`; `None` if some service finds no worker with room.
+fn lpt(svcs: &[Service], w: &[f64], n: usize, fit: Option<&Fit<'_>>) -> Option<Vec<Vec<Service>>> {
     let mut order: Vec<usize> = (0..svcs.len()).collect();
     order.sort_by(|&a, &b| w[b].total_cmp(&w[a]).then(a.cmp(&b)));
     let mut workers: Vec<Vec<Service>> = vec![Vec::new(); n];
     let mut totals = vec![0.0f64; n];
     for i in order {
-        let best = (0..n)
-            .min_by(|&a, &b| {
-                totals[a]
-                    .total_cmp(&totals[b])
-                    .then(workers[a].len().cmp(&workers[b].len()))
-                    .then(a.cmp(&b))
+        let room = |k: usize| {
+            fit.is_none_or(|f| {
+                let mut with = workers[k].clone();
+                with.push(svcs[i]);
+                (f.bytes)(&with) <= f.budget
             })
-            .unwrap_or(0);
+        };
+        let best = (0..n).filter(|&k| room(k)).min_by(|&a, &b| {
+            totals[a]
+                .total_cmp(&totals[b])
+                .then(workers[a].len().cmp(&workers[b].len()))
+                .then(a.cmp(&b))
+        })?;
         totals[best] += w[i];
         workers[best].push(svcs[i]);
     }
     for ws in &mut workers {
         ws.sort();
     }
-    workers
+    Some(workers)
+}
+
+/// Packs services by memory alone: largest first, each onto the worker with the most
+/// room left that holds it; `None` if one finds no room.
+fn roomiest_first(svcs: &[Service], n: usize, f: &Fit<'_>) -> Option<Vec<Vec<Service>>> {
+    let mut order: Vec<(u64, Service)> = svcs.iter().map(|&s| ((f.bytes)(&[s]), s)).collect();
+    order.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+    let mut workers: Vec<Vec<Service>> = vec![Vec::new(); n];
+    for (_, s) in order {
+        let best = (0..n)
+            .filter_map(|k| {
+                let mut with = workers[k].clone();
+                with.push(s);
+                let b = (f.bytes)(&with);
+                (b <= f.budget).then_some((f.budget - b, k))
+            })
+            .max_by(|a, b| a.0.cmp(&b.0).then(b.1.cmp(&a.1)))?;
+        workers[best.1].push(s);
+    }
+    for ws in &mut workers {
+        ws.sort();
+    }
+    Some(workers)
 }
 
 fn ser_service<S: Serializer>(s: &Service, ser: S) -> Result<S::Ok, S::Error> {
@@ -413,5 +513,77 @@ mod tests {
         assert_eq!(a.workers, b.workers);
         // 3 extra: quotas 9/7, 9/7, 3/7 → floors 1,1,0, remainders 2/7, 2/7, 3/7.
         assert_eq!(a.per_service, vec![(Trace(0), 2), (Shade, 2), (Accum, 2)]);
+    }
+
+    /// Sizes: trace[t] is (t + 1) × 100 bytes, Shade 10, Accum 10.
+    fn sized(ss: &[Service]) -> u64 {
+        ss.iter()
+            .map(|s| match s {
+                Trace(t) => (*t as u64 + 1) * 100,
+                _ => 10,
+            })
+            .sum()
+    }
+
+    #[test]
+    fn a_memory_budget_is_respected_or_the_allocation_says_why() {
+        let svcs: Vec<Service> = (0..6).map(Trace).chain([Shade, Accum]).collect();
+        // Work favours packing trace[5] with others; memory forbids it.
+        let loads: Vec<ServiceLoad> = svcs.iter().map(|&s| load(s, 1.0, 0)).collect();
+        let fit = Fit {
+            bytes: &sized,
+            budget: 700,
+        };
+        for n in [4u32, 5, 8, 12] {
+            let a = allocate_within(&loads, &svcs, n, &M, Some(&fit)).unwrap();
+            assert_eq!(a.workers.len(), n as usize);
+            for w in &a.workers {
+                assert!(sized(w) <= 700, "{n} workers: {w:?} holds {}", sized(w));
+            }
+            for s in &svcs {
+                assert!(a.workers.iter().any(|w| w.contains(s)), "{s} unhosted");
+            }
+        }
+        // 2100 + 20 bytes cannot go onto 3 workers of 700 bytes each.
+        let tight = Fit {
+            bytes: &sized,
+            budget: 700,
+        };
+        let e = allocate_within(&loads, &svcs, 3, &M, Some(&tight)).unwrap_err();
+        assert!(
+            matches!(e, AllocError::DoesNotFit { workers: 3, .. }),
+            "{e}"
+        );
+        // One treelet bigger than a worker.
+        let small = Fit {
+            bytes: &sized,
+            budget: 500,
+        };
+        let e = allocate_within(&loads, &svcs, 8, &M, Some(&small)).unwrap_err();
+        assert_eq!(
+            e,
+            AllocError::ServiceTooBig {
+                service: Trace(5),
+                bytes: 600,
+                budget: 500
+            }
+        );
+        assert!(e.to_string().contains("trace[5] needs 600 bytes"), "{e}");
+        // Three workers of 700 bytes hold these 2100 bytes only when packed exactly full:
+        // 600+100, 500+200, 400+300.
+        let svcs: Vec<Service> = (0..6).map(Trace).collect();
+        let loads: Vec<ServiceLoad> = [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]
+            .iter()
+            .zip(&svcs)
+            .map(|(&c, &s)| load(s, c, 0))
+            .collect();
+        let exact = Fit {
+            bytes: &sized,
+            budget: 700,
+        };
+        let a = allocate_within(&loads, &svcs, 3, &M, Some(&exact)).unwrap();
+        for w in &a.workers {
+            assert_eq!(sized(w), 700, "{:?}", a.workers);
+        }
     }
 }

@@ -2,8 +2,9 @@
 //! [`RayQueue`], and one [`Orchestrator`] behind a mutex schedules them. The same worker
 //! and orchestrator code runs in the process and Kubernetes modes.
 
-use super::allocate::{Allocation, CostModel, ServiceLoad, allocate};
+use super::allocate::{Allocation, CostModel, Fit, ServiceLoad, allocate_within};
 use super::bag::{BagBuilder, Codec, SealedBag};
+use super::memory::{data_budget, load_peak_bytes, load_within};
 use super::orchestrator::{BagMeta, JobStatus, OrchStats, Orchestrator};
 use super::queue::RayQueue;
 use super::records::{CameraTask, Record};
@@ -46,6 +47,9 @@ pub struct DistOptions {
     /// Every worker also hosts the root treelet (the top of the scene's BVH), so rays
     /// spawned anywhere start tracing where they are.
     pub replicate_root: bool,
+    /// Memory budget of one worker in bytes (`--worker-memory`): the allocation keeps
+    /// every worker's scene data within it and a worker refuses more.
+    pub worker_memory: Option<u64>,
 }
 
 impl Default for DistOptions {
@@ -61,6 +65,7 @@ impl Default for DistOptions {
             cost: CostModel::default(),
             concurrency: 0,
             replicate_root: false,
+            worker_memory: None,
         }
     }
 }
@@ -82,6 +87,10 @@ pub struct WorkerReport {
     pub cpu_seconds: f64,
     /// What it did.
     pub stats: WorkerStats,
+    /// Peak resident memory of the worker's process when it reported (`VmHWM`), in
+    /// bytes; 0 where workers are threads of one process (the embedded runtime).
+    #[serde(default)]
+    pub peak_rss_bytes: u64,
 }
 
 /// One job (profiling or final) run.
@@ -240,21 +249,33 @@ pub fn render_embedded(
 ) -> Result<DistOutput, DistError> {
     let idx = Arc::new(SceneIndex::new(m)?);
     let services = services_of(m);
+    let bytes = |ss: &[Service]| load_peak_bytes(m, ss);
+    let fit = opts.worker_memory.map(|b| Fit {
+        bytes: &bytes,
+        budget: data_budget(b),
+    });
+    if let Some(f) = &fit {
+        // Say now, before anything loads, if the budget cannot hold the scene.
+        allocate_within(&[], &services, opts.workers, &opts.cost, Some(f))?;
+    }
     let (allocation, profile) = if opts.profile {
         let pm = profile_manifest(m, opts);
         let one: Vec<Vec<Service>> = services.iter().map(|s| vec![*s]).collect();
         let run = run_job(&pm, &idx, fetch, &one, opts, queue)?;
         let loads = loads_of(&run.1);
-        let a = allocate(&loads, &services, opts.workers, &opts.cost)?;
+        let a = allocate_within(&loads, &services, opts.workers, &opts.cost, fit.as_ref())?;
         (a, Some((run.1, loads)))
     } else {
-        (allocate(&[], &services, opts.workers, &opts.cost)?, None)
+        let a = allocate_within(&[], &services, opts.workers, &opts.cost, fit.as_ref())?;
+        (a, None)
     };
     let mut allocation = allocation;
     if opts.replicate_root {
         let root = Service::Trace(m.root_treelet);
         for w in &mut allocation.workers {
-            if !w.contains(&root) {
+            let mut with = w.clone();
+            with.push(root);
+            if !w.contains(&root) && fit.as_ref().is_none_or(|f| bytes(&with) <= f.budget) {
                 w.push(root);
                 w.sort();
             }
@@ -534,6 +555,7 @@ fn run_job(
             load_seconds: load,
             cpu_seconds: cpu,
             stats: w.stats.clone(),
+            peak_rss_bytes: 0,
         });
     }
     let run = RunStats::from_reports(m, start.elapsed().as_secs_f64(), reports, orch.stats());
@@ -551,7 +573,8 @@ fn worker_loop(
     shared: &Shared,
 ) -> Result<(Worker, f64, f64), DistError> {
     let t0 = Instant::now();
-    let mut w = match Worker::load(id, services, m, idx, fetch, opts.bag_bytes, opts.codec) {
+    let load = || Worker::load(id, services, m, idx, fetch, opts.bag_bytes, opts.codec);
+    let mut w = match load_within(m, id, services, opts.worker_memory, load) {
         Ok(w) => w,
         Err(e) => {
             shared.abort(format!("worker {id} ({}): {e}", list(services)));

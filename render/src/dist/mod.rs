@@ -8,6 +8,7 @@ pub mod allocate;
 pub mod bag;
 pub mod embedded;
 pub mod film_bytes;
+pub mod memory;
 pub mod orchestrator;
 pub mod queue;
 pub mod records;
@@ -61,4 +62,20 @@ pub enum DistError {
     /// A worker thread could not be started or died.
     #[error("worker: {0}")]
     Worker(String),
+    /// A worker was given more scene data than its memory budget holds.
+    #[error(
+        "worker {worker}: {services} need {need} bytes of scene data (while loading), more \
+         than its memory budget of {budget} bytes leaves ({} are reserved for the runtime)",
+        memory::RESERVE_BYTES
+    )]
+    OverBudget {
+        /// The worker.
+        worker: u32,
+        /// The services it was to host.
+        services: String,
+        /// Bytes they need.
+        need: u64,
+        /// The worker's budget.
+        budget: u64,
+    },
 }

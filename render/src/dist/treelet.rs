@@ -239,11 +239,22 @@ impl LocalTreelet {
             })
         };
         let mut bytes = 0u64;
+        // Triangles per BLAS, so each table is allocated once at its size.
+        let mut tris = vec![0usize; nb];
+        for r in view.parts() {
+            if let Some(t) = tris.get_mut(r.blas as usize) {
+                *t += view
+                    .frags(r)
+                    .iter()
+                    .map(|f| f.n_tris as usize)
+                    .sum::<usize>();
+            }
+        }
         for (pi, r) in view.parts().iter().enumerate() {
             let a = acc[r.blas as usize].get_or_insert_with(|| Acc {
                 runs: Vec::new(),
                 meshes: Vec::new(),
-                table: Vec::new(),
+                table: Vec::with_capacity(tris[r.blas as usize]),
                 quadrics: Vec::new(),
                 patches: Vec::new(),
             });
@@ -257,7 +268,9 @@ impl LocalTreelet {
                     a.table.push((p, mesh_id, k as u32));
                 }
                 let (mesh, source_tris) = view.frag_mesh(f);
-                bytes += mesh.memory_bytes() as u64;
+                // The mesh, its source triangle ids and its entries in the prim table.
+                bytes +=
+                    (mesh.memory_bytes() + source_tris.len() * 4 + source_tris.len() * 12) as u64;
                 a.meshes.push(MeshPrim {
                     mesh,
                     attrs: attrs(f.material, f.light, f.alpha)?,
@@ -290,17 +303,25 @@ impl LocalTreelet {
             let mut parts = Vec::new();
             let mut i = 0;
             while i < a.runs.len() {
-                let (n0, b0, nodes, blocks) = a.runs[i];
-                let (mut nv, mut bv) = (nodes.to_vec(), blocks.to_vec());
-                i += 1;
-                while i < a.runs.len()
-                    && a.runs[i].0 as usize == n0 as usize + nv.len()
-                    && a.runs[i].1 as usize == b0 as usize + bv.len()
+                let (n0, b0, _, _) = a.runs[i];
+                // The contiguous runs starting here, sized first so the merged arrays are
+                // allocated once at their exact length (no growth slack held resident).
+                let (mut j, mut nn, mut nb) = (i, 0usize, 0usize);
+                while j < a.runs.len()
+                    && a.runs[j].0 as usize == n0 as usize + nn
+                    && a.runs[j].1 as usize == b0 as usize + nb
                 {
-                    nv.extend_from_slice(a.runs[i].2);
-                    bv.extend_from_slice(a.runs[i].3);
-                    i += 1;
+                    nn += a.runs[j].2.len();
+                    nb += a.runs[j].3.len();
+                    j += 1;
                 }
+                let mut nv = Vec::with_capacity(nn);
+                let mut bv = Vec::with_capacity(nb);
+                for r in &a.runs[i..j] {
+                    nv.extend_from_slice(r.2);
+                    bv.extend_from_slice(r.3);
+                }
+                i = j;
                 let part = OwnedPart::new(nv, n0, bv, b0, spec.abs_max, spec.stack_need as usize)
                     .map_err(|e| DistError::Manifest(format!("{}: {e}", view.name())))?;
                 bytes += part.memory_bytes() as u64;

@@ -5,7 +5,7 @@ mod desc;
 mod loc;
 mod params;
 mod parser;
-mod tokenizer;
+pub mod tokenizer;
 
 pub use desc::*;
 pub use loc::{Loc, ParseError, syntax};

@@ -32,7 +32,17 @@ impl Worker {
         let services: BTreeSet<Service> = services.iter().copied().collect();
         let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
         let n_mat = m.materials.len() as u32;
-        let mut views = Vec::new();
+        let tables = TexTables {
+            float_textures: &m.float_textures,
+            color_textures: &m.color_textures,
+        };
+        // Treelets are loaded one at a time and their blobs dropped at once, so a worker
+        // never holds more than one blob besides its resident data (what lets a memory
+        // budget hold). Only a treelet with alpha-masked geometry waits for the images.
+        let mut wanted: BTreeSet<u32> = BTreeSet::new();
+        let mut loaded: Vec<LocalTreelet> = Vec::new();
+        let mut deferred: Vec<TreeletView> = Vec::new();
+        let mut copied: Vec<(String, Vec<ImageRec>, Vec<f32>)> = Vec::new();
         for s in &services {
             if let Service::Trace(t) = *s {
                 let spec = m
@@ -51,7 +61,36 @@ impl Worker {
                         v.id()
                     )));
                 }
-                views.push(v);
+                // Alpha masks are evaluated during traversal: their images must be here.
+                let mut alphas: BTreeSet<u32> = BTreeSet::new();
+                for (pi, r) in v.parts().iter().enumerate() {
+                    let a = v
+                        .frags(r)
+                        .iter()
+                        .map(|f| f.alpha)
+                        .chain(v.patches(r).iter().map(|p| p.alpha))
+                        .chain(v.quadrics(pi).iter().map(|q| q.alpha));
+                    alphas.extend(a.filter(|&a| a != u32::MAX));
+                }
+                for &a in &alphas {
+                    tex_images(
+                        tables.float_textures,
+                        tables.color_textures,
+                        true,
+                        a,
+                        &mut wanted,
+                        0,
+                    );
+                }
+                let (recs, px) = v.images();
+                if !recs.is_empty() {
+                    copied.push((v.name().to_string(), recs.to_vec(), px.to_vec()));
+                }
+                if alphas.is_empty() {
+                    loaded.push(LocalTreelet::load(&v, m, &mut Resolver::new(m, &[]))?);
+                } else {
+                    deferred.push(v);
+                }
             }
         }
         let shades = services
@@ -59,7 +98,6 @@ impl Worker {
             .any(|s| matches!(s, Service::Trace(_) | Service::Shade));
         // Images: light images everywhere shading happens, the treelets' copies, and all
         // texture partitions for Shade.
-        let mut wanted: BTreeSet<u32> = BTreeSet::new();
         let mut parts_needed: BTreeSet<u32> = BTreeSet::new();
         if shades {
             for i in light_images(m) {
@@ -74,31 +112,6 @@ impl Worker {
                     .any(|t| services.contains(&Service::Trace(*t)))
             {
                 wanted.insert(i as u32);
-            }
-        }
-        // Alpha masks are evaluated during traversal: their images must be here too.
-        let tables = TexTables {
-            float_textures: &m.float_textures,
-            color_textures: &m.color_textures,
-        };
-        for v in &views {
-            for (pi, r) in v.parts().iter().enumerate() {
-                let alphas = v
-                    .frags(r)
-                    .iter()
-                    .map(|f| f.alpha)
-                    .chain(v.patches(r).iter().map(|p| p.alpha))
-                    .chain(v.quadrics(pi).iter().map(|q| q.alpha));
-                for a in alphas.filter(|&a| a != u32::MAX) {
-                    tex_images(
-                        tables.float_textures,
-                        tables.color_textures,
-                        true,
-                        a,
-                        &mut wanted,
-                        0,
-                    );
-                }
             }
         }
         for &i in &wanted {
@@ -127,9 +140,8 @@ impl Worker {
             .map(|(n, b)| Blob::parse(b.as_ref(), n, BlobKind::TexturePartition))
             .collect::<Result<_, _>>()?;
         let mut sources: Vec<(&str, &[ImageRec], &[f32])> = Vec::new();
-        for v in &views {
-            let (recs, px) = v.images();
-            sources.push((v.name(), recs, px));
+        for (name, recs, px) in &copied {
+            sources.push((name, recs, px));
         }
         for b in &blobs {
             sources.push((b.name(), b.section(SEC_IMAGES)?, b.section(SEC_PIXELS)?));
@@ -138,6 +150,9 @@ impl Worker {
             .into_iter()
             .map(Arc::new)
             .collect();
+        drop(blobs);
+        drop(part_bytes);
+        drop(copied);
         let mut resident_bytes: u64 = images.iter().map(|i| (i.pixels.len() * 4) as u64).sum();
         let shading = if shades {
             Some(ShadingData::new(m, &idx, &images, &|i| {
@@ -146,15 +161,17 @@ impl Worker {
         } else {
             None
         };
-        let mut treelets: Vec<Option<LocalTreelet>> = (0..m.treelets.len()).map(|_| None).collect();
         {
             let mut res = Resolver::new(m, &images);
-            for v in &views {
-                let t = LocalTreelet::load(v, m, &mut res)?;
-                resident_bytes += t.bytes;
-                let id = t.id as usize;
-                treelets[id] = Some(t);
+            for v in deferred {
+                loaded.push(LocalTreelet::load(&v, m, &mut res)?);
             }
+        }
+        let mut treelets: Vec<Option<LocalTreelet>> = (0..m.treelets.len()).map(|_| None).collect();
+        for t in loaded {
+            resident_bytes += t.bytes;
+            let id = t.id as usize;
+            treelets[id] = Some(t);
         }
         let film = services
             .contains(&Service::Accum)

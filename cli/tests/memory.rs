@@ -1,0 +1,76 @@
+//! `--worker-memory` as users pass it: the embedded renderer packs treelets within the
+//! budget and renders the single-process image; budgets that cannot work are refused
+//! with the reason; the single-process renderer rejects the flag.
+
+mod common;
+
+use common::{assert_same_image, gallery, json, ok, rayfarm, tmpdir};
+
+#[test]
+fn embedded_workers_stay_within_their_memory_and_render_the_same_image() {
+    let d = tmpdir("memory");
+    let scene = gallery();
+    let base = [
+        "--spp",
+        "2",
+        "--resolution",
+        "40x24",
+        "--max-depth",
+        "4",
+        "--quiet",
+    ];
+    let mut single = vec!["render", scene.as_str(), "-o", "single.exr"];
+    single.extend(base);
+    ok(&single, &d);
+    // 132 MiB: the 128 MiB reserve leaves 4 MiB of scene data per worker (the scene is
+    // about 11 MB), so its 512 KiB treelets are spread over the workers.
+    let mut dist = vec![
+        "render",
+        scene.as_str(),
+        "-o",
+        "dist.exr",
+        "--workers",
+        "6",
+        "--treelet-bytes",
+        "512KiB",
+        "--worker-memory",
+        "132MiB",
+        "--stats",
+        "s.json",
+    ];
+    dist.extend(base);
+    ok(&dist, &d);
+    assert_same_image(&d.join("single.exr"), &d.join("dist.exr"));
+    let s = json(&d.join("s.json"));
+    assert_eq!(s["worker_memory"], 132 << 20);
+    let workers = s["render"]["workers"].as_array().unwrap();
+    assert!(!workers.is_empty());
+    for w in workers {
+        let r = w["resident_bytes"].as_u64().unwrap();
+        assert!(r <= 4 << 20, "worker {} holds {r} bytes", w["id"]);
+    }
+    assert!(s["process_peak_rss_bytes"].as_u64().unwrap() > 0);
+
+    // Too small for one treelet: named, before anything renders.
+    let mut tiny = vec![
+        "render",
+        scene.as_str(),
+        "-o",
+        "x.exr",
+        "--workers",
+        "6",
+        "--treelet-bytes",
+        "16MiB",
+        "--worker-memory",
+        "132MiB",
+    ];
+    tiny.extend(base);
+    let out = rayfarm(&tiny, &d);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("smaller treelets"), "{err}");
+    // The single-process renderer has no workers to budget.
+    let out = rayfarm(&["render", scene.as_str(), "--worker-memory", "1GiB"], &d);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--worker-memory"));
+}

@@ -1,0 +1,87 @@
+//! `rayfarm bench --only suite` end to end on a tiny matrix: the result file holds every
+//! run with its time breakdown and efficiency, and the plots are PNGs; `--plot` redraws
+//! them from the file.
+
+mod common;
+
+use common::{json, ok, tmpdir};
+
+#[test]
+fn the_suite_writes_its_results_and_plots() {
+    let d = tmpdir("suite");
+    ok(
+        &[
+            "bench",
+            "--only",
+            "suite",
+            "--sizes",
+            "0.01,0.02",
+            "--suite-workers",
+            "2,3",
+            "--modes",
+            "embedded,processes",
+            "--suite-resolution",
+            "24x16",
+            "--suite-spp",
+            "1",
+            "--results",
+            "results",
+            "--cache",
+            "cache",
+        ],
+        &d,
+    );
+    let files: Vec<_> = std::fs::read_dir(d.join("results"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    let file = files
+        .iter()
+        .find(|p| p.extension().is_some_and(|e| e == "json"))
+        .expect("a result file");
+    let r = json(file);
+    assert_eq!(r["scenes"].as_array().unwrap().len(), 2);
+    let runs = r["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2 * 2 * 2);
+    for run in runs {
+        assert!(run["rays"].as_u64().unwrap() > 0, "{run}");
+        assert!(run["load_seconds"].as_f64().unwrap() > 0.0, "{run}");
+        assert!(run["trace_seconds"].as_f64().unwrap() > 0.0, "{run}");
+        assert!(run["efficiency"].as_f64().unwrap() > 0.0, "{run}");
+        assert!(
+            run["bytes_per_ray_transfer"].as_f64().unwrap() > 0.0,
+            "{run}"
+        );
+        if run["mode"] == "processes" {
+            assert!(!run["timeline"].as_array().unwrap().is_empty());
+            assert!(run["worker_peak_rss_bytes"].as_u64().unwrap() > 0);
+        }
+    }
+    let plots = file.with_extension("");
+    let names = [
+        "time_breakdown",
+        "efficiency",
+        "bytes_per_ray",
+        "load_time",
+        "paths_per_second",
+    ];
+    for n in names {
+        let p = plots.join(format!("{n}.png"));
+        let img = image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert_eq!((img.width(), img.height()), (1000, 620));
+        // Not blank: axes and lines draw dark pixels.
+        let rgb = img.to_rgb8();
+        assert!(
+            rgb.pixels().filter(|p| p.0[0] < 100).count() > 1000,
+            "{n} looks empty"
+        );
+    }
+    // Redraw from the file alone.
+    std::fs::remove_dir_all(&plots).unwrap();
+    ok(
+        &["bench", "--only", "suite", "--plot", file.to_str().unwrap()],
+        &d,
+    );
+    assert!(plots.join("load_time.png").exists());
+}
