@@ -71,6 +71,10 @@ pub struct BenchArgs {
     /// Suite: only redraw the plots of this result file.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Suite: add this run's results to an earlier result file (and redraw its plots)
+    /// instead of writing a new one; scenes it already has keep their baseline.
+    #[arg(long)]
+    pub append: Option<PathBuf>,
     /// Treelet size for the load benchmark.
     #[arg(long, default_value = "256MiB", value_parser = crate::size::parse_size)]
     pub treelet_bytes: u64,

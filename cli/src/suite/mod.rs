@@ -129,11 +129,44 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     if a.sizes.is_empty() || a.sizes.iter().any(|&s| !(0.001..=1000.0).contains(&s)) {
         bail!("--sizes must be scene sizes in GB, e.g. 0.5,1,2,4,8");
     }
-    let r = runs::run_matrix(a)?;
+    let earlier: Option<SuiteResult> = match &a.append {
+        Some(f) => Some(
+            serde_json::from_slice(
+                &std::fs::read(f).with_context(|| format!("reading {}", f.display()))?,
+            )
+            .with_context(|| format!("parsing {}", f.display()))?,
+        ),
+        None => None,
+    };
+    let known: Vec<f64> = earlier
+        .iter()
+        .flat_map(|r| r.scenes.iter().filter(|s| s.single.is_some()))
+        .map(|s| s.target_gb)
+        .collect();
     std::fs::create_dir_all(&a.results)
         .with_context(|| format!("creating {}", a.results.display()))?;
-    let stamp = r.date.replace(':', "-");
-    let file = a.results.join(format!("{stamp}.json"));
+    let stamp = jiff::Timestamp::now()
+        .round(jiff::Unit::Second)?
+        .to_string()
+        .replace(':', "-");
+    let partial = a.results.join(format!("{stamp}.partial.json"));
+    let mut r = runs::run_matrix(a, &known, &partial)?;
+    let _ = std::fs::remove_file(&partial);
+    if let Some(mut e) = earlier {
+        for s in r.scenes {
+            if !e.scenes.iter().any(|x| x.target_gb == s.target_gb) {
+                e.scenes.push(s);
+            }
+        }
+        e.scenes.sort_by(|x, y| x.target_gb.total_cmp(&y.target_gb));
+        e.runs.extend(r.runs);
+        runs::set_efficiency(&e.scenes, &mut e.runs);
+        r = e;
+    }
+    let file = match &a.append {
+        Some(f) => f.clone(),
+        None => a.results.join(format!("{stamp}.json")),
+    };
     let mut bytes = serde_json::to_vec_pretty(&r)?;
     bytes.push(b'\n');
     std::fs::write(&file, bytes).with_context(|| format!("writing {}", file.display()))?;
@@ -143,9 +176,76 @@ pub fn run(a: &BenchArgs) -> Result<()> {
 
 fn draw(r: &SuiteResult, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let files: Vec<PathBuf> = plots::draw_all(r, dir)?;
+    let mut files: Vec<PathBuf> = plots::draw_all(r, dir)?;
+    let md = dir.join("summary.md");
+    std::fs::write(&md, summary(r)).with_context(|| format!("writing {}", md.display()))?;
+    files.push(md);
     for f in files {
         println!("wrote {}", f.display());
     }
     Ok(())
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or("–".into(), |x| format!("{:.0} %", 100.0 * x))
+}
+
+/// The result as Markdown tables (what docs/benchmarks.md quotes).
+pub fn summary(r: &SuiteResult) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Run {} on {} cores, {:.1} GiB; every render {}x{} at {} spp.\n",
+        r.date,
+        r.cores,
+        r.memory_bytes as f64 / (1u64 << 30) as f64,
+        r.resolution.0,
+        r.resolution.1,
+        r.spp
+    );
+    let _ = writeln!(
+        s,
+        "| scene | in memory | triangles | treelets | single process: load | single: Mrays/CPU-s |\n|---|---|---|---|---|---|"
+    );
+    for sc in &r.scenes {
+        let (load, rate) = sc.single.as_ref().map_or(("–".into(), "–".into()), |x| {
+            (
+                format!("{:.1} s", x.load_seconds),
+                format!("{:.3}", x.rays_per_cpu_second / 1e6),
+            )
+        });
+        let _ = writeln!(
+            s,
+            "| {} GB | {:.2} GB | {} | {} | {load} | {rate} |",
+            sc.target_gb,
+            sc.bytes as f64 / 1e9,
+            sc.triangles,
+            sc.treelets
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\n| scene | mode | workers | load s | profile s | trace s | per-worker load s | per-worker GB | per-worker GB/s | B/ray transfer | Mrays/CPU-s (bag work) | efficiency | efficiency, all CPU |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for x in &r.runs {
+        let _ = writeln!(
+            s,
+            "| {} GB | {} | {} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} | {:.1} | {:.3} | {} | {} |",
+            x.scene_gb,
+            x.mode,
+            x.workers,
+            x.load_seconds,
+            x.profile_seconds,
+            x.trace_seconds,
+            x.worker_load_seconds_mean,
+            x.worker_bytes_mean / 1e9,
+            x.worker_bytes_mean / 1e9 / x.worker_load_seconds_mean.max(1e-9),
+            x.bytes_per_ray_transfer,
+            x.rays_per_cpu_second / 1e6,
+            pct(x.efficiency),
+            pct(x.efficiency_all_cpu)
+        );
+    }
+    s
 }

@@ -300,6 +300,41 @@ fn timeline(r: &SuiteResult, path: &Path) -> Result<()> {
     )
 }
 
+/// (scene GB, per-worker load seconds, workers) of the runs of `mode` whose workers hold
+/// about the bytes a worker held in the smallest scene's run with the fewest workers.
+pub fn weak_scaling(r: &SuiteResult, mode: &str) -> Vec<(f64, f64, u32)> {
+    let of_mode: Vec<&RunRecord> = r.runs.iter().filter(|x| x.mode == mode).collect();
+    let Some(first) = of_mode.iter().min_by(|a, b| {
+        a.scene_bytes
+            .cmp(&b.scene_bytes)
+            .then(a.workers.cmp(&b.workers))
+    }) else {
+        return Vec::new();
+    };
+    let target = first.worker_bytes_mean.max(1.0);
+    let mut pts = Vec::new();
+    for gb in sizes(r) {
+        let best = of_mode
+            .iter()
+            .filter(|x| x.scene_gb == gb && x.worker_bytes_mean > 0.0)
+            .min_by(|a, b| {
+                let d = |x: &RunRecord| (x.worker_bytes_mean / target).ln().abs();
+                d(a).total_cmp(&d(b))
+            });
+        if let Some(x) = best
+            && (x.worker_bytes_mean / target).ln().abs() < 0.35
+        {
+            pts.push((
+                x.scene_bytes as f64 / 1e9,
+                x.worker_load_seconds_mean,
+                x.workers,
+            ));
+        }
+    }
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    pts
+}
+
 /// Draw every plot of `r` into `dir`; returns the files written.
 pub fn draw_all(r: &SuiteResult, dir: &Path) -> Result<Vec<PathBuf>> {
     register_font()?;
@@ -361,6 +396,45 @@ pub fn draw_all(r: &SuiteResult, dir: &Path) -> Result<Vec<PathBuf>> {
                 format!("{mode}, {n} workers"),
                 pts,
                 style(mi * 8 + wi, mode),
+            ));
+        }
+    }
+    // Weak scaling, R2E2's setting: workers grow with the scene so each holds about as
+    // much as a worker of the smallest scene's smallest run.
+    // On a machine with fewer cores than workers, the workers share the cores while
+    // they load: `× cores / workers` gives the time with a core per worker.
+    for (mi, mode) in modes(r).iter().enumerate() {
+        let pts = weak_scaling(r, mode);
+        if pts.len() > 1 {
+            let c = if mi == 0 {
+                BLACK
+            } else {
+                RGBColor(110, 110, 110)
+            };
+            let wall = pts.iter().map(|p| (p.0, p.1)).collect();
+            load.push((
+                format!("{mode}, same bytes per worker"),
+                wall,
+                c.stroke_width(5),
+            ));
+            let per_core = pts
+                .iter()
+                .map(|p| {
+                    (
+                        p.0,
+                        p.1 * r.cores as f64 / f64::from(p.2.max(r.cores as u32)),
+                    )
+                })
+                .collect();
+            let c2 = if mi == 0 {
+                RGBColor(200, 0, 0)
+            } else {
+                RGBColor(200, 120, 120)
+            };
+            load.push((
+                format!("{mode}, same bytes per worker, a core each"),
+                per_core,
+                c2.stroke_width(5),
             ));
         }
     }

@@ -46,7 +46,10 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
     let unique = (200.0 * gb).round() as u32;
     // Rocks are 5120 triangles each (level 4); the terrain takes the rest.
     let rock_bytes = unique as f64 * (5120.0 * BYTES_PER_TRIANGLE + 2562.0 * BYTES_PER_VERTEX);
-    let per_tri = BYTES_PER_TRIANGLE + BYTES_PER_VERTEX / 2.0;
+    // A terrain triangle with its half vertex measures about this once prepared in
+    // tiles of 2M triangles (fragment borders duplicate fewer vertices than the
+    // generator's margin assumes).
+    let per_tri = BYTES_PER_TRIANGLE;
     let triangles = ((gb * 1e9 - rock_bytes).max(1e6) / per_tri) as u64;
     let (mut gen_s, mut prep_s) = (0.0, 0.0);
     if !dir.join(MANIFEST).exists() {
@@ -87,7 +90,7 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
         // The source geometry is not needed again.
         let _ = std::fs::remove_dir_all(&src);
     }
-    let m = read_manifest(&dir)?;
+    let m = read_manifest(a, &dir)?;
     Ok((
         SceneRecord {
             target_gb: gb,
@@ -103,10 +106,18 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
     ))
 }
 
-fn read_manifest(dir: &Path) -> Result<Manifest> {
+/// The prepared scene in `dir`, set to the suite's image size and samples (a scene
+/// prepared elsewhere and linked into the cache renders like the generated ones).
+fn read_manifest(a: &BenchArgs, dir: &Path) -> Result<Manifest> {
     let bytes = LocalStore::new(dir).get(MANIFEST)?;
     let mut m = parse_manifest(&bytes, &dir.join(MANIFEST).display().to_string())?;
-    apply_overrides(&mut m, &Default::default());
+    let (w, h) = a.suite_resolution;
+    let ov = rayfarm_render::build::Overrides {
+        spp: Some(a.suite_spp),
+        resolution: Some(glam::UVec2::new(w, h)),
+        ..Default::default()
+    };
+    apply_overrides(&mut m, &ov);
     Ok(m)
 }
 
@@ -250,8 +261,23 @@ fn processes(
     Ok(rec)
 }
 
-/// Run every scene size × mode × worker count.
-pub fn run_matrix(a: &BenchArgs) -> Result<SuiteResult> {
+/// Memory a run may need at worst: every worker's share (or its treelet, if workers
+/// outnumber the treelets and hold copies), plus a treelet blob per worker while they
+/// all load at once; the embedded runtime profiles with a worker per service, and its
+/// threads' allocator arenas keep some of one phase's memory into the next.
+fn run_needs(sc: &SceneRecord, largest: u64, workers: u32, services: u32, mode: &str) -> u64 {
+    let n = u64::from(workers);
+    let held = sc.bytes.max(n * largest);
+    if mode == "embedded" {
+        held + u64::from(workers.max(services)) * largest + sc.bytes / 2
+    } else {
+        held + n * largest
+    }
+}
+
+/// Run every scene size × mode × worker count, writing what is done so far to
+/// `checkpoint` after each run (a run that fails or is killed leaves the rest).
+pub fn run_matrix(a: &BenchArgs, have_single: &[f64], checkpoint: &Path) -> Result<SuiteResult> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let memory = memory_bytes();
     let exe = std::env::current_exe().context("locating the rayfarm executable")?;
@@ -260,19 +286,39 @@ pub fn run_matrix(a: &BenchArgs) -> Result<SuiteResult> {
         .clone()
         .unwrap_or_else(|| std::env::temp_dir().join("rayfarm-bench-suite"));
     std::fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
-    let mut scenes = Vec::new();
-    let mut runs = Vec::new();
+    let mut scenes: Vec<SceneRecord> = Vec::new();
+    let mut runs: Vec<RunRecord> = Vec::new();
+    let date = jiff::Timestamp::now()
+        .round(jiff::Unit::Second)?
+        .to_string();
+    let result = |scenes: &[SceneRecord], runs: &[RunRecord]| SuiteResult {
+        date: date.clone(),
+        cores,
+        memory_bytes: memory,
+        resolution: a.suite_resolution,
+        spp: a.suite_spp,
+        scenes: scenes.to_vec(),
+        runs: runs.to_vec(),
+    };
+    let save = |r: &SuiteResult| -> Result<()> {
+        let mut bytes = serde_json::to_vec_pretty(r)?;
+        bytes.push(b'\n');
+        std::fs::write(checkpoint, bytes)
+            .with_context(|| format!("writing {}", checkpoint.display()))
+    };
     for &gb in &a.sizes {
         println!("scene of {gb} GB:");
         let (mut sc, dir) = scene(a, gb, &cache)?;
-        let m = read_manifest(&dir)?;
+        let m = read_manifest(a, &dir)?;
         println!(
             "  {} treelets, {:.2} GB in memory, {} triangles",
             sc.treelets,
             sc.bytes as f64 / 1e9,
             sc.triangles
         );
-        if (sc.bytes as f64) < SINGLE_MAX_FRACTION_OF_MEMORY * memory as f64 {
+        if (sc.bytes as f64) < SINGLE_MAX_FRACTION_OF_MEMORY * memory as f64
+            && !have_single.contains(&gb)
+        {
             let s = single(&dir, &m, cores)?;
             println!(
                 "  single process ({cores} threads): load {:.1} s, render {:.1} s, {:.3} Mrays per CPU-s",
@@ -282,8 +328,19 @@ pub fn run_matrix(a: &BenchArgs) -> Result<SuiteResult> {
             );
             sc.single = Some(s);
         }
+        let largest = m.treelets.iter().map(|t| t.bytes).max().unwrap_or(0);
+        let services = m.treelets.len() as u32 + 2;
         for mode in &a.modes {
             for &n in &a.suite_workers {
+                let need = run_needs(&sc, largest, n, services, mode);
+                if need as f64 > 0.75 * memory as f64 {
+                    println!(
+                        "  {mode:>9} × {n:>2}: skipped, it could need {:.1} GB at once ({:.1} GB here)",
+                        need as f64 / 1e9,
+                        memory as f64 / 1e9
+                    );
+                    continue;
+                }
                 let rec = match mode.as_str() {
                     "embedded" => embedded(&dir, &m, &sc, n)?,
                     "processes" => processes(&dir, &m, &sc, n, &exe)?,
@@ -298,18 +355,26 @@ pub fn run_matrix(a: &BenchArgs) -> Result<SuiteResult> {
                     rec.rays_per_cpu_second / 1e6
                 );
                 runs.push(rec);
+                let mut partial = scenes.clone();
+                partial.push(sc.clone());
+                save(&result(&partial, &runs))?;
             }
         }
         let _ = std::fs::remove_dir_all(dir.join("logs"));
         scenes.push(sc);
     }
-    // Efficiency against the single process on the same scene, else on the largest
-    // scene that ran single (per-CPU throughput barely depends on scene size).
+    set_efficiency(&scenes, &mut runs);
+    Ok(result(&scenes, &runs))
+}
+
+/// Efficiency against the single process on the same scene, else on the largest scene
+/// that ran single (per-CPU throughput barely depends on scene size).
+pub fn set_efficiency(scenes: &[SceneRecord], runs: &mut [RunRecord]) {
     let fallback = scenes
         .iter()
         .rev()
         .find_map(|s| s.single.as_ref().map(|x| x.rays_per_cpu_second));
-    for r in &mut runs {
+    for r in runs.iter_mut() {
         let base = scenes
             .iter()
             .find(|s| s.target_gb == r.scene_gb)
@@ -320,15 +385,4 @@ pub fn run_matrix(a: &BenchArgs) -> Result<SuiteResult> {
             .zip(r.all_cpu_seconds)
             .map(|(b, c)| r.rays as f64 / c.max(1e-9) / b);
     }
-    Ok(SuiteResult {
-        date: jiff::Timestamp::now()
-            .round(jiff::Unit::Second)?
-            .to_string(),
-        cores,
-        memory_bytes: memory,
-        resolution: a.suite_resolution,
-        spp: a.suite_spp,
-        scenes,
-        runs,
-    })
 }

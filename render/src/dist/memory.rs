@@ -64,6 +64,11 @@ pub fn load_peak_bytes(m: &Manifest, services: &[Service]) -> u64 {
     services_bytes(m, services) + largest
 }
 
+fn names(services: &[Service]) -> String {
+    let v: Vec<String> = services.iter().map(Service::to_string).collect();
+    v.join("+")
+}
+
 /// The scene data a worker with a memory budget of `budget` bytes may hold.
 pub fn data_budget(budget: u64) -> u64 {
     budget.saturating_sub(RESERVE_BYTES)
@@ -81,11 +86,7 @@ pub fn check_budget(
     match budget {
         Some(b) if need > data_budget(b) => Err(DistError::OverBudget {
             worker: id,
-            services: services
-                .iter()
-                .map(Service::to_string)
-                .collect::<Vec<_>>()
-                .join("+"),
+            services: names(services),
             need,
             budget: b,
         }),
@@ -111,11 +112,7 @@ pub fn load_within(
     {
         return Err(DistError::OverBudget {
             worker: id,
-            services: services
-                .iter()
-                .map(Service::to_string)
-                .collect::<Vec<_>>()
-                .join("+"),
+            services: names(services),
             need: w.resident_bytes,
             budget: b,
         });
