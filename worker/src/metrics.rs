@@ -114,14 +114,23 @@ impl Metrics {
 
     /// A scope whose series carry `labels` (empty: the process's only job).
     pub fn scope(self: &Arc<Self>, labels: &[(&str, &str)]) -> Scope {
-        Scope {
+        let s = Scope {
             metrics: self.clone(),
             base: labels
                 .iter()
                 .map(|(k, v)| (k.to_string(), v.to_string()))
                 .collect(),
             made: Mutex::new(HashSet::new()),
-        }
+        };
+        // The job's series without further labels exist from the start, at zero, so a
+        // scrape before the first bag already sees them (and `rate` has a baseline).
+        s.paths_completed();
+        s.bytes_sent();
+        s.bytes_received();
+        s.bags_enqueued();
+        s.bags_processed();
+        s.busy_seconds();
+        s
     }
 
     /// The Prometheus text exposition of every metric.

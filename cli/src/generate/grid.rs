@@ -151,7 +151,8 @@ mod tests {
                     AttributeBegin\n  AreaLightSource \"diffuse\" \"rgb L\" [4 4 4]\n  \
                     Shape \"sphere\"\nAttributeEnd\nLightSource \"distant\"\n";
         let c = without_lights(Path::new("x.pbrt"), body).unwrap();
-        assert!(!c.contains("LightSource \""), "{c}");
+        // Only the AreaLightSource's "LightSource" remains.
+        assert_eq!(c.matches("LightSource").count(), 1, "{c}");
         assert!(
             c.contains("AreaLightSource \"diffuse\" \"rgb L\" [4 4 4]"),
             "{c}"
