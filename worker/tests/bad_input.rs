@@ -64,10 +64,7 @@ fn a_wrong_token_and_a_wrong_scene_are_refused_and_the_job_goes_on() {
     );
     assert!(!ok);
     assert!(err.contains("but the job expects"), "{err}");
-    let out = c.wait(|_| {}).unwrap_or_else(|e| {
-        dump_logs(&opts);
-        panic!("{e}")
-    });
+    let out = finish(c, &opts);
     assert_close(&out.result.image, &p.single);
     std::fs::remove_dir_all(&other).ok();
     std::fs::remove_dir_all(&p.dir).ok();

@@ -85,10 +85,7 @@ fn kill_three_times(replace: bool) {
         (sent, ())
     });
     assert_eq!(out.0, 3, "three workers were killed during the render");
-    let out = c.wait(|_| {}).unwrap_or_else(|e| {
-        dump_logs(&opts);
-        panic!("{e}")
-    });
+    let out = finish(c, &opts);
     let r = &out.result;
     assert_close(&r.image, &p.single);
     assert_counts(&r.sample_counts, 16);
@@ -132,10 +129,7 @@ fn a_sigtermed_worker_drains_and_the_job_continues() {
     let c = cluster(&p, opts.clone());
     let sent = disturb(&c, &points(1), libc::SIGTERM);
     assert_eq!(sent, 1);
-    let out = c.wait(|_| {}).unwrap_or_else(|e| {
-        dump_logs(&opts);
-        panic!("{e}")
-    });
+    let out = finish(c, &opts);
     let r = &out.result;
     assert_close(&r.image, &p.single);
     assert_counts(&r.sample_counts, 16);

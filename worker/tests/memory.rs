@@ -23,10 +23,7 @@ fn a_worker_memory_budget_packs_within_it_and_renders_the_same_image() {
     let mut opts = options(3, 1);
     opts.worker_memory = Some(budget);
     let c = cluster(&p, opts.clone());
-    let out = c.wait(|_| {}).unwrap_or_else(|e| {
-        dump_logs(&opts);
-        panic!("{e}")
-    });
+    let out = finish(c, &opts);
     let r = &out.result;
     assert_close(&r.image, &p.single);
     assert_counts(&r.sample_counts, 2);

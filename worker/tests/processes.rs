@@ -9,10 +9,7 @@ fn eight_processes_and_two_shards_render_the_single_process_image() {
     let p = gallery((64, 40), 4);
     let opts = options(8, 2);
     let c = cluster(&p, opts.clone());
-    let out = c.wait(|_| {}).unwrap_or_else(|e| {
-        dump_logs(&opts);
-        panic!("{e}")
-    });
+    let out = finish(c, &opts);
     let r = &out.result;
     assert_close(&r.image, &p.single);
     assert_counts(&r.sample_counts, 4);

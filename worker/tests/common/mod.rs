@@ -144,6 +144,14 @@ pub fn assert_counts(counts: &[u32], spp: u32) {
     }
 }
 
+/// Wait for the job to end; if it failed, print the workers' logs and panic with why.
+pub fn finish(c: Cluster, opts: &LocalOptions) -> rayfarm_operator::local::LocalOutput {
+    c.wait(|_| {}).unwrap_or_else(|e| {
+        dump_logs(opts);
+        panic!("{e}")
+    })
+}
+
 /// Print the worker logs (for failures).
 pub fn dump_logs(opts: &LocalOptions) {
     if let Some(d) = &opts.log_dir
