@@ -21,7 +21,7 @@ COPY . .
 RUN --mount=type=cache,id=rayfarm-cargo-registry,target=/usr/local/cargo/registry,sharing=locked \
     --mount=type=cache,id=rayfarm-cargo-git,target=/usr/local/cargo/git,sharing=locked \
     --mount=type=cache,id=rayfarm-target,target=/src/target,sharing=locked \
-    cargo build --release --locked -p rayfarm --bin rayfarm \
+    cargo build --release --locked -p rayfarm --features full --bin rayfarm \
  && mkdir -p /out \
  && cp target/release/rayfarm /out/
 

@@ -53,6 +53,10 @@ imagePullSecrets: []
 # per-module directives such as "info,rayfarm_operator=debug").
 logLevel: info
 
+# -- Log format of the operator: "text" (human-readable lines) or "json" (one object per
+# line, for log collectors).
+logFormat: text
+
 # -- Resources of the operator container. The operator only holds bag metadata; the
 # rendering happens in the worker pods, sized by each RenderJob's workerResources.
 resources:

@@ -1,18 +1,11 @@
 //! The `rayfarm` command line: render pbrt-v4 scenes, and benchmark the render core.
 
-#![warn(missing_docs)]
-
 mod bench;
-mod bench_dist;
-mod bench_procs;
-mod compare_cmd;
-mod dist_cmd;
+mod compare;
 mod generate;
-mod prepare_cmd;
-mod process_cmd;
-mod render_cmd;
+mod prepare;
+mod render;
 mod size;
-mod suite;
 
 use clap::{Parser, Subcommand};
 
@@ -27,31 +20,43 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Render a pbrt-v4 scene (or a prepared one) to a linear OpenEXR and an sRGB PNG.
-    Render(render_cmd::RenderArgs),
+    Render(render::RenderArgs),
     /// Cut a scene into treelets and store it (local directory or S3) for distribution.
-    Prepare(prepare_cmd::PrepareArgs),
+    Prepare(prepare::PrepareArgs),
     /// Show the treelets of a prepared scene.
-    Inspect(prepare_cmd::InspectArgs),
+    Inspect(prepare::InspectArgs),
     /// Measure the render core: ray throughput and path-tracing speed.
     Bench(bench::BenchArgs),
     /// Write large test scenes (terrain, grid of copies) and print their size in memory.
     Generate(generate::GenerateArgs),
     /// Check that two images are the same render (within a relative tolerance).
-    Compare(compare_cmd::CompareArgs),
+    Compare(compare::CompareArgs),
     /// Run a worker process of a distributed render (what `--processes` starts).
+    #[cfg(feature = "processes")]
     #[command(hide = true)]
     Worker(rayfarm_worker::cli::WorkerArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
+    // Warnings (an S3 retry, a skipped scene feature) reach the user; the progress bar
+    // owns the terminal otherwise. `RUST_LOG=debug` shows everything. (A worker process
+    // installs its own subscriber, at `info`, first thing in `rayfarm_worker::cli::main`.)
+    #[cfg(feature = "processes")]
+    let is_worker = matches!(cli.command, Command::Worker(_));
+    #[cfg(not(feature = "processes"))]
+    let is_worker = false;
+    if !is_worker {
+        rayfarm_telemetry::init_logging("warn");
+    }
     let result = match cli.command {
-        Command::Render(a) => render_cmd::run(a),
-        Command::Prepare(a) => prepare_cmd::run_prepare(a),
-        Command::Inspect(a) => prepare_cmd::run_inspect(a),
+        Command::Render(a) => render::run(a),
+        Command::Prepare(a) => prepare::run_prepare(a),
+        Command::Inspect(a) => prepare::run_inspect(a),
         Command::Bench(a) => bench::run(a),
-        Command::Compare(a) => compare_cmd::run(a),
+        Command::Compare(a) => compare::run(a),
         Command::Generate(a) => generate::run(&a),
+        #[cfg(feature = "processes")]
         Command::Worker(a) => std::process::exit(match rayfarm_worker::cli::main(a) {
             std::process::ExitCode::SUCCESS => 0,
             _ => 1,

@@ -129,6 +129,7 @@ fn corrupt_blobs_are_named() {
 }
 
 /// Prepare into and render from a real S3 server (s3s-fs on 127.0.0.1, SigV4 checked).
+#[cfg(feature = "s3")]
 #[test]
 fn prepare_to_s3_and_render_from_it() {
     let d = tmpdir("s3");

@@ -9,7 +9,7 @@ use kube::runtime::controller::Action;
 use kube::runtime::{Controller, WatchStreamExt, predicates, reflector, watcher};
 use kube::{Api, Client};
 use rayfarm_operator::crd::RenderJob;
-use rayfarm_operator::k8s::Kube;
+use rayfarm_operator::platform::kubernetes::Kube;
 use rayfarm_operator::reconcile::{
     Ctx, InProcess, Next, OperatorConfig, ReconcileError, reconcile,
 };
@@ -71,20 +71,21 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    rayfarm_telemetry::init_logging("info");
     let rt = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
     {
         Ok(rt) => rt,
         Err(e) => {
-            eprintln!("rayfarm-operator: cannot start the runtime: {e}");
+            tracing::error!("cannot start the runtime: {e}");
             return std::process::ExitCode::FAILURE;
         }
     };
     match rt.block_on(run(cli)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("rayfarm-operator: {e:#}");
+            tracing::error!("operator failed: {e:#}");
             std::process::ExitCode::FAILURE
         }
     }
@@ -124,7 +125,7 @@ async fn run(cli: Cli) -> Result<()> {
                 None => std::env::current_exe()?.with_file_name("rayfarm-worker"),
             };
             let (st, _) =
-                rayfarm_operator::localplatform::run_local(rj, vec![worker.into()], log_dir)
+                rayfarm_operator::platform::local::run_local(rj, vec![worker.into()], log_dir)
                     .await?;
             match st.phase.as_deref() {
                 Some("Succeeded") => {
@@ -155,8 +156,8 @@ async fn run(cli: Cli) -> Result<()> {
                 .await
                 .context("connecting to the Kubernetes API")?;
             // The orchestrators of all jobs count into the operator's /metrics.
-            let metrics = Arc::new(rayfarm_worker::metrics::Metrics::new());
-            let bound = rayfarm_worker::metrics::serve(metrics.clone(), metrics_addr).await?;
+            let metrics = Arc::new(rayfarm_telemetry::metrics::Metrics::new());
+            let bound = rayfarm_telemetry::metrics::serve(metrics.clone(), metrics_addr).await?;
             let ctx = Arc::new(Ctx::new(
                 Kube::new(client.clone(), "rayfarm-operator")
                     .with_home(std::env::var("RAYFARM_NAMESPACE").ok()),
@@ -176,7 +177,7 @@ async fn run(cli: Cli) -> Result<()> {
             let stream = reflector(writer, watcher(api, watcher::Config::default()))
                 .applied_objects()
                 .predicate_filter(predicates::generation, Default::default());
-            eprintln!("rayfarm-operator: watching RenderJobs");
+            tracing::info!("watching RenderJobs");
             Controller::for_stream(stream, reader)
                 .shutdown_on_signal()
                 .run(
@@ -187,7 +188,7 @@ async fn run(cli: Cli) -> Result<()> {
                         })
                     },
                     |_rj, e: &ReconcileError, _ctx| {
-                        eprintln!("rayfarm-operator: reconcile failed: {e}");
+                        tracing::warn!(error = %e, "reconcile failed");
                         Action::requeue(Duration::from_secs(5))
                     },
                     ctx,

@@ -5,12 +5,12 @@
 use crate::crd::{
     AllocationStatus, Condition, JobProgress, RenderJob, RenderJobSpec, RenderJobStatus,
 };
-use crate::plan::JobPlan;
 use crate::platform::{
     JobRef, JobRuntime, Orchestrators, Platform, PlatformError, Pool, WorkerSetup,
 };
-use rayfarm_render::dist::allocate::CostModel;
-use rayfarm_render::dist::embedded::{apply_overrides, services_of};
+use rayfarm_orchestrator::plan::JobPlan;
+use rayfarm_render::distributed::allocate::CostModel;
+use rayfarm_render::distributed::job::{apply_overrides, services_of};
 use rayfarm_render::prepared::{Manifest, parse_manifest};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -244,7 +244,7 @@ fn manifest_for(spec: &RenderJobSpec, bytes: &[u8], name: &str) -> Result<Manife
     let mut m = parse_manifest(bytes, name).map_err(|e| e.to_string())?;
     apply_overrides(
         &mut m,
-        &rayfarm_render::build::Overrides {
+        &rayfarm_render::builder::Overrides {
             spp: spec.samples_per_pixel,
             resolution: spec
                 .resolution
@@ -400,7 +400,7 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
             token: token.clone(),
             store_url,
             manifest: m,
-            manifest_hash: rayfarm_worker::scene::manifest_hash(&bytes),
+            manifest_hash: rayfarm_render::prepared::manifest_hash(&bytes),
             shards,
             workers: spec.workers.max(services.len() as u32),
             bag_bytes: 1 << 20,
@@ -581,19 +581,22 @@ pub struct InProcess {
     /// Address to bind (the port comes from the call).
     pub host: std::net::IpAddr,
     /// Count into these (served on the operator's `/metrics`) instead of a port per job.
-    pub metrics: Option<(Arc<rayfarm_worker::metrics::Metrics>, std::net::SocketAddr)>,
+    pub metrics: Option<(
+        Arc<rayfarm_telemetry::metrics::Metrics>,
+        std::net::SocketAddr,
+    )>,
 }
 
-struct Live(crate::grpc::Handle);
+struct Live(rayfarm_orchestrator::grpc::Handle);
 
 impl JobRuntime for Live {
-    fn progress(&self) -> crate::plan::Progress {
+    fn progress(&self) -> rayfarm_orchestrator::plan::Progress {
         self.0.progress()
     }
-    fn allocation(&self) -> Option<rayfarm_render::dist::allocate::Allocation> {
+    fn allocation(&self) -> Option<rayfarm_render::distributed::allocate::Allocation> {
         self.0.allocation()
     }
-    fn take_result(&self) -> Option<crate::plan::JobResult> {
+    fn take_result(&self) -> Option<rayfarm_orchestrator::plan::JobResult> {
         self.0.take_result()
     }
     fn stop(&self, why: &str) {
@@ -610,8 +613,17 @@ impl Orchestrators for InProcess {
     ) -> Result<(Box<dyn JobRuntime>, u16), PlatformError> {
         let addr = std::net::SocketAddr::new(self.host, port);
         let h = match &self.metrics {
-            Some((m, at)) => crate::grpc::start_with_metrics(plan, addr, m, *at).await,
-            None => crate::grpc::start(plan, addr, std::net::SocketAddr::new(self.host, 0)).await,
+            Some((m, at)) => {
+                rayfarm_orchestrator::grpc::start_with_metrics(plan, addr, m, *at).await
+            }
+            None => {
+                rayfarm_orchestrator::grpc::start(
+                    plan,
+                    addr,
+                    std::net::SocketAddr::new(self.host, 0),
+                )
+                .await
+            }
         }
         .map_err(PlatformError::Orchestrator)?;
         let port = h.addr.port();

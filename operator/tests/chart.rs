@@ -90,7 +90,7 @@ fn the_example_renderjob_is_a_valid_renderjob() {
 
 /// Metric names `/metrics` exposes (with the `_total` of counters).
 fn exported() -> BTreeSet<String> {
-    use rayfarm_worker::metrics::Metrics;
+    use rayfarm_telemetry::metrics::Metrics;
     let m = std::sync::Arc::new(Metrics::new());
     // Families appear in the text once they have a series: touch every one.
     let s = m.scope(&[("renderjob", "ns/job")]);

@@ -6,14 +6,14 @@ use http::{Request, Response, StatusCode};
 use kube::Client;
 use kube::client::Body;
 use rayfarm_operator::crd::{RenderJob, RenderJobSpec};
-use rayfarm_operator::k8s::Kube;
-use rayfarm_operator::plan::{JobPlan, JobResult, PhaseResult, Progress};
+use rayfarm_operator::platform::kubernetes::Kube;
 use rayfarm_operator::platform::{JobRuntime, Orchestrators, PlatformError};
 use rayfarm_operator::reconcile::{Ctx, FINALIZER, Next, OperatorConfig, reconcile};
-use rayfarm_render::dist::allocate::Allocation;
-use rayfarm_render::dist::embedded::RunStats;
-use rayfarm_render::dist::orchestrator::Orchestrator;
-use rayfarm_render::dist::service::Service;
+use rayfarm_orchestrator::plan::{JobPlan, JobResult, PhaseResult, Progress};
+use rayfarm_render::distributed::allocate::Allocation;
+use rayfarm_render::distributed::job::RunStats;
+use rayfarm_render::distributed::scheduler::BagScheduler;
+use rayfarm_render::distributed::service::Service;
 use serde_json::{Value, json};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -202,13 +202,13 @@ fn prepared_scene() -> PathBuf {
     let path =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/cornell-glass/scene.pbrt");
     let mut diag = rayfarm_render::diag::Diagnostics::default();
-    let ov = rayfarm_render::build::Overrides {
+    let ov = rayfarm_render::builder::Overrides {
         spp: Some(1),
         resolution: Some(glam::UVec2::new(16, 16)),
         max_depth: Some(2),
         seed: None,
     };
-    let (scene, _) = rayfarm_render::build::load_scene(&path, &ov, &mut diag).unwrap();
+    let (scene, _) = rayfarm_render::builder::load_scene(&path, &ov, &mut diag).unwrap();
     let dir = tmpdir("scene");
     let store = rayfarm_store::LocalStore::new(&dir);
     let m = rayfarm_render::prepared::prepare(
@@ -217,7 +217,7 @@ fn prepared_scene() -> PathBuf {
         &rayfarm_render::prepared::PrepareOptions {
             treelet_bytes: 1 << 30,
         },
-        &mut |n, d| store.put(n, d).map_err(|e| e.to_string()),
+        &mut |n, d| store.put(n, d).map_err(Into::into),
     )
     .unwrap();
     store
@@ -492,7 +492,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
         rgb: vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125],
     };
     let m = e.script.plans.lock().unwrap()[0].manifest.clone();
-    let run = RunStats::from_reports(&m, 1.0, Vec::new(), Orchestrator::new(1).stats());
+    let run = RunStats::from_reports(&m, 1.0, Vec::new(), BagScheduler::new(1).stats());
     *e.script.result.lock().unwrap() = Some(JobResult {
         image: img,
         film: rayfarm_render::film::PixelBuffer::new(glam::UVec2::new(2, 1)),

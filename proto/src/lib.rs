@@ -3,9 +3,11 @@
 //! acknowledge them. The data plane is a set of Redis ray-queue shards ([`shards`]) that
 //! hold bag payloads between the worker that made a bag and the worker that takes it.
 
+pub mod convert;
 pub mod shards;
 
 /// The generated gRPC types and stubs of `rayfarm.v1`.
+#[allow(missing_docs)]
 pub mod v1 {
     tonic::include_proto!("rayfarm.v1");
 }

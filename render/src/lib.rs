@@ -2,14 +2,12 @@
 //! Everything here is deterministic: the image depends only on the scene and settings,
 //! never on thread count or scheduling, which is what the distributed renderer relies on.
 
-#![warn(missing_docs)]
-
 pub mod accel;
 pub mod bsdf;
-pub mod build;
+pub mod builder;
 pub mod camera;
 pub mod diag;
-pub mod dist;
+pub mod distributed;
 pub mod film;
 pub mod geometry;
 pub mod imageio;

@@ -1,7 +1,7 @@
 //! A scene ready to render: camera, film, sampling settings, geometry, materials and
-//! lights, built from a pbrt-v4 file by [`crate::build`].
+//! lights, built from a pbrt-v4 file by [`crate::builder`].
 
-use crate::build::Overrides;
+use crate::builder::Overrides;
 use crate::camera::{CameraSpec, PerspectiveCamera};
 use crate::film::{Filter, PixelBounds};
 use crate::light::{Light, LightSampler};

@@ -2,7 +2,7 @@
 
 #![allow(dead_code)]
 
-use rayfarm_render::build::{Overrides, build_scene, load_scene};
+use rayfarm_render::builder::{Overrides, build_scene, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::parse::parse_str;
 use rayfarm_render::render::{Image, Progress, RenderStats, render};

@@ -5,11 +5,11 @@
 mod common;
 
 use common::{prepare_mem, render_scene, scene_from_file, scenes_root};
-use rayfarm_render::build::Overrides;
-use rayfarm_render::dist::DistError;
-use rayfarm_render::dist::embedded::{DistOptions, DistOutput, render_embedded};
-use rayfarm_render::dist::queue::{MemQueue, RayQueue};
-use rayfarm_render::dist::service::Service;
+use rayfarm_render::builder::Overrides;
+use rayfarm_render::distributed::DistError;
+use rayfarm_render::distributed::embedded::{DistOptions, DistOutput, render_embedded};
+use rayfarm_render::distributed::queue::{MemQueue, RayQueue};
+use rayfarm_render::distributed::service::Service;
 use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::{AlignedBuf, Manifest};
 use rayfarm_render::render::Image;
@@ -29,7 +29,7 @@ fn dist(
             blobs
                 .get(name)
                 .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
-                .ok_or_else(|| "not found".to_string())
+                .ok_or_else(|| "not found".into())
         },
         opts,
         q,

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{render_scene, scene_from_str};
-use rayfarm_render::build::{Overrides, load_scene};
+use rayfarm_render::builder::{Overrides, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::imageio::write_png_srgb;
 

@@ -17,7 +17,7 @@ fn load_mem(m: &Manifest, blobs: &HashMap<String, Vec<u8>>) -> Result<Scene, Str
             .unwrap()
             .get(name)
             .map(|b| AlignedBuf::from_slice(b))
-            .ok_or_else(|| "not found".to_string())
+            .ok_or_else(|| "not found".into())
     })
     .map_err(|e| e.to_string())
 }
@@ -224,7 +224,7 @@ fn bmw_m6_at_4_mib() {
     let Some(root) = common::scenes_root() else {
         return;
     };
-    let ov = rayfarm_render::build::Overrides {
+    let ov = rayfarm_render::builder::Overrides {
         spp: Some(2),
         resolution: Some(glam::UVec2::new(120, 68)),
         ..Default::default()

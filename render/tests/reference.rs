@@ -19,7 +19,7 @@
 mod common;
 
 use common::{lum, render_scene, scene_from_file, scenes_root};
-use rayfarm_render::build::Overrides;
+use rayfarm_render::builder::Overrides;
 use rayfarm_render::imageio::{ColorEncoding, read_image};
 
 struct Case {

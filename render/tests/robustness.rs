@@ -1,7 +1,7 @@
 //! Nothing panics on user input: randomly damaged scene files either load (and render)
 //! or give an error.
 
-use rayfarm_render::build::{Overrides, build_scene};
+use rayfarm_render::builder::{Overrides, build_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::parse::parse_str;
 use rayfarm_render::render::{Progress, render};

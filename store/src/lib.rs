@@ -15,12 +15,14 @@
 
 pub mod aligned;
 pub mod local;
+#[cfg(feature = "s3")]
 pub mod s3;
 #[cfg(feature = "test-server")]
 pub mod testserver;
 
 pub use aligned::AlignedBytes;
 pub use local::LocalStore;
+#[cfg(feature = "s3")]
 pub use s3::{S3Config, S3Store, StaticCredentials};
 
 /// Everything that can go wrong talking to a store; every variant names the blob and the
@@ -29,12 +31,20 @@ pub use s3::{S3Config, S3Store, StaticCredentials};
 pub enum StoreError {
     /// The blob does not exist (a missing object or file; for S3 also a HEAD 404).
     #[error("blob '{name}' not found in {location}")]
-    NotFound { name: String, location: String },
+    NotFound {
+        /// The blob.
+        name: String,
+        /// The store (`s3://bucket/prefix` or a directory).
+        location: String,
+    },
     /// A local file-system error, or a blob name that is not a safe relative path.
     #[error("I/O error on blob '{name}' in {location}: {source}")]
     Io {
+        /// The blob.
         name: String,
+        /// The store.
         location: String,
+        /// The file-system error.
         #[source]
         source: std::io::Error,
     },
@@ -42,14 +52,32 @@ pub enum StoreError {
     /// transport error (connection refused, timeout); never credentials.
     #[error("S3 request for blob '{name}' in {location} failed: {msg}")]
     S3 {
+        /// The blob.
         name: String,
+        /// The store.
         location: String,
+        /// The service's error code and message, or the transport error.
         msg: String,
     },
     /// A store or object URL that cannot be used (no bucket, no object name, unknown
     /// scheme).
     #[error("invalid store URL '{url}': {msg}")]
-    InvalidUrl { url: String, msg: String },
+    InvalidUrl {
+        /// The URL as given.
+        url: String,
+        /// What is wrong with it.
+        msg: String,
+    },
+    /// An `s3://` URL given to a build without the `s3` feature (the default `rayfarm`
+    /// binary renders and prepares locally; S3 is one feature away).
+    #[error(
+        "'{url}' is an S3 URL, but this build of rayfarm has no S3 support: rebuild with \
+         the `s3` feature (`cargo build -p rayfarm --features s3`, or `--features full`)"
+    )]
+    S3Disabled {
+        /// The URL as given.
+        url: String,
+    },
 }
 
 /// One synchronous interface to a place holding named blobs, so callers neither know the
@@ -81,11 +109,17 @@ pub trait BlobStore: Send + Sync {
 /// a [`LocalStore`] for that directory (created on the first `put`).
 pub fn open_store(url: &str) -> Result<Box<dyn BlobStore>, StoreError> {
     match parse_store_url(url)? {
+        #[cfg(feature = "s3")]
         StoreUrl::S3 { bucket, prefix } => Ok(Box::new(S3Store::new(&bucket, &prefix)?)),
+        #[cfg(not(feature = "s3"))]
+        StoreUrl::S3 { .. } => Err(StoreError::S3Disabled {
+            url: url.to_string(),
+        }),
         StoreUrl::Local(dir) => Ok(Box::new(LocalStore::new(dir))),
     }
 }
 
+#[cfg(feature = "s3")]
 /// As [`open_store`], with the S3 configuration given (credentials from a Kubernetes
 /// Secret, say) instead of taken from this process's environment.
 pub fn open_store_with(url: &str, s3: &S3Config) -> Result<Box<dyn BlobStore>, StoreError> {

@@ -54,6 +54,7 @@ pub struct Standalone {
 
 /// Run a worker with `args`; prints the error and returns a failure code.
 pub fn main(args: WorkerArgs) -> ExitCode {
+    rayfarm_telemetry::init_logging("info");
     let cfg = Config {
         orchestrator: args.orchestrator,
         token: args.token,
@@ -78,14 +79,14 @@ pub fn main(args: WorkerArgs) -> ExitCode {
     {
         Ok(rt) => rt,
         Err(e) => {
-            eprintln!("rayfarm-worker: cannot start the runtime: {e}");
+            tracing::error!("cannot start the runtime: {e}");
             return ExitCode::FAILURE;
         }
     };
     match rt.block_on(run(cfg)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("rayfarm-worker: {e:#}");
+            tracing::error!("worker failed: {e:#}");
             ExitCode::FAILURE
         }
     }

@@ -1,13 +1,11 @@
-//! The rayfarm worker process (DESIGN.md §3): one process hosts services of a render job.
-//! It registers with the orchestrator over gRPC, loads the treelets of its services from
-//! the blob store, and processes the bags assigned to it, reading and writing payloads on
-//! the Redis ray-queue shards. The library serves the `rayfarm-worker` binary and the
+//! The rayfarm worker process: one process hosts services of a render job. It registers
+//! with the orchestrator over gRPC, loads the treelets of its services from the blob
+//! store, and processes the bags assigned to it, reading and writing payloads on the
+//! Redis ray-queue shards. The library serves the `rayfarm-worker` binary and the
 //! `rayfarm worker` subcommand alike; its errors are `anyhow` reports because each one
 //! ends the process with a message.
 
 pub mod cli;
-pub mod cpu;
-pub mod metrics;
 pub mod process;
 pub mod scene;
 

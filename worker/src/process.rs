@@ -7,7 +7,6 @@
 //! orchestrator refuses it (the bags were reassigned because this worker was declared
 //! dead), the outputs are deleted again and the worker exits.
 
-use crate::metrics::{Metrics, Scope};
 use crate::scene::{JobScene, list, load_worker, open_scene, parse_services};
 use anyhow::{Context, Result, anyhow, bail};
 use rayfarm_proto::TOKEN_HEADER;
@@ -17,11 +16,12 @@ use rayfarm_proto::v1::{
     AckRequest, Assignment, AssignmentsRequest, Bag, BagMeta, HeartbeatRequest, Job, LeaveRequest,
     RegisterRequest, ReportRequest, WorkerCounters, assignment,
 };
-use rayfarm_render::dist::bag::SealedBag;
-use rayfarm_render::dist::embedded::WorkerReport;
-use rayfarm_render::dist::film_bytes::encode_film;
-use rayfarm_render::dist::service::Service;
-use rayfarm_render::dist::worker::{Worker, thread_cpu_seconds};
+use rayfarm_render::distributed::bag::SealedBag;
+use rayfarm_render::distributed::film_bytes::encode_film;
+use rayfarm_render::distributed::job::WorkerReport;
+use rayfarm_render::distributed::service::Service;
+use rayfarm_render::distributed::worker::{Worker, thread_cpu_seconds};
+use rayfarm_telemetry::metrics::{Metrics, Scope};
 use std::collections::HashSet;
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -162,7 +162,7 @@ struct Phase {
 /// Run a worker process until it is stopped; the error says why it could not go on.
 pub async fn run(cfg: Config) -> Result<()> {
     let metrics = Arc::new(Metrics::new());
-    let metrics_addr = crate::metrics::serve(metrics.clone(), cfg.metrics_addr)
+    let metrics_addr = rayfarm_telemetry::metrics::serve(metrics.clone(), cfg.metrics_addr)
         .await
         .with_context(|| format!("serving /metrics on {}", cfg.metrics_addr))?;
     // A worker serves one job at a time; its pod's labels say which.
@@ -185,9 +185,10 @@ pub async fn run(cfg: Config) -> Result<()> {
     let job = reg
         .job
         .ok_or_else(|| anyhow!("register: the reply carries no job"))?;
-    eprintln!(
-        "worker {id} ({}): registered, metrics on http://{metrics_addr}/metrics",
-        cfg.name
+    tracing::info!(
+        worker = id,
+        name = %cfg.name,
+        "registered, metrics on http://{metrics_addr}/metrics"
     );
 
     // Heartbeats run beside the work (loading a large treelet takes a while).
@@ -211,7 +212,7 @@ pub async fn run(cfg: Config) -> Result<()> {
                         rays_traced: counters.rays.load(Ordering::Relaxed),
                         bytes_sent: counters.sent.load(Ordering::Relaxed),
                         bytes_received: counters.received.load(Ordering::Relaxed),
-                        cpu_seconds: crate::cpu::process_cpu_seconds(),
+                        cpu_seconds: rayfarm_telemetry::cpu::process_cpu_seconds(),
                         resident_bytes: counters.resident.load(Ordering::Relaxed),
                     }),
                 };
@@ -294,7 +295,7 @@ pub async fn run(cfg: Config) -> Result<()> {
                 },
                 msg = fatal_rx.recv() => bail!("{}", msg.unwrap_or_else(|| "worker stopped".into())),
                 _ = sigterm.recv() => {
-                    eprintln!("worker {id}: SIGTERM: handing back and leaving");
+                    tracing::info!(worker = id, "SIGTERM: handing back and leaving");
                     if let Some(p) = phase.as_mut() {
                         commit(&mut client, id, p, "drain").await?;
                     }
@@ -349,7 +350,7 @@ pub async fn run(cfg: Config) -> Result<()> {
                 }
             }
             Some(assignment::Kind::Stop(s)) => {
-                eprintln!("worker {id}: stopping ({})", s.reason);
+                tracing::info!(worker = id, reason = %s.reason, "stopping");
                 return Ok(());
             }
             None => {}
@@ -384,7 +385,7 @@ async fn start_phase(
     // A new job's worker replaces the old one: free the old treelets before the new
     // ones load, so the two never share the memory budget.
     let prev = prev.filter(|p| p.job.job_id == job.job_id);
-    crate::cpu::release_free_memory();
+    rayfarm_telemetry::cpu::release_free_memory();
     let (s2, j2, sv) = (scene.clone(), job.clone(), services.clone());
     let mut worker = tokio::task::spawn_blocking(move || load_worker(id, &s2, &sv, &j2))
         .await
@@ -410,8 +411,9 @@ async fn start_phase(
             Default::default(),
         ),
     };
-    eprintln!(
-        "worker {id}: {} phase, hosting {} ({} resident), loaded in {:.2}s",
+    tracing::info!(
+        worker = id,
+        "{} phase, hosting {} ({} resident), loaded in {:.2}s",
         job.phase,
         list(&services),
         worker.resident_bytes,
@@ -431,15 +433,9 @@ async fn start_phase(
     })
 }
 
+/// The wire form of a sealed bag's metadata.
 fn meta(b: &SealedBag) -> BagMeta {
-    BagMeta {
-        id: b.id,
-        service: b.dest.to_string(),
-        records: b.count,
-        rays: b.rays,
-        raw_bytes: b.raw_bytes,
-        bytes: b.bytes.len() as u64,
-    }
+    BagMeta::from(&rayfarm_render::distributed::scheduler::BagMeta::from(b))
 }
 
 /// Fetch, process, store the outputs, acknowledge.
@@ -598,7 +594,7 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
         load_seconds: p.load_seconds,
         cpu_seconds: thread_cpu_seconds() - p.cpu0,
         stats: w.stats.clone(),
-        peak_rss_bytes: crate::cpu::peak_rss_bytes(),
+        peak_rss_bytes: rayfarm_telemetry::cpu::peak_rss_bytes(),
     };
     let mut req = ReportRequest {
         worker_id: id,

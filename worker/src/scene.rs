@@ -3,26 +3,18 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use rayfarm_proto::v1::Job;
-use rayfarm_render::build::Overrides;
-use rayfarm_render::dist::bag::Codec;
-use rayfarm_render::dist::embedded::apply_overrides;
-use rayfarm_render::dist::memory::load_within;
-use rayfarm_render::dist::service::Service;
-use rayfarm_render::dist::treelet::SceneIndex;
-use rayfarm_render::dist::worker::Worker;
+use rayfarm_render::builder::Overrides;
+use rayfarm_render::distributed::bag::Codec;
+use rayfarm_render::distributed::job::apply_overrides;
+use rayfarm_render::distributed::memory::load_within;
+use rayfarm_render::distributed::service::Service;
+use rayfarm_render::distributed::treelet::SceneIndex;
+use rayfarm_render::distributed::worker::Worker;
+use rayfarm_render::prepared::BlobIoError;
 use rayfarm_render::prepared::blob::BlobBytes;
-use rayfarm_render::prepared::{Manifest, parse_manifest};
+use rayfarm_render::prepared::{MANIFEST, Manifest, manifest_hash, parse_manifest};
 use rayfarm_store::{BlobStore, open_store};
 use std::sync::Arc;
-use xxhash_rust::xxh3::xxh3_64;
-
-/// The manifest's name in a prepared scene's store.
-pub const MANIFEST: &str = "manifest.json";
-
-/// The xxh3-64 of a manifest's bytes, as jobs name it (16 hex digits).
-pub fn manifest_hash(bytes: &[u8]) -> String {
-    format!("{:016x}", xxh3_64(bytes))
-}
 
 /// A prepared scene opened for a job: its store and its manifest with the job's
 /// resolution, samples and depth applied.
@@ -83,12 +75,12 @@ pub fn parse_services(names: &[String]) -> Result<Vec<Service>> {
 /// Load a worker hosting `services` of the job's scene.
 pub fn load_worker(id: u32, scene: &JobScene, services: &[Service], job: &Job) -> Result<Worker> {
     let codec = Codec::parse(&job.codec).ok_or_else(|| anyhow!("job codec '{}'", job.codec))?;
-    let fetch = |name: &str| -> Result<BlobBytes, String> {
+    let fetch = |name: &str| -> Result<BlobBytes, BlobIoError> {
         scene
             .store
             .get(name)
             .map(|b| BlobBytes::Owned(Box::new(b)))
-            .map_err(|e| e.to_string())
+            .map_err(BlobIoError::from)
     };
     let m = &scene.manifest;
     let budget = (job.worker_memory > 0).then_some(job.worker_memory);

@@ -4,7 +4,7 @@
 
 mod common;
 use common::*;
-use rayfarm_operator::local::Cluster;
+use rayfarm_orchestrator::cluster::Cluster;
 use std::time::{Duration, Instant};
 
 /// Random progress fractions of the render phase at which to act.

@@ -5,8 +5,8 @@
 
 mod common;
 use common::*;
-use rayfarm_render::dist::embedded::services_of;
-use rayfarm_render::dist::memory::{RESERVE_BYTES, data_budget, load_peak_bytes};
+use rayfarm_render::distributed::job::services_of;
+use rayfarm_render::distributed::memory::{RESERVE_BYTES, data_budget, load_peak_bytes};
 
 #[test]
 fn a_worker_memory_budget_packs_within_it_and_renders_the_same_image() {

@@ -21,7 +21,7 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
     let logs = tmpdir("rj-logs");
     let rt = tokio::runtime::Runtime::new().unwrap();
     let (st, events) = rt
-        .block_on(rayfarm_operator::localplatform::run_local(
+        .block_on(rayfarm_operator::platform::local::run_local(
             rj,
             vec![worker_exe().into()],
             Some(logs.clone()),

@@ -66,9 +66,11 @@ spec:
               valueFrom:
                 fieldRef:
                   fieldPath: metadata.name
-            # Log filter, for a tracing subscriber's EnvFilter.
+            # Log filter and format of the tracing subscriber (rayfarm-telemetry).
             - name: RUST_LOG
               value: {{ .Values.logLevel | quote }}
+            - name: RAYFARM_LOG_FORMAT
+              value: {{ .Values.logFormat | quote }}
           ports:
             - name: metrics
               containerPort: {{ .Values.metrics.port }}

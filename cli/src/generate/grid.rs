@@ -91,7 +91,7 @@ pub fn generate(spec: &GridSpec) -> Result<Generated> {
     let copy = without_lights(src, &body)?;
     // The source's size sets the spacing; its triangles the expected size.
     let mut diag = rayfarm_render::diag::Diagnostics::default();
-    let (scene, info) = rayfarm_render::build::load_scene(src, &Default::default(), &mut diag)
+    let (scene, info) = rayfarm_render::builder::load_scene(src, &Default::default(), &mut diag)
         .with_context(|| format!("loading {}", src.display()))?;
     let b = scene.world.bounds;
     let size = b.max - b.min;

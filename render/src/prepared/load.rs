@@ -2,7 +2,7 @@
 //! the renderer would have built from the scene file.
 
 use super::blob::{Blob, BlobBytes, BlobError, BlobKind, SectionRange, section_in};
-use super::records::*;
+use super::sections::*;
 use super::spec::*;
 use super::write::QuadricEntry;
 use crate::accel::{BvhNode, TriBlock, TriBvh};
@@ -24,12 +24,13 @@ pub enum LoadError {
     #[error("manifest: {0}")]
     Manifest(String),
     /// A blob could not be fetched.
-    #[error("blob '{name}': {msg}")]
+    #[error("blob '{name}': {source}")]
     Fetch {
         /// Blob name.
         name: String,
         /// What the store said.
-        msg: String,
+        #[source]
+        source: super::BlobIoError,
     },
     /// A blob is corrupt or malformed.
     #[error(transparent)]
@@ -102,12 +103,12 @@ struct BlasParts {
 /// Load the scene described by `m`, fetching blobs with `fetch(name)` (in parallel).
 pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     m: &Manifest,
-    fetch: &(dyn Fn(&str) -> Result<B, String> + Sync),
+    fetch: &(dyn Fn(&str) -> Result<B, super::BlobIoError> + Sync),
 ) -> Result<Scene, LoadError> {
     let fetch_one = |name: &str| {
-        fetch(name).map_err(|msg| LoadError::Fetch {
+        fetch(name).map_err(|source| LoadError::Fetch {
             name: name.to_string(),
-            msg,
+            source,
         })
     };
     let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();

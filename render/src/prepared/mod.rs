@@ -5,11 +5,15 @@
 pub mod blob;
 pub mod cut;
 pub mod load;
-pub mod records;
+pub mod sections;
 pub mod spec;
 pub mod write;
 
 pub use blob::{AlignedBuf, BlobError};
+
+/// The error of a blob fetch or write that the caller supplies (a store's error, kept
+/// whole with its chain of causes, or a message).
+pub type BlobIoError = Box<dyn std::error::Error + Send + Sync>;
 pub use load::{LoadError, TreeletView, load_prepared, parse_manifest};
-pub use spec::Manifest;
+pub use spec::{MANIFEST, Manifest, manifest_hash};
 pub use write::{PrepareError, PrepareOptions, prepare};

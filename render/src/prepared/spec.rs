@@ -18,6 +18,15 @@ use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::Arc;
 
+/// The manifest's name in a prepared scene's store (next to its blobs).
+pub const MANIFEST: &str = "manifest.json";
+
+/// The xxh3-64 of a manifest's bytes, as jobs name the scene they render (16 hex
+/// digits): a worker pointed at another scene's store refuses it.
+pub fn manifest_hash(bytes: &[u8]) -> String {
+    format!("{:016x}", xxhash_rust::xxh3::xxh3_64(bytes))
+}
+
 /// The `format` string of every manifest.
 pub const MANIFEST_FORMAT: &str = "rayfarm-prepared-scene";
 /// The manifest version this code writes and reads.

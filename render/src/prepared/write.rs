@@ -3,7 +3,7 @@
 
 use super::blob::{BlobKind, BlobWriter, content_name};
 use super::cut::{GroupTree, cut, grow, pack};
-use super::records::*;
+use super::sections::*;
 use super::spec::*;
 use crate::accel::{BvhNode, EMPTY_PRIM, TriBlock};
 use crate::imageio::Image;
@@ -14,7 +14,7 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
 
 /// Where `prepare` puts each finished blob: `(name, bytes)`, or a message.
-pub type BlobSink<'a> = dyn FnMut(&str, &[u8]) -> Result<(), String> + 'a;
+pub type BlobSink<'a> = dyn FnMut(&str, &[u8]) -> Result<(), super::BlobIoError> + 'a;
 
 /// How to prepare.
 #[derive(Clone, Debug)]
@@ -39,12 +39,13 @@ pub enum PrepareError {
     #[error("{0}")]
     TooBig(String),
     /// The sink could not store a blob.
-    #[error("storing '{name}': {msg}")]
+    #[error("storing '{name}': {source}")]
     Store {
         /// The blob.
         name: String,
-        /// The store's message.
-        msg: String,
+        /// The store's error.
+        #[source]
+        source: super::BlobIoError,
     },
 }
 
@@ -497,9 +498,9 @@ fn prepare_with(
         w.add(SEC_PIXELS, &pixels);
         let bytes = w.finish();
         let name = content_name(&bytes);
-        sink(&name, &bytes).map_err(|msg| PrepareError::Store {
+        sink(&name, &bytes).map_err(|source| PrepareError::Store {
             name: name.clone(),
-            msg,
+            source,
         })?;
         let instances_copied = treelets[ti]
             .iter()
@@ -551,9 +552,9 @@ fn prepare_with(
         w.add(SEC_PIXELS, &pixels);
         let bytes = w.finish();
         let name = content_name(&bytes);
-        sink(&name, &bytes).map_err(|msg| PrepareError::Store {
+        sink(&name, &bytes).map_err(|source| PrepareError::Store {
             name: name.clone(),
-            msg,
+            source,
         })?;
         partition_specs.push(PartitionSpec {
             id: pi as u32,

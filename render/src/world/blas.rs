@@ -306,13 +306,10 @@ impl Blas {
             self.tris.intersect_beating(&ray, tb)
         };
         let best = th.map(|h| {
-            let (mesh, tri) = self.locate(h.prim);
             (
                 h.t,
                 PrimHit::Tri {
                     prim: h.prim,
-                    mesh,
-                    tri,
                     b1: h.u,
                     b2: h.v,
                 },
@@ -386,9 +383,8 @@ impl Blas {
     /// Surface geometry and attributes at a hit (in this BLAS's space).
     pub fn surface(&self, prim: &PrimHit) -> (SurfaceGeom, &PrimAttrs, Option<u32>) {
         match *prim {
-            PrimHit::Tri {
-                mesh, tri, b1, b2, ..
-            } => {
+            PrimHit::Tri { prim, b1, b2 } => {
+                let (mesh, tri) = self.locate(prim);
                 let m = &self.meshes[mesh as usize];
                 (
                     m.mesh.interaction(tri, b1, b2),

@@ -99,14 +99,13 @@ impl BlasDesc {
 /// Which primitive a ray hit, with what it needs to reconstruct the surface.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum PrimHit {
-    /// A triangle, with barycentrics of its second and third vertex.
+    /// A triangle, with barycentrics of its second and third vertex. Its mesh and
+    /// triangle in the mesh are found from `prim` when the surface is built
+    /// ([`blas::Blas::surface`]), so the same value travels in ray records between
+    /// workers.
     Tri {
         /// The triangle's id in the BLAS's BVH (breaks ties between equal distances).
         prim: u32,
-        /// Mesh index in the BLAS.
-        mesh: u32,
-        /// Triangle index in the mesh.
-        tri: u32,
         /// Barycentric of vertex 1.
         b1: f32,
         /// Barycentric of vertex 2.

@@ -3,13 +3,13 @@
 
 #![allow(dead_code)]
 
-use rayfarm_operator::local::{Cluster, LocalOptions};
-use rayfarm_render::build::{Overrides, load_scene};
+use rayfarm_orchestrator::cluster::{Cluster, LocalOptions};
+use rayfarm_render::builder::{Overrides, load_scene};
 use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::prepared::{MANIFEST, manifest_hash};
 use rayfarm_render::prepared::{Manifest, PrepareOptions, prepare};
 use rayfarm_render::render::{Image, Progress, render};
 use rayfarm_store::{BlobStore, LocalStore};
-use rayfarm_worker::scene::{MANIFEST, manifest_hash};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -76,7 +76,7 @@ pub fn gallery_cut(res: (u32, u32), spp: u32, reference: bool, bytes: u64) -> Pr
         &PrepareOptions {
             treelet_bytes: bytes,
         },
-        &mut |name, data| store.put(name, data).map_err(|e| e.to_string()),
+        &mut |name, data| store.put(name, data).map_err(Into::into),
     )
     .unwrap();
     if bytes <= 1 << 20 {
@@ -145,7 +145,7 @@ pub fn assert_counts(counts: &[u32], spp: u32) {
 }
 
 /// Wait for the job to end; if it failed, print the workers' logs and panic with why.
-pub fn finish(c: Cluster, opts: &LocalOptions) -> rayfarm_operator::local::LocalOutput {
+pub fn finish(c: Cluster, opts: &LocalOptions) -> rayfarm_orchestrator::cluster::LocalOutput {
     c.wait(|_| {}).unwrap_or_else(|e| {
         dump_logs(opts);
         panic!("{e}")

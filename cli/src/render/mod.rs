@@ -1,0 +1,335 @@
+//! `rayfarm render`: load a scene, render it with a progress bar, write EXR + PNG and
+//! optional statistics. `--workers N` runs the embedded distributed renderer
+//! ([`workers`]); `--processes N` the orchestrator, Redis shards and worker processes
+//! ([`processes`], with the `processes` feature).
+
+#[cfg(feature = "processes")]
+pub mod processes;
+pub mod workers;
+
+use crate::prepare::{is_prepared, open_prepared};
+use crate::size::parse_size;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use glam::UVec2;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayfarm_render::builder::{Overrides, SceneInfo, load_scene};
+use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::imageio::{write_exr, write_png_srgb};
+use rayfarm_render::prepared::load_prepared;
+use rayfarm_render::render::{Image, Progress, render};
+use rayfarm_telemetry::cpu::process_cpu_seconds;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+/// Arguments of `rayfarm render`.
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// The pbrt-v4 scene file, or a prepared scene (its manifest.json, directory, or
+    /// s3://bucket/prefix).
+    pub scene: String,
+    /// Output EXR (default: the scene's Film filename, as .exr, in the current directory).
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Samples per pixel (overrides the scene's Sampler).
+    #[arg(long)]
+    pub spp: Option<u32>,
+    /// Image size as WxH (overrides the scene's Film).
+    #[arg(long, value_parser = parse_resolution)]
+    pub resolution: Option<UVec2>,
+    /// Maximum number of bounces (overrides the scene's Integrator).
+    #[arg(long)]
+    pub max_depth: Option<u32>,
+    /// Sampler seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Write render statistics as JSON.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+    /// Do not show the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Render distributed over this many workers (threads of this process, each holding
+    /// only its treelets); without it, the single-process renderer runs.
+    #[arg(long)]
+    pub workers: Option<u32>,
+    /// Treelet budget when cutting a scene file for `--workers` (e.g. 4MiB; default:
+    /// about one treelet per worker).
+    #[arg(long)]
+    pub treelet_bytes: Option<String>,
+    /// Ray bags are sealed at this many uncompressed bytes.
+    #[arg(long, default_value = "1MiB")]
+    pub bag_bytes: String,
+    /// Bag compression: none, lz4, zstd or zstd:LEVEL.
+    #[arg(long, default_value = "lz4")]
+    pub codec: String,
+    /// Skip the profiling pass (workers are split evenly over the services).
+    #[arg(long)]
+    pub no_profile: bool,
+    /// Memory budget of one worker (e.g. 1.5GiB) for `--workers` and `--processes`: the
+    /// allocation keeps every worker's scene data within it (less a reserve for the
+    /// runtime) and a worker refuses more.
+    #[arg(long, value_parser = parse_size)]
+    pub worker_memory: Option<u64>,
+    /// Render with this many worker processes passing rays through Redis shards (the
+    /// topology of a cluster, on this machine).
+    #[arg(long, conflicts_with = "workers")]
+    pub processes: Option<u32>,
+    /// Local `redis-server` shards to start for `--processes`.
+    #[arg(long, default_value_t = 1, requires = "processes")]
+    pub redis_shards: u32,
+    /// Use these Redis servers (comma-separated redis:// URLs) as shards instead.
+    #[arg(long, value_delimiter = ',', requires = "processes")]
+    pub redis: Vec<String>,
+}
+
+fn parse_resolution(s: &str) -> Result<UVec2, String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("resolution '{s}' must be WxH, e.g. 640x480"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad width in '{s}'"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad height in '{s}'"))?;
+    if w == 0 || h == 0 || w > 65536 || h > 65536 {
+        return Err(format!("resolution '{s}' is out of range"));
+    }
+    Ok(UVec2::new(w, h))
+}
+
+/// The statistics file.
+#[derive(Serialize)]
+struct Stats {
+    scene: String,
+    output: String,
+    width: u32,
+    height: u32,
+    spp: u32,
+    threads: usize,
+    samples: u64,
+    paths: u64,
+    rays_traced: u64,
+    closest_hit_rays: u64,
+    shadow_rays: u64,
+    bad_samples: u64,
+    triangles: usize,
+    lights: usize,
+    parse_seconds: f64,
+    build_seconds: f64,
+    render_seconds: f64,
+    wall_seconds: f64,
+    cpu_seconds: f64,
+    msamples_per_second: f64,
+    mrays_per_second: f64,
+    warnings: usize,
+}
+
+/// Write a rendered image as EXR and PNG preview, creating the output folder.
+pub fn write_outputs(exr_path: &Path, png_path: &Path, image: &Image) -> Result<()> {
+    if let Some(dir) = exr_path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    write_exr(exr_path, image.width, image.height, &image.rgb)
+        .with_context(|| format!("writing {}", exr_path.display()))?;
+    write_png_srgb(png_path, image.width, image.height, &image.rgb)
+        .with_context(|| format!("writing {}", png_path.display()))?;
+    Ok(())
+}
+
+/// The EXR and PNG paths of a render.
+pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
+    let base = args
+        .output
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(Path::new(film_name).file_name().unwrap_or_default()));
+    let exr = if base
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"))
+    {
+        base
+    } else {
+        base.with_extension("exr")
+    };
+    let png = exr.with_extension("png");
+    (exr, png)
+}
+
+/// Run `rayfarm render`.
+pub fn run(args: RenderArgs) -> Result<()> {
+    if let Some(n) = args.workers {
+        return workers::run(args, n);
+    }
+    if let Some(n) = args.processes {
+        #[cfg(feature = "processes")]
+        {
+            let p = processes::ProcessArgs {
+                processes: n,
+                redis_shards: args.redis_shards,
+                redis: args.redis.clone(),
+            };
+            return processes::run(args, p);
+        }
+        #[cfg(not(feature = "processes"))]
+        bail!(
+            "--processes {n}: this build of rayfarm has no multi-process mode; rebuild with \
+             the `processes` feature (`cargo build -p rayfarm --features processes`, or \
+             `--features full`)"
+        );
+    }
+    if args.treelet_bytes.is_some() || args.no_profile || args.worker_memory.is_some() {
+        bail!(
+            "--treelet-bytes, --no-profile and --worker-memory apply to distributed renders \
+             (--workers N or --processes N)"
+        );
+    }
+    let wall = Instant::now();
+    let ov = Overrides {
+        spp: args.spp,
+        resolution: args.resolution,
+        max_depth: args.max_depth,
+        seed: args.seed,
+    };
+    if args.spp == Some(0) {
+        bail!("--spp must be at least 1");
+    }
+    let mut diag = Diagnostics::default();
+    let (scene, info) = if is_prepared(&args.scene) {
+        let t = Instant::now();
+        let (store, m) = open_prepared(&args.scene)?;
+        let mut scene = load_prepared(&m, &|name| store.get(name).map_err(Into::into))?;
+        scene.apply_overrides(&ov);
+        let info = SceneInfo {
+            triangles: scene.world.unique_triangles(),
+            lights: scene.lights.len(),
+            build_seconds: t.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        (scene, info)
+    } else {
+        let loaded = load_scene(std::path::Path::new(&args.scene), &ov, &mut diag);
+        for w in diag.warnings() {
+            eprintln!("warning: {w}");
+        }
+        loaded.map_err(anyhow::Error::from)?
+    };
+    let (exr_path, png_path) = output_paths(&args, &scene.film.filename);
+    let size = scene.film.bounds.size();
+    if !args.quiet {
+        eprintln!(
+            "{}: {}x{} px, {} spp, {} triangles, {} lights (parsed in {:.2}s, built in {:.2}s)",
+            args.scene,
+            size.x,
+            size.y,
+            scene.settings.spp,
+            info.triangles,
+            info.lights,
+            info.parse_seconds,
+            info.build_seconds
+        );
+    }
+    let progress = Arc::new(Progress::default());
+    let bar = (!args.quiet).then(|| spawn_progress_bar(progress.clone()));
+    let result = render(&scene, args.threads, &progress);
+    if let Some((pb, handle)) = bar {
+        progress.cancel.store(false, Ordering::Relaxed);
+        handle.0.store(true, Ordering::Relaxed);
+        let _ = handle.1.join();
+        pb.finish_and_clear();
+    }
+    let (image, st) = result.context("cannot start the render threads")?;
+    write_outputs(&exr_path, &png_path, &image)?;
+    let rays = st.rays.closest + st.rays.shadow;
+    if !args.quiet {
+        eprintln!(
+            "rendered in {:.2}s: {:.2} Msamples/s, {:.2} Mrays/s -> {} (+ {})",
+            st.seconds,
+            st.samples as f64 / st.seconds / 1e6,
+            rays as f64 / st.seconds / 1e6,
+            exr_path.display(),
+            png_path.display()
+        );
+    }
+    if st.bad_samples > 0 {
+        eprintln!(
+            "warning: {} samples had NaN or infinite radiance and were discarded",
+            st.bad_samples
+        );
+    }
+    if let Some(path) = &args.stats {
+        let stats = Stats {
+            scene: args.scene.clone(),
+            output: exr_path.display().to_string(),
+            width: image.width,
+            height: image.height,
+            spp: scene.settings.spp,
+            threads: if args.threads == 0 {
+                rayon_threads()
+            } else {
+                args.threads
+            },
+            samples: st.samples,
+            paths: st.paths,
+            rays_traced: rays,
+            closest_hit_rays: st.rays.closest,
+            shadow_rays: st.rays.shadow,
+            bad_samples: st.bad_samples,
+            triangles: info.triangles,
+            lights: info.lights,
+            parse_seconds: info.parse_seconds,
+            build_seconds: info.build_seconds,
+            render_seconds: st.seconds,
+            wall_seconds: wall.elapsed().as_secs_f64(),
+            cpu_seconds: process_cpu_seconds(),
+            msamples_per_second: st.samples as f64 / st.seconds / 1e6,
+            mrays_per_second: rays as f64 / st.seconds / 1e6,
+            warnings: diag.warnings().len(),
+        };
+        let json = serde_json::to_string_pretty(&stats)?;
+        std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+type BarHandle = (
+    Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<()>,
+);
+
+fn spawn_progress_bar(progress: Arc<Progress>) -> (ProgressBar, BarHandle) {
+    let pb = ProgressBar::new(100);
+    pb.set_style(
+        ProgressStyle::with_template("{bar:40.cyan/blue} {percent:>3}% {msg} ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (pb2, stop2) = (pb.clone(), stop.clone());
+    let handle = std::thread::spawn(move || {
+        let start = Instant::now();
+        while !stop2.load(Ordering::Relaxed) {
+            let total = progress.samples_total.load(Ordering::Relaxed).max(1);
+            let done = progress.samples_done.load(Ordering::Relaxed);
+            pb2.set_length(total);
+            pb2.set_position(done);
+            let secs = start.elapsed().as_secs_f64().max(1e-3);
+            pb2.set_message(format!("{:.2} Msamples/s", done as f64 / secs / 1e6));
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    });
+    (pb, (stop, handle))
+}

@@ -1,0 +1,268 @@
+//! `rayfarm render --workers N`: the embedded distributed renderer. The scene (a pbrt-v4
+//! file, cut into treelets in memory, or a prepared scene from a store) is rendered by N
+//! worker threads that each hold only their treelets and pass rays in bags.
+
+use crate::prepare::{is_prepared, open_prepared};
+use crate::render::{RenderArgs, output_paths, write_outputs};
+use crate::size::{parse_size, show_size};
+use anyhow::{Context, Result, anyhow, bail};
+use rayfarm_render::builder::{Overrides, load_scene};
+use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::distributed::allocate::{Allocation, ServiceLoad};
+use rayfarm_render::distributed::bag::Codec;
+use rayfarm_render::distributed::embedded::{DistOptions, render_embedded};
+use rayfarm_render::distributed::job::{RunStats, apply_overrides};
+use rayfarm_render::distributed::queue::MemQueue;
+use rayfarm_render::prepared::BlobIoError;
+use rayfarm_render::prepared::blob::BlobBytes;
+use rayfarm_render::prepared::write::MIN_TREELET_BYTES;
+use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
+use rayfarm_render::scene::Scene;
+use rayfarm_telemetry::cpu::process_cpu_seconds;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::time::Instant;
+
+/// The statistics file of a distributed render.
+#[derive(Serialize)]
+struct DistStats<'a> {
+    scene: String,
+    output: String,
+    width: u32,
+    height: u32,
+    spp: u32,
+    workers: u32,
+    treelets: usize,
+    paths: u64,
+    rays_traced: u64,
+    closest_hit_rays: u64,
+    shadow_rays: u64,
+    ray_transfers: u64,
+    ray_transfers_per_path: f64,
+    bags: u64,
+    bytes_uncompressed: u64,
+    bytes_compressed: u64,
+    bytes_per_ray_transfer: f64,
+    codec: String,
+    bag_bytes: usize,
+    allocation: &'a Allocation,
+    allocation_summary: String,
+    profile: Option<&'a RunStats>,
+    profile_loads: Option<&'a Vec<ServiceLoad>>,
+    render: &'a RunStats,
+    prepare_seconds: f64,
+    render_seconds: f64,
+    wall_seconds: f64,
+    cpu_seconds: f64,
+    mrays_per_cpu_second: f64,
+    worker_memory: Option<u64>,
+    /// Workers are threads here: their scene data is `render.workers[].resident_bytes`;
+    /// this is the whole process's peak.
+    process_peak_rss_bytes: u64,
+}
+
+/// A byte budget large enough that the scene cuts into about one treelet per worker,
+/// and no larger than a worker's memory budget holds.
+pub(crate) fn default_budget(scene: &Scene, workers: u32, worker_memory: Option<u64>) -> u64 {
+    let fits = worker_memory.map_or(u64::MAX, |b| {
+        rayfarm_render::distributed::memory::data_budget(b).max(MIN_TREELET_BYTES)
+    });
+    per_worker_budget(scene, workers).min(fits)
+}
+
+fn per_worker_budget(scene: &Scene, workers: u32) -> u64 {
+    let est: u64 = scene
+        .world
+        .blases
+        .iter()
+        .map(|b| {
+            b.tri_bvh().memory_bytes() as u64
+                + b.meshes
+                    .iter()
+                    .map(|m| m.mesh.memory_bytes() as u64)
+                    .sum::<u64>()
+        })
+        .sum();
+    (est / workers.max(1) as u64).max(MIN_TREELET_BYTES)
+}
+
+/// Run the distributed render.
+pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
+    let wall = Instant::now();
+    if workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    let ov = Overrides {
+        spp: args.spp,
+        resolution: args.resolution,
+        max_depth: args.max_depth,
+        seed: args.seed,
+    };
+    let bag_bytes = parse_size(&args.bag_bytes).map_err(|e| anyhow!("--bag-bytes: {e}"))? as usize;
+    if bag_bytes < 1024 {
+        bail!("--bag-bytes must be at least 1KiB");
+    }
+    let codec = Codec::parse(&args.codec).ok_or_else(|| {
+        anyhow!(
+            "--codec '{}': expected none, lz4, zstd or zstd:LEVEL",
+            args.codec
+        )
+    })?;
+    let t_prep = Instant::now();
+    let mem: HashMap<String, Vec<u8>>;
+    let store;
+    let mut m: Manifest;
+    if is_prepared(&args.scene) {
+        if args.treelet_bytes.is_some() {
+            bail!(
+                "--treelet-bytes applies to scene files; {} is already prepared",
+                args.scene
+            );
+        }
+        let (s, man) = open_prepared(&args.scene)?;
+        store = Some(s);
+        mem = HashMap::new();
+        m = man;
+        apply_overrides(&mut m, &ov);
+    } else {
+        let mut diag = Diagnostics::default();
+        let loaded = load_scene(std::path::Path::new(&args.scene), &ov, &mut diag);
+        for w in diag.warnings() {
+            eprintln!("warning: {w}");
+        }
+        let (scene, _) = loaded.map_err(anyhow::Error::from)?;
+        let budget = match &args.treelet_bytes {
+            Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
+            None => default_budget(&scene, workers, args.worker_memory),
+        };
+        let mut blobs = HashMap::new();
+        m = prepare(
+            &scene,
+            &args.scene,
+            &PrepareOptions {
+                treelet_bytes: budget,
+            },
+            &mut |name, data| {
+                blobs.insert(name.to_string(), data.to_vec());
+                Ok(())
+            },
+        )?;
+        mem = blobs;
+        store = None;
+        if !args.quiet {
+            eprintln!(
+                "{}: cut into {} treelets of at most {}",
+                args.scene,
+                m.treelets.len(),
+                show_size(budget)
+            );
+        }
+    }
+    let prepare_seconds = t_prep.elapsed().as_secs_f64();
+    let fetch = |name: &str| -> Result<BlobBytes, BlobIoError> {
+        match &store {
+            Some(s) => s
+                .get(name)
+                .map(|b| BlobBytes::Owned(Box::new(b)))
+                .map_err(BlobIoError::from),
+            None => mem
+                .get(name)
+                .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
+                .ok_or_else(|| format!("blob {name} is not in the prepared scene").into()),
+        }
+    };
+    let opts = DistOptions {
+        workers,
+        bag_bytes,
+        codec,
+        profile: !args.no_profile,
+        worker_memory: args.worker_memory,
+        ..Default::default()
+    };
+    let (exr_path, png_path) = output_paths(&args, &m.film.filename);
+    let size = m.film.bounds.size();
+    if !args.quiet {
+        eprintln!(
+            "{}x{} px, {} spp, {} workers{}",
+            size.x,
+            size.y,
+            m.settings.spp,
+            workers,
+            if opts.profile {
+                ", profiling first"
+            } else {
+                ""
+            }
+        );
+    }
+    let t = Instant::now();
+    let out =
+        render_embedded(&m, &fetch, &opts, &MemQueue::default()).context("distributed render")?;
+    let render_seconds = t.elapsed().as_secs_f64();
+    let img = &out.image;
+    write_outputs(&exr_path, &png_path, img)?;
+    let r = &out.run;
+    let rays = r.closest_rays + r.shadow_rays;
+    let per_transfer = if r.ray_transfers > 0 {
+        r.ray_bag_bytes as f64 / r.ray_transfers as f64
+    } else {
+        0.0
+    };
+    if !args.quiet {
+        eprintln!("allocation: {}", out.allocation.summary());
+        eprintln!(
+            "rendered in {render_seconds:.2}s: {:.2} Mrays/s, {} ray transfers ({:.2} per path, {per_transfer:.1} B each), {} bags -> {} (+ {})",
+            rays as f64 / r.seconds / 1e6,
+            r.ray_transfers,
+            r.ray_transfers as f64 / r.paths.max(1) as f64,
+            r.bags,
+            exr_path.display(),
+            png_path.display()
+        );
+    }
+    if r.bad_contributions > 0 {
+        eprintln!(
+            "warning: {} contributions were NaN or infinite and were discarded",
+            r.bad_contributions
+        );
+    }
+    if let Some(path) = &args.stats {
+        let cpu = r.cpu_seconds;
+        let stats = DistStats {
+            scene: args.scene.clone(),
+            output: exr_path.display().to_string(),
+            width: img.width,
+            height: img.height,
+            spp: m.settings.spp,
+            workers,
+            treelets: m.treelets.len(),
+            paths: r.paths,
+            rays_traced: rays,
+            closest_hit_rays: r.closest_rays,
+            shadow_rays: r.shadow_rays,
+            ray_transfers: r.ray_transfers,
+            ray_transfers_per_path: r.ray_transfers as f64 / r.paths.max(1) as f64,
+            bags: r.bags,
+            bytes_uncompressed: r.bytes_uncompressed,
+            bytes_compressed: r.bytes_compressed,
+            bytes_per_ray_transfer: per_transfer,
+            codec: args.codec.clone(),
+            bag_bytes,
+            allocation: &out.allocation,
+            allocation_summary: out.allocation.summary(),
+            profile: out.profile.as_ref().map(|p| &p.0),
+            profile_loads: out.profile.as_ref().map(|p| &p.1),
+            render: r,
+            prepare_seconds,
+            render_seconds,
+            wall_seconds: wall.elapsed().as_secs_f64(),
+            cpu_seconds: process_cpu_seconds(),
+            mrays_per_cpu_second: rays as f64 / cpu.max(1e-9) / 1e6,
+            worker_memory: args.worker_memory,
+            process_peak_rss_bytes: rayfarm_telemetry::cpu::peak_rss_bytes(),
+        };
+        let json = serde_json::to_string_pretty(&stats)?;
+        std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,600 @@
+//! The Kubernetes platform: the objects a RenderJob owns (token Secret, Redis shard
+//! StatefulSet and headless Service, the orchestrator Service, one worker Deployment per
+//! service), applied with server-side apply, plus status, finalizer and events.
+
+use super::{JobRef, Platform, PlatformError, Pool, WorkerSetup};
+use crate::crd::{RenderJob, RenderJobStatus};
+use crate::reconcile::FINALIZER;
+use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
+use k8s_openapi::api::core::v1::{ObjectReference, Pod, Secret, Service};
+use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
+use kube::runtime::events::{Event, EventType, Recorder, Reporter};
+use kube::{Client, Resource, ResourceExt};
+use serde_json::{Value, json};
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Mutex;
+
+/// The field manager of every apply.
+pub const MANAGER: &str = "rayfarm-operator";
+/// Label: the RenderJob an object belongs to.
+pub const JOB_LABEL: &str = "rayfarm.dev/job";
+/// Label: the service a worker Deployment runs.
+pub const SERVICE_LABEL: &str = "rayfarm.dev/service";
+/// Label with the RenderJob's namespace, on objects kept in the operator's namespace.
+pub const JOB_NAMESPACE_LABEL: &str = "rayfarm.dev/job-namespace";
+
+/// Kubernetes as a [`Platform`].
+pub struct Kube {
+    client: Client,
+    recorder: Recorder,
+    /// Restart counts of worker containers already reported.
+    restarts: Mutex<HashMap<String, i32>>,
+    /// The operator's own namespace, where its pod (and so every orchestrator) runs.
+    home: Option<String>,
+}
+
+impl Kube {
+    /// A platform on `client`, reporting events as `controller`.
+    pub fn new(client: Client, controller: &str) -> Kube {
+        let recorder = Recorder::new(
+            client.clone(),
+            Reporter {
+                controller: controller.into(),
+                instance: std::env::var("POD_NAME").ok(),
+            },
+        );
+        Kube {
+            client,
+            recorder,
+            restarts: Mutex::new(HashMap::new()),
+            home: None,
+        }
+    }
+
+    /// The operator runs in `namespace` (`RAYFARM_NAMESPACE`, from the downward API): the
+    /// orchestrator Services of RenderJobs in other namespaces go there, since a Service
+    /// only selects pods of its own namespace.
+    pub fn with_home(mut self, namespace: Option<String>) -> Kube {
+        self.home = namespace.filter(|n| !n.is_empty());
+        self
+    }
+
+    fn api<K>(&self, ns: &str) -> Api<K>
+    where
+        K: Resource<Scope = k8s_openapi::NamespaceResourceScope>,
+        <K as Resource>::DynamicType: Default,
+    {
+        Api::namespaced(self.client.clone(), ns)
+    }
+}
+
+fn kerr(e: kube::Error) -> PlatformError {
+    PlatformError::Kube(e.to_string())
+}
+
+/// A service's name in object names: `trace[3]` → `trace-3`.
+pub fn service_slug(s: &str) -> String {
+    s.replace('[', "-").replace(']', "")
+}
+
+fn labels(job: &JobRef, component: &str) -> Value {
+    json!({
+        "app.kubernetes.io/name": "rayfarm",
+        "app.kubernetes.io/part-of": "rayfarm",
+        "app.kubernetes.io/component": component,
+        "app.kubernetes.io/managed-by": MANAGER,
+        JOB_LABEL: job.name,
+    })
+}
+
+fn owner(job: &JobRef) -> Value {
+    json!([{
+        "apiVersion": "rayfarm.dev/v1alpha1",
+        "kind": "RenderJob",
+        "name": job.name,
+        "uid": job.uid,
+        "controller": true,
+        "blockOwnerDeletion": true,
+    }])
+}
+
+fn meta(job: &JobRef, name: &str, component: &str) -> Value {
+    json!({
+        "name": name,
+        "namespace": job.namespace,
+        "labels": labels(job, component),
+        "ownerReferences": owner(job),
+    })
+}
+
+fn security() -> Value {
+    json!({
+        "runAsNonRoot": true,
+        "allowPrivilegeEscalation": false,
+        "readOnlyRootFilesystem": true,
+        "capabilities": { "drop": ["ALL"] },
+        "seccompProfile": { "type": "RuntimeDefault" },
+    })
+}
+
+/// The token Secret.
+pub fn token_secret(job: &JobRef, token: &str) -> Value {
+    json!({
+        "apiVersion": "v1",
+        "kind": "Secret",
+        "metadata": meta(job, &format!("{}-token", job.name), "token"),
+        "type": "Opaque",
+        "stringData": { "token": token },
+    })
+}
+
+/// The Redis shards: a StatefulSet of `n` and its headless Service.
+pub fn shard_objects(job: &JobRef, n: u32, image: &str) -> (Value, Value) {
+    let name = format!("{}-redis", job.name);
+    let sel = json!({ JOB_LABEL: job.name, "app.kubernetes.io/component": "redis" });
+    let sts = json!({
+        "apiVersion": "apps/v1",
+        "kind": "StatefulSet",
+        "metadata": meta(job, &name, "redis"),
+        "spec": {
+            "replicas": n,
+            "serviceName": name,
+            "podManagementPolicy": "Parallel",
+            "selector": { "matchLabels": sel },
+            "template": {
+                "metadata": { "labels": labels(job, "redis") },
+                "spec": {
+                    "securityContext": { "runAsNonRoot": true, "runAsUser": 999, "fsGroup": 999 },
+                    "containers": [{
+                        "name": "redis",
+                        "image": image,
+                        "args": ["--requirepass", "$(REDIS_PASSWORD)", "--save", "", "--appendonly", "no",
+                                 "--maxmemory-policy", "noeviction"],
+                        "env": [{ "name": "REDIS_PASSWORD", "valueFrom": { "secretKeyRef": {
+                            "name": format!("{}-token", job.name), "key": "token" } } }],
+                        "ports": [{ "name": "redis", "containerPort": 6379 }],
+                        "readinessProbe": { "tcpSocket": { "port": 6379 }, "periodSeconds": 2 },
+                        "securityContext": security(),
+                        "volumeMounts": [{ "name": "data", "mountPath": "/data" }],
+                    }],
+                    "volumes": [{ "name": "data", "emptyDir": {} }],
+                },
+            },
+        },
+    });
+    let svc = json!({
+        "apiVersion": "v1",
+        "kind": "Service",
+        "metadata": meta(job, &name, "redis"),
+        "spec": {
+            "clusterIP": "None",
+            "selector": sel,
+            "ports": [{ "name": "redis", "port": 6379 }],
+        },
+    });
+    (sts, svc)
+}
+
+/// The Service workers reach the job's orchestrator through (it runs in the operator pod).
+pub fn orchestrator_service(job: &JobRef, port: u16, home: Option<&str>) -> Value {
+    let (ns, name) = orchestrator_place(job, home);
+    let metadata = if ns == job.namespace {
+        meta(job, &name, "orchestrator")
+    } else {
+        // Owner references cannot cross namespaces: the finalizer's cleanup deletes it.
+        let mut l = labels(job, "orchestrator");
+        l[JOB_NAMESPACE_LABEL] = json!(job.namespace);
+        json!({ "name": name, "namespace": ns, "labels": l })
+    };
+    json!({
+        "apiVersion": "v1",
+        "kind": "Service",
+        "metadata": metadata,
+        "spec": {
+            "selector": { "app.kubernetes.io/part-of": "rayfarm", "app.kubernetes.io/component": "operator" },
+            "ports": [{ "name": "grpc", "port": port, "targetPort": port }],
+        },
+    })
+}
+
+/// Namespace and name of a job's orchestrator Service: `<job>-orchestrator` in the job's
+/// namespace when the operator runs there (or its namespace is unknown), else in the
+/// operator's namespace `home`, named after both (hashed when too long for a name).
+pub fn orchestrator_place(job: &JobRef, home: Option<&str>) -> (String, String) {
+    match home {
+        Some(h) if h != job.namespace => {
+            let mut base = format!("{}-{}", job.namespace, job.name);
+            if base.len() > 50 {
+                let hash = xxhash_rust::xxh3::xxh3_64(base.as_bytes());
+                base.truncate(41);
+                base = format!("{}-{:08x}", base.trim_end_matches('-'), hash as u32);
+            }
+            (h.to_string(), format!("{base}-orchestrator"))
+        }
+        _ => (job.namespace.clone(), format!("{}-orchestrator", job.name)),
+    }
+}
+
+/// The Deployment of one service's workers.
+pub fn worker_deployment(job: &JobRef, setup: &WorkerSetup, pool: &Pool) -> Value {
+    let svc = pool.service.to_string();
+    let slug = service_slug(&svc);
+    let name = format!("{}-{slug}", job.name);
+    let mut l = labels(job, "worker");
+    l[SERVICE_LABEL] = json!(slug);
+    let mut resources = json!({});
+    let mut q = serde_json::Map::new();
+    if let Some(c) = &setup.cpu {
+        q.insert("cpu".into(), json!(c));
+    }
+    if let Some(m) = &setup.memory {
+        q.insert("memory".into(), json!(m));
+    }
+    if !q.is_empty() {
+        resources = json!({ "requests": q.clone(), "limits": q });
+    }
+    let mut env = vec![
+        json!({ "name": "RAYFARM_ORCHESTRATOR", "value": setup.orchestrator_url }),
+        json!({ "name": "RAYFARM_TOKEN", "valueFrom": { "secretKeyRef": { "name": setup.token, "key": "token" } } }),
+        json!({ "name": "RAYFARM_SERVICES", "value": svc }),
+        json!({ "name": "RAYFARM_METRICS_ADDR", "value": "0.0.0.0:9100" }),
+        json!({ "name": "RAYFARM_WORKER_NAME", "valueFrom": { "fieldRef": { "fieldPath": "metadata.name" } } }),
+    ];
+    if let Some(m) = &setup.memory {
+        env.push(json!({ "name": "RAYFARM_WORKER_MEMORY_QUANTITY", "value": m }));
+    }
+    let env_from = match &setup.storage_secret {
+        Some(s) => json!([{ "secretRef": { "name": s } }]),
+        None => json!([]),
+    };
+    json!({
+        "apiVersion": "apps/v1",
+        "kind": "Deployment",
+        "metadata": { "name": name, "namespace": job.namespace, "labels": l.clone(), "ownerReferences": owner(job) },
+        "spec": {
+            "replicas": pool.replicas,
+            "selector": { "matchLabels": { JOB_LABEL: job.name, SERVICE_LABEL: slug } },
+            "template": {
+                "metadata": { "labels": l },
+                "spec": {
+                    "terminationGracePeriodSeconds": 30,
+                    "securityContext": { "runAsNonRoot": true },
+                    "containers": [{
+                        "name": "worker",
+                        "image": setup.image,
+                        "env": env,
+                        "envFrom": env_from,
+                        "ports": [{ "name": "metrics", "containerPort": 9100 }],
+                        "resources": resources,
+                        "securityContext": security(),
+                    }],
+                },
+            },
+        },
+    })
+}
+
+async fn apply<K>(api: &Api<K>, name: &str, obj: &Value) -> Result<(), PlatformError>
+where
+    K: Clone + serde::de::DeserializeOwned + std::fmt::Debug,
+{
+    api.patch(
+        name,
+        &PatchParams::apply(MANAGER).force(),
+        &Patch::Apply(obj),
+    )
+    .await
+    .map(|_| ())
+    .map_err(kerr)
+}
+
+fn secret_lookup(s: &Secret) -> impl Fn(&str) -> Option<String> + '_ {
+    move |k: &str| {
+        s.data
+            .as_ref()
+            .and_then(|d| d.get(k))
+            .and_then(|v| String::from_utf8(v.0.clone()).ok())
+            .or_else(|| s.string_data.as_ref().and_then(|d| d.get(k).cloned()))
+    }
+}
+
+impl Kube {
+    async fn s3_config(
+        &self,
+        ns: &str,
+        secret: Option<&str>,
+    ) -> Result<rayfarm_store::S3Config, PlatformError> {
+        match secret {
+            None => Ok(rayfarm_store::S3Config::from_env()),
+            Some(name) => {
+                let s: Secret = self
+                    .api::<Secret>(ns)
+                    .get(name)
+                    .await
+                    .map_err(|e| PlatformError::Store(format!("storage Secret {name}: {e}")))?;
+                Ok(rayfarm_store::S3Config::from_lookup(secret_lookup(&s)))
+            }
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl Platform for Kube {
+    async fn ensure_token(&self, job: &JobRef) -> Result<String, PlatformError> {
+        let api = self.api::<Secret>(&job.namespace);
+        let name = format!("{}-token", job.name);
+        if let Some(s) = api.get_opt(&name).await.map_err(kerr)?
+            && let Some(t) = secret_lookup(&s)("token")
+        {
+            return Ok(t);
+        }
+        let token = format!(
+            "{:016x}{:016x}",
+            rand::random::<u64>(),
+            rand::random::<u64>()
+        );
+        apply(&api, &name, &token_secret(job, &token)).await?;
+        Ok(token)
+    }
+
+    async fn ensure_shards(
+        &self,
+        job: &JobRef,
+        n: u32,
+        password: &str,
+        image: &str,
+    ) -> Result<Option<Vec<String>>, PlatformError> {
+        let (sts, svc) = shard_objects(job, n, image);
+        let name = format!("{}-redis", job.name);
+        apply(&self.api::<Service>(&job.namespace), &name, &svc).await?;
+        let api = self.api::<StatefulSet>(&job.namespace);
+        apply(&api, &name, &sts).await?;
+        let cur = api.get(&name).await.map_err(kerr)?;
+        let ready = cur
+            .status
+            .as_ref()
+            .and_then(|s| s.ready_replicas)
+            .unwrap_or(0);
+        if ready < n as i32 {
+            return Ok(None);
+        }
+        Ok(Some(
+            (0..n)
+                .map(|i| {
+                    format!(
+                        "redis://:{password}@{name}-{i}.{name}.{}.svc:6379/",
+                        job.namespace
+                    )
+                })
+                .collect(),
+        ))
+    }
+
+    async fn expose_orchestrator(&self, job: &JobRef, port: u16) -> Result<String, PlatformError> {
+        let home = self.home.as_deref();
+        let (ns, name) = orchestrator_place(job, home);
+        apply(
+            &self.api::<Service>(&ns),
+            &name,
+            &orchestrator_service(job, port, home),
+        )
+        .await?;
+        Ok(format!("http://{name}.{ns}.svc:{port}"))
+    }
+
+    async fn scale_workers(
+        &self,
+        job: &JobRef,
+        setup: &WorkerSetup,
+        pools: &[Pool],
+    ) -> Result<(), PlatformError> {
+        let api = self.api::<Deployment>(&job.namespace);
+        let mut setup = setup.clone();
+        setup.token = format!("{}-token", job.name);
+        for pool in pools {
+            let d = worker_deployment(job, &setup, pool);
+            let name = d["metadata"]["name"]
+                .as_str()
+                .unwrap_or_default()
+                .to_string();
+            apply(&api, &name, &d).await?;
+        }
+        Ok(())
+    }
+
+    async fn worker_failures(&self, job: &JobRef) -> Result<Vec<String>, PlatformError> {
+        let pods = self
+            .api::<Pod>(&job.namespace)
+            .list(&ListParams::default().labels(&format!(
+                "{JOB_LABEL}={},app.kubernetes.io/component=worker",
+                job.name
+            )))
+            .await
+            .map_err(kerr)?;
+        let mut out = Vec::new();
+        let mut seen = self
+            .restarts
+            .lock()
+            .map_err(|_| PlatformError::Kube("lock".into()))?;
+        for p in pods {
+            let name = p.name_any();
+            let st = p.status.as_ref();
+            let restarts: i32 = st
+                .and_then(|s| s.container_statuses.as_ref())
+                .map_or(0, |cs| cs.iter().map(|c| c.restart_count).sum());
+            let failed = st.and_then(|s| s.phase.as_deref()) == Some("Failed");
+            let before = seen
+                .insert(name.clone(), restarts + failed as i32)
+                .unwrap_or(0);
+            if restarts + failed as i32 > before {
+                out.push(format!("worker pod {name} failed (restarts: {restarts})"));
+            }
+        }
+        Ok(out)
+    }
+
+    async fn read_manifest(
+        &self,
+        job: &JobRef,
+        scene: &str,
+        secret: Option<&str>,
+    ) -> Result<(String, Vec<u8>), PlatformError> {
+        let cfg = self.s3_config(&job.namespace, secret).await?;
+        let base = scene
+            .strip_suffix("manifest.json")
+            .map(|b| b.trim_end_matches('/'))
+            .unwrap_or(scene)
+            .to_string();
+        let b2 = base.clone();
+        let bytes = tokio::task::spawn_blocking(move || {
+            let store = rayfarm_store::open_store_with(&b2, &cfg).map_err(|e| e.to_string())?;
+            store
+                .get("manifest.json")
+                .map(|b| b.as_slice().to_vec())
+                .map_err(|e| e.to_string())
+        })
+        .await
+        .map_err(|e| PlatformError::Store(e.to_string()))?
+        .map_err(PlatformError::Store)?;
+        Ok((base, bytes))
+    }
+
+    async fn write_output(
+        &self,
+        job: &JobRef,
+        output: &str,
+        secret: Option<&str>,
+        files: Vec<(String, Vec<u8>)>,
+    ) -> Result<String, PlatformError> {
+        let cfg = self.s3_config(&job.namespace, secret).await?;
+        let base = output.trim_end_matches('/').to_string();
+        let first = files.first().map(|f| f.0.clone()).unwrap_or_default();
+        let b2 = base.clone();
+        tokio::task::spawn_blocking(move || {
+            let store = rayfarm_store::open_store_with(&b2, &cfg).map_err(|e| e.to_string())?;
+            for (name, data) in &files {
+                store.put(name, data).map_err(|e| e.to_string())?;
+            }
+            Ok::<_, String>(())
+        })
+        .await
+        .map_err(|e| PlatformError::Store(e.to_string()))?
+        .map_err(PlatformError::Store)?;
+        Ok(format!("{base}/{first}"))
+    }
+
+    async fn cleanup(&self, job: &JobRef) -> Result<(), PlatformError> {
+        let ns = &job.namespace;
+        let lp = ListParams::default().labels(&format!("{JOB_LABEL}={}", job.name));
+        let dp = DeleteParams::background();
+        self.api::<Deployment>(ns)
+            .delete_collection(&dp, &lp)
+            .await
+            .map_err(kerr)?;
+        self.api::<StatefulSet>(ns)
+            .delete_collection(&dp, &lp)
+            .await
+            .map_err(kerr)?;
+        let orchestrator = orchestrator_place(job, self.home.as_deref());
+        for (ns, name) in [(ns.clone(), format!("{}-redis", job.name)), orchestrator] {
+            match self.api::<Service>(&ns).delete(&name, &dp).await {
+                Ok(_) => {}
+                Err(kube::Error::Api(e)) if e.code == 404 => {}
+                Err(e) => return Err(kerr(e)),
+            }
+        }
+        Ok(())
+    }
+
+    async fn patch_status(
+        &self,
+        job: &JobRef,
+        status: &RenderJobStatus,
+    ) -> Result<(), PlatformError> {
+        let api: Api<RenderJob> = self.api(&job.namespace);
+        let body = json!({
+            "apiVersion": "rayfarm.dev/v1alpha1",
+            "kind": "RenderJob",
+            "status": status,
+        });
+        api.patch_status(
+            &job.name,
+            &PatchParams::apply(MANAGER).force(),
+            &Patch::Apply(&body),
+        )
+        .await
+        .map(|_| ())
+        .map_err(kerr)
+    }
+
+    async fn add_finalizer(&self, rj: &RenderJob) -> Result<bool, PlatformError> {
+        if rj.finalizers().iter().any(|f| f == FINALIZER) {
+            return Ok(false);
+        }
+        let job = JobRef::of(rj);
+        let api: Api<RenderJob> = self.api(&job.namespace);
+        let mut f: Vec<String> = rj.finalizers().to_vec();
+        f.push(FINALIZER.into());
+        let patch = json!({ "metadata": { "finalizers": f } });
+        api.patch(&job.name, &PatchParams::default(), &Patch::Merge(&patch))
+            .await
+            .map_err(kerr)?;
+        Ok(true)
+    }
+
+    async fn remove_finalizer(&self, rj: &RenderJob) -> Result<(), PlatformError> {
+        let job = JobRef::of(rj);
+        let api: Api<RenderJob> = self.api(&job.namespace);
+        let f: Vec<String> = rj
+            .finalizers()
+            .iter()
+            .filter(|f| *f != FINALIZER)
+            .cloned()
+            .collect();
+        let patch = json!({ "metadata": { "finalizers": f } });
+        match api
+            .patch(&job.name, &PatchParams::default(), &Patch::Merge(&patch))
+            .await
+        {
+            Ok(_) => Ok(()),
+            Err(kube::Error::Api(e)) if e.code == 404 => Ok(()),
+            Err(e) => Err(kerr(e)),
+        }
+    }
+
+    async fn event(&self, job: &JobRef, warning: bool, reason: &str, message: &str) {
+        let reference = ObjectReference {
+            api_version: Some("rayfarm.dev/v1alpha1".into()),
+            kind: Some("RenderJob".into()),
+            name: Some(job.name.clone()),
+            namespace: Some(job.namespace.clone()),
+            uid: Some(job.uid.clone()),
+            ..Default::default()
+        };
+        let ev = Event {
+            type_: if warning {
+                EventType::Warning
+            } else {
+                EventType::Normal
+            },
+            reason: reason.into(),
+            note: Some(message.chars().take(1000).collect()),
+            action: "Reconcile".into(),
+            secondary: None,
+        };
+        if let Err(e) = self.recorder.publish(&ev, &reference).await {
+            tracing::warn!(job = %job.name, error = %e, "cannot publish an event");
+        }
+    }
+}
+
+/// Labels as a map (tests).
+pub fn label_map(v: &Value) -> BTreeMap<String, String> {
+    v.as_object()
+        .map(|m| {
+            m.iter()
+                .map(|(k, v)| (k.clone(), v.as_str().unwrap_or_default().to_string()))
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -1,0 +1,161 @@
+//! What the reconciler needs from the place a job runs. Kubernetes implements it with
+//! the API server ([`kubernetes`]); the local mode with processes on this machine
+//! ([`local`]). The reconciler's lifecycle code is the same for both.
+
+pub mod kubernetes;
+pub mod local;
+
+use crate::crd::{RenderJob, RenderJobStatus};
+use rayfarm_orchestrator::plan::{JobPlan, JobResult, Progress};
+use rayfarm_render::distributed::allocate::Allocation;
+use rayfarm_render::distributed::service::Service;
+
+/// Why a platform call failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PlatformError {
+    /// The Kubernetes API refused or failed.
+    #[error("kubernetes API: {0}")]
+    Kube(String),
+    /// A store could not be read or written.
+    #[error("store: {0}")]
+    Store(String),
+    /// A local process could not be started.
+    #[error("local: {0}")]
+    Local(String),
+    /// The orchestrator could not start.
+    #[error("orchestrator: {0}")]
+    Orchestrator(#[from] rayfarm_orchestrator::OrchestratorError),
+}
+
+/// The identity of a job on its platform.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct JobRef {
+    /// Namespace.
+    pub namespace: String,
+    /// Name.
+    pub name: String,
+    /// UID (owner references).
+    pub uid: String,
+    /// The spec generation.
+    pub generation: i64,
+}
+
+impl JobRef {
+    /// The identity of `rj`.
+    pub fn of(rj: &RenderJob) -> JobRef {
+        JobRef {
+            namespace: rj
+                .metadata
+                .namespace
+                .clone()
+                .unwrap_or_else(|| "default".into()),
+            name: rj.metadata.name.clone().unwrap_or_default(),
+            uid: rj.metadata.uid.clone().unwrap_or_default(),
+            generation: rj.metadata.generation.unwrap_or(0),
+        }
+    }
+}
+
+/// A worker pool of one service.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Pool {
+    /// The service its workers host.
+    pub service: Service,
+    /// Workers.
+    pub replicas: u32,
+}
+
+/// Where workers find the orchestrator and what they run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorkerSetup {
+    /// The orchestrator's gRPC URL as workers dial it.
+    pub orchestrator_url: String,
+    /// The token Secret's name (Kubernetes) or the token (local).
+    pub token: String,
+    /// Worker container image.
+    pub image: String,
+    /// CPU and memory per worker.
+    pub cpu: Option<String>,
+    /// Memory per worker.
+    pub memory: Option<String>,
+    /// Storage credentials Secret.
+    pub storage_secret: Option<String>,
+}
+
+/// The place a job runs.
+#[tonic::async_trait]
+pub trait Platform: Send + Sync + 'static {
+    /// The job's token (created once, kept in a Secret on Kubernetes).
+    async fn ensure_token(&self, job: &JobRef) -> Result<String, PlatformError>;
+    /// Create `n` ray-queue shards with `password`; their URLs once all are ready.
+    async fn ensure_shards(
+        &self,
+        job: &JobRef,
+        n: u32,
+        password: &str,
+        image: &str,
+    ) -> Result<Option<Vec<String>>, PlatformError>;
+    /// Make the orchestrator listening on `port` reachable; returns the URL workers dial.
+    async fn expose_orchestrator(&self, job: &JobRef, port: u16) -> Result<String, PlatformError>;
+    /// Run each pool at its size (create, scale up or down; 0 stops a pool).
+    async fn scale_workers(
+        &self,
+        job: &JobRef,
+        setup: &WorkerSetup,
+        pools: &[Pool],
+    ) -> Result<(), PlatformError>;
+    /// Worker failures seen since the last call (for events; the job goes on).
+    async fn worker_failures(&self, job: &JobRef) -> Result<Vec<String>, PlatformError>;
+    /// The store URL and manifest bytes of the prepared scene at `scene`.
+    async fn read_manifest(
+        &self,
+        job: &JobRef,
+        scene: &str,
+        secret: Option<&str>,
+    ) -> Result<(String, Vec<u8>), PlatformError>;
+    /// Write the output files under `output`; returns the EXR's URL.
+    async fn write_output(
+        &self,
+        job: &JobRef,
+        output: &str,
+        secret: Option<&str>,
+        files: Vec<(String, Vec<u8>)>,
+    ) -> Result<String, PlatformError>;
+    /// Remove the job's workers and shards (what owner references do not).
+    async fn cleanup(&self, job: &JobRef) -> Result<(), PlatformError>;
+    /// Replace the job's status.
+    async fn patch_status(
+        &self,
+        job: &JobRef,
+        status: &RenderJobStatus,
+    ) -> Result<(), PlatformError>;
+    /// Add the finalizer (true if it was added now).
+    async fn add_finalizer(&self, rj: &RenderJob) -> Result<bool, PlatformError>;
+    /// Remove the finalizer.
+    async fn remove_finalizer(&self, rj: &RenderJob) -> Result<(), PlatformError>;
+    /// Publish an event about the job.
+    async fn event(&self, job: &JobRef, warning: bool, reason: &str, message: &str);
+}
+
+/// A running orchestrator as the reconciler sees it.
+pub trait JobRuntime: Send + Sync {
+    /// Progress of the current phase.
+    fn progress(&self) -> Progress;
+    /// The render phase's allocation, once chosen.
+    fn allocation(&self) -> Option<Allocation>;
+    /// The result, once (after success).
+    fn take_result(&self) -> Option<JobResult>;
+    /// Stop the job (deletion, suspension).
+    fn stop(&self, why: &str);
+}
+
+/// Starts orchestrators.
+#[tonic::async_trait]
+pub trait Orchestrators: Send + Sync + 'static {
+    /// Start one for `plan` listening on `port` (0: any).
+    async fn start(
+        &self,
+        plan: JobPlan,
+        port: u16,
+    ) -> Result<(Box<dyn JobRuntime>, u16), PlatformError>;
+}

@@ -1,0 +1,94 @@
+//! What the orchestrator is asked to run, and what it hands back.
+
+use rayfarm_render::distributed::allocate::{Allocation, CostModel, ServiceLoad};
+use rayfarm_render::distributed::job::RunStats;
+use rayfarm_render::film::PixelBuffer;
+use rayfarm_render::prepared::Manifest;
+use rayfarm_render::render::Image;
+use std::time::Duration;
+
+/// A render job as the orchestrator runs it.
+#[derive(Clone)]
+pub struct JobPlan {
+    /// The job's name in metrics (`namespace/name` of a RenderJob; empty for the one job
+    /// of a `--processes` render).
+    pub name: String,
+    /// Workers must present this token.
+    pub token: String,
+    /// Blob store URL of the prepared scene.
+    pub store_url: String,
+    /// The manifest with the job's overrides applied.
+    pub manifest: Manifest,
+    /// xxh3-64 (hex) of the manifest's bytes in the store.
+    pub manifest_hash: String,
+    /// Redis URLs of the ray-queue shards.
+    pub shards: Vec<String>,
+    /// Worker processes the job runs with (the phase starts when they registered).
+    pub workers: u32,
+    /// Bags are sealed at this many uncompressed bytes.
+    pub bag_bytes: u64,
+    /// Bag codec name (`lz4`, `zstd:1`, `none`).
+    pub codec: String,
+    /// Profiling pass: film width and path depth (`None`: an even split, no profiling).
+    pub profile: Option<(u32, u32)>,
+    /// Cost model of the allocation.
+    pub cost: CostModel,
+    /// How often workers heartbeat.
+    pub heartbeat: Duration,
+    /// A worker silent for this long is dead.
+    pub dead_after: Duration,
+    /// Bags a worker holds at most (sent, not yet acknowledged).
+    pub in_hand: usize,
+    /// Waiting for workers to register, or for any progress, fails after this long.
+    pub stall_after: Duration,
+    /// Memory budget of one worker in bytes: the allocation respects it and workers
+    /// refuse more (`--worker-memory`; on Kubernetes the worker's memory limit).
+    pub worker_memory: Option<u64>,
+    /// Give the services of a dead worker to live ones (local mode); on Kubernetes the
+    /// Deployment restarts the worker instead.
+    pub adopt: bool,
+}
+
+/// What one phase (profiling or final) produced.
+#[derive(Clone)]
+pub struct PhaseResult {
+    /// The statistics summed over the workers' reports.
+    pub run: RunStats,
+    /// Workers declared dead during the phase.
+    pub deaths: u32,
+}
+
+/// The result of a job.
+pub struct JobResult {
+    /// The image.
+    pub image: Image,
+    /// The film sums.
+    pub film: PixelBuffer,
+    /// Samples counted per pixel.
+    pub sample_counts: Vec<u32>,
+    /// The allocation of the final phase.
+    pub allocation: Allocation,
+    /// The profiling phase and the loads it measured.
+    pub profile: Option<(PhaseResult, Vec<ServiceLoad>)>,
+    /// The final phase.
+    pub render: PhaseResult,
+    /// What happened, in order (deaths, reassignments, phases).
+    pub events: Vec<String>,
+}
+
+/// Where a job stands.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Progress {
+    /// `waiting`, `profiling`, `rendering`, `succeeded` or `failed`.
+    pub phase: String,
+    /// Paths completed in the current phase.
+    pub paths_done: u64,
+    /// Paths of the current phase.
+    pub paths_total: u64,
+    /// Live workers.
+    pub workers: u32,
+    /// Workers declared dead so far.
+    pub deaths: u32,
+    /// Why the job failed.
+    pub error: Option<String>,
+}

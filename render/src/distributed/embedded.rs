@@ -1,0 +1,437 @@
+//! The embedded runtime: every worker is a thread of this process, bags wait in a
+//! [`RayQueue`], and one [`BagScheduler`] behind a mutex schedules them. The same worker
+//! and orchestrator code runs in the process and Kubernetes modes.
+
+use super::allocate::{Allocation, CostModel, Fit, ServiceLoad, allocate_within};
+use super::bag::{Codec, SealedBag};
+use super::job::{
+    RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides, services_of,
+};
+use super::memory::{data_budget, load_peak_bytes, load_within};
+use super::queue::RayQueue;
+use super::scheduler::{BagMeta, BagScheduler, JobStatus};
+use super::service::Service;
+use super::treelet::SceneIndex;
+use super::worker::{Worker, thread_cpu_seconds};
+use super::{DistError, Fetch};
+use crate::film::PixelBuffer;
+use crate::prepared::spec::Manifest;
+use crate::render::Image;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Instant;
+
+/// How to run a distributed render.
+#[derive(Clone, Debug)]
+pub struct DistOptions {
+    /// Worker budget.
+    pub workers: u32,
+    /// Bags are sealed at this many uncompressed bytes.
+    pub bag_bytes: usize,
+    /// Bag compression.
+    pub codec: Codec,
+    /// Run the profiling pass to size the allocation (else: even split).
+    pub profile: bool,
+    /// Profiling film width (height follows the scene's aspect).
+    pub profile_width: u32,
+    /// Profiling path depth.
+    pub profile_depth: u32,
+    /// Bags assigned ahead to one worker.
+    pub inbox_depth: usize,
+    /// Cost model of the allocation.
+    pub cost: CostModel,
+    /// Workers processing bags at the same time (0: one per core). Threads beyond the
+    /// cores only time-slice and evict each other's treelets from the caches.
+    pub concurrency: usize,
+    /// Every worker also hosts the root treelet (the top of the scene's BVH), so rays
+    /// spawned anywhere start tracing where they are.
+    pub replicate_root: bool,
+    /// Memory budget of one worker in bytes (`--worker-memory`): the allocation keeps
+    /// every worker's scene data within it and a worker refuses more.
+    pub worker_memory: Option<u64>,
+}
+
+impl Default for DistOptions {
+    fn default() -> Self {
+        DistOptions {
+            workers: 8,
+            bag_bytes: 1 << 20,
+            codec: Codec::Lz4,
+            profile: true,
+            profile_width: 960,
+            profile_depth: 5,
+            inbox_depth: 2,
+            cost: CostModel::default(),
+            concurrency: 0,
+            replicate_root: false,
+            worker_memory: None,
+        }
+    }
+}
+
+/// The result of a distributed render.
+pub struct DistOutput {
+    /// The image.
+    pub image: Image,
+    /// The film sums it was resolved from.
+    pub film: PixelBuffer,
+    /// Samples counted per pixel of the crop window.
+    pub sample_counts: Vec<u32>,
+    /// The allocation used.
+    pub allocation: Allocation,
+    /// The profiling run, if any, and the loads it measured.
+    pub profile: Option<(RunStats, Vec<ServiceLoad>)>,
+    /// The final run.
+    pub run: RunStats,
+}
+
+/// Render `m` with the embedded runtime.
+pub fn render_embedded(
+    m: &Manifest,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+) -> Result<DistOutput, DistError> {
+    let idx = Arc::new(SceneIndex::new(m)?);
+    let services = services_of(m);
+    let bytes = |ss: &[Service]| load_peak_bytes(m, ss);
+    let fit = opts.worker_memory.map(|b| Fit {
+        bytes: &bytes,
+        budget: data_budget(b),
+    });
+    if let Some(f) = &fit {
+        // Say now, before anything loads, if the budget cannot hold the scene.
+        allocate_within(&[], &services, opts.workers, &opts.cost, Some(f))?;
+    }
+    let (allocation, profile) = if opts.profile {
+        let pm = profile_manifest(m, opts);
+        let one: Vec<Vec<Service>> = services.iter().map(|s| vec![*s]).collect();
+        let run = run_job(&pm, &idx, fetch, &one, opts, queue)?;
+        let loads = loads_of(&run.1);
+        let a = allocate_within(&loads, &services, opts.workers, &opts.cost, fit.as_ref())?;
+        (a, Some((run.1, loads)))
+    } else {
+        let a = allocate_within(&[], &services, opts.workers, &opts.cost, fit.as_ref())?;
+        (a, None)
+    };
+    let mut allocation = allocation;
+    if opts.replicate_root {
+        let root = Service::Trace(m.root_treelet);
+        for w in &mut allocation.workers {
+            let mut with = w.clone();
+            with.push(root);
+            if !w.contains(&root) && fit.as_ref().is_none_or(|f| bytes(&with) <= f.budget) {
+                w.push(root);
+                w.sort();
+            }
+        }
+    }
+    let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, queue)?;
+    let size = m.film.bounds.size();
+    let image = Image {
+        width: size.x,
+        height: size.y,
+        rgb: film.resolve(m.film.imaging_ratio),
+    };
+    Ok(DistOutput {
+        image,
+        film,
+        sample_counts: counts,
+        allocation,
+        profile,
+        run,
+    })
+}
+
+/// The profiling job: low resolution in the scene's aspect, 1 spp, limited depth.
+fn profile_manifest(m: &Manifest, opts: &DistOptions) -> Manifest {
+    let mut pm = m.clone();
+    apply_overrides(
+        &mut pm,
+        &profile_overrides(m, opts.profile_width, opts.profile_depth),
+    );
+    pm
+}
+
+/// What the scheduler lock guards: the orchestrator and which workers are waiting.
+struct Sched {
+    orch: BagScheduler,
+    waiting: Vec<bool>,
+}
+
+/// Shared state of a run. Each worker waits on its own condition variable and is woken
+/// only when work is assigned to it (or the job ends): no thundering herd.
+struct Shared<'a> {
+    sched: Mutex<Sched>,
+    permits: Mutex<usize>,
+    permit_freed: Condvar,
+    wakes: Vec<Condvar>,
+    queue: &'a dyn RayQueue,
+    abort: Mutex<Option<String>>,
+}
+
+/// How long a worker with partial bags waits for more work before sealing them.
+const LINGER: std::time::Duration = std::time::Duration::from_millis(2);
+
+impl Shared<'_> {
+    fn submit(&self, from: Option<u32>, b: SealedBag) {
+        let m = BagMeta::from(&b);
+        self.queue.put(b.id, b.bytes);
+        let r = self.sched.lock().map(|mut s| {
+            let r = s.orch.submit(from, m);
+            self.wake_ready(&s);
+            r
+        });
+        match r {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => self.abort(e.to_string()),
+            Err(_) => self.abort("scheduler lock poisoned".into()),
+        }
+    }
+
+    /// Wake the waiting workers that have work, or all of them if the job is over.
+    fn wake_ready(&self, s: &Sched) {
+        let over = s.orch.status() != JobStatus::Running;
+        for (w, &waiting) in s.waiting.iter().enumerate() {
+            if waiting && (over || s.orch.has_work_for(w as u32)) {
+                self.wakes[w].notify_one();
+            }
+        }
+    }
+
+    fn abort(&self, msg: String) {
+        if let Ok(mut a) = self.abort.lock()
+            && a.is_none()
+        {
+            *a = Some(msg);
+        }
+        for c in &self.wakes {
+            c.notify_all();
+        }
+    }
+
+    /// Wait for a turn to process (bounded concurrency).
+    fn acquire(&self) {
+        if let Ok(mut p) = self.permits.lock() {
+            while *p == 0 {
+                match self.permit_freed.wait(p) {
+                    Ok(g) => p = g,
+                    Err(_) => return,
+                }
+            }
+            *p -= 1;
+        }
+    }
+
+    fn release(&self) {
+        if let Ok(mut p) = self.permits.lock() {
+            *p += 1;
+        }
+        self.permit_freed.notify_one();
+    }
+
+    fn aborted(&self) -> bool {
+        self.abort.lock().map(|a| a.is_some()).unwrap_or(true)
+    }
+}
+
+type JobResult = (PixelBuffer, RunStats, Vec<u32>);
+
+/// Run one job with workers hosting `workers[i]`.
+fn run_job(
+    m: &Manifest,
+    idx: &Arc<SceneIndex>,
+    fetch: &Fetch<'_>,
+    workers: &[Vec<Service>],
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+) -> Result<JobResult, DistError> {
+    let start = Instant::now();
+    let mut orch = BagScheduler::new(opts.inbox_depth.max(1));
+    let ids: Vec<u32> = workers.iter().map(|s| orch.add_worker(s.clone())).collect();
+    let shared = Shared {
+        sched: Mutex::new(Sched {
+            orch,
+            waiting: vec![false; ids.len()],
+        }),
+        wakes: ids.iter().map(|_| Condvar::new()).collect(),
+        permits: Mutex::new(if opts.concurrency == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            opts.concurrency
+        }),
+        permit_freed: Condvar::new(),
+        queue,
+        abort: Mutex::new(None),
+    };
+    for bag in camera_bags(m) {
+        shared.submit(None, bag);
+    }
+    let b = m.film.bounds;
+    let results: Vec<Result<(Worker, f64, f64), DistError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = ids
+            .iter()
+            .zip(workers)
+            .map(|(&id, services)| {
+                let shared = &shared;
+                let idx = idx.clone();
+                std::thread::Builder::new()
+                    .name(format!("rayfarm-worker-{id}"))
+                    .spawn_scoped(scope, move || {
+                        worker_loop(id, services, m, idx, fetch, opts, shared)
+                    })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| match h {
+                Ok(h) => h
+                    .join()
+                    .unwrap_or_else(|_| Err(DistError::Worker("a worker thread panicked".into()))),
+                Err(e) => Err(DistError::Worker(format!(
+                    "cannot start a worker thread: {e}"
+                ))),
+            })
+            .collect()
+    });
+    let mut done = Vec::new();
+    for r in results {
+        done.push(r?);
+    }
+    if let Ok(Some(msg)) = shared.abort.lock().map(|a| a.clone()) {
+        return Err(DistError::Job(msg));
+    }
+    let orch = shared
+        .sched
+        .into_inner()
+        .map_err(|_| DistError::Worker("scheduler lock poisoned".into()))?
+        .orch;
+    match orch.status() {
+        JobStatus::Complete => {}
+        JobStatus::Failed(msg) => return Err(DistError::Job(msg)),
+        JobStatus::Running => {
+            return Err(DistError::Job(
+                "workers stopped before the job completed".into(),
+            ));
+        }
+    }
+    let mut film = PixelBuffer::new(b.size());
+    let mut counts = vec![0u32; b.area() as usize];
+    let mut reports = Vec::new();
+    for (w, load, cpu) in done {
+        if let Some(f) = w.film() {
+            film.merge(f);
+            for (c, x) in counts.iter_mut().zip(w.sample_counts()) {
+                *c += x;
+            }
+        }
+        reports.push(WorkerReport {
+            id: w.id,
+            services: w.services().iter().map(|s| s.to_string()).collect(),
+            treelets: w.treelet_ids(),
+            resident_bytes: w.resident_bytes,
+            load_seconds: load,
+            cpu_seconds: cpu,
+            stats: w.stats.clone(),
+            peak_rss_bytes: 0,
+        });
+    }
+    let run = RunStats::from_reports(m, start.elapsed().as_secs_f64(), reports, orch.stats());
+    Ok((film, run, counts))
+}
+
+/// One worker thread: load, then take bags until the job is over.
+fn worker_loop(
+    id: u32,
+    services: &[Service],
+    m: &Manifest,
+    idx: Arc<SceneIndex>,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    shared: &Shared,
+) -> Result<(Worker, f64, f64), DistError> {
+    let t0 = Instant::now();
+    let load = || Worker::load(id, services, m, idx, fetch, opts.bag_bytes, opts.codec);
+    let mut w = match load_within(m, id, services, opts.worker_memory, load) {
+        Ok(w) => w,
+        Err(e) => {
+            shared.abort(format!("worker {id} ({}): {e}", list(services)));
+            return Err(e);
+        }
+    };
+    let load = t0.elapsed().as_secs_f64();
+    // Work is measured from here: loading is reported apart (as for the single process,
+    // whose throughput counts rendering only).
+    let cpu0 = thread_cpu_seconds();
+    let poisoned = || DistError::Worker("scheduler lock poisoned".into());
+    let me = id as usize;
+    'outer: loop {
+        let bag = {
+            let mut s = shared.sched.lock().map_err(|_| poisoned())?;
+            let mut lingered = false;
+            loop {
+                if shared.aborted() || s.orch.status() != JobStatus::Running {
+                    break 'outer;
+                }
+                if let Some(b) = s.orch.take(id)? {
+                    break b;
+                }
+                if w.has_pending() {
+                    if !lingered {
+                        // Low traffic: wait a moment for more work before sealing.
+                        lingered = true;
+                        s.waiting[me] = true;
+                        s = shared.wakes[me]
+                            .wait_timeout(s, LINGER)
+                            .map_err(|_| poisoned())?
+                            .0;
+                        s.waiting[me] = false;
+                        continue;
+                    }
+                    drop(s);
+                    w.flush(&mut |b| shared.submit(Some(id), b));
+                    s = shared.sched.lock().map_err(|_| poisoned())?;
+                    lingered = false;
+                    continue;
+                }
+                s.orch.idle(id)?;
+                shared.wake_ready(&s);
+                if s.orch.status() != JobStatus::Running {
+                    break 'outer;
+                }
+                s.waiting[me] = true;
+                s = shared.wakes[me].wait(s).map_err(|_| poisoned())?;
+                s.waiting[me] = false;
+            }
+        };
+        let Some(bytes) = shared.queue.take(bag.id) else {
+            let mut s = shared.sched.lock().map_err(|_| poisoned())?;
+            s.orch.fail(id, bag.id, "its payload is not in the queue")?;
+            shared.wake_ready(&s);
+            continue;
+        };
+        shared.acquire();
+        let r = w.process_bag(bag.id, &bytes, &mut |b| shared.submit(Some(id), b));
+        shared.release();
+        let mut s = shared.sched.lock().map_err(|_| poisoned())?;
+        match r {
+            Ok(out) => {
+                s.orch.paths_generated(out.paths_generated);
+                s.orch.paths_finished(out.paths_finished);
+                s.orch.ack(id, bag.id)?;
+            }
+            Err(e) => {
+                // The bag is reported and the worker carries on (the job fails).
+                s.orch.fail(id, bag.id, &e.to_string())?;
+            }
+        }
+        shared.wake_ready(&s);
+    }
+    Ok((w, load, thread_cpu_seconds() - cpu0))
+}
+
+fn list(s: &[Service]) -> String {
+    s.iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
+}

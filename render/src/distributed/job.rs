@@ -1,0 +1,225 @@
+//! What every runtime of a distributed job shares (the embedded threads, the worker
+//! processes, the orchestrator): the job's manifest with overrides applied, its
+//! services, the profiling pass's settings and measured loads, the camera bags that
+//! start a job, and the per-run statistics and worker reports.
+
+use super::allocate::ServiceLoad;
+use super::bag::{BagBuilder, Codec, SealedBag};
+use super::records::{CameraTask, Record};
+use super::scheduler::SchedulerStats;
+use super::service::Service;
+use super::shading::{light_images, material_image_sets};
+use super::worker::{CAMERA_TILE, WorkerStats};
+use crate::builder::Overrides;
+use crate::prepared::spec::{Manifest, film_from_spec, film_spec};
+use glam::UVec2;
+use serde::Serialize;
+
+/// One worker's account of a run.
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
+pub struct WorkerReport {
+    /// Worker id.
+    pub id: u32,
+    /// Services hosted.
+    pub services: Vec<String>,
+    /// Treelets held resident.
+    pub treelets: Vec<u32>,
+    /// Bytes of geometry and images held.
+    pub resident_bytes: u64,
+    /// Seconds to load.
+    pub load_seconds: f64,
+    /// Thread CPU seconds of work (after loading).
+    pub cpu_seconds: f64,
+    /// What it did.
+    pub stats: WorkerStats,
+    /// Peak resident memory of the worker's process when it reported (`VmHWM`), in
+    /// bytes; 0 where workers are threads of one process (the embedded runtime).
+    #[serde(default)]
+    pub peak_rss_bytes: u64,
+}
+
+/// One job (profiling or final) run.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunStats {
+    /// Film resolution.
+    pub resolution: UVec2,
+    /// Samples per pixel.
+    pub spp: u32,
+    /// Wall seconds from start to completion.
+    pub seconds: f64,
+    /// Longest worker load.
+    pub load_seconds: f64,
+    /// Thread CPU seconds of work over all workers (loading excluded).
+    pub cpu_seconds: f64,
+    /// Rays in bags that crossed services.
+    pub ray_transfers: u64,
+    /// Bags sent.
+    pub bags: u64,
+    /// Uncompressed payload bytes of all bags.
+    pub bytes_uncompressed: u64,
+    /// Bytes of all bags as sent.
+    pub bytes_compressed: u64,
+    /// Bytes of the bags that carried rays, as sent.
+    pub ray_bag_bytes: u64,
+    /// Their uncompressed payload bytes.
+    pub ray_bag_bytes_uncompressed: u64,
+    /// Closest-hit rays.
+    pub closest_rays: u64,
+    /// Shadow rays.
+    pub shadow_rays: u64,
+    /// Paths.
+    pub paths: u64,
+    /// Samples that reached the film.
+    pub film_samples: u64,
+    /// NaN / infinite contributions discarded.
+    pub bad_contributions: u64,
+    /// Seconds spent compressing (all workers).
+    pub compress_seconds: f64,
+    /// Per worker.
+    pub workers: Vec<WorkerReport>,
+    /// The scheduler's counts.
+    pub orchestrator: SchedulerStats,
+}
+
+impl RunStats {
+    /// Sum the workers' accounts of a run of `m` that took `seconds`.
+    pub fn from_reports(
+        m: &Manifest,
+        seconds: f64,
+        workers: Vec<WorkerReport>,
+        orchestrator: SchedulerStats,
+    ) -> RunStats {
+        let mut run = RunStats {
+            resolution: m.film.resolution,
+            spp: m.settings.spp,
+            seconds,
+            load_seconds: 0.0,
+            cpu_seconds: 0.0,
+            ray_transfers: 0,
+            bags: 0,
+            bytes_uncompressed: 0,
+            bytes_compressed: 0,
+            ray_bag_bytes: 0,
+            ray_bag_bytes_uncompressed: 0,
+            closest_rays: 0,
+            shadow_rays: 0,
+            paths: 0,
+            film_samples: 0,
+            bad_contributions: 0,
+            compress_seconds: 0.0,
+            workers: Vec::new(),
+            orchestrator,
+        };
+        for w in &workers {
+            let s = &w.stats;
+            run.load_seconds = run.load_seconds.max(w.load_seconds);
+            run.cpu_seconds += w.cpu_seconds;
+            run.ray_transfers += s.rays_out;
+            run.bags += s.bags_out;
+            run.bytes_uncompressed += s.raw_bytes_out;
+            run.bytes_compressed += s.bytes_out;
+            run.ray_bag_bytes += s.ray_bag_bytes_out;
+            run.ray_bag_bytes_uncompressed += s.ray_bag_raw_bytes_out;
+            run.closest_rays += s.closest_rays;
+            run.shadow_rays += s.shadow_rays;
+            run.paths += s.paths_generated;
+            run.film_samples += s.film_samples;
+            run.bad_contributions += s.bad_contributions;
+            run.compress_seconds += s.compress_seconds;
+        }
+        run.workers = workers;
+        run
+    }
+}
+
+/// Apply command-line overrides to a manifest (as [`crate::scene::Scene::apply_overrides`]).
+pub fn apply_overrides(m: &mut Manifest, ov: &Overrides) {
+    if let Some(spp) = ov.spp {
+        m.settings.spp = spp;
+    }
+    if let Some(d) = ov.max_depth {
+        m.settings.max_depth = d;
+    }
+    if let Some(s) = ov.seed {
+        m.settings.seed = s;
+    }
+    if let Some(res) = ov.resolution {
+        let mut f = film_from_spec(&m.film);
+        f.set_resolution(res);
+        m.film = film_spec(&f);
+        m.camera.params.resolution = res;
+    }
+}
+
+/// Every service of a prepared scene: one per treelet, Shade when some material reads an
+/// image that is in no treelet, and Accum.
+pub fn services_of(m: &Manifest) -> Vec<Service> {
+    let mut s: Vec<Service> = (0..m.treelets.len() as u32).map(Service::Trace).collect();
+    let lights = light_images(m);
+    let needs_shade = material_image_sets(m).iter().flatten().any(|&i| {
+        !lights.contains(&i)
+            && m.images
+                .get(i as usize)
+                .is_some_and(|im| im.copied_into.is_empty())
+    });
+    if needs_shade {
+        s.push(Service::Shade);
+    }
+    s.push(Service::Accum);
+    s
+}
+
+/// The overrides that turn a job into its profiling pass: `width` pixels wide (at most
+/// the film's) in the film's aspect, 1 spp, paths of at most `depth` bounces.
+pub fn profile_overrides(m: &Manifest, width: u32, depth: u32) -> Overrides {
+    let res = m.film.resolution;
+    let w = width.min(res.x).max(1);
+    let h = ((w as f64 * res.y as f64 / res.x as f64).round() as u32).max(1);
+    Overrides {
+        spp: Some(1),
+        resolution: Some(UVec2::new(w, h)),
+        max_depth: Some(depth),
+        seed: None,
+    }
+}
+
+/// Per-service loads measured by a profiling run (one service per worker).
+pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
+    let mut out = Vec::new();
+    for w in &run.workers {
+        for (name, work) in &w.stats.work {
+            if let Some(s) = Service::parse(name) {
+                out.push(ServiceLoad {
+                    service: s,
+                    requests: work.requests,
+                    compute_seconds: work.compute_seconds,
+                    bytes: work.bytes,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The job's input: one bag per camera tile (all of its samples) for the root treelet,
+/// with ids `1 << 63 | n` (workers number their bags below that).
+pub fn camera_bags(m: &Manifest) -> Vec<SealedBag> {
+    let b = m.film.bounds;
+    let root = Service::Trace(m.root_treelet);
+    let mut out = Vec::new();
+    for y0 in (b.min.y..b.max.y).step_by(CAMERA_TILE as usize) {
+        for x0 in (b.min.x..b.max.x).step_by(CAMERA_TILE as usize) {
+            let mut bb = BagBuilder::new(root, m.film.resolution.x);
+            bb.push(&Record::Camera(CameraTask {
+                x0,
+                y0,
+                w: CAMERA_TILE.min(b.max.x - x0),
+                h: CAMERA_TILE.min(b.max.y - y0),
+                s0: 0,
+                s1: m.settings.spp,
+            }));
+            out.push(bb.seal((1 << 63) | out.len() as u64, Codec::None));
+        }
+    }
+    out
+}

@@ -1,0 +1,624 @@
+//! The records that move between services, and their compact, versioned wire form.
+//!
+//! Integers are LEB128 varints (ids are small and, sorted, delta-friendly), floats are
+//! raw little-endian f32 (rays are continued bit-exactly, so nothing is quantised), and
+//! fields that a record's flags say are implied (a fresh camera path's throughput, an
+//! infinite `tmax`, an empty hit) are not written at all.
+
+use crate::integrator::PathState;
+use crate::world::PrimHit;
+use glam::{UVec2, Vec2, Vec3};
+
+pub use super::wire::{CodecError, Reader, Writer};
+
+/// A non-negative distance rounded down to its top 16 bits (bfloat16).
+fn t16(t: f32) -> u16 {
+    if t.is_nan() || t <= 0.0 {
+        return 0;
+    }
+    (t.to_bits() >> 16) as u16
+}
+
+/// The distance a [`t16`] stands for: never above the original.
+fn f16_down(b: u16) -> f32 {
+    f32::from_bits((b as u32) << 16)
+}
+
+/// A node still to visit: instance, node of the instance's BVH (`u32::MAX`: only its
+/// analytic shapes), and the distance at which the ray enters it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Entry {
+    /// Instance.
+    pub inst: u32,
+    /// Node, or `u32::MAX`.
+    pub node: u32,
+    /// Entry distance.
+    pub t: f32,
+}
+
+/// The closest hit found so far, and the treelet that holds its geometry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HitRef {
+    /// Distance.
+    pub t: f32,
+    /// Instance.
+    pub inst: u32,
+    /// Primitive.
+    pub prim: PrimHit,
+    /// Treelet holding the primitive's geometry (where the hit is shaded).
+    pub treelet: u32,
+}
+
+/// A ray in flight: a path's next segment (closest hit) or a shadow ray (any hit), with
+/// everything needed to continue it wherever it goes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RayMsg {
+    /// Shadow ray (any hit) rather than a path segment.
+    pub shadow: bool,
+    /// Origin.
+    pub o: Vec3,
+    /// Direction (shadow rays: to the light point, not normalised).
+    pub d: Vec3,
+    /// End of the ray (exclusive).
+    pub tmax: f32,
+    /// The path (for shadow rays: pixel, sample and weight are what matter).
+    pub path: PathState,
+    /// Shadow rays: the contribution if unoccluded.
+    pub l: Vec3,
+    /// The top level has been visited (entries hold what is left).
+    pub started: bool,
+    /// Traversal is finished; the hit is to be shaded at its treelet.
+    pub done: bool,
+    /// Best hit so far.
+    pub hit: Option<HitRef>,
+    /// Nodes still to visit.
+    pub entries: Vec<Entry>,
+}
+
+/// A finished path hit to be shaded by the Shade service (its material's textures are
+/// not in the hit's treelet): the world-space surface and the path.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HitMsg {
+    /// The surface.
+    pub geom: crate::geometry::SurfaceGeom,
+    /// Material.
+    pub material: u32,
+    /// Light of the surface, if emissive.
+    pub light: Option<u32>,
+    /// Incoming ray.
+    pub o: Vec3,
+    /// Incoming direction.
+    pub d: Vec3,
+    /// The path.
+    pub path: PathState,
+}
+
+/// A path ray that left the scene in direction `d`, for the environment lookup.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MissMsg {
+    /// Direction.
+    pub d: Vec3,
+    /// The path.
+    pub path: PathState,
+}
+
+/// A contribution to a pixel (already multiplied by the sample's filter weight).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SampleMsg {
+    /// Pixel index `y * width + x` (full resolution).
+    pub pixel: u32,
+    /// Weighted radiance.
+    pub rgb: Vec3,
+}
+
+/// The filter weights of the samples of a tile of pixels (sent once per sample: the
+/// film divides by them, so a path counts once however many contributions it makes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WeightTile {
+    /// First pixel.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// Width.
+    pub w: u32,
+    /// Height.
+    pub h: u32,
+    /// Samples taken of every pixel of the tile.
+    pub samples: u32,
+    /// Σ weight per pixel, row-major.
+    pub weights: Vec<f64>,
+}
+
+/// Camera work: samples `s0..s1` of every pixel of a tile.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraTask {
+    /// First pixel.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// Width.
+    pub w: u32,
+    /// Height.
+    pub h: u32,
+    /// First sample.
+    pub s0: u32,
+    /// One past the last sample.
+    pub s1: u32,
+}
+
+/// Any record.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Record {
+    /// A ray to trace.
+    Ray(Box<RayMsg>),
+    /// A hit to shade.
+    Hit(Box<HitMsg>),
+    /// A miss to look up.
+    Miss(Box<MissMsg>),
+    /// A film contribution.
+    Sample(SampleMsg),
+    /// Film weights.
+    Weights(WeightTile),
+    /// Camera work.
+    Camera(CameraTask),
+}
+
+const T_RAY: u8 = 1;
+const T_HIT: u8 = 2;
+const T_MISS: u8 = 3;
+const T_SAMPLE: u8 = 4;
+const T_WEIGHTS: u8 = 5;
+const T_CAMERA: u8 = 6;
+
+const F_SHADOW: u8 = 1;
+const F_STARTED: u8 = 2;
+const F_HIT: u8 = 4;
+const F_DONE: u8 = 8;
+const F_FRESH: u8 = 16;
+const F_TMAX: u8 = 32;
+
+/// Whether a path state is a camera path's initial state (nothing else to write).
+fn fresh(p: &PathState, o: Vec3) -> bool {
+    p.beta == Vec3::ONE
+        && p.depth == 0
+        && p.skips == 0
+        && p.eta_scale == 1.0
+        && !p.any_non_specular
+        && p.prev_p == o
+        && p.prev_pdf == 0.0
+        && p.prev_specular
+}
+
+/// How much of a path state a record carries.
+#[derive(Clone, Copy, PartialEq)]
+enum PathForm {
+    /// Pixel only (shadow rays: their radiance is already weighted).
+    Pixel,
+    /// A camera path's initial state: pixel, sample, dimension, weight.
+    Fresh,
+    /// Everything (implied fields flagged, not written).
+    Full,
+}
+
+impl PathForm {
+    /// The form a ray's path takes: shadow rays their pixel, fresh camera paths their
+    /// identity, the rest everything.
+    fn of(shadow: bool, full: bool) -> PathForm {
+        if shadow {
+            PathForm::Pixel
+        } else if full {
+            PathForm::Full
+        } else {
+            PathForm::Fresh
+        }
+    }
+}
+
+const P_NON_SPECULAR: u8 = 1;
+const P_PREV_SPECULAR: u8 = 2;
+const P_PREV_AT_ORIGIN: u8 = 4;
+const P_ETA_ONE: u8 = 8;
+
+fn put_path(w: &mut Writer, p: &PathState, width: u32, form: PathForm, o: Vec3) {
+    w.var((p.pixel.y as u64) * width as u64 + p.pixel.x as u64);
+    if form == PathForm::Pixel {
+        return;
+    }
+    w.var(p.sample as u64);
+    w.var(p.dim as u64);
+    // The filter weight is implied by (pixel, sample): the receiver recomputes it.
+    if form == PathForm::Full {
+        w.v3(p.beta);
+        w.var(p.depth as u64);
+        w.var(p.skips as u64);
+        let mut f = 0u8;
+        if p.any_non_specular {
+            f |= P_NON_SPECULAR;
+        }
+        if p.prev_specular {
+            f |= P_PREV_SPECULAR;
+        }
+        if p.prev_p == o {
+            f |= P_PREV_AT_ORIGIN;
+        }
+        if p.eta_scale == 1.0 {
+            f |= P_ETA_ONE;
+        }
+        w.u8(f);
+        if p.eta_scale != 1.0 {
+            w.f32(p.eta_scale);
+        }
+        if p.prev_p != o {
+            w.v3(p.prev_p);
+        }
+        w.f32(p.prev_pdf);
+    }
+}
+
+/// The path state a shadow ray carries: its pixel only (its radiance is pre-weighted).
+pub fn shadow_path(pixel: UVec2, o: Vec3) -> PathState {
+    PathState {
+        pixel,
+        sample: 0,
+        dim: 0,
+        weight: 1.0,
+        beta: Vec3::ONE,
+        depth: 0,
+        skips: 0,
+        eta_scale: 1.0,
+        any_non_specular: false,
+        prev_p: o,
+        prev_pdf: 0.0,
+        prev_specular: true,
+    }
+}
+
+fn get_path(r: &mut Reader, width: u32, form: PathForm, o: Vec3) -> Result<PathState, CodecError> {
+    let pix = r.var()?;
+    let width = width.max(1) as u64;
+    let pixel = UVec2::new(
+        (pix % width) as u32,
+        u32::try_from(pix / width).map_err(|_| CodecError("pixel out of range".into()))?,
+    );
+    let mut p = PathState {
+        pixel,
+        sample: 0,
+        dim: 0,
+        weight: 1.0,
+        beta: Vec3::ONE,
+        depth: 0,
+        skips: 0,
+        eta_scale: 1.0,
+        any_non_specular: false,
+        prev_p: o,
+        prev_pdf: 0.0,
+        prev_specular: true,
+    };
+    if form == PathForm::Pixel {
+        return Ok(p);
+    }
+    p.sample = r.var32()?;
+    p.dim = r.var32()?;
+    p.weight = f32::NAN;
+    if form == PathForm::Full {
+        p.beta = r.v3()?;
+        p.depth = r.var32()?;
+        p.skips = r.var32()?;
+        let f = r.u8()?;
+        p.any_non_specular = f & P_NON_SPECULAR != 0;
+        p.prev_specular = f & P_PREV_SPECULAR != 0;
+        if f & P_ETA_ONE == 0 {
+            p.eta_scale = r.f32()?;
+        }
+        if f & P_PREV_AT_ORIGIN == 0 {
+            p.prev_p = r.v3()?;
+        }
+        p.prev_pdf = r.f32()?;
+    }
+    Ok(p)
+}
+
+fn put_geom(w: &mut Writer, g: &crate::geometry::SurfaceGeom) {
+    for v in [
+        g.p, g.n, g.dpdu, g.dpdv, g.ns, g.dpdus, g.dpdvs, g.dndus, g.dndvs,
+    ] {
+        w.v3(v);
+    }
+    w.f32(g.uv.x);
+    w.f32(g.uv.y);
+    w.f32(g.err_scale);
+    w.var(g.face_index as u32 as u64);
+}
+
+fn get_geom(r: &mut Reader) -> Result<crate::geometry::SurfaceGeom, CodecError> {
+    let mut v = [Vec3::ZERO; 9];
+    for x in v.iter_mut() {
+        *x = r.v3()?;
+    }
+    let uv = Vec2::new(r.f32()?, r.f32()?);
+    let err_scale = r.f32()?;
+    let face_index = r.var32()? as i32;
+    Ok(crate::geometry::SurfaceGeom {
+        p: v[0],
+        n: v[1],
+        dpdu: v[2],
+        dpdv: v[3],
+        ns: v[4],
+        dpdus: v[5],
+        dpdvs: v[6],
+        dndus: v[7],
+        dndvs: v[8],
+        uv,
+        err_scale,
+        face_index,
+    })
+}
+
+impl Record {
+    /// Append the wire form. `width` is the film width (pixels travel as indices).
+    pub fn encode(&self, w: &mut Writer, width: u32) {
+        match self {
+            Record::Ray(r) => {
+                let full = !r.shadow && !fresh(&r.path, r.o);
+                let mut f = 0u8;
+                if r.shadow {
+                    f |= F_SHADOW;
+                }
+                if r.started {
+                    f |= F_STARTED;
+                }
+                if r.hit.is_some() {
+                    f |= F_HIT;
+                }
+                if r.done {
+                    f |= F_DONE;
+                }
+                if !r.shadow && !full {
+                    f |= F_FRESH;
+                }
+                if r.tmax.is_finite() {
+                    f |= F_TMAX;
+                }
+                w.u8(T_RAY);
+                w.u8(f);
+                w.v3(r.o);
+                w.v3(r.d);
+                if r.tmax.is_finite() {
+                    w.f32(r.tmax);
+                }
+                put_path(w, &r.path, width, PathForm::of(r.shadow, full), r.o);
+                if r.shadow {
+                    w.v3(r.l);
+                }
+                if let Some(h) = &r.hit {
+                    w.f32(h.t);
+                    w.var(h.inst as u64);
+                    w.var(h.treelet as u64);
+                    match h.prim {
+                        PrimHit::Tri { prim, .. } => {
+                            // Barycentrics are recomputed where the hit is shaded.
+                            w.u8(0);
+                            w.var(prim as u64);
+                        }
+                        PrimHit::Quadric { idx, p } => {
+                            w.u8(1);
+                            w.var(idx as u64);
+                            w.v3(p);
+                        }
+                        PrimHit::Patch { idx, u, v } => {
+                            w.u8(2);
+                            w.var(idx as u64);
+                            w.f32(u);
+                            w.f32(v);
+                        }
+                    }
+                }
+                // Entries sorted by (instance, node), delta-coded, with their distances
+                // rounded down to 16 bits (they only order and prune the work).
+                let mut es: Vec<(u32, u32, u16)> = r
+                    .entries
+                    .iter()
+                    .map(|e| (e.inst, e.node.wrapping_add(1), t16(e.t)))
+                    .collect();
+                es.sort_unstable();
+                w.var(es.len() as u64);
+                let (mut pi, mut pn) = (0u32, 0u32);
+                for (inst, node, t) in es {
+                    // Node delta with, in its low bit, whether an instance delta follows.
+                    if inst != pi {
+                        pn = 0;
+                        w.var((((node - pn) as u64) << 1) | 1);
+                        w.var((inst - pi) as u64);
+                    } else {
+                        w.var(((node - pn) as u64) << 1);
+                    }
+                    w.buf.extend_from_slice(&t.to_le_bytes());
+                    (pi, pn) = (inst, node);
+                }
+            }
+            Record::Hit(h) => {
+                w.u8(T_HIT);
+                put_geom(w, &h.geom);
+                w.var(h.material as u64);
+                w.var(h.light.map(|l| l as u64 + 1).unwrap_or(0));
+                w.v3(h.o);
+                w.v3(h.d);
+                put_path(w, &h.path, width, PathForm::Full, h.o);
+            }
+            Record::Miss(m) => {
+                w.u8(T_MISS);
+                w.v3(m.d);
+                put_path(w, &m.path, width, PathForm::Full, Vec3::ZERO);
+            }
+            Record::Sample(s) => {
+                w.u8(T_SAMPLE);
+                w.var(s.pixel as u64);
+                w.v3(s.rgb);
+            }
+            Record::Weights(t) => {
+                w.u8(T_WEIGHTS);
+                for v in [t.x0, t.y0, t.w, t.h, t.samples] {
+                    w.var(v as u64);
+                }
+                for &x in &t.weights {
+                    w.f64(x);
+                }
+            }
+            Record::Camera(c) => {
+                w.u8(T_CAMERA);
+                for v in [c.x0, c.y0, c.w, c.h, c.s0, c.s1] {
+                    w.var(v as u64);
+                }
+            }
+        }
+    }
+
+    /// Read one record.
+    pub fn decode(r: &mut Reader, width: u32) -> Result<Record, CodecError> {
+        match r.u8()? {
+            T_RAY => {
+                let f = r.u8()?;
+                let o = r.v3()?;
+                let d = r.v3()?;
+                let tmax = if f & F_TMAX != 0 {
+                    r.f32()?
+                } else {
+                    f32::INFINITY
+                };
+                let shadow = f & F_SHADOW != 0;
+                let full = !shadow && f & F_FRESH == 0;
+                let path = get_path(r, width, PathForm::of(shadow, full), o)?;
+                let l = if shadow { r.v3()? } else { Vec3::ZERO };
+                let hit = if f & F_HIT != 0 {
+                    let t = r.f32()?;
+                    let inst = r.var32()?;
+                    let treelet = r.var32()?;
+                    let prim = match r.u8()? {
+                        0 => PrimHit::Tri {
+                            prim: r.var32()?,
+                            b1: f32::NAN,
+                            b2: f32::NAN,
+                        },
+                        1 => PrimHit::Quadric {
+                            idx: r.var32()?,
+                            p: r.v3()?,
+                        },
+                        2 => PrimHit::Patch {
+                            idx: r.var32()?,
+                            u: r.f32()?,
+                            v: r.f32()?,
+                        },
+                        k => return Err(CodecError(format!("unknown hit kind {k}"))),
+                    };
+                    Some(HitRef {
+                        t,
+                        inst,
+                        prim,
+                        treelet,
+                    })
+                } else {
+                    None
+                };
+                let n = r.var()?;
+                if n > 1 << 20 {
+                    return Err(CodecError(format!("{n} traversal entries")));
+                }
+                let mut entries = Vec::with_capacity(n as usize);
+                let (mut pi, mut pn) = (0u32, 0u32);
+                for _ in 0..n {
+                    let v = r.var()?;
+                    let di = if v & 1 != 0 { r.var32()? } else { 0 };
+                    let inst = pi
+                        .checked_add(di)
+                        .ok_or_else(|| CodecError("entry instance overflows".into()))?;
+                    if di != 0 {
+                        pn = 0;
+                    }
+                    let node = u32::try_from(v >> 1)
+                        .ok()
+                        .and_then(|dn| pn.checked_add(dn))
+                        .ok_or_else(|| CodecError("entry node overflows".into()))?;
+                    let t = r.u16()?;
+                    entries.push(Entry {
+                        inst,
+                        node: node.wrapping_sub(1),
+                        t: f16_down(t),
+                    });
+                    (pi, pn) = (inst, node);
+                }
+                Ok(Record::Ray(Box::new(RayMsg {
+                    shadow,
+                    o,
+                    d,
+                    tmax,
+                    path,
+                    l,
+                    started: f & F_STARTED != 0,
+                    done: f & F_DONE != 0,
+                    hit,
+                    entries,
+                })))
+            }
+            T_HIT => {
+                let geom = get_geom(r)?;
+                let material = r.var32()?;
+                let light = match r.var32()? {
+                    0 => None,
+                    l => Some(l - 1),
+                };
+                let o = r.v3()?;
+                let d = r.v3()?;
+                let path = get_path(r, width, PathForm::Full, o)?;
+                Ok(Record::Hit(Box::new(HitMsg {
+                    geom,
+                    material,
+                    light,
+                    o,
+                    d,
+                    path,
+                })))
+            }
+            T_MISS => {
+                let d = r.v3()?;
+                let path = get_path(r, width, PathForm::Full, Vec3::ZERO)?;
+                Ok(Record::Miss(Box::new(MissMsg { d, path })))
+            }
+            T_SAMPLE => Ok(Record::Sample(SampleMsg {
+                pixel: r.var32()?,
+                rgb: r.v3()?,
+            })),
+            T_WEIGHTS => {
+                let (x0, y0, w, h) = (r.var32()?, r.var32()?, r.var32()?, r.var32()?);
+                let samples = r.var32()?;
+                let n = w as u64 * h as u64;
+                if n > 1 << 24 {
+                    return Err(CodecError(format!("weight tile of {w}x{h}")));
+                }
+                let mut weights = Vec::with_capacity(n as usize);
+                for _ in 0..n {
+                    weights.push(r.f64()?);
+                }
+                Ok(Record::Weights(WeightTile {
+                    x0,
+                    y0,
+                    w,
+                    h,
+                    samples,
+                    weights,
+                }))
+            }
+            T_CAMERA => Ok(Record::Camera(CameraTask {
+                x0: r.var32()?,
+                y0: r.var32()?,
+                w: r.var32()?,
+                h: r.var32()?,
+                s0: r.var32()?,
+                s1: r.var32()?,
+            })),
+            t => Err(CodecError(format!("unknown record type {t}"))),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

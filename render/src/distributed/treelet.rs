@@ -1,0 +1,583 @@
+//! What a worker knows of the scene's geometry: the [`SceneIndex`] every worker has (the
+//! instances, the top level and which treelet owns each BVH node, all from the manifest)
+//! and the [`LocalTreelet`]s it holds resident, with the treelet-local traversal that
+//! advances a ray as far as the treelet allows.
+
+use super::DistError;
+use super::records::{Entry, HitRef, RayMsg};
+use crate::accel::{OwnedPart, Ray as TriRay, TriBvh};
+use crate::geometry::Bounds;
+use crate::prepared::load::TreeletView;
+use crate::prepared::spec::{Manifest, Resolver};
+use crate::world::analytic::AnalyticSet;
+use crate::world::{Blas, Bound, Instance, MeshPrim, PrimAttrs, PrimHit, PrimMap, ShapePrim};
+use glam::Vec3;
+
+/// A node index meaning "no triangle node: the BLAS's analytic shapes only".
+pub const NO_NODE: u32 = u32::MAX;
+
+/// The scene's top level and node ownership: small, the same on every worker.
+pub struct SceneIndex {
+    /// Instances, indexed exactly as the single-process [`crate::world::World`] does.
+    pub instances: Vec<Instance>,
+    tlas: AnalyticSet,
+    /// Per BLAS, sorted `(first node, end, treelet)` runs.
+    owners: Vec<Vec<(u32, u32, u32)>>,
+    /// Per BLAS, the treelet holding its root node and its analytic shapes.
+    blas_root: Vec<u32>,
+    /// Per BLAS, whether it has triangles.
+    has_tris: Vec<bool>,
+    /// The treelet holding the top level.
+    pub root_treelet: u32,
+    /// World bounds.
+    pub bounds: Bounds,
+    /// Number of treelets.
+    pub treelets: u32,
+}
+
+impl SceneIndex {
+    /// Build from a manifest (checked: every node of every BLAS has exactly one owner).
+    pub fn new(m: &Manifest) -> Result<SceneIndex, DistError> {
+        let nb = m.blases.len();
+        let mut owners: Vec<Vec<(u32, u32, u32)>> = vec![Vec::new(); nb];
+        for (i, t) in m.treelets.iter().enumerate() {
+            if t.id as usize != i {
+                return Err(DistError::Manifest(format!("treelet {i} has id {}", t.id)));
+            }
+            for p in &t.parts {
+                let b = p.blas as usize;
+                if b >= nb {
+                    return Err(DistError::Manifest(format!(
+                        "treelet {} holds BLAS {} of {nb}",
+                        t.id, p.blas
+                    )));
+                }
+                if p.nodes > 0 {
+                    owners[b].push((p.node_begin, p.node_begin + p.nodes, t.id));
+                }
+            }
+        }
+        for (b, runs) in owners.iter_mut().enumerate() {
+            runs.sort_unstable();
+            let mut next = 0u32;
+            for &(lo, hi, t) in runs.iter() {
+                if lo != next {
+                    return Err(DistError::Manifest(format!(
+                        "BLAS {b}: nodes {next}..{lo} have no treelet (treelet {t} starts at {lo})"
+                    )));
+                }
+                next = hi;
+            }
+            if next != m.blases[b].nodes {
+                return Err(DistError::Manifest(format!(
+                    "BLAS {b}: treelets hold {next} of {} nodes",
+                    m.blases[b].nodes
+                )));
+            }
+        }
+        let spec_bounds = |b: usize| Bounds {
+            min: m.blases[b].bounds[0],
+            max: m.blases[b].bounds[1],
+        };
+        let mut instances = Vec::new();
+        for i in &m.instances {
+            let b = i.blas as usize;
+            if b >= nb {
+                return Err(DistError::Manifest(format!("instance of BLAS {b} of {nb}")));
+            }
+            // As World::from_blases: instances of empty BLASes are dropped.
+            if spec_bounds(b).is_empty() {
+                continue;
+            }
+            instances.push(Instance::new(i.blas, i.world_from_object, &spec_bounds(b)));
+        }
+        let mut bounds = Bounds::EMPTY;
+        for i in &instances {
+            bounds = bounds.union(i.bounds());
+        }
+        let tlas = AnalyticSet::new(instances.iter().map(|i| *i.bounds()).collect());
+        Ok(SceneIndex {
+            instances,
+            tlas,
+            owners,
+            blas_root: m.blases.iter().map(|b| b.root_treelet).collect(),
+            has_tris: m.blases.iter().map(|b| b.nodes > 0).collect(),
+            root_treelet: m.root_treelet,
+            bounds,
+            treelets: m.treelets.len() as u32,
+        })
+    }
+
+    /// The treelet that must process `e`.
+    pub fn owner(&self, e: &Entry) -> Option<u32> {
+        let b = self.instances.get(e.inst as usize)?.blas as usize;
+        if e.node == NO_NODE || e.node == 0 {
+            return self.blas_root.get(b).copied();
+        }
+        let runs = self.owners.get(b)?;
+        let i = runs.partition_point(|r| r.0 <= e.node).checked_sub(1)?;
+        let (lo, hi, t) = runs[i];
+        (e.node >= lo && e.node < hi).then_some(t)
+    }
+
+    /// The owner of the nearest of `entries` (where a ray goes next).
+    pub fn owner_of_nearest(&self, entries: &[Entry]) -> Option<u32> {
+        let mut best: Option<&Entry> = None;
+        for e in entries {
+            if best.is_none_or(|b| e.t < b.t) {
+                best = Some(e);
+            }
+        }
+        best.and_then(|e| self.owner(e))
+    }
+
+    /// The top-level entries of a ray: each instance whose box it enters, at its BLAS's
+    /// root. A single instance is entered directly, as the single-process world does.
+    pub fn start(&self, o: Vec3, d: Vec3, tmax: f32, out: &mut Vec<Entry>) {
+        let root = |inst: usize| {
+            if self.has_tris[self.instances[inst].blas as usize] {
+                0
+            } else {
+                NO_NODE
+            }
+        };
+        if self.instances.len() == 1 {
+            out.push(Entry {
+                inst: 0,
+                node: root(0),
+                t: 0.0,
+            });
+            return;
+        }
+        let inv = d.recip();
+        self.tlas.visit(o, d, tmax, false, &mut |i, _| {
+            // The entry distance orders the work; a box the top level accepted but the
+            // slab test rejects (rounding) is entered at 0, never dropped.
+            let t = self.instances[i]
+                .bounds()
+                .intersect(o, inv, tmax)
+                .map_or(0.0, |(t0, _)| t0);
+            out.push(Entry {
+                inst: i as u32,
+                node: root(i),
+                t,
+            });
+            None
+        });
+    }
+}
+
+/// One BLAS's share of a treelet: its BVH nodes and blocks here, the triangles they refer
+/// to (as mesh fragments, in a [`Blas`] with no BVH of its own) and, in the treelet of
+/// the BLAS's root, its analytic shapes.
+struct LocalBlas {
+    parts: Vec<OwnedPart>,
+    shapes: Blas,
+}
+
+/// A treelet held resident by a worker.
+pub struct LocalTreelet {
+    /// Treelet id.
+    pub id: u32,
+    blases: Vec<Option<LocalBlas>>,
+    /// Bytes of geometry held.
+    pub bytes: u64,
+}
+
+/// Reusable buffers of [`LocalTreelet::advance`] (no allocation per ray).
+#[derive(Default)]
+pub struct Scratch {
+    local: Vec<Entry>,
+    found: Vec<Entry>,
+    remote: Vec<(u32, f32)>,
+}
+
+/// Where a ray goes after a treelet has advanced it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Next {
+    /// Continue in this treelet.
+    Treelet(u32),
+    /// Traversal is finished (shadow rays: unoccluded; path rays: hit or miss known).
+    Done,
+    /// A shadow ray found an occluder.
+    Occluded,
+}
+
+fn opt(v: u32) -> Option<u32> {
+    (v != u32::MAX).then_some(v)
+}
+
+impl LocalTreelet {
+    /// Take the geometry of an opened treelet out of its blob.
+    pub fn load(
+        view: &TreeletView,
+        m: &Manifest,
+        res: &mut Resolver,
+    ) -> Result<LocalTreelet, DistError> {
+        let nb = m.blases.len();
+        struct Acc<'v> {
+            runs: Vec<(
+                u32,
+                u32,
+                &'v [crate::accel::BvhNode],
+                &'v [crate::accel::TriBlock],
+            )>,
+            meshes: Vec<MeshPrim>,
+            table: Vec<(u32, u32, u32)>,
+            quadrics: Vec<ShapePrim<crate::geometry::quadric::Quadric>>,
+            patches: Vec<ShapePrim<crate::geometry::bilinear::BilinearPatch>>,
+        }
+        let mut acc: Vec<Option<Acc>> = (0..nb).map(|_| None).collect();
+        let mut attrs = |material: u32, light: u32, alpha: u32| -> Result<PrimAttrs, DistError> {
+            Ok(PrimAttrs {
+                material,
+                light: opt(light),
+                alpha: opt(alpha)
+                    .map(|a| res.float(a))
+                    .transpose()
+                    .map_err(|e| DistError::Manifest(e.0))?,
+            })
+        };
+        let mut bytes = 0u64;
+        // Triangles per BLAS, so each table is allocated once at its size.
+        let mut tris = vec![0usize; nb];
+        for r in view.parts() {
+            if let Some(t) = tris.get_mut(r.blas as usize) {
+                *t += view
+                    .frags(r)
+                    .iter()
+                    .map(|f| f.n_tris as usize)
+                    .sum::<usize>();
+            }
+        }
+        for (pi, r) in view.parts().iter().enumerate() {
+            let a = acc[r.blas as usize].get_or_insert_with(|| Acc {
+                runs: Vec::new(),
+                meshes: Vec::new(),
+                table: Vec::with_capacity(tris[r.blas as usize]),
+                quadrics: Vec::new(),
+                patches: Vec::new(),
+            });
+            if r.node_count > 0 {
+                a.runs
+                    .push((r.node_begin, r.block_begin, view.nodes(r), view.blocks(r)));
+            }
+            for f in view.frags(r) {
+                let mesh_id = a.meshes.len() as u32;
+                for (k, &p) in view.frag_prims(f).iter().enumerate() {
+                    a.table.push((p, mesh_id, k as u32));
+                }
+                let (mesh, source_tris) = view.frag_mesh(f);
+                // The mesh, its source triangle ids and its entries in the prim table.
+                bytes +=
+                    (mesh.memory_bytes() + source_tris.len() * 4 + source_tris.len() * 12) as u64;
+                a.meshes.push(MeshPrim {
+                    mesh,
+                    attrs: attrs(f.material, f.light, f.alpha)?,
+                    source_tris: Some(source_tris),
+                });
+            }
+            for q in view.quadrics(pi) {
+                a.quadrics.push(ShapePrim {
+                    shape: q.shape.clone(),
+                    attrs: attrs(q.material, q.light, q.alpha)?,
+                });
+            }
+            for pr in view.patches(r) {
+                a.patches.push(ShapePrim {
+                    shape: TreeletView::patch_shape(pr),
+                    attrs: attrs(pr.material, pr.light, pr.alpha)?,
+                });
+            }
+        }
+        let mut blases = Vec::with_capacity(nb);
+        for (b, a) in acc.into_iter().enumerate() {
+            let Some(mut a) = a else {
+                blases.push(None);
+                continue;
+            };
+            let spec = &m.blases[b];
+            // The pieces of one BVH in a treelet are numbered contiguously: merge them
+            // into as few parts as possible (one, normally).
+            a.runs.sort_unstable_by_key(|r| r.0);
+            let mut parts = Vec::new();
+            let mut i = 0;
+            while i < a.runs.len() {
+                let (n0, b0, _, _) = a.runs[i];
+                // The contiguous runs starting here, sized first so the merged arrays are
+                // allocated once at their exact length (no growth slack held resident).
+                let (mut j, mut nn, mut nb) = (i, 0usize, 0usize);
+                while j < a.runs.len()
+                    && a.runs[j].0 as usize == n0 as usize + nn
+                    && a.runs[j].1 as usize == b0 as usize + nb
+                {
+                    nn += a.runs[j].2.len();
+                    nb += a.runs[j].3.len();
+                    j += 1;
+                }
+                let mut nv = Vec::with_capacity(nn);
+                let mut bv = Vec::with_capacity(nb);
+                for r in &a.runs[i..j] {
+                    nv.extend_from_slice(r.2);
+                    bv.extend_from_slice(r.3);
+                }
+                i = j;
+                let part = OwnedPart::new(nv, n0, bv, b0, spec.abs_max, spec.stack_need as usize)
+                    .map_err(|e| DistError::Manifest(format!("{}: {e}", view.name())))?;
+                bytes += part.memory_bytes() as u64;
+                parts.push(part);
+            }
+            a.table.sort_unstable();
+            blases.push(Some(LocalBlas {
+                parts,
+                shapes: Blas::from_parts(
+                    spec.name.clone(),
+                    TriBvh::build(&[]),
+                    a.meshes,
+                    PrimMap::from_table(a.table),
+                    a.quadrics,
+                    a.patches,
+                    Bounds {
+                        min: spec.bounds[0],
+                        max: spec.bounds[1],
+                    },
+                ),
+            }));
+        }
+        Ok(LocalTreelet {
+            id: view.id(),
+            blases,
+            bytes,
+        })
+    }
+
+    /// Materials of the primitives held here, with their alpha textures.
+    pub fn attrs(&self) -> impl Iterator<Item = &PrimAttrs> {
+        self.blases.iter().flatten().flat_map(|b| {
+            b.shapes
+                .meshes
+                .iter()
+                .map(|m| &m.attrs)
+                .chain(b.shapes.quadrics.iter().map(|q| &q.attrs))
+                .chain(b.shapes.patches.iter().map(|q| &q.attrs))
+        })
+    }
+
+    /// The surface of a hit found in this treelet: world-space geometry, attributes and
+    /// the emitting light, exactly as [`crate::world::World::surface`] computes it.
+    pub fn surface(
+        &self,
+        idx: &SceneIndex,
+        h: &HitRef,
+        o: Vec3,
+        d: Vec3,
+    ) -> Option<crate::world::SurfaceHit<'_>> {
+        let inst = idx.instances.get(h.inst as usize)?;
+        let lb = self.blases.get(inst.blas as usize)?.as_ref()?;
+        let prim = match h.prim {
+            PrimHit::Tri { prim, b1, b2 } if b1.is_nan() || b2.is_nan() => {
+                let (mesh, tri) = lb.shapes.prim_map().locate(prim)?;
+                let (oo, od) = inst.to_object(o, d);
+                let corners = lb.shapes.meshes.get(mesh as usize)?.mesh.corners(tri);
+                let (b1, b2) = crate::accel::triangle_barycentrics(&corners, oo, od);
+                PrimHit::Tri { prim, b1, b2 }
+            }
+            PrimHit::Tri { prim, .. } => {
+                // A prim this BLAS does not hold is a corrupt record, not a surface.
+                lb.shapes.prim_map().locate(prim)?;
+                h.prim
+            }
+            other => other,
+        };
+        let (g, attrs, light) = lb.shapes.surface(&prim);
+        Some(crate::world::SurfaceHit {
+            geom: inst.to_world(g),
+            attrs,
+            light,
+        })
+    }
+
+    /// Advance `ray` through every entry this treelet owns (nearest first), adding the
+    /// children that lie in other treelets to its entries, and say where it goes next.
+    pub fn advance(
+        &self,
+        idx: &SceneIndex,
+        ray: &mut RayMsg,
+        scratch: &mut Scratch,
+    ) -> Result<Next, DistError> {
+        // The entries this treelet owns are taken out once; children found here that
+        // live elsewhere go back to the ray, those that live here join the local list.
+        let Scratch {
+            local,
+            found,
+            remote,
+        } = scratch;
+        local.clear();
+        ray.entries.retain(|e| {
+            if idx.owner(e) == Some(self.id) {
+                local.push(*e);
+                false
+            } else {
+                true
+            }
+        });
+        while !local.is_empty() {
+            let mut i = 0;
+            for (k, e) in local.iter().enumerate() {
+                if e.t < local[i].t {
+                    i = k;
+                }
+            }
+            let e = local.swap_remove(i);
+            // Entries beyond the best hit cannot hold a closer one.
+            if !ray.shadow
+                && let Some(h) = &ray.hit
+                && e.t > h.t
+            {
+                continue;
+            }
+            found.clear();
+            if self.visit(idx, ray, e, remote, found)? {
+                return Ok(Next::Occluded);
+            }
+            for f in found.drain(..) {
+                if idx.owner(&f) == Some(self.id) {
+                    local.push(f);
+                } else {
+                    ray.entries.push(f);
+                }
+            }
+        }
+        if !ray.shadow
+            && let Some(h) = &ray.hit
+        {
+            let t = h.t;
+            ray.entries.retain(|e| e.t <= t);
+        }
+        match idx.owner_of_nearest(&ray.entries) {
+            None if ray.entries.is_empty() => Ok(Next::Done),
+            None => Err(DistError::Record("a traversal entry has no treelet".into())),
+            Some(t) => Ok(Next::Treelet(t)),
+        }
+    }
+
+    /// Visit one entry; true if a shadow ray is occluded.
+    fn visit(
+        &self,
+        idx: &SceneIndex,
+        ray: &mut RayMsg,
+        e: Entry,
+        remote: &mut Vec<(u32, f32)>,
+        found: &mut Vec<Entry>,
+    ) -> Result<bool, DistError> {
+        let inst = idx.instances.get(e.inst as usize).ok_or_else(|| {
+            DistError::Record(format!("instance {} of {}", e.inst, idx.instances.len()))
+        })?;
+        let lb = self
+            .blases
+            .get(inst.blas as usize)
+            .and_then(|b| b.as_ref())
+            .ok_or_else(|| {
+                DistError::Record(format!(
+                    "treelet {} holds nothing of BLAS {}",
+                    self.id, inst.blas
+                ))
+            })?;
+        let (o, d) = inst.to_object(ray.o, ray.d);
+        let blas = &lb.shapes;
+        let alpha = blas.has_alpha();
+        remote.clear();
+        let part = if e.node == NO_NODE {
+            None
+        } else {
+            let i = lb.parts.partition_point(|p| p.node_base() <= e.node);
+            i.checked_sub(1)
+                .map(|i| &lb.parts[i])
+                .filter(|p| p.part().contains(e.node))
+        };
+        if e.node != NO_NODE && part.is_none() {
+            return Err(DistError::Record(format!(
+                "node {} of BLAS {} is not in treelet {}",
+                e.node, inst.blas, self.id
+            )));
+        }
+        let analytic = e.node == NO_NODE || e.node == 0;
+        if ray.shadow {
+            let tr = TriRay {
+                origin: o,
+                dir: d,
+                tmin: 0.0,
+                tmax: ray.tmax,
+            };
+            if let Some(p) = part {
+                let p = p.part();
+                let hit = if alpha {
+                    p.occluded_filtered(&tr, e.node, remote, &mut |q, u, v| {
+                        blas.tri_alpha_keeps(q, u, v, o, d)
+                    })
+                } else {
+                    p.occluded(&tr, e.node, remote)
+                };
+                if hit {
+                    return Ok(true);
+                }
+            }
+            if analytic && blas.occluded_analytic(o, d, ray.tmax) {
+                return Ok(true);
+            }
+        } else {
+            let bound = |ray: &RayMsg| {
+                Bound::for_instance(
+                    ray.hit.map(|h| (h.t, h.inst, h.prim.key())),
+                    e.inst,
+                    ray.tmax,
+                )
+            };
+            if let Some(p) = part {
+                let b = bound(ray);
+                let tr = TriRay {
+                    origin: o,
+                    dir: d,
+                    tmin: 0.0,
+                    tmax: b.limit(),
+                };
+                let p = p.part();
+                let th = if alpha {
+                    p.closest_filtered(&tr, e.node, Some(b.tri_best()), remote, &mut |q, u, v| {
+                        blas.tri_alpha_keeps(q, u, v, o, d)
+                    })
+                } else {
+                    p.closest(&tr, e.node, Some(b.tri_best()), remote)
+                };
+                if let Some(h) = th {
+                    ray.hit = Some(HitRef {
+                        t: h.t,
+                        inst: e.inst,
+                        prim: PrimHit::Tri {
+                            prim: h.prim,
+                            b1: h.u,
+                            b2: h.v,
+                        },
+                        treelet: self.id,
+                    });
+                }
+            }
+            if analytic && let Some((t, p)) = blas.intersect_analytic(o, d, bound(ray)) {
+                ray.hit = Some(HitRef {
+                    t,
+                    inst: e.inst,
+                    prim: p,
+                    treelet: self.id,
+                });
+            }
+        }
+        for &(node, t) in remote.iter() {
+            found.push(Entry {
+                inst: e.inst,
+                node,
+                t,
+            });
+        }
+        Ok(false)
+    }
+}

@@ -1,0 +1,235 @@
+//! Loading a worker: the treelets of its trace services, the images its materials and
+//! the lights read, shading data and the film.
+
+use super::{BagOutcome, Worker, WorkerStats};
+use crate::distributed::bag::Codec;
+use crate::distributed::service::Service;
+use crate::distributed::shading::{ShadingData, light_images};
+use crate::distributed::treelet::{LocalTreelet, SceneIndex, Scratch};
+use crate::distributed::{DistError, Fetch};
+use crate::film::PixelBuffer;
+use crate::imageio::Image;
+use crate::prepared::blob::{Blob, BlobKind};
+use crate::prepared::load::{TreeletView, assemble_images};
+use crate::prepared::sections::{ImageRec, SEC_IMAGES, SEC_PIXELS};
+use crate::prepared::spec::{Manifest, Resolver};
+use crate::prepared::write::{TexTables, tex_images};
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+impl Worker {
+    /// Load what `services` need: their treelets, the images their materials read (and
+    /// the lights'), the film for Accum.
+    pub fn load(
+        id: u32,
+        services: &[Service],
+        m: &Manifest,
+        idx: Arc<SceneIndex>,
+        fetch: &Fetch<'_>,
+        bag_bytes: usize,
+        codec: Codec,
+    ) -> Result<Worker, DistError> {
+        let services: BTreeSet<Service> = services.iter().copied().collect();
+        let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
+        let n_mat = m.materials.len() as u32;
+        let tables = TexTables {
+            float_textures: &m.float_textures,
+            color_textures: &m.color_textures,
+        };
+        // Treelets are loaded one at a time and their blobs dropped at once, so a worker
+        // never holds more than one blob besides its resident data (what lets a memory
+        // budget hold). Only a treelet with alpha-masked geometry waits for the images.
+        let mut wanted: BTreeSet<u32> = BTreeSet::new();
+        let mut loaded: Vec<LocalTreelet> = Vec::new();
+        let mut deferred: Vec<TreeletView> = Vec::new();
+        let mut copied: Vec<(String, Vec<ImageRec>, Vec<f32>)> = Vec::new();
+        for s in &services {
+            if let Service::Trace(t) = *s {
+                let spec = m
+                    .treelets
+                    .get(t as usize)
+                    .ok_or_else(|| DistError::Manifest(format!("no treelet {t}")))?;
+                let bytes = fetch(&spec.blob).map_err(|source| DistError::Fetch {
+                    name: spec.blob.clone(),
+                    source,
+                })?;
+                let v = TreeletView::open(bytes, &spec.blob, &blas_sizes, n_mat)?;
+                if v.id() != t {
+                    return Err(DistError::Manifest(format!(
+                        "{} is treelet {}, expected {t}",
+                        spec.blob,
+                        v.id()
+                    )));
+                }
+                // Alpha masks are evaluated during traversal: their images must be here.
+                let mut alphas: BTreeSet<u32> = BTreeSet::new();
+                for (pi, r) in v.parts().iter().enumerate() {
+                    let a = v
+                        .frags(r)
+                        .iter()
+                        .map(|f| f.alpha)
+                        .chain(v.patches(r).iter().map(|p| p.alpha))
+                        .chain(v.quadrics(pi).iter().map(|q| q.alpha));
+                    alphas.extend(a.filter(|&a| a != u32::MAX));
+                }
+                for &a in &alphas {
+                    tex_images(
+                        tables.float_textures,
+                        tables.color_textures,
+                        true,
+                        a,
+                        &mut wanted,
+                        0,
+                    );
+                }
+                let (recs, px) = v.images();
+                if !recs.is_empty() {
+                    copied.push((v.name().to_string(), recs.to_vec(), px.to_vec()));
+                }
+                if alphas.is_empty() {
+                    loaded.push(LocalTreelet::load(&v, m, &mut Resolver::new(m, &[]))?);
+                } else {
+                    deferred.push(v);
+                }
+            }
+        }
+        let shades = services
+            .iter()
+            .any(|s| matches!(s, Service::Trace(_) | Service::Shade));
+        // Images: light images everywhere shading happens, the treelets' copies, and all
+        // texture partitions for Shade.
+        let mut parts_needed: BTreeSet<u32> = BTreeSet::new();
+        if shades {
+            for i in light_images(m) {
+                wanted.insert(i);
+            }
+        }
+        for (i, img) in m.images.iter().enumerate() {
+            if services.contains(&Service::Shade)
+                || img
+                    .copied_into
+                    .iter()
+                    .any(|t| services.contains(&Service::Trace(*t)))
+            {
+                wanted.insert(i as u32);
+            }
+        }
+        for &i in &wanted {
+            let spec = m
+                .images
+                .get(i as usize)
+                .ok_or_else(|| DistError::Manifest(format!("image {i} of {}", m.images.len())))?;
+            for t in &spec.tiles {
+                parts_needed.insert(t.partition);
+            }
+        }
+        let mut part_bytes = Vec::new();
+        for p in &parts_needed {
+            let spec = m
+                .texture_partitions
+                .get(*p as usize)
+                .ok_or_else(|| DistError::Manifest(format!("no texture partition {p}")))?;
+            let b = fetch(&spec.blob).map_err(|source| DistError::Fetch {
+                name: spec.blob.clone(),
+                source,
+            })?;
+            part_bytes.push((spec.blob.clone(), b));
+        }
+        let blobs: Vec<Blob> = part_bytes
+            .iter()
+            .map(|(n, b)| Blob::parse(b.as_ref(), n, BlobKind::TexturePartition))
+            .collect::<Result<_, _>>()?;
+        let mut sources: Vec<(&str, &[ImageRec], &[f32])> = Vec::new();
+        for (name, recs, px) in &copied {
+            sources.push((name, recs, px));
+        }
+        for b in &blobs {
+            sources.push((b.name(), b.section(SEC_IMAGES)?, b.section(SEC_PIXELS)?));
+        }
+        let images: Vec<Arc<Image>> = assemble_images(m, &sources, &|i| wanted.contains(&i))?
+            .into_iter()
+            .map(Arc::new)
+            .collect();
+        drop(blobs);
+        drop(part_bytes);
+        drop(copied);
+        let mut resident_bytes: u64 = images.iter().map(|i| (i.pixels.len() * 4) as u64).sum();
+        let shading = if shades {
+            Some(ShadingData::new(m, &idx, &images, &|i| {
+                wanted.contains(&i)
+            })?)
+        } else {
+            None
+        };
+        {
+            let mut res = Resolver::new(m, &images);
+            for v in deferred {
+                loaded.push(LocalTreelet::load(&v, m, &mut res)?);
+            }
+        }
+        let mut treelets: Vec<Option<LocalTreelet>> = (0..m.treelets.len()).map(|_| None).collect();
+        for t in loaded {
+            resident_bytes += t.bytes;
+            let id = t.id as usize;
+            treelets[id] = Some(t);
+        }
+        let film = services
+            .contains(&Service::Accum)
+            .then(|| PixelBuffer::new(m.film.bounds.size()));
+        let n = m.treelets.len();
+        let mut hosted = vec![false; n + 2];
+        for s in &services {
+            if let Some(i) = Self::slot_in(n, *s) {
+                hosted[i] = true;
+            }
+        }
+        Ok(Worker {
+            id,
+            hosted,
+            services,
+            idx,
+            treelets,
+            shading,
+            sample_counts: if film.is_some() {
+                vec![0; m.film.bounds.area() as usize]
+            } else {
+                Vec::new()
+            },
+            film,
+            film_bounds: m.film.bounds,
+            width: m.film.resolution.x,
+            builders: (0..n + 2).map(|_| None).collect(),
+            misrouted: 0,
+            bag_bytes: bag_bytes.max(64),
+            codec,
+            next_bag: 0,
+            durable_accum: false,
+            stack: Vec::new(),
+            scratch: Scratch::default(),
+            outcome: BagOutcome::default(),
+            resident_bytes,
+            stats: WorkerStats::default(),
+        })
+    }
+}
+
+/// CPU seconds of the calling thread (profiling measures compute, not waiting).
+pub fn thread_cpu_seconds() -> f64 {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: clock_gettime writes the timespec we pass; the clock id is valid.
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        if rc != 0 {
+            return 0.0;
+        }
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    }
+    #[cfg(not(unix))]
+    {
+        0.0
+    }
+}
