@@ -474,7 +474,7 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
             return Ok(Next::Requeue(ctx.config.poll));
         };
         let files = encode_outputs(&job.name, &result.image)
-            .map_err(|e| PlatformError::Store(format!("encoding the image: {e}")))?;
+            .map_err(|e| PlatformError::Output(format!("encoding the image: {e}")))?;
         match p.write_output(&job, &spec.output, secret, files).await {
             Ok(url) => {
                 st.output_url = Some(url.clone());

@@ -4,14 +4,13 @@
 //! orchestrator running in this process.
 
 use crate::prepare::is_prepared;
-use crate::render::workers::default_budget;
+use crate::render::workers::load_to_cut;
 use crate::render::{RenderArgs, output_paths, write_outputs};
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayfarm_orchestrator::cluster::{Cluster, LocalOptions, ProcessCpu};
-use rayfarm_render::builder::{Overrides, load_scene};
-use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::builder::Overrides;
 use rayfarm_render::distributed::allocate::Allocation;
 use rayfarm_render::distributed::bag::Codec;
 use rayfarm_render::distributed::job::{RunStats, apply_overrides};
@@ -110,16 +109,7 @@ pub fn run(args: RenderArgs, p: ProcessArgs) -> Result<()> {
             .with_context(|| format!("reading the manifest of {}", args.scene))?;
         (base, bytes.as_slice().to_vec())
     } else {
-        let mut diag = Diagnostics::default();
-        let loaded = load_scene(std::path::Path::new(&args.scene), &ov, &mut diag);
-        for w in diag.warnings() {
-            eprintln!("warning: {w}");
-        }
-        let (scene, _) = loaded.map_err(anyhow::Error::from)?;
-        let budget = match &args.treelet_bytes {
-            Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
-            None => default_budget(&scene, p.processes, args.worker_memory),
-        };
+        let (scene, budget) = load_to_cut(&args, &ov, p.processes)?;
         let dir = std::env::temp_dir().join(format!("rayfarm-scene-{}", std::process::id()));
         let store = LocalStore::new(&dir);
         let m = prepare(

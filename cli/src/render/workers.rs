@@ -61,9 +61,25 @@ struct DistStats<'a> {
     process_peak_rss_bytes: u64,
 }
 
+/// Load the scene file of a distributed render (printing its warnings) and the treelet
+/// budget to cut it with: `--treelet-bytes`, or about one treelet per worker.
+pub(crate) fn load_to_cut(args: &RenderArgs, ov: &Overrides, workers: u32) -> Result<(Scene, u64)> {
+    let mut diag = Diagnostics::default();
+    let loaded = load_scene(std::path::Path::new(&args.scene), ov, &mut diag);
+    for w in diag.warnings() {
+        eprintln!("warning: {w}");
+    }
+    let (scene, _) = loaded.map_err(anyhow::Error::from)?;
+    let budget = match &args.treelet_bytes {
+        Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
+        None => default_budget(&scene, workers, args.worker_memory),
+    };
+    Ok((scene, budget))
+}
+
 /// A byte budget large enough that the scene cuts into about one treelet per worker,
 /// and no larger than a worker's memory budget holds.
-pub(crate) fn default_budget(scene: &Scene, workers: u32, worker_memory: Option<u64>) -> u64 {
+fn default_budget(scene: &Scene, workers: u32, worker_memory: Option<u64>) -> u64 {
     let fits = worker_memory.map_or(u64::MAX, |b| {
         rayfarm_render::distributed::memory::data_budget(b).max(MIN_TREELET_BYTES)
     });
@@ -125,16 +141,7 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
         m = man;
         apply_overrides(&mut m, &ov);
     } else {
-        let mut diag = Diagnostics::default();
-        let loaded = load_scene(std::path::Path::new(&args.scene), &ov, &mut diag);
-        for w in diag.warnings() {
-            eprintln!("warning: {w}");
-        }
-        let (scene, _) = loaded.map_err(anyhow::Error::from)?;
-        let budget = match &args.treelet_bytes {
-            Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
-            None => default_budget(&scene, workers, args.worker_memory),
-        };
+        let (scene, budget) = load_to_cut(&args, &ov, workers)?;
         let mut blobs = HashMap::new();
         m = prepare(
             &scene,

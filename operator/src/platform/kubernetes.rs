@@ -307,11 +307,9 @@ impl Kube {
         match secret {
             None => Ok(rayfarm_store::S3Config::from_env()),
             Some(name) => {
-                let s: Secret = self
-                    .api::<Secret>(ns)
-                    .get(name)
-                    .await
-                    .map_err(|e| PlatformError::Store(format!("storage Secret {name}: {e}")))?;
+                let s: Secret = self.api::<Secret>(ns).get(name).await.map_err(|e| {
+                    PlatformError::Kube(format!("reading the storage Secret {name}: {e}"))
+                })?;
                 Ok(rayfarm_store::S3Config::from_lookup(secret_lookup(&s)))
             }
         }
@@ -440,23 +438,11 @@ impl Platform for Kube {
         secret: Option<&str>,
     ) -> Result<(String, Vec<u8>), PlatformError> {
         let cfg = self.s3_config(&job.namespace, secret).await?;
-        let base = scene
-            .strip_suffix("manifest.json")
-            .map(|b| b.trim_end_matches('/'))
-            .unwrap_or(scene)
-            .to_string();
-        let b2 = base.clone();
-        let bytes = tokio::task::spawn_blocking(move || {
-            let store = rayfarm_store::open_store_with(&b2, &cfg).map_err(|e| e.to_string())?;
-            store
-                .get("manifest.json")
-                .map(|b| b.as_slice().to_vec())
-                .map_err(|e| e.to_string())
-        })
+        super::blobs::read_manifest(
+            scene,
+            Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)),
+        )
         .await
-        .map_err(|e| PlatformError::Store(e.to_string()))?
-        .map_err(PlatformError::Store)?;
-        Ok((base, bytes))
     }
 
     async fn write_output(
@@ -467,20 +453,12 @@ impl Platform for Kube {
         files: Vec<(String, Vec<u8>)>,
     ) -> Result<String, PlatformError> {
         let cfg = self.s3_config(&job.namespace, secret).await?;
-        let base = output.trim_end_matches('/').to_string();
-        let first = files.first().map(|f| f.0.clone()).unwrap_or_default();
-        let b2 = base.clone();
-        tokio::task::spawn_blocking(move || {
-            let store = rayfarm_store::open_store_with(&b2, &cfg).map_err(|e| e.to_string())?;
-            for (name, data) in &files {
-                store.put(name, data).map_err(|e| e.to_string())?;
-            }
-            Ok::<_, String>(())
-        })
+        super::blobs::write_output(
+            output,
+            files,
+            Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)),
+        )
         .await
-        .map_err(|e| PlatformError::Store(e.to_string()))?
-        .map_err(PlatformError::Store)?;
-        Ok(format!("{base}/{first}"))
     }
 
     async fn cleanup(&self, job: &JobRef) -> Result<(), PlatformError> {

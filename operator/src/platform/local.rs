@@ -221,23 +221,7 @@ impl Platform for LocalPlatform {
         scene: &str,
         _secret: Option<&str>,
     ) -> Result<(String, Vec<u8>), PlatformError> {
-        let base = scene
-            .strip_suffix("manifest.json")
-            .map(|b| b.trim_end_matches('/'))
-            .unwrap_or(scene)
-            .to_string();
-        let b2 = base.clone();
-        let bytes = tokio::task::spawn_blocking(move || {
-            let store = rayfarm_store::open_store(&b2).map_err(|e| e.to_string())?;
-            store
-                .get("manifest.json")
-                .map(|b| b.as_slice().to_vec())
-                .map_err(|e| e.to_string())
-        })
-        .await
-        .map_err(|e| PlatformError::Store(e.to_string()))?
-        .map_err(PlatformError::Store)?;
-        Ok((base, bytes))
+        super::blobs::read_manifest(scene, Box::new(|u| rayfarm_store::open_store(u))).await
     }
 
     async fn write_output(
@@ -247,20 +231,7 @@ impl Platform for LocalPlatform {
         _secret: Option<&str>,
         files: Vec<(String, Vec<u8>)>,
     ) -> Result<String, PlatformError> {
-        let base = output.trim_end_matches('/').to_string();
-        let first = files.first().map(|f| f.0.clone()).unwrap_or_default();
-        let b2 = base.clone();
-        tokio::task::spawn_blocking(move || {
-            let store = rayfarm_store::open_store(&b2).map_err(|e| e.to_string())?;
-            for (name, data) in &files {
-                store.put(name, data).map_err(|e| e.to_string())?;
-            }
-            Ok::<_, String>(())
-        })
-        .await
-        .map_err(|e| PlatformError::Store(e.to_string()))?
-        .map_err(PlatformError::Store)?;
-        Ok(format!("{base}/{first}"))
+        super::blobs::write_output(output, files, Box::new(|u| rayfarm_store::open_store(u))).await
     }
 
     async fn cleanup(&self, _job: &JobRef) -> Result<(), PlatformError> {

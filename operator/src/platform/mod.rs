@@ -2,6 +2,7 @@
 //! the API server ([`kubernetes`]); the local mode with processes on this machine
 //! ([`local`]). The reconciler's lifecycle code is the same for both.
 
+pub mod blobs;
 pub mod kubernetes;
 pub mod local;
 
@@ -18,7 +19,13 @@ pub enum PlatformError {
     Kube(String),
     /// A store could not be read or written.
     #[error("store: {0}")]
-    Store(String),
+    Store(#[from] rayfarm_store::StoreError),
+    /// The job's image could not be encoded for output.
+    #[error("output: {0}")]
+    Output(String),
+    /// A blocking task (store I/O) panicked or was cancelled.
+    #[error("blocking task: {0}")]
+    Blocking(String),
     /// A local process could not be started.
     #[error("local: {0}")]
     Local(String),
