@@ -23,7 +23,7 @@ use rayfarm_render::film::PixelBuffer;
 use rayfarm_render::prepared::Manifest;
 use rayfarm_render::render::Image;
 use rayfarm_worker::metrics::Scope;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::time::Instant;
 use tokio::sync::mpsc::UnboundedSender;
 use tonic::Status;
@@ -212,10 +212,23 @@ impl State {
                 }
             }
             Stage::Running => {
-                let services = self
-                    .vacant
-                    .pop()
-                    .unwrap_or_else(|| vec![Service::Trace(self.plan.manifest.root_treelet)]);
+                let fixed = self
+                    .conns
+                    .get(&id)
+                    .map(|c| c.fixed.clone())
+                    .unwrap_or_default();
+                let services = if fixed.is_empty() {
+                    self.vacant
+                        .pop()
+                        .unwrap_or_else(|| vec![Service::Trace(self.plan.manifest.root_treelet)])
+                } else {
+                    // A worker started for its services (a Deployment's pod) hosts them,
+                    // filling the vacancy of a dead worker of the same services.
+                    if let Some(i) = self.vacant.iter().position(|v| *v == fixed) {
+                        self.vacant.remove(i);
+                    }
+                    fixed
+                };
                 self.join_phase(id, services);
                 self.pump();
             }
@@ -380,6 +393,12 @@ impl State {
         }
         let job = self.job_for(&services);
         self.send(id, assignment::Kind::Reconfigure(job));
+        // A worker joining during a commit round is asked too: the phase ends only when
+        // every worker in it reported.
+        if let Some(p) = self.phase.as_ref().filter(|p| p.committing) {
+            let job_id = p.job_id;
+            self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
+        }
         self.resubmit();
         self.update_worker_gauges();
     }
@@ -455,7 +474,10 @@ impl State {
         let (Some(core), Some(p)) = (c.core, self.phase.as_mut()) else {
             return false;
         };
-        if p.job_id != r.job_id || !r.bags.iter().all(|&b| p.orch.holds(core, b)) {
+        // Every bag must be in its hand, each listed once (a repeat would enter the
+        // Accum ledger twice).
+        let distinct = r.bags.iter().collect::<HashSet<_>>().len() == r.bags.len();
+        if p.job_id != r.job_id || !distinct || !r.bags.iter().all(|&b| p.orch.holds(core, b)) {
             return false;
         }
         if !r.error.is_empty() {
@@ -825,3 +847,7 @@ fn names(s: &[Service]) -> String {
         .collect::<Vec<_>>()
         .join(", ")
 }
+
+#[cfg(test)]
+#[path = "state/tests.rs"]
+mod tests;

@@ -1,0 +1,1336 @@
+//! The job state machine without processes: the tests play the workers. Each simulated
+//! worker reads what the orchestrator sent into its channel, processes bags the way the
+//! real worker does (camera tiles become sample bags, Accum adds samples to its film and
+//! skips a redelivered bag), acknowledges, and commits its film when asked. Orderings
+//! the process tests reach only by chance, and some they cannot reach, are scripted.
+//!
+//! The scene is tiny (40×24, 4 spp: six camera tiles); a second treelet is made by
+//! listing the only one twice, which gives a `trace[0] → trace[1] → accum` pipeline (the
+//! state machine never reads a treelet, only how many there are).
+
+use super::*;
+use rayfarm_render::dist::allocate::CostModel;
+use rayfarm_render::dist::bag::open_bag;
+use rayfarm_render::dist::records::Record;
+use rayfarm_render::dist::worker::{ServiceWork, WorkerStats};
+use rayfarm_worker::metrics::Metrics;
+use std::collections::BTreeSet;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+use tokio::sync::mpsc::{UnboundedReceiver, unbounded_channel};
+
+const W: u32 = 40;
+const H: u32 = 24;
+const SPP: u32 = 4;
+const PATHS: u64 = (W * H * SPP) as u64;
+/// Camera tiles of the 40×24 film (16×16 tiles).
+const TILES: usize = 6;
+
+/// The prepared test scene with `treelets` treelets.
+fn manifest(treelets: usize) -> Manifest {
+    static BASE: OnceLock<Manifest> = OnceLock::new();
+    let base = BASE.get_or_init(|| {
+        let text = format!(
+            r#"
+LookAt 0 0 -5  0 0 0  0 1 0
+Camera "perspective" "float fov" [ 45 ]
+Film "rgb" "integer xresolution" [ {W} ] "integer yresolution" [ {H} ]
+Sampler "independent" "integer pixelsamples" [ {SPP} ]
+Integrator "path" "integer maxdepth" [ 3 ]
+WorldBegin
+LightSource "infinite" "rgb L" [ 1 1 1 ]
+Material "diffuse" "rgb reflectance" [ 0.5 0.5 0.5 ]
+Shape "trianglemesh" "point3 P" [ -1 -1 0  1 -1 0  0 1 0 ] "integer indices" [ 0 1 2 ]
+"#
+        );
+        let mut diag = rayfarm_render::diag::Diagnostics::default();
+        let desc = rayfarm_render::parse::parse_str(
+            "test.pbrt",
+            &text,
+            std::path::Path::new("."),
+            &mut diag,
+        )
+        .expect("parse");
+        let (scene, _) = rayfarm_render::build::build_scene(
+            &desc,
+            &rayfarm_render::build::Overrides::default(),
+            &mut diag,
+        )
+        .expect("build");
+        rayfarm_render::prepared::prepare(
+            &scene,
+            "test.pbrt",
+            &rayfarm_render::prepared::PrepareOptions {
+                treelet_bytes: 1 << 30,
+            },
+            &mut |_, _| Ok(()),
+        )
+        .expect("prepare")
+    });
+    let mut m = base.clone();
+    assert_eq!(m.treelets.len(), 1);
+    while m.treelets.len() < treelets {
+        m.treelets.push(m.treelets[0].clone());
+    }
+    m
+}
+
+fn plan(treelets: usize, workers: u32) -> JobPlan {
+    JobPlan {
+        name: String::new(),
+        token: "token".into(),
+        store_url: "mem://scene".into(),
+        manifest: manifest(treelets),
+        manifest_hash: "0".into(),
+        shards: vec!["redis://127.0.0.1:1".into()],
+        workers,
+        bag_bytes: 1 << 16,
+        codec: "none".into(),
+        profile: None,
+        cost: CostModel::default(),
+        heartbeat: Duration::from_millis(100),
+        dead_after: Duration::from_secs(1),
+        in_hand: 256,
+        stall_after: Duration::from_secs(60),
+        worker_memory: None,
+        adopt: true,
+    }
+}
+
+/// Pixels and samples a ray or sample bag carries.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Tile {
+    x0: u32,
+    y0: u32,
+    w: u32,
+    h: u32,
+    s0: u32,
+    s1: u32,
+}
+
+impl Tile {
+    fn paths(&self) -> u64 {
+        (self.w * self.h * (self.s1 - self.s0)) as u64
+    }
+}
+
+/// What a produced bag carries (the simulated shards).
+#[derive(Clone, Copy, Debug)]
+enum Payload {
+    Rays(Tile),
+    Samples(Tile),
+}
+
+/// A message a worker received, in order.
+#[derive(Clone, Debug, PartialEq)]
+enum Msg {
+    Reconfigure {
+        job_id: u64,
+        services: Vec<String>,
+        phase: String,
+    },
+    Bag(u64),
+    Commit(u64),
+    Stop(String),
+    Refused(String),
+}
+
+/// A simulated worker process.
+struct Wk {
+    rx: UnboundedReceiver<Result<Assignment, Status>>,
+    log: Vec<Msg>,
+    job: Option<Job>,
+    hand: Vec<Bag>,
+    commits: u32,
+    /// Sums and counts of the samples it accumulated this phase.
+    film: Option<(PixelBuffer, Vec<u32>)>,
+    accumulated: Vec<u64>,
+    stats: WorkerStats,
+    gone: bool,
+}
+
+/// An acknowledgement before it is sent, with what the worker keeps if it is accepted.
+struct Prepared {
+    req: AckRequest,
+    samples: Vec<Tile>,
+    accum_new: Vec<u64>,
+}
+
+/// Each pixel's test radiance (small integers: sums stay exact).
+fn value(idx: usize) -> f32 {
+    (idx % 7 + 1) as f32
+}
+
+struct Sim {
+    s: State,
+    wk: BTreeMap<u32, Wk>,
+    payloads: HashMap<u64, Payload>,
+    next_bag: u64,
+    registered: u32,
+}
+
+impl Sim {
+    fn new(plan: JobPlan) -> Sim {
+        let metrics = Arc::new(Metrics::new()).scope(&[]);
+        Sim {
+            s: State::new(plan, metrics),
+            wk: BTreeMap::new(),
+            payloads: HashMap::new(),
+            next_bag: 1,
+            registered: 0,
+        }
+    }
+
+    /// Register a worker (fixed services: as a Kubernetes pod) without opening its stream.
+    fn register(&mut self, fixed: &[Service]) -> u32 {
+        let n = self.registered;
+        self.registered += 1;
+        self.s
+            .register(format!("w{n}"), 1000 + n, String::new(), fixed.to_vec())
+    }
+
+    fn open(&mut self, id: u32) {
+        let (tx, rx) = unbounded_channel();
+        self.wk.insert(
+            id,
+            Wk {
+                rx,
+                log: Vec::new(),
+                job: None,
+                hand: Vec::new(),
+                commits: 0,
+                film: None,
+                accumulated: Vec::new(),
+                stats: WorkerStats::default(),
+                gone: false,
+            },
+        );
+        self.s.stream_opened(id, tx);
+        self.deliver_all();
+    }
+
+    fn join(&mut self) -> u32 {
+        self.join_fixed(&[])
+    }
+
+    fn join_fixed(&mut self, fixed: &[Service]) -> u32 {
+        let id = self.register(fixed);
+        self.open(id);
+        id
+    }
+
+    /// Read what worker `id` was sent.
+    fn deliver(&mut self, id: u32) {
+        let Some(w) = self.wk.get_mut(&id) else {
+            return;
+        };
+        if w.gone {
+            return;
+        }
+        while let Ok(m) = w.rx.try_recv() {
+            let a = match m {
+                Ok(a) => a,
+                Err(e) => {
+                    w.log.push(Msg::Refused(e.message().to_string()));
+                    continue;
+                }
+            };
+            match a.kind {
+                Some(assignment::Kind::Reconfigure(job)) => {
+                    w.log.push(Msg::Reconfigure {
+                        job_id: job.job_id,
+                        services: job.services.clone(),
+                        phase: job.phase.clone(),
+                    });
+                    if w.job.as_ref().is_none_or(|j| j.job_id != job.job_id) {
+                        // A new phase starts afresh; the same one keeps the film.
+                        w.film = None;
+                        w.accumulated.clear();
+                        w.stats = WorkerStats::default();
+                        w.hand.clear();
+                        w.commits = 0;
+                    }
+                    if w.film.is_none() && job.services.iter().any(|s| s == "accum") {
+                        let n = (job.width * job.height) as usize;
+                        w.film = Some((
+                            PixelBuffer::new(glam::UVec2::new(job.width, job.height)),
+                            vec![0; n],
+                        ));
+                    }
+                    w.job = Some(job);
+                }
+                Some(assignment::Kind::Bag(b)) => {
+                    w.log.push(Msg::Bag(b.id));
+                    w.hand.push(b);
+                }
+                Some(assignment::Kind::CommitFilm(c)) => {
+                    w.log.push(Msg::Commit(c.job_id));
+                    w.commits += 1;
+                }
+                Some(assignment::Kind::Stop(s)) => w.log.push(Msg::Stop(s.reason)),
+                None => {}
+            }
+        }
+    }
+
+    fn deliver_all(&mut self) {
+        let ids: Vec<u32> = self.wk.keys().copied().collect();
+        for id in ids {
+            self.deliver(id);
+        }
+    }
+
+    fn w(&self, id: u32) -> &Wk {
+        &self.wk[&id]
+    }
+
+    fn services_of(&self, id: u32) -> Vec<String> {
+        self.w(id)
+            .job
+            .as_ref()
+            .map(|j| j.services.clone())
+            .unwrap_or_default()
+    }
+
+    /// Live simulated workers whose latest configuration hosts `service`.
+    fn hosts(&self, service: &str) -> Vec<u32> {
+        self.wk
+            .iter()
+            .filter(|(_, w)| !w.gone)
+            .filter(|(id, _)| self.services_of(**id).iter().any(|s| s == service))
+            .map(|(&id, _)| id)
+            .collect()
+    }
+
+    fn hand(&self, id: u32) -> Vec<u64> {
+        self.w(id).hand.iter().map(|b| b.id).collect()
+    }
+
+    /// Bags received so far (every `Bag` message), in order.
+    fn received(&self, id: u32) -> Vec<u64> {
+        self.w(id)
+            .log
+            .iter()
+            .filter_map(|m| match m {
+                Msg::Bag(b) => Some(*b),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn new_bag(&mut self, p: Payload, service: &str) -> WireMeta {
+        let id = self.next_bag;
+        self.next_bag += 1;
+        self.payloads.insert(id, p);
+        let t = match p {
+            Payload::Rays(t) | Payload::Samples(t) => t,
+        };
+        WireMeta {
+            id,
+            service: service.into(),
+            records: t.w * t.h,
+            rays: t.w * t.h,
+            raw_bytes: 64 * (t.w * t.h) as u64,
+            bytes: 32 * (t.w * t.h) as u64,
+        }
+    }
+
+    /// The sample bags of a finished tile: its samples in two halves.
+    fn samples(&mut self, t: Tile, out: &mut Vec<WireMeta>) {
+        let mid = (t.s0 + t.s1).div_ceil(2);
+        for (s0, s1) in [(t.s0, mid), (mid, t.s1)] {
+            if s1 > s0 {
+                out.push(self.new_bag(Payload::Samples(Tile { s0, s1, ..t }), "accum"));
+            }
+        }
+    }
+
+    /// Process `bags` (in worker `id`'s hand) as the real worker does, without sending.
+    fn prepare(&mut self, id: u32, bags: &[u64]) -> Prepared {
+        let job = self.w(id).job.clone().expect("configured");
+        // With two treelets camera paths continue in trace[1] and finish there.
+        let two = self.s.plan.manifest.treelets.len() > 1;
+        let mut req = AckRequest {
+            worker_id: id,
+            job_id: job.job_id,
+            bags: bags.to_vec(),
+            ..Default::default()
+        };
+        let mut samples = Vec::new();
+        let mut accum_new = Vec::new();
+        for &b in bags {
+            let Some(bag) = self.w(id).hand.iter().find(|x| x.id == b).cloned() else {
+                continue;
+            };
+            let mut produced = Vec::new();
+            if bag.service == "accum" {
+                if self.w(id).accumulated.contains(&b) || accum_new.contains(&b) {
+                    continue; // redelivered: already in the film
+                }
+                let Some(Payload::Samples(t)) = self.payloads.get(&b).copied() else {
+                    panic!("bag {b} sent to accum carries no samples");
+                };
+                samples.push(t);
+                accum_new.push(b);
+            } else if !bag.inline.is_empty() {
+                let (_, records) = open_bag(&bag.inline, b, job.width).expect("camera bag");
+                for r in records {
+                    let Record::Camera(c) = r else {
+                        panic!("camera bag {b} holds {r:?}")
+                    };
+                    let t = Tile {
+                        x0: c.x0,
+                        y0: c.y0,
+                        w: c.w,
+                        h: c.h,
+                        s0: c.s0,
+                        s1: c.s1,
+                    };
+                    req.paths_generated += t.paths();
+                    if two {
+                        produced.push(self.new_bag(Payload::Rays(t), "trace[1]"));
+                    } else {
+                        req.paths_finished += t.paths();
+                        self.samples(t, &mut produced);
+                    }
+                }
+            } else {
+                let Some(Payload::Rays(t)) = self.payloads.get(&b).copied() else {
+                    panic!("bag {b} for {} carries no rays", bag.service);
+                };
+                req.paths_finished += t.paths();
+                self.samples(t, &mut produced);
+            }
+            req.produced.extend(produced);
+        }
+        Prepared {
+            req,
+            samples,
+            accum_new,
+        }
+    }
+
+    /// What the worker keeps once the acknowledgement is accepted.
+    fn keep(&mut self, id: u32, p: &Prepared) {
+        let w = self.wk.get_mut(&id).expect("worker");
+        w.hand.retain(|b| !p.req.bags.contains(&b.id));
+        w.accumulated.extend(&p.accum_new);
+        w.stats.bags_in += p.req.bags.len() as u64;
+        w.stats.paths_generated += p.req.paths_generated;
+        w.stats.paths_finished += p.req.paths_finished;
+        w.stats.bags_out += p.req.produced.len() as u64;
+        // Profiling measures tracing as the expensive part.
+        for s in w.job.iter().flat_map(|j| j.services.iter()) {
+            let work = w.stats.work.entry(s.clone()).or_insert(ServiceWork {
+                requests: 0,
+                compute_seconds: 0.0,
+                bytes: 0,
+            });
+            work.requests += p.req.bags.len() as u64;
+            work.compute_seconds += if s == "accum" { 1e-6 } else { 1e-3 };
+        }
+        if p.samples.is_empty() {
+            return;
+        }
+        let width = w.job.as_ref().map_or(0, |j| j.width);
+        let (film, counts) = w.film.as_mut().expect("an Accum worker has a film");
+        for t in &p.samples {
+            let n = t.s1 - t.s0;
+            for y in t.y0..t.y0 + t.h {
+                for x in t.x0..t.x0 + t.w {
+                    let idx = (y * width + x) as usize;
+                    counts[idx] += n;
+                    let px = glam::UVec2::new(x, y);
+                    film.add_weight(px, n as f64);
+                    film.add_weighted(px, glam::Vec3::splat(n as f32 * value(idx)));
+                    w.stats.film_samples += n as u64;
+                }
+            }
+        }
+    }
+
+    /// Process and acknowledge `bags`; true if accepted.
+    fn ack(&mut self, id: u32, bags: &[u64]) -> bool {
+        let p = self.prepare(id, bags);
+        let ok = self.s.ack(p.req.clone());
+        if ok {
+            self.keep(id, &p);
+        }
+        ok
+    }
+
+    /// Acknowledge everything in hand.
+    fn ack_all(&mut self, id: u32) -> bool {
+        let bags = self.hand(id);
+        self.ack(id, &bags)
+    }
+
+    fn report_of(&self, id: u32) -> WorkerReport {
+        let w = self.w(id);
+        WorkerReport {
+            id,
+            services: w
+                .job
+                .as_ref()
+                .map(|j| j.services.clone())
+                .unwrap_or_default(),
+            treelets: Vec::new(),
+            resident_bytes: 0,
+            load_seconds: 0.0,
+            cpu_seconds: 0.0,
+            stats: w.stats.clone(),
+            peak_rss_bytes: 0,
+        }
+    }
+
+    /// Report, with the film if it hosts Accum (what the worker does on CommitFilm).
+    fn commit(&mut self, id: u32) {
+        let report = self.report_of(id);
+        let w = self.wk.get_mut(&id).expect("worker");
+        w.commits = w.commits.saturating_sub(1);
+        let film = w.film.clone().map(|(f, n)| (f, n, w.accumulated.len()));
+        let job_id = w.job.as_ref().map_or(0, |j| j.job_id);
+        self.s.report(id, job_id, report, film);
+    }
+
+    /// Declared dead by the watchdog.
+    fn kill(&mut self, id: u32) {
+        self.wk.get_mut(&id).expect("worker").gone = true;
+        self.s.remove(id, "declared dead: test", false);
+    }
+
+    /// SIGTERM: commit, then leave.
+    fn leave(&mut self, id: u32) {
+        self.commit(id);
+        self.wk.get_mut(&id).expect("worker").gone = true;
+        self.s.remove(id, "left (SIGTERM)", true);
+    }
+
+    /// One worker does one thing (acknowledges its hand, or commits); false if none can.
+    fn step(&mut self) -> bool {
+        self.deliver_all();
+        if matches!(self.s.stage, Stage::Succeeded | Stage::Failed(_)) {
+            return false;
+        }
+        let ids: Vec<u32> = self.wk.keys().copied().collect();
+        for id in ids {
+            let (gone, holds, commits) = {
+                let w = self.w(id);
+                (w.gone, !w.hand.is_empty(), w.commits > 0)
+            };
+            if gone {
+                continue;
+            }
+            if holds {
+                let bags = self.hand(id);
+                assert!(self.ack(id, &bags), "worker {id}'s ack of {bags:?} refused");
+                return true;
+            }
+            if commits {
+                self.commit(id);
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Step until `done` holds (or nothing moves).
+    fn run_until(&mut self, done: impl Fn(&Sim) -> bool) {
+        for _ in 0..100_000 {
+            self.deliver_all();
+            if done(self) || !self.step() {
+                self.deliver_all();
+                return;
+            }
+        }
+        panic!("the job does not settle");
+    }
+
+    fn run(&mut self) {
+        self.run_until(|_| false);
+    }
+
+    fn phase(&self) -> String {
+        self.s.progress().phase
+    }
+
+    /// Run to the end; the job must have succeeded.
+    fn finish(&mut self) -> JobResult {
+        self.run();
+        assert_eq!(
+            self.s.stage,
+            Stage::Succeeded,
+            "events: {:#?}",
+            self.s.events
+        );
+        let r = self.s.take_result().expect("a result");
+        for (id, w) in &self.wk {
+            if !w.gone {
+                assert_eq!(
+                    w.log.last(),
+                    Some(&Msg::Stop("the job succeeded".into())),
+                    "worker {id}"
+                );
+            }
+        }
+        r
+    }
+}
+
+/// Every pixel counted exactly `SPP` samples and resolves to its test radiance.
+fn assert_film(r: &JobResult) {
+    assert_eq!(r.sample_counts.len(), (W * H) as usize);
+    for (i, &c) in r.sample_counts.iter().enumerate() {
+        assert_eq!(c, SPP, "pixel {i} counted {c} samples");
+    }
+    for (i, s) in r.film.sums.iter().enumerate() {
+        assert_eq!(s[3], SPP as f64, "pixel {i}'s weight");
+        assert_eq!(s[0], (SPP as f32 * value(i)) as f64, "pixel {i}'s sum");
+    }
+    assert_eq!((r.image.width, r.image.height), (W, H));
+    let ratio = manifest(1).film.imaging_ratio;
+    for (i, px) in r.image.rgb.chunks(3).enumerate() {
+        assert!((px[0] - ratio * value(i)).abs() < 1e-4, "pixel {i}: {px:?}");
+    }
+}
+
+fn bag_ids(log: &[Msg]) -> BTreeSet<u64> {
+    log.iter()
+        .filter_map(|m| match m {
+            Msg::Bag(b) => Some(*b),
+            _ => None,
+        })
+        .collect()
+}
+
+const CAMERA: u64 = 1 << 63;
+
+// ---- Registration and assignment ----
+
+#[test]
+fn the_job_starts_when_every_worker_opened_its_stream() {
+    let mut sim = Sim::new(plan(1, 2));
+    let a = sim.register(&[]);
+    let b = sim.register(&[]);
+    sim.open(a);
+    assert_eq!(sim.phase(), "waiting");
+    assert!(sim.w(a).log.is_empty(), "nothing before the job starts");
+    assert_eq!(sim.s.job_id(), 0);
+    sim.open(b);
+    sim.deliver_all();
+    let p = sim.s.progress();
+    assert_eq!(p.phase, "rendering");
+    assert_eq!((p.paths_done, p.paths_total, p.workers), (0, PATHS, 2));
+    let job = sim.s.job_id();
+    assert!(job != 0);
+    // Each gets its services first, then the trace host every camera tile (inline).
+    for (id, services) in [(a, "trace[0]"), (b, "accum")] {
+        assert_eq!(
+            sim.w(id).log[0],
+            Msg::Reconfigure {
+                job_id: job,
+                services: vec![services.into()],
+                phase: "render".into()
+            }
+        );
+    }
+    let cams: Vec<u64> = (0..TILES as u64).map(|n| CAMERA | n).collect();
+    assert_eq!(sim.received(a), cams);
+    assert!(sim.w(a).hand.iter().all(|b| !b.inline.is_empty()));
+    assert!(sim.received(b).is_empty(), "no camera work for accum");
+    assert_eq!(sim.s.pids_hosting("accum"), vec![1001]);
+}
+
+#[test]
+fn in_hand_limits_the_bags_sent_and_acks_release_more() {
+    let mut p = plan(1, 2);
+    p.in_hand = 2;
+    let mut sim = Sim::new(p);
+    let t = sim.join();
+    let _a = sim.join();
+    assert_eq!(sim.hand(t), vec![CAMERA, CAMERA | 1]);
+    assert!(sim.ack(t, &[CAMERA]));
+    sim.deliver_all();
+    assert_eq!(sim.hand(t), vec![CAMERA | 1, CAMERA | 2]);
+}
+
+#[test]
+fn an_undisturbed_job_profiles_renders_and_counts_every_sample_once() {
+    let mut p = plan(1, 3);
+    p.profile = Some((24, 2));
+    let mut sim = Sim::new(p);
+    let ids = [sim.join(), sim.join(), sim.join()];
+    assert_eq!(sim.phase(), "profiling");
+    let profile_job = sim.s.job_id();
+    // Profiling: one worker per service, 24×14 at 1 spp.
+    assert_eq!(sim.s.progress().paths_total, 24 * 14);
+    match &sim.w(ids[0]).log[0] {
+        Msg::Reconfigure { phase, .. } => assert_eq!(phase, "profile"),
+        m => panic!("{m:?}"),
+    }
+    sim.run_until(|s| s.phase() == "rendering");
+    let render_job = sim.s.job_id();
+    assert_ne!(render_job, profile_job);
+    // Every worker committed the profiling phase once before the render started.
+    for id in ids {
+        let commits: Vec<&Msg> = sim
+            .w(id)
+            .log
+            .iter()
+            .filter(|m| matches!(m, Msg::Commit(_)))
+            .collect();
+        assert_eq!(commits, vec![&Msg::Commit(profile_job)], "worker {id}");
+    }
+    // Profiling measured tracing as the work: it gets two of the three workers.
+    let a = sim.s.allocation().expect("the render allocation");
+    assert_eq!(a.summary(), "trace[0]×2 accum×1");
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 0);
+    assert_eq!(r.render.run.paths, PATHS);
+    assert_eq!(r.render.run.film_samples, PATHS);
+    assert_eq!(r.render.run.workers.len(), 3, "every worker reported");
+    let (profile, loads) = r.profile.as_ref().expect("profiling ran");
+    assert_eq!(profile.run.paths, 24 * 14);
+    assert!(!loads.is_empty());
+    let st = &r.render.run.orchestrator.total;
+    assert_eq!(st.bags_submitted, st.bags_processed, "{st:?}");
+    assert_eq!(st.bags_failed, 0);
+    assert_eq!(sim.s.progress().phase, "succeeded");
+    assert!(sim.s.take_result().is_none(), "the result is taken once");
+    // A worker showing up now is told the job is over.
+    let late = sim.join();
+    assert_eq!(sim.w(late).log, vec![Msg::Stop("the job is over".into())]);
+}
+
+#[test]
+fn progress_counts_finished_paths_of_accepted_acks() {
+    let mut sim = Sim::new(plan(2, 3));
+    let (t0, t1, _a) = (sim.join(), sim.join(), sim.join());
+    assert_eq!(sim.services_of(t1), vec!["trace[1]".to_string()]);
+    // Camera tiles start paths; they finish in trace[1].
+    assert!(sim.ack(t0, &[CAMERA, CAMERA | 1]));
+    assert_eq!(sim.s.progress().paths_done, 0);
+    sim.deliver_all();
+    assert_eq!(
+        sim.hand(t1).len(),
+        2,
+        "the two tiles' rays went to trace[1]"
+    );
+    let first = sim.hand(t1)[0];
+    assert!(sim.ack(t1, &[first]));
+    assert_eq!(sim.s.progress().paths_done, 16 * 16 * SPP as u64);
+    let r = sim.finish();
+    assert_film(&r);
+}
+
+// ---- The acknowledgement ledger ----
+
+#[test]
+fn a_duplicate_ack_is_refused_and_counts_nothing() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, a) = (sim.join(), sim.join());
+    let p = sim.prepare(t, &[CAMERA]);
+    assert!(sim.s.ack(p.req.clone()));
+    sim.keep(t, &p);
+    let done = sim.s.progress().paths_done;
+    assert!(!sim.s.ack(p.req.clone()), "the same ack again");
+    assert_eq!(sim.s.progress().paths_done, done);
+    sim.deliver_all();
+    // The first ack's two sample bags reached Accum once; the duplicate added none.
+    assert_eq!(sim.received(a).len(), 2);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(
+        r.render.run.orchestrator.total.bags_processed,
+        (TILES * 3) as u64
+    );
+}
+
+#[test]
+fn an_ack_for_a_bag_not_in_hand_is_refused_whole() {
+    let mut p = plan(1, 3);
+    p.in_hand = 2;
+    let mut sim = Sim::new(p);
+    let (t1, t2, _a) = (sim.join(), sim.join(), sim.join());
+    let h1 = sim.hand(t1);
+    let h2 = sim.hand(t2);
+    assert_eq!((h1.len(), h2.len()), (2, 2));
+    // A bag of the other worker, one still queued, one that never existed, one already
+    // acknowledged: each spoils the whole request.
+    let mut p = sim.prepare(t1, &h1);
+    for stray in [h2[0], CAMERA | 5, 77_777] {
+        p.req.bags = vec![h1[0], stray];
+        assert!(!sim.s.ack(p.req.clone()), "with {stray:x}");
+    }
+    assert!(sim.ack(t1, &[h1[0]]));
+    assert!(!sim.s.ack(AckRequest {
+        worker_id: t1,
+        job_id: sim.s.job_id(),
+        bags: vec![h1[0]],
+        paths_generated: 5,
+        paths_finished: 5,
+        ..Default::default()
+    }));
+    assert_eq!(sim.s.progress().paths_done, 16 * 16 * SPP as u64);
+    // Unknown worker.
+    assert!(!sim.s.ack(AckRequest {
+        worker_id: 99,
+        job_id: sim.s.job_id(),
+        bags: vec![h2[0]],
+        ..Default::default()
+    }));
+    // Nothing was lost: the refused bags are still in hand and the job completes.
+    assert!(sim.hand(t1).contains(&h1[1]));
+    let r = sim.finish();
+    assert_film(&r);
+}
+
+#[test]
+fn an_ack_listing_a_bag_twice_is_refused() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, a) = (sim.join(), sim.join());
+    assert!(sim.ack(t, &[CAMERA]));
+    sim.deliver_all();
+    let s = sim.hand(a)[0];
+    let mut p = sim.prepare(a, &[s]);
+    p.req.bags = vec![s, s];
+    let accepted = sim.s.ack(p.req.clone());
+    if accepted {
+        sim.keep(a, &p);
+    }
+    // Had it counted twice, no film could cover Accum's ledger and the phase would
+    // never end.
+    sim.run();
+    assert_eq!(sim.s.stage, Stage::Succeeded, "{:?}", sim.s.progress());
+    assert!(!accepted, "a bag is held once");
+    assert_film(&sim.s.take_result().expect("result"));
+}
+
+#[test]
+fn an_ack_with_the_previous_phase_job_id_is_refused() {
+    let mut p = plan(1, 2);
+    p.profile = Some((16, 2));
+    let mut sim = Sim::new(p);
+    let (t, _a) = (sim.join(), sim.join());
+    let old = sim.s.job_id();
+    sim.run_until(|s| s.phase() == "rendering");
+    // The render phase's camera bags have the ids the profiling ones had.
+    assert!(sim.hand(t).contains(&CAMERA));
+    let mut p = sim.prepare(t, &[CAMERA]);
+    p.req.job_id = old;
+    assert!(!sim.s.ack(p.req));
+    let r = sim.finish();
+    assert_film(&r);
+}
+
+#[test]
+fn an_error_ack_fails_the_job_and_stops_every_worker() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, a) = (sim.join(), sim.join());
+    let mut p = sim.prepare(t, &[CAMERA]);
+    p.req.error = "corrupt payload".into();
+    assert!(sim.s.ack(p.req), "the report of a failure is accepted");
+    let Stage::Failed(msg) = &sim.s.stage else {
+        panic!("{:?}", sim.s.stage)
+    };
+    assert!(msg.contains("corrupt payload"), "{msg}");
+    assert_eq!(sim.s.progress().error.as_deref(), Some(msg.as_str()));
+    sim.deliver_all();
+    for id in [t, a] {
+        assert_eq!(
+            sim.w(id).log.last(),
+            Some(&Msg::Stop("the job failed".into()))
+        );
+    }
+    assert!(sim.s.take_result().is_none());
+}
+
+#[test]
+fn a_produced_bag_with_an_id_in_use_fails_the_job() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, _a) = (sim.join(), sim.join());
+    let mut p = sim.prepare(t, &[CAMERA]);
+    // Reuses the id of a camera bag still in hand.
+    p.req.produced[0].id = CAMERA | 3;
+    assert!(sim.s.ack(p.req));
+    let Stage::Failed(msg) = &sim.s.stage else {
+        panic!("{:?}", sim.s.stage)
+    };
+    assert!(msg.contains("already in the system"), "{msg}");
+}
+
+#[test]
+fn a_produced_bag_for_an_unknown_service_fails_the_job() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, _a) = (sim.join(), sim.join());
+    let mut p = sim.prepare(t, &[CAMERA]);
+    p.req.produced[0].service = "trace[9".into();
+    assert!(sim.s.ack(p.req));
+    assert!(
+        matches!(&sim.s.stage, Stage::Failed(m) if m.contains("unknown service")),
+        "{:?}",
+        sim.s.stage
+    );
+}
+
+#[test]
+fn a_job_that_goes_quiet_with_unfinished_paths_fails() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, _a) = (sim.join(), sim.join());
+    let h = sim.hand(t);
+    assert!(sim.ack(t, &h[..5]));
+    // The last tile claims one path more than it finished.
+    let mut p = sim.prepare(t, &h[5..]);
+    p.req.paths_generated += 1;
+    assert!(sim.s.ack(p.req.clone()));
+    sim.keep(t, &p);
+    sim.run();
+    assert!(
+        matches!(&sim.s.stage, Stage::Failed(m) if m.contains("went quiet")),
+        "{:?}",
+        sim.s.stage
+    );
+}
+
+#[test]
+fn an_unregistered_worker_is_refused_its_stream() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (tx, mut rx) = unbounded_channel();
+    sim.s.stream_opened(42, tx);
+    let e = rx.try_recv().expect("a reply").expect_err("refused");
+    assert_eq!(e.code(), tonic::Code::NotFound);
+}
+
+// ---- Deaths ----
+
+#[test]
+fn a_dead_workers_bags_go_to_the_survivor_and_its_late_ack_is_refused() {
+    let mut sim = Sim::new(plan(1, 3));
+    let (t1, t2, a) = (sim.join(), sim.join(), sim.join());
+    assert_eq!(sim.hosts("trace[0]"), vec![t1, t2]);
+    let h1 = sim.hand(t1);
+    assert_eq!(h1.len(), 3, "the tiles are split between the trace hosts");
+    // t1 acknowledges one tile, then is declared dead holding two; the ack it was
+    // writing when it died arrives after.
+    assert!(sim.ack(t1, &[h1[0]]));
+    let late = sim.prepare(t1, &h1[1..]);
+    let before = sim.received(t2).len();
+    sim.kill(t1);
+    sim.deliver_all();
+    assert_eq!(
+        sim.received(t2)[before..],
+        h1[1..],
+        "exactly t1's bags, in order"
+    );
+    assert!(!sim.s.ack(late.req.clone()), "a dead worker's ack");
+    assert_eq!(sim.s.progress().deaths, 1);
+    assert_eq!(sim.s.progress().workers, 2);
+    assert!(sim.s.events.iter().any(|e| e.contains("declared dead")));
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+    // t1's tile was acknowledged once; its sample bags stayed with Accum.
+    assert_eq!(sim.received(a).len(), 2 * TILES);
+    assert_eq!(r.render.run.workers.len(), 2, "the survivors reported");
+}
+
+#[test]
+fn adoption_gives_an_orphaned_service_to_the_least_busy_worker() {
+    // trace[0], trace[1], accum, and a second trace[0].
+    let mut sim = Sim::new(plan(2, 4));
+    let ids = [sim.join(), sim.join(), sim.join(), sim.join()];
+    let t1 = sim.hosts("trace[1]")[0];
+    sim.run_until(|s| !s.hand(t1).is_empty());
+    let held = sim.hand(t1);
+    let job = sim.s.job_id();
+    sim.kill(t1);
+    sim.deliver_all();
+    // The lowest id with the fewest services takes trace[1]: reconfigured for the same
+    // job, then sent the dead worker's bags.
+    let heir = *ids.iter().find(|&&i| i != t1).expect("a survivor");
+    let log = &sim.w(heir).log;
+    let at = log
+        .iter()
+        .rposition(|m| matches!(m, Msg::Reconfigure { .. }))
+        .expect("reconfigured");
+    let Msg::Reconfigure {
+        job_id, services, ..
+    } = &log[at]
+    else {
+        unreachable!()
+    };
+    assert_eq!(*job_id, job);
+    assert!(services.contains(&"trace[1]".to_string()), "{services:?}");
+    assert_eq!(services.len(), 2);
+    assert_eq!(bag_ids(&log[at..]), held.iter().copied().collect());
+    assert!(
+        sim.s
+            .events
+            .iter()
+            .any(|e| e == &format!("worker {heir} takes over trace[1]"))
+    );
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+}
+
+#[test]
+fn without_adoption_a_replacement_takes_the_vacancy_and_the_waiting_bags() {
+    let mut p = plan(2, 3);
+    p.adopt = false;
+    let mut sim = Sim::new(p);
+    let _ids = [sim.join(), sim.join(), sim.join()];
+    let t1 = sim.hosts("trace[1]")[0];
+    sim.run_until(|s| s.hand(t1).len() >= 2);
+    let held: BTreeSet<u64> = sim.hand(t1).into_iter().collect();
+    sim.kill(t1);
+    sim.run();
+    // Nobody hosts trace[1]: its bags wait, nothing is committed.
+    assert_eq!(sim.phase(), "rendering");
+    assert!(
+        sim.wk
+            .values()
+            .all(|w| !w.log.iter().any(|m| matches!(m, Msg::Commit(_))))
+    );
+    let new = sim.join();
+    assert_eq!(sim.services_of(new), vec!["trace[1]".to_string()]);
+    assert!(held.is_subset(&bag_ids(&sim.w(new).log)));
+    let r = sim.finish();
+    assert_film(&r);
+}
+
+#[test]
+fn a_worker_joining_the_render_phase_hosts_its_fixed_services() {
+    // Kubernetes: one Deployment per service, then more pods once profiling allocated.
+    let mut p = plan(2, 5);
+    p.adopt = false;
+    p.profile = Some((16, 2));
+    let mut sim = Sim::new(p);
+    for s in [Service::Trace(0), Service::Trace(1), Service::Accum] {
+        sim.join_fixed(&[s]);
+    }
+    assert_eq!(sim.phase(), "profiling");
+    sim.run_until(|s| s.phase() == "rendering");
+    let extra = sim.join_fixed(&[Service::Trace(1)]);
+    assert_eq!(sim.services_of(extra), vec!["trace[1]".to_string()]);
+    // Two die; the replacement started for trace[1] must not take the Accum vacancy.
+    let (t1, acc) = (sim.hosts("trace[1]")[0], sim.hosts("accum")[0]);
+    sim.kill(t1);
+    sim.kill(acc);
+    let r1 = sim.join_fixed(&[Service::Trace(1)]);
+    assert_eq!(sim.services_of(r1), vec!["trace[1]".to_string()]);
+    let r2 = sim.join_fixed(&[Service::Accum]);
+    assert_eq!(sim.services_of(r2), vec!["accum".to_string()]);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 2);
+}
+
+// ---- Accum deaths and film commits ----
+
+#[test]
+fn an_accum_death_drops_its_film_and_replays_its_sample_bags() {
+    let mut sim = Sim::new(plan(1, 3));
+    let (t1, t2, a) = (sim.join(), sim.join(), sim.join());
+    // Half the tiles are traced and accumulated.
+    let h = sim.hand(t1);
+    assert!(sim.ack(t1, &h));
+    sim.deliver_all();
+    assert!(sim.ack_all(a));
+    let accumulated: BTreeSet<u64> = sim.w(a).accumulated.iter().copied().collect();
+    assert_eq!(accumulated.len(), TILES, "two sample bags per tile of t1");
+    assert_eq!(sim.s.accumulated(a), TILES);
+    sim.kill(a);
+    sim.deliver_all();
+    assert!(
+        sim.s
+            .events
+            .iter()
+            .any(|e| e == &format!("{TILES} sample bags of worker {a} queued again"))
+    );
+    // t1 adopts Accum (fewest services, lowest id) and is sent the samples again.
+    let log = &sim.w(t1).log;
+    let at = log
+        .iter()
+        .rposition(|m| matches!(m, Msg::Reconfigure { .. }))
+        .expect("reconfigured");
+    assert!(
+        matches!(&log[at], Msg::Reconfigure { services, .. } if services == &["trace[0]", "accum"])
+    );
+    assert_eq!(bag_ids(&log[at..]), accumulated);
+    let _ = t2;
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+}
+
+#[test]
+fn replayed_sample_bags_wait_for_a_new_accum_host_before_the_commit() {
+    let mut p = plan(1, 2);
+    p.adopt = false;
+    let mut sim = Sim::new(p);
+    let (t, a) = (sim.join(), sim.join());
+    sim.run_until(|s| s.hand(t).is_empty() && s.hand(a).is_empty());
+    assert_eq!(sim.s.accumulated(a), 2 * TILES);
+    // Everything is done and Accum is asked for its film, but dies before reporting.
+    assert!(matches!(sim.w(a).log.last(), Some(Msg::Commit(_))));
+    sim.commit(t);
+    sim.kill(a);
+    sim.run();
+    assert_eq!(
+        sim.phase(),
+        "rendering",
+        "its samples are lost until replayed"
+    );
+    let new = sim.join_fixed(&[Service::Accum]);
+    assert_eq!(sim.services_of(new), vec!["accum".to_string()]);
+    assert_eq!(sim.hand(new).len(), 2 * TILES);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+    // A new commit round went to both.
+    let commits = |id: u32| {
+        sim.w(id)
+            .log
+            .iter()
+            .filter(|m| matches!(m, Msg::Commit(_)))
+            .count()
+    };
+    assert_eq!((commits(t), commits(new)), (2, 1));
+}
+
+#[test]
+fn the_phase_ends_only_when_every_film_covers_its_samples() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (t, a) = (sim.join(), sim.join());
+    sim.run_until(|s| s.w(a).commits > 0 && s.w(t).commits > 0);
+    let job = sim.s.job_id();
+    assert_eq!(sim.w(t).log.last(), Some(&Msg::Commit(job)));
+    sim.commit(t);
+    // A film covering fewer bags than Accum acknowledged, and a report of another job,
+    // do not end the phase.
+    let report = sim.report_of(a);
+    let (f, n) = sim.w(a).film.clone().expect("film");
+    sim.s
+        .report(a, job, report.clone(), Some((f.clone(), n.clone(), TILES)));
+    assert_eq!(sim.phase(), "rendering");
+    sim.s.report(a, job ^ 2, report, Some((f, n, 2 * TILES)));
+    assert_eq!(sim.phase(), "rendering");
+    sim.commit(a);
+    assert_eq!(sim.phase(), "succeeded");
+    let r = sim.s.take_result().expect("result");
+    assert_film(&r);
+    assert!(r.events.iter().any(|e| e.starts_with("render done")));
+}
+
+#[test]
+fn a_clean_leave_keeps_a_complete_film_and_is_no_death() {
+    let mut sim = Sim::new(plan(1, 3));
+    let (t1, _t2, a) = (sim.join(), sim.join(), sim.join());
+    let h = sim.hand(t1);
+    assert!(sim.ack(t1, &h));
+    sim.deliver_all();
+    assert!(sim.ack_all(a));
+    // SIGTERM: it commits a film of all it accumulated, then leaves; t1 adopts Accum and
+    // gets none of those bags again.
+    let before = sim.received(t1).len();
+    sim.leave(a);
+    sim.deliver_all();
+    assert!(sim.received(t1)[before..].is_empty());
+    assert!(sim.services_of(t1).contains(&"accum".to_string()));
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 0);
+    assert_eq!(sim.s.progress().deaths, 0);
+    assert!(r.events.iter().any(|e| e.contains("left (SIGTERM)")));
+}
+
+#[test]
+fn a_clean_leave_with_a_stale_film_replays_its_samples() {
+    let mut sim = Sim::new(plan(1, 3));
+    let (t1, t2, a) = (sim.join(), sim.join(), sim.join());
+    let h = sim.hand(t1);
+    assert!(sim.ack(t1, &h));
+    sim.deliver_all();
+    assert!(sim.ack_all(a));
+    // A film of the first half, then more samples, then a leave without a new film.
+    sim.commit(a);
+    let h = sim.hand(t2);
+    assert!(sim.ack(t2, &h));
+    sim.deliver_all();
+    assert!(sim.ack_all(a));
+    sim.wk.get_mut(&a).expect("a").gone = true;
+    sim.s.remove(a, "left (SIGTERM)", true);
+    assert!(
+        sim.s
+            .events
+            .iter()
+            .any(|e| e == &format!("{} sample bags of worker {a} queued again", 2 * TILES))
+    );
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 0);
+}
+
+#[test]
+fn a_commit_racing_an_accum_death_commits_again_without_the_dead_film() {
+    let mut sim = Sim::new(plan(1, 3));
+    let (t1, t2, a) = (sim.join(), sim.join(), sim.join());
+    sim.run_until(|s| s.w(a).commits > 0);
+    // Accum reports its film; before the others do, it dies.
+    sim.commit(a);
+    sim.commit(t1);
+    sim.kill(a);
+    assert_eq!(sim.phase(), "rendering");
+    sim.deliver_all();
+    assert_eq!(
+        sim.hand(t1).len(),
+        2 * TILES,
+        "t1 adopted Accum and replays it all"
+    );
+    // t2's report of the first round arrives late; it does not end the phase.
+    sim.commit(t2);
+    assert_eq!(sim.phase(), "rendering");
+    let r = sim.finish();
+    assert_film(&r);
+    let commits: Vec<usize> = [t1, t2]
+        .iter()
+        .map(|&id| {
+            sim.w(id)
+                .log
+                .iter()
+                .filter(|m| matches!(m, Msg::Commit(_)))
+                .count()
+        })
+        .collect();
+    assert_eq!(commits, vec![2, 2]);
+}
+
+#[test]
+fn a_commit_racing_a_trace_death_completes_with_the_survivors() {
+    let mut sim = Sim::new(plan(1, 3));
+    let (t1, t2, a) = (sim.join(), sim.join(), sim.join());
+    sim.run_until(|s| s.w(a).commits > 0);
+    sim.commit(a);
+    sim.commit(t1);
+    assert_eq!(sim.phase(), "rendering");
+    // t2 dies holding nothing, before reporting.
+    sim.kill(t2);
+    assert_eq!(sim.phase(), "succeeded");
+    let r = sim.s.take_result().expect("result");
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+    assert_eq!(r.render.run.workers.len(), 2);
+}
+
+#[test]
+fn a_replacement_joining_during_a_commit_round_is_asked_to_commit() {
+    let mut p = plan(1, 3);
+    p.adopt = false;
+    let mut sim = Sim::new(p);
+    let (t1, t2, a) = (sim.join(), sim.join(), sim.join());
+    sim.run_until(|s| s.w(a).commits > 0);
+    sim.commit(a);
+    // t2 dies before reporting; its replacement (its Deployment restarted it) arrives
+    // while t1 has not reported yet.
+    sim.kill(t2);
+    let new = sim.join();
+    assert_eq!(sim.services_of(new), vec!["trace[0]".to_string()]);
+    sim.commit(t1);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+    assert_eq!(
+        r.render.run.workers.len(),
+        3,
+        "the replacement reported too"
+    );
+}
+
+// ---- The profiling → render switch ----
+
+#[test]
+fn a_death_right_after_the_switch_to_render_requeues_its_render_bags() {
+    let mut p = plan(1, 3);
+    p.profile = Some((24, 2));
+    let mut sim = Sim::new(p);
+    let _ids = [sim.join(), sim.join(), sim.join()];
+    sim.run_until(|s| s.phase() == "rendering");
+    let traces = sim.hosts("trace[0]");
+    assert_eq!(traces.len(), 2);
+    let (dead, heir) = (traces[0], traces[1]);
+    let held = sim.hand(dead);
+    assert!(!held.is_empty());
+    let before = sim.received(heir).len();
+    // It dies before acknowledging anything of the render phase.
+    sim.kill(dead);
+    sim.deliver_all();
+    assert_eq!(
+        sim.received(heir)[before..]
+            .iter()
+            .copied()
+            .collect::<BTreeSet<_>>(),
+        held.iter().copied().collect()
+    );
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 1);
+    assert_eq!(r.profile.as_ref().map(|p| p.0.deaths), Some(0));
+    assert_eq!(sim.s.progress().deaths, 1);
+}
+
+#[test]
+fn a_death_between_the_profile_commit_and_its_report() {
+    let mut p = plan(1, 3);
+    p.profile = Some((24, 2));
+    let mut sim = Sim::new(p);
+    let ids = [sim.join(), sim.join(), sim.join()];
+    sim.run_until(|s| ids.iter().all(|&i| s.w(i).commits > 0));
+    // Two report; the trace host dies before it does.
+    let t = sim.hosts("trace[0]")[0];
+    for &i in &ids {
+        if i != t {
+            sim.commit(i);
+        }
+    }
+    assert_eq!(sim.phase(), "profiling");
+    sim.kill(t);
+    // The phase ends with the survivors, and the render allocation is over them.
+    assert_eq!(sim.phase(), "rendering");
+    let a = sim.s.allocation().expect("allocation");
+    assert_eq!(a.workers.len(), 2);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.profile.as_ref().map(|p| p.0.deaths), Some(1));
+    assert_eq!(r.render.deaths, 0);
+}
+
+#[test]
+fn an_accum_death_during_profiling_replays_before_the_switch() {
+    let mut p = plan(1, 3);
+    p.profile = Some((24, 2));
+    let mut sim = Sim::new(p);
+    let _ids = [sim.join(), sim.join(), sim.join()];
+    let a = sim.hosts("accum")[0];
+    sim.run_until(|s| s.w(a).accumulated.len() >= 2);
+    let profile_job = sim.s.job_id();
+    sim.kill(a);
+    sim.run_until(|s| s.phase() == "rendering");
+    // The profiling phase ended with the replayed samples in the heir's film.
+    let heir = sim
+        .wk
+        .iter()
+        .find(|(_, w)| {
+            !w.gone
+                && w.log.iter().any(|m| {
+                    matches!(m, Msg::Reconfigure { job_id, services, .. }
+                        if *job_id == profile_job && services.contains(&"accum".to_string()) && services.len() == 2)
+                })
+        })
+        .map(|(&id, _)| id);
+    assert!(heir.is_some(), "someone adopted Accum during profiling");
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.profile.as_ref().map(|p| p.0.deaths), Some(1));
+}
