@@ -5,11 +5,11 @@
 use crate::crd::{
     AllocationStatus, Condition, JobProgress, RenderJob, RenderJobSpec, RenderJobStatus,
 };
-use crate::plan::JobPlan;
+use crate::plan::{JobPlan, Progress};
 use crate::platform::{
     JobRef, JobRuntime, Orchestrators, Platform, PlatformError, Pool, WorkerSetup,
 };
-use rayfarm_render::dist::allocate::CostModel;
+use rayfarm_render::dist::allocate::{Allocation, CostModel};
 use rayfarm_render::dist::embedded::{apply_overrides, services_of};
 use rayfarm_render::prepared::{Manifest, parse_manifest};
 use std::collections::HashMap;
@@ -293,22 +293,16 @@ async fn set_phase<P: Platform>(
     Ok(())
 }
 
-/// One reconcile step of `rj`.
+/// One reconcile step of `rj`: which phase it is in decides what to do.
 pub async fn reconcile<P: Platform, O: Orchestrators>(
     rj: &RenderJob,
     ctx: &Ctx<P, O>,
 ) -> Result<Next, ReconcileError> {
     let job = JobRef::of(rj);
-    let p = &ctx.platform;
     if rj.metadata.deletion_timestamp.is_some() {
-        if let Some(r) = ctx.take_job(&job.uid) {
-            r.rt.stop("the RenderJob was deleted");
-        }
-        p.cleanup(&job).await?;
-        p.remove_finalizer(rj).await?;
-        return Ok(Next::AwaitChange);
+        return deleted(rj, &job, ctx).await;
     }
-    if p.add_finalizer(rj).await? {
+    if ctx.platform.add_finalizer(rj).await? {
         return Ok(Next::Requeue(Duration::ZERO));
     }
     let mut st = rj.status.clone().unwrap_or_default();
@@ -317,185 +311,263 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
         return Ok(Next::AwaitChange);
     }
     if let Err((field, msg)) = validate(&rj.spec) {
-        let m = format!("{field} {msg}");
-        set_condition(&mut st, "Failed", true, "InvalidSpec", &m, job.generation);
-        set_phase(p, &job, &mut st, "Failed", &m).await?;
-        return Ok(Next::AwaitChange);
+        return invalid(&job, ctx, &mut st, &format!("{field} {msg}")).await;
     }
-    let spec = &rj.spec;
-    let secret = spec.storage_secret_ref.as_ref().map(|s| s.name.as_str());
-    let setup = |url: String, token: String| WorkerSetup {
-        orchestrator_url: url,
-        token,
-        image: spec
-            .images
-            .as_ref()
-            .and_then(|i| i.worker.clone())
-            .unwrap_or_else(|| ctx.config.worker_image.clone()),
-        cpu: spec.worker_resources.as_ref().and_then(|r| r.cpu.clone()),
-        memory: spec
-            .worker_resources
-            .as_ref()
-            .and_then(|r| r.memory.clone()),
-        storage_secret: secret.map(str::to_string),
-    };
-    if spec.suspend {
-        if let Some(r) = ctx.take_job(&job.uid) {
-            r.rt.stop("the RenderJob was suspended");
-        }
-        p.cleanup(&job).await?;
-        st.progress = None;
-        set_phase(p, &job, &mut st, "Suspended", "suspended: no workers run").await?;
-        return Ok(Next::AwaitChange);
+    if rj.spec.suspend {
+        return suspended(&job, ctx, &mut st).await;
     }
-    let Some(mut run) = ctx.take_job(&job.uid) else {
-        // Start: token, shards, scene, orchestrator, one worker per service.
-        if st.phase.is_none()
-            || phase == "Suspended"
-            || phase == "Profiling"
-            || phase == "Rendering"
-        {
-            // A job without a runtime (new, resumed, or the operator restarted) starts over.
-            st.start_time.get_or_insert_with(now);
-            set_phase(p, &job, &mut st, "Pending", "creating the ray-queue shards").await?;
-        }
-        let token = p.ensure_token(&job).await?;
-        let redis_image = spec
-            .images
-            .as_ref()
-            .and_then(|i| i.redis.clone())
-            .unwrap_or_else(|| ctx.config.redis_image.clone());
-        let Some(shards) = p
-            .ensure_shards(&job, shards_for(spec), &token, &redis_image)
-            .await?
-        else {
-            return Ok(Next::Requeue(ctx.config.poll * 2));
-        };
-        let (store_url, bytes) = match p.read_manifest(&job, &spec.scene, secret).await {
-            Ok(x) => x,
-            Err(e) => {
-                let m = format!("spec.scene: {e}");
-                set_phase(p, &job, &mut st, "Failed", &m).await?;
-                p.cleanup(&job).await?;
-                return Ok(Next::AwaitChange);
-            }
-        };
-        let m = match manifest_for(spec, &bytes, &spec.scene) {
-            Ok(m) => m,
-            Err(e) => {
-                let m = format!("spec.scene: {e}");
-                set_phase(p, &job, &mut st, "Failed", &m).await?;
-                p.cleanup(&job).await?;
-                return Ok(Next::AwaitChange);
-            }
-        };
-        let services = services_of(&m);
-        let profile = spec
-            .profiling
-            .as_ref()
-            .map(|pr| (pr.width, 5))
-            .or(Some((960, 5)));
-        let plan = JobPlan {
-            name: format!("{}/{}", job.namespace, job.name),
-            token: token.clone(),
-            store_url,
-            manifest: m,
-            manifest_hash: rayfarm_worker::scene::manifest_hash(&bytes),
-            shards,
-            workers: spec.workers.max(services.len() as u32),
-            bag_bytes: 1 << 20,
-            codec: "lz4".into(),
-            profile,
-            cost: CostModel::default(),
-            heartbeat: Duration::from_millis(500),
-            dead_after: ctx.config.dead_after,
-            // The pod's memory limit is the worker's budget (validated above).
-            worker_memory: spec
-                .worker_resources
-                .as_ref()
-                .and_then(|r| r.memory.as_deref())
-                .and_then(parse_quantity),
-            in_hand: 256,
-            stall_after: Duration::from_secs(600),
-            adopt: false,
-        };
-        let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
-        let url = p.expose_orchestrator(&job, port).await?;
-        let pools: Vec<Pool> = services
-            .iter()
-            .map(|&s| Pool {
-                service: s,
-                replicas: 1,
-            })
-            .collect();
-        p.scale_workers(&job, &setup(url, token), &pools).await?;
-        ctx.put_job(
-            &job.uid,
-            Running {
-                rt,
-                last: (Instant::now(), 0),
-                rate: 0.0,
-                scaled: false,
-                port,
-            },
-        );
-        set_phase(
-            p,
-            &job,
-            &mut st,
-            "Profiling",
-            &format!(
-                "profiling with one worker per service ({} services)",
-                services.len()
-            ),
-        )
-        .await?;
-        return Ok(Next::Requeue(ctx.config.poll));
+    let Some(run) = ctx.take_job(&job.uid) else {
+        return start(rj, &job, ctx, &mut st).await;
     };
     // Running: follow the orchestrator.
     let pr = run.rt.progress();
-    for f in p.worker_failures(&job).await? {
+    report_worker_failures(&ctx.platform, &job).await?;
+    if let Some(err) = pr.error.clone() {
+        return failed(&job, ctx, &mut st, run, &err).await;
+    }
+    if pr.phase == "succeeded" {
+        return succeeded(rj, &job, ctx, &mut st, run).await;
+    }
+    running(rj, &job, ctx, &mut st, run, &pr).await
+}
+
+/// The RenderJob is being deleted: stop its job, clean up, let it go.
+async fn deleted<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+) -> Result<Next, ReconcileError> {
+    if let Some(r) = ctx.take_job(&job.uid) {
+        r.rt.stop("the RenderJob was deleted");
+    }
+    ctx.platform.cleanup(job).await?;
+    ctx.platform.remove_finalizer(rj).await?;
+    Ok(Next::AwaitChange)
+}
+
+/// The spec cannot run: Failed, with a condition naming the field.
+async fn invalid<P: Platform, O: Orchestrators>(
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    msg: &str,
+) -> Result<Next, ReconcileError> {
+    set_condition(st, "Failed", true, "InvalidSpec", msg, job.generation);
+    set_phase(&ctx.platform, job, st, "Failed", msg).await?;
+    Ok(Next::AwaitChange)
+}
+
+/// Suspended: stop the job and remove its workers and shards.
+async fn suspended<P: Platform, O: Orchestrators>(
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+) -> Result<Next, ReconcileError> {
+    if let Some(r) = ctx.take_job(&job.uid) {
+        r.rt.stop("the RenderJob was suspended");
+    }
+    ctx.platform.cleanup(job).await?;
+    st.progress = None;
+    set_phase(
+        &ctx.platform,
+        job,
+        st,
+        "Suspended",
+        "suspended: no workers run",
+    )
+    .await?;
+    Ok(Next::AwaitChange)
+}
+
+/// Pending → Profiling: token, shards, scene, orchestrator, one worker per service.
+async fn start<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+) -> Result<Next, ReconcileError> {
+    let p = &ctx.platform;
+    let spec = &rj.spec;
+    let phase = st.phase.clone().unwrap_or_default();
+    if st.phase.is_none() || phase == "Suspended" || phase == "Profiling" || phase == "Rendering" {
+        // A job without a runtime (new, resumed, or the operator restarted) starts over.
+        st.start_time.get_or_insert_with(now);
+        set_phase(p, job, st, "Pending", "creating the ray-queue shards").await?;
+    }
+    let token = p.ensure_token(job).await?;
+    let redis_image = spec
+        .images
+        .as_ref()
+        .and_then(|i| i.redis.clone())
+        .unwrap_or_else(|| ctx.config.redis_image.clone());
+    let Some(shards) = p
+        .ensure_shards(job, shards_for(spec), &token, &redis_image)
+        .await?
+    else {
+        return Ok(Next::Requeue(ctx.config.poll * 2));
+    };
+    let (store_url, bytes) = match p.read_manifest(job, &spec.scene, secret(spec)).await {
+        Ok(x) => x,
+        Err(e) => return scene_failed(p, job, st, &e.to_string()).await,
+    };
+    let m = match manifest_for(spec, &bytes, &spec.scene) {
+        Ok(m) => m,
+        Err(e) => return scene_failed(p, job, st, &e).await,
+    };
+    let services = services_of(&m);
+    let profile = spec
+        .profiling
+        .as_ref()
+        .map(|pr| (pr.width, 5))
+        .or(Some((960, 5)));
+    let plan = JobPlan {
+        name: format!("{}/{}", job.namespace, job.name),
+        token: token.clone(),
+        store_url,
+        manifest: m,
+        manifest_hash: rayfarm_worker::scene::manifest_hash(&bytes),
+        shards,
+        workers: spec.workers.max(services.len() as u32),
+        bag_bytes: 1 << 20,
+        codec: "lz4".into(),
+        profile,
+        cost: CostModel::default(),
+        heartbeat: Duration::from_millis(500),
+        dead_after: ctx.config.dead_after,
+        // The pod's memory limit is the worker's budget (validated above).
+        worker_memory: spec
+            .worker_resources
+            .as_ref()
+            .and_then(|r| r.memory.as_deref())
+            .and_then(parse_quantity),
+        in_hand: 256,
+        stall_after: Duration::from_secs(600),
+        adopt: false,
+    };
+    let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
+    let url = p.expose_orchestrator(job, port).await?;
+    let pools: Vec<Pool> = services
+        .iter()
+        .map(|&s| Pool {
+            service: s,
+            replicas: 1,
+        })
+        .collect();
+    p.scale_workers(job, &worker_setup(spec, &ctx.config, url, token), &pools)
+        .await?;
+    ctx.put_job(
+        &job.uid,
+        Running {
+            rt,
+            last: (Instant::now(), 0),
+            rate: 0.0,
+            scaled: false,
+            port,
+        },
+    );
+    set_phase(
+        p,
+        job,
+        st,
+        "Profiling",
+        &format!(
+            "profiling with one worker per service ({} services)",
+            services.len()
+        ),
+    )
+    .await?;
+    Ok(Next::Requeue(ctx.config.poll))
+}
+
+/// The scene cannot be read: Failed, and nothing left running.
+async fn scene_failed<P: Platform>(
+    p: &P,
+    job: &JobRef,
+    st: &mut RenderJobStatus,
+    e: &str,
+) -> Result<Next, ReconcileError> {
+    set_phase(p, job, st, "Failed", &format!("spec.scene: {e}")).await?;
+    p.cleanup(job).await?;
+    Ok(Next::AwaitChange)
+}
+
+/// Events for the worker pods that failed since the last look (their bags are redone).
+async fn report_worker_failures<P: Platform>(p: &P, job: &JobRef) -> Result<(), PlatformError> {
+    for f in p.worker_failures(job).await? {
         p.event(
-            &job,
+            job,
             true,
             "WorkerFailed",
             &format!("{f}; its bags are reassigned"),
         )
         .await;
     }
-    if let Some(err) = pr.error.clone() {
-        run.rt.stop("failed");
-        p.cleanup(&job).await?;
-        set_phase(p, &job, &mut st, "Failed", &err).await?;
-        return Ok(Next::AwaitChange);
-    }
-    if pr.phase == "succeeded" {
-        let Some(result) = run.rt.take_result() else {
-            return Ok(Next::Requeue(ctx.config.poll));
-        };
-        let files = encode_outputs(&job.name, &result.image)
-            .map_err(|e| PlatformError::Store(format!("encoding the image: {e}")))?;
-        match p.write_output(&job, &spec.output, secret, files).await {
-            Ok(url) => {
-                st.output_url = Some(url.clone());
-                let total = st.progress.as_ref().map_or(0, |x| x.paths_total);
-                st.progress = Some(JobProgress {
-                    paths_done: total,
-                    paths_total: total,
-                    percent: "100%".into(),
-                    paths_per_second: run.rate,
-                });
-                p.cleanup(&job).await?;
-                set_phase(p, &job, &mut st, "Succeeded", &format!("wrote {url}")).await?;
-            }
-            Err(e) => {
-                p.cleanup(&job).await?;
-                set_phase(p, &job, &mut st, "Failed", &format!("spec.output: {e}")).await?;
-            }
+    Ok(())
+}
+
+/// The orchestrator failed the job: stop it, clean up, Failed.
+async fn failed<P: Platform, O: Orchestrators>(
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    run: Running,
+    err: &str,
+) -> Result<Next, ReconcileError> {
+    run.rt.stop("failed");
+    ctx.platform.cleanup(job).await?;
+    set_phase(&ctx.platform, job, st, "Failed", err).await?;
+    Ok(Next::AwaitChange)
+}
+
+/// The render is done: write the output, clean up, Succeeded (Failed if the output
+/// cannot be written).
+async fn succeeded<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    run: Running,
+) -> Result<Next, ReconcileError> {
+    let p = &ctx.platform;
+    let Some(result) = run.rt.take_result() else {
+        return Ok(Next::Requeue(ctx.config.poll));
+    };
+    let files = encode_outputs(&job.name, &result.image)
+        .map_err(|e| PlatformError::Store(format!("encoding the image: {e}")))?;
+    match p
+        .write_output(job, &rj.spec.output, secret(&rj.spec), files)
+        .await
+    {
+        Ok(url) => {
+            st.output_url = Some(url.clone());
+            let total = st.progress.as_ref().map_or(0, |x| x.paths_total);
+            st.progress = Some(JobProgress {
+                paths_done: total,
+                paths_total: total,
+                percent: "100%".into(),
+                paths_per_second: run.rate,
+            });
+            p.cleanup(job).await?;
+            set_phase(p, job, st, "Succeeded", &format!("wrote {url}")).await?;
         }
-        return Ok(Next::AwaitChange);
+        Err(e) => {
+            p.cleanup(job).await?;
+            set_phase(p, job, st, "Failed", &format!("spec.output: {e}")).await?;
+        }
     }
-    // Progress and paths/s.
+    Ok(Next::AwaitChange)
+}
+
+/// Profiling or Rendering: record the progress and paths/s; once profiling chose the
+/// allocation, scale to it.
+async fn running<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    mut run: Running,
+    pr: &Progress,
+) -> Result<Next, ReconcileError> {
     let dt = run.last.0.elapsed().as_secs_f64();
     if dt > 0.0 && pr.paths_done >= run.last.1 {
         run.rate = (pr.paths_done - run.last.1) as f64 / dt;
@@ -516,31 +588,78 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
         && !run.scaled
         && let Some(a) = run.rt.allocation()
     {
-        let pools: Vec<Pool> = a
-            .per_service
-            .iter()
-            .map(|&(service, replicas)| Pool { service, replicas })
-            .collect();
-        let token = p.ensure_token(&job).await?;
-        let url = p.expose_orchestrator(&job, run.port).await?;
-        p.scale_workers(&job, &setup(url, token), &pools).await?;
-        st.allocation = Some(AllocationStatus {
-            summary: a.summary(),
-            per_service: a
-                .per_service
-                .iter()
-                .map(|(s, n)| (s.to_string(), *n))
-                .collect(),
-        });
-        run.scaled = true;
-        let msg = format!("rendering on {}", a.summary());
-        ctx.put_job(&job.uid, run);
-        set_phase(p, &job, &mut st, "Rendering", &msg).await?;
-        return Ok(Next::Requeue(ctx.config.poll));
+        return profiled(rj, job, ctx, st, run, a).await;
     }
     ctx.put_job(&job.uid, run);
-    p.patch_status(&job, &st).await?;
+    ctx.platform.patch_status(job, st).await?;
     Ok(Next::Requeue(ctx.config.poll))
+}
+
+/// Profiling → Rendering: scale the worker Deployments to the allocation `a`.
+async fn profiled<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    mut run: Running,
+    a: Allocation,
+) -> Result<Next, ReconcileError> {
+    let p = &ctx.platform;
+    let pools: Vec<Pool> = a
+        .per_service
+        .iter()
+        .map(|&(service, replicas)| Pool { service, replicas })
+        .collect();
+    let token = p.ensure_token(job).await?;
+    let url = p.expose_orchestrator(job, run.port).await?;
+    p.scale_workers(
+        job,
+        &worker_setup(&rj.spec, &ctx.config, url, token),
+        &pools,
+    )
+    .await?;
+    st.allocation = Some(AllocationStatus {
+        summary: a.summary(),
+        per_service: a
+            .per_service
+            .iter()
+            .map(|(s, n)| (s.to_string(), *n))
+            .collect(),
+    });
+    run.scaled = true;
+    let msg = format!("rendering on {}", a.summary());
+    ctx.put_job(&job.uid, run);
+    set_phase(p, job, st, "Rendering", &msg).await?;
+    Ok(Next::Requeue(ctx.config.poll))
+}
+
+/// The storage credentials Secret of `spec`.
+fn secret(spec: &RenderJobSpec) -> Option<&str> {
+    spec.storage_secret_ref.as_ref().map(|s| s.name.as_str())
+}
+
+/// How the job's workers are started.
+fn worker_setup(
+    spec: &RenderJobSpec,
+    config: &OperatorConfig,
+    url: String,
+    token: String,
+) -> WorkerSetup {
+    WorkerSetup {
+        orchestrator_url: url,
+        token,
+        image: spec
+            .images
+            .as_ref()
+            .and_then(|i| i.worker.clone())
+            .unwrap_or_else(|| config.worker_image.clone()),
+        cpu: spec.worker_resources.as_ref().and_then(|r| r.cpu.clone()),
+        memory: spec
+            .worker_resources
+            .as_ref()
+            .and_then(|r| r.memory.clone()),
+        storage_secret: secret(spec).map(str::to_string),
+    }
 }
 
 /// The job's EXR and PNG, as named files.
