@@ -83,3 +83,54 @@ fn bad_process_options_are_named() {
         "{err}"
     );
 }
+
+/// `RUST_LOG` reaches every process of a `--processes` render: the orchestrator (in
+/// this process) and the worker processes log through the one tracing subscriber, and
+/// `RAYFARM_LOG_FORMAT=json` makes every line a JSON object.
+#[test]
+fn rust_log_shows_the_orchestrator_and_the_workers() {
+    let d = tmpdir("procs-log");
+    let scene = gallery();
+    let args = [
+        "render",
+        &scene,
+        "-o",
+        "log.exr",
+        "--processes",
+        "2",
+        "--spp",
+        "1",
+        "--resolution",
+        "24x16",
+        "--quiet",
+    ];
+    let env = [("RUST_LOG".to_string(), "debug".to_string())];
+    let out = common::rayfarm_env(&args, &d, &env);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("rayfarm_orchestrator") && err.contains("register"),
+        "no orchestrator debug lines:\n{err}"
+    );
+    assert!(
+        err.contains("rayfarm_worker") && err.contains("batch acknowledged"),
+        "no worker debug lines:\n{err}"
+    );
+
+    let env = [
+        ("RUST_LOG".to_string(), "info".to_string()),
+        ("RAYFARM_LOG_FORMAT".to_string(), "json".to_string()),
+    ];
+    let out = common::rayfarm_env(&args, &d, &env);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // Log lines are JSON objects (the CLI's own warnings, if any, stay plain text).
+    assert!(!err.contains(" INFO "), "a text-format log line:\n{err}");
+    let logs: Vec<&str> = err.lines().filter(|l| l.starts_with('{')).collect();
+    assert!(!logs.is_empty(), "no JSON log lines at info:\n{err}");
+    for l in logs {
+        let v: serde_json::Value =
+            serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"));
+        assert!(v.get("level").is_some() && v.get("fields").is_some(), "{l}");
+    }
+}

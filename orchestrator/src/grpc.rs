@@ -68,6 +68,7 @@ impl Api for Svc {
             let id = s.register(r.name.clone(), r.pid, r.metrics_addr.clone(), fixed);
             (id, s.idle_job())
         })?;
+        tracing::debug!(worker = id, name = %r.name, pid = r.pid, "register");
         Ok(Response::new(RegisterReply {
             worker_id: id,
             job: Some(job),
@@ -82,6 +83,7 @@ impl Api for Svc {
         r: Request<AssignmentsRequest>,
     ) -> Result<Response<Self::AssignmentsStream>, Status> {
         let id = r.into_inner().worker_id;
+        tracing::debug!(worker = id, "assignment stream opened");
         let (tx, rx) = mpsc::unbounded_channel();
         self.with(|s| s.stream_opened(id, tx))?;
         Ok(Response::new(UnboundedReceiverStream::new(rx)))
@@ -89,7 +91,9 @@ impl Api for Svc {
 
     async fn ack(&self, r: Request<AckRequest>) -> Result<Response<AckReply>, Status> {
         let r = r.into_inner();
+        let (worker, bags, produced) = (r.worker_id, r.bags.len(), r.produced.len());
         let accepted = self.with(|s| s.ack(r))?;
+        tracing::debug!(worker, bags, produced, accepted, "ack");
         Ok(Response::new(AckReply { accepted }))
     }
 
@@ -131,6 +135,12 @@ impl Api for Svc {
                 .map_err(|e| Status::data_loss(format!("film {}: {e}", r.film_key)))?;
             Some((f, n, r.film_bags.len()))
         };
+        tracing::debug!(
+            worker = r.worker_id,
+            job = r.job_id,
+            film = !r.film_key.is_empty(),
+            "report"
+        );
         self.with(|s| s.report(r.worker_id, r.job_id, report, film))?;
         Ok(Response::new(ReportReply {}))
     }

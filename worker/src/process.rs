@@ -531,6 +531,14 @@ async fn process_batch(
         }),
     )
     .await?;
+    tracing::debug!(
+        worker = id,
+        bags = ids.len(),
+        produced = produced.len(),
+        bytes_sent = sent,
+        accepted = reply.accepted,
+        "batch acknowledged"
+    );
     if !reply.accepted {
         let _ = p.shards.delete_bags(job_id, &out_ids).await;
         bail!("worker {id}: the orchestrator refused the acknowledgement (bags were reassigned)");
