@@ -240,8 +240,12 @@ pub fn shards_for(spec: &RenderJobSpec) -> u32 {
     spec.workers.div_ceil(per).max(1)
 }
 
-fn manifest_for(spec: &RenderJobSpec, bytes: &[u8], name: &str) -> Result<Manifest, String> {
-    let mut m = parse_manifest(bytes, name).map_err(|e| e.to_string())?;
+fn manifest_for(
+    spec: &RenderJobSpec,
+    bytes: &[u8],
+    name: &str,
+) -> Result<Manifest, rayfarm_render::prepared::LoadError> {
+    let mut m = parse_manifest(bytes, name)?;
     apply_overrides(
         &mut m,
         &rayfarm_render::builder::Overrides {
@@ -412,7 +416,7 @@ async fn start<P: Platform, O: Orchestrators>(
     };
     let m = match manifest_for(spec, &bytes, &spec.scene) {
         Ok(m) => m,
-        Err(e) => return scene_failed(p, job, st, &e).await,
+        Err(e) => return scene_failed(p, job, st, &e.to_string()).await,
     };
     let services = services_of(&m);
     let profile = spec
@@ -532,8 +536,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
     let Some(result) = run.rt.take_result() else {
         return Ok(Next::Requeue(ctx.config.poll));
     };
-    let files = encode_outputs(&job.name, &result.image)
-        .map_err(|e| PlatformError::Output(format!("encoding the image: {e}")))?;
+    let files = encode_outputs(&job.name, &result.image).map_err(PlatformError::from)?;
     match p
         .write_output(job, &rj.spec.output, secret(&rj.spec), files)
         .await
@@ -662,32 +665,51 @@ fn worker_setup(
     }
 }
 
+/// Why a finished job's image could not be encoded for its output.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// The scratch directory or a scratch file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: std::path::PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The EXR or PNG encoder failed.
+    #[error("encoding the image: {0}")]
+    Image(#[from] rayfarm_render::imageio::ImageError),
+}
+
 /// The job's EXR and PNG, as named files.
 pub fn encode_outputs(
     name: &str,
     img: &rayfarm_render::render::Image,
-) -> Result<Vec<(String, Vec<u8>)>, String> {
+) -> Result<Vec<(String, Vec<u8>)>, OutputError> {
     let dir = std::env::temp_dir().join(format!(
         "rayfarm-out-{}-{:x}",
         std::process::id(),
         rand::random::<u64>()
     ));
-    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let io = |path: &std::path::Path| {
+        let path = path.to_path_buf();
+        move |source| OutputError::Io { path, source }
+    };
+    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
     let exr = dir.join(format!("{name}.exr"));
     let png = dir.join(format!("{name}.png"));
     let r = (|| {
-        rayfarm_render::imageio::write_exr(&exr, img.width, img.height, &img.rgb)
-            .map_err(|e| e.to_string())?;
-        rayfarm_render::imageio::write_png_srgb(&png, img.width, img.height, &img.rgb)
-            .map_err(|e| e.to_string())?;
+        rayfarm_render::imageio::write_exr(&exr, img.width, img.height, &img.rgb)?;
+        rayfarm_render::imageio::write_png_srgb(&png, img.width, img.height, &img.rgb)?;
         Ok(vec![
             (
                 format!("{name}.exr"),
-                std::fs::read(&exr).map_err(|e| e.to_string())?,
+                std::fs::read(&exr).map_err(io(&exr))?,
             ),
             (
                 format!("{name}.png"),
-                std::fs::read(&png).map_err(|e| e.to_string())?,
+                std::fs::read(&png).map_err(io(&png))?,
             ),
         ])
     })();
@@ -695,7 +717,7 @@ pub fn encode_outputs(
     r
 }
 
-/// The real orchestrators: the gRPC server of [`crate::grpc`] in this process.
+/// The real orchestrators: the gRPC server of [`rayfarm_orchestrator::grpc`] in this process.
 pub struct InProcess {
     /// Address to bind (the port comes from the call).
     pub host: std::net::IpAddr,

@@ -20,7 +20,7 @@ pub struct WorkerArgs {
     /// The job token (from the job's Secret).
     #[arg(long, env = "RAYFARM_TOKEN", hide_env_values = true)]
     pub token: String,
-    /// Services to host (comma-separated: trace[N], shade, accum); empty: the orchestrator chooses.
+    /// Services to host (comma-separated: `trace[N]`, `shade`, `accum`); empty: the orchestrator chooses.
     #[arg(long, env = "RAYFARM_SERVICES", value_delimiter = ',')]
     pub services: Vec<String>,
     /// Blob store URL of the prepared scene (default: the job's).

@@ -221,7 +221,7 @@ impl Platform for LocalPlatform {
         scene: &str,
         _secret: Option<&str>,
     ) -> Result<(String, Vec<u8>), PlatformError> {
-        super::blobs::read_manifest(scene, Box::new(|u| rayfarm_store::open_store(u))).await
+        super::blobs::read_manifest(scene, Box::new(rayfarm_store::open_store)).await
     }
 
     async fn write_output(
@@ -231,7 +231,7 @@ impl Platform for LocalPlatform {
         _secret: Option<&str>,
         files: Vec<(String, Vec<u8>)>,
     ) -> Result<String, PlatformError> {
-        super::blobs::write_output(output, files, Box::new(|u| rayfarm_store::open_store(u))).await
+        super::blobs::write_output(output, files, Box::new(rayfarm_store::open_store)).await
     }
 
     async fn cleanup(&self, _job: &JobRef) -> Result<(), PlatformError> {

@@ -22,7 +22,7 @@ pub enum PlatformError {
     Store(#[from] rayfarm_store::StoreError),
     /// The job's image could not be encoded for output.
     #[error("output: {0}")]
-    Output(String),
+    Output(#[from] crate::reconcile::OutputError),
     /// A blocking task (store I/O) panicked or was cancelled.
     #[error("blocking task: {0}")]
     Blocking(String),
