@@ -4,6 +4,7 @@
 //! line for log collectors (the Helm chart sets it). Output goes to stderr so that it
 //! never mixes with what a command prints on stdout.
 
+use std::io::IsTerminal;
 use tracing_subscriber::EnvFilter;
 use tracing_subscriber::fmt::format::FmtSpan;
 
@@ -20,6 +21,8 @@ pub fn init_logging(default: &str) {
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        // Colours only on a terminal: log files and `kubectl logs` get plain text.
+        .with_ansi(std::io::stderr().is_terminal())
         .with_span_events(FmtSpan::NONE);
     let _ = if json {
         builder.json().try_init()
