@@ -13,6 +13,8 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+mod directives;
+
 #[derive(Clone)]
 struct GraphicsState {
     ctm: Mat4,
@@ -412,357 +414,50 @@ impl Parser<'_> {
         }
     }
 
+    /// Dispatch one directive to its method (in [`directives`]), as pbrt-v4's parser
+    /// calls its `ParserTarget`.
     fn directive(&mut self, name: &str, loc: Loc) -> Result<(), ParseError> {
         match name {
-            "Translate" => {
-                let v = self.expect_nums(3, name, &loc)?;
-                self.apply_transform(Mat4::from_translation(Vec3::new(v[0], v[1], v[2])));
-            }
-            "Scale" => {
-                let v = self.expect_nums(3, name, &loc)?;
-                self.apply_transform(Mat4::from_scale(Vec3::new(v[0], v[1], v[2])));
-            }
-            "Rotate" => {
-                let v = self.expect_nums(4, name, &loc)?;
-                let axis = Vec3::new(v[1], v[2], v[3]);
-                if axis.length_squared() == 0.0 {
-                    return Err(syntax(&loc, "Rotate axis is the zero vector"));
-                }
-                self.apply_transform(Mat4::from_axis_angle(axis.normalize(), v[0].to_radians()));
-            }
-            "LookAt" => {
-                let v = self.expect_nums(9, name, &loc)?;
-                let m = look_at(
-                    Vec3::new(v[0], v[1], v[2]),
-                    Vec3::new(v[3], v[4], v[5]),
-                    Vec3::new(v[6], v[7], v[8]),
-                )
-                .ok_or_else(|| syntax(&loc, "LookAt: the up vector is parallel to the viewing direction (or eye == look)"))?;
-                self.apply_transform(m);
-            }
-            "Transform" => {
-                let v = self.expect_nums(16, name, &loc)?;
-                self.set_transform(Mat4::from_cols_array(&v.try_into().unwrap_or([0.0; 16])));
-            }
-            "ConcatTransform" => {
-                let v = self.expect_nums(16, name, &loc)?;
-                self.apply_transform(Mat4::from_cols_array(&v.try_into().unwrap_or([0.0; 16])));
-            }
-            "Identity" => self.set_transform(Mat4::IDENTITY),
-            "CoordinateSystem" => {
-                let (n, _) = self.expect_string("a coordinate system name", &loc)?;
-                self.named_cs.insert(n, self.gs.ctm);
-            }
-            "CoordSysTransform" => {
-                let (n, nloc) = self.expect_string("a coordinate system name", &loc)?;
-                match self.named_cs.get(&n) {
-                    Some(m) => {
-                        let m = *m;
-                        self.set_transform(m);
-                    }
-                    None => {
-                        self.diag.warn(
-                            format!("coordsys:{n}"),
-                            &nloc,
-                            format!("unknown coordinate system \"{n}\"; transform unchanged"),
-                        );
-                    }
-                }
-            }
-            "ReverseOrientation" => self.gs.reverse_orientation = !self.gs.reverse_orientation,
-            "ActiveTransform" => {
-                let which = match self.next()? {
-                    Some((Tok::Ident(s), _)) => s,
-                    Some((t, l)) => {
-                        return Err(syntax(
-                            &l,
-                            format!(
-                                "ActiveTransform expects StartTime, EndTime or All, found {}",
-                                t.describe()
-                            ),
-                        ));
-                    }
-                    None => {
-                        return Err(syntax(
-                            &loc,
-                            "ActiveTransform expects StartTime, EndTime or All",
-                        ));
-                    }
-                };
-                let (s, e) = match which.as_str() {
-                    "StartTime" => (true, false),
-                    "EndTime" => (false, true),
-                    "All" => (true, true),
-                    _ => {
-                        return Err(syntax(
-                            &loc,
-                            format!(
-                                "ActiveTransform expects StartTime, EndTime or All, found '{which}'"
-                            ),
-                        ));
-                    }
-                };
-                if !s {
-                    self.diag.warn("motion-blur", &loc, "motion blur is not supported: the end-time transform is ignored and shapes are rendered at shutter open");
-                }
-                self.gs.active_start = s;
-                self.gs.active_end = e;
-            }
-            "TransformTimes" => {
-                self.expect_nums(2, name, &loc)?;
-            }
-            "Option" => {
-                let ps = self.params()?;
-                for p in &ps.params {
-                    self.diag.warn(
-                        format!("option:{}", p.name),
-                        &p.loc,
-                        format!("Option \"{}\" is ignored", p.name),
-                    );
-                }
-            }
-            "ColorSpace" => {
-                let (n, nloc) = self.expect_string("a colour space name", &loc)?;
-                if n != "srgb" {
-                    self.diag.warn("colorspace", &nloc, format!("ColorSpace \"{n}\" is not supported; colours are interpreted as linear sRGB"));
-                }
-            }
-            "Camera" => {
-                self.require_world(name, &loc, false)?;
-                let (ty, _) = self.expect_string("a camera type", &loc)?;
-                let e = self.entity(ty, loc.clone(), "camera")?;
-                let camera_from_world = self.gs.ctm;
-                let world_from_camera = camera_from_world.inverse();
-                if !world_from_camera.is_finite() {
-                    return Err(syntax(&loc, "the camera transform is singular"));
-                }
-                self.named_cs.insert("camera".into(), world_from_camera);
-                self.desc.camera = Some(CameraDesc {
-                    entity: e,
-                    world_from_camera,
-                });
-            }
-            "Film" | "Sampler" | "Integrator" | "PixelFilter" | "Accelerator" => {
-                self.require_world(name, &loc, false)?;
-                let (ty, _) = self.expect_string(&format!("a {name} type"), &loc)?;
-                let e = self.entity(ty, loc, "")?;
-                match name {
-                    "Film" => self.desc.film = Some(e),
-                    "Sampler" => self.desc.sampler = Some(e),
-                    "Integrator" => self.desc.integrator = Some(e),
-                    "PixelFilter" => self.desc.filter = Some(e),
-                    _ => {} // Accelerator: rayfarm always builds its own BVH.
-                }
-            }
-            "MakeNamedMedium" => {
-                let (n, _) = self.expect_string("a medium name", &loc)?;
-                self.params()?;
-                self.diag.warn("media", &loc, format!("participating media are not supported: medium \"{n}\" is ignored (surfaces render as if in vacuum)"));
-            }
-            "MediumInterface" => {
-                self.expect_string("a medium name", &loc)?;
-                if let Some((Tok::Str(_), _)) = self.peek()? {
-                    self.next()?;
-                }
-                self.diag.warn(
-                    "media",
-                    &loc,
-                    "participating media are not supported: MediumInterface is ignored",
-                );
-            }
-            "WorldBegin" => {
-                self.require_world(name, &loc, false)?;
-                self.in_world = true;
-                self.gs.ctm = Mat4::IDENTITY;
-                self.named_cs.insert("world".into(), Mat4::IDENTITY);
-            }
-            "WorldEnd" => {
-                self.diag
-                    .warn("worldend", &loc, "WorldEnd is a pbrt-v3 directive; ignored");
-            }
-            "AttributeBegin" | "TransformBegin" => {
-                let what = if name == "AttributeBegin" {
-                    "AttributeBegin"
-                } else {
-                    "TransformBegin"
-                };
-                self.push_state(loc, what);
-            }
-            "AttributeEnd" => self.pop_state(&loc, name, "AttributeBegin")?,
-            "TransformEnd" => self.pop_state(&loc, name, "TransformBegin")?,
-            "Attribute" => {
-                let (target, tloc) = self.expect_string("an attribute target", &loc)?;
-                if !["shape", "light", "material", "medium", "texture"].contains(&target.as_str()) {
-                    return Err(syntax(
-                        &tloc,
-                        format!("unknown Attribute target \"{target}\""),
-                    ));
-                }
-                let ps = self.params()?;
-                let entry = self.attr_defaults.entry(target).or_default();
-                for p in ps.params {
-                    entry.push(p);
-                }
-            }
-            "Include" | "Import" => {
-                let (file, floc) = self.expect_string("a file name", &loc)?;
-                let path = self.desc.resolve(&file);
-                let path = if !path.exists() {
-                    // Fall back to the including file's directory.
-                    let here = self.stack.last().map(|t| t.file().clone());
-                    here.and_then(|h| h.parent().map(|d| d.join(&file)))
-                        .filter(|p| p.exists())
-                        .unwrap_or(path)
-                } else {
-                    path
-                };
-                if self.stack.len() > 64 {
-                    return Err(syntax(
-                        &floc,
-                        "Include nesting deeper than 64 (recursive include?)",
-                    ));
-                }
-                let data = read_maybe_gz(&path).map_err(|e| ParseError::Io {
-                    loc: floc.clone(),
-                    path: path.clone(),
-                    source: e,
-                })?;
-                self.stack
-                    .push(Tokenizer::new(Arc::from(path.as_path()), data));
-            }
-            "Shape" => {
-                self.require_world(name, &loc, true)?;
-                let (ty, _) = self.expect_string("a shape type", &loc)?;
-                let e = self.entity(ty, loc.clone(), "shape")?;
-                let mut area_light = self.gs.area_light;
-                if self.current_object.is_some() && area_light.is_some() {
-                    self.diag.warn("instanced-area-light", &loc, "area lights are not supported inside ObjectBegin (as in pbrt-v4); the shape is not emissive");
-                    area_light = None;
-                }
-                let s = ShapeDesc {
-                    entity: e,
-                    world_from_object: self.gs.ctm,
-                    reverse_orientation: self.gs.reverse_orientation,
-                    material: self.gs.material.clone(),
-                    area_light,
-                };
-                match &mut self.current_object {
-                    Some(o) => o.shapes.push(s),
-                    None => self.desc.shapes.push(s),
-                }
-            }
-            "ObjectBegin" => {
-                self.require_world(name, &loc, true)?;
-                let (n, _) = self.expect_string("an object name", &loc)?;
-                if self.current_object.is_some() {
-                    return Err(syntax(&loc, "ObjectBegin inside another ObjectBegin"));
-                }
-                self.push_state(loc.clone(), "ObjectBegin");
-                self.current_object = Some(ObjectDesc {
-                    name: n,
-                    shapes: Vec::new(),
-                    loc,
-                });
-            }
-            "ObjectEnd" => {
-                let Some(obj) = self.current_object.take() else {
-                    return Err(syntax(&loc, "ObjectEnd without ObjectBegin"));
-                };
-                if self.desc.objects.iter().any(|o| o.name == obj.name) {
-                    self.diag.warn(
-                        format!("object-redefined:{}", obj.name),
-                        &obj.loc,
-                        format!(
-                            "object \"{}\" redefined; the last definition is used",
-                            obj.name
-                        ),
-                    );
-                }
-                self.desc.objects.push(obj);
-                self.pop_state(&loc, name, "ObjectBegin")?;
-            }
-            "ObjectInstance" => {
-                self.require_world(name, &loc, true)?;
-                let (n, _) = self.expect_string("an object name", &loc)?;
-                if self.current_object.is_some() {
-                    return Err(syntax(
-                        &loc,
-                        "ObjectInstance inside ObjectBegin (nested instancing is not supported)",
-                    ));
-                }
-                self.desc.instances.push(InstanceDesc {
-                    object: n,
-                    world_from_instance: self.gs.ctm,
-                    loc,
-                });
-            }
-            "LightSource" => {
-                self.require_world(name, &loc, true)?;
-                let (ty, _) = self.expect_string("a light type", &loc)?;
-                let e = self.entity(ty, loc, "light")?;
-                self.desc.lights.push(LightDesc {
-                    entity: e,
-                    world_from_light: self.gs.ctm,
-                });
-            }
-            "AreaLightSource" => {
-                self.require_world(name, &loc, true)?;
-                let (ty, _) = self.expect_string("an area light type", &loc)?;
-                let e = self.entity(ty, loc, "light")?;
-                self.desc.area_lights.push(e);
-                self.gs.area_light = Some(self.desc.area_lights.len() - 1);
-            }
-            "Material" => {
-                self.require_world(name, &loc, true)?;
-                let (ty, _) = self.expect_string("a material type", &loc)?;
-                let e = self.entity(ty, loc, "material")?;
-                self.desc.materials.push(e);
-                self.gs.material = MaterialRef::Index(self.desc.materials.len() - 1);
-            }
-            "MakeNamedMaterial" => {
-                self.require_world(name, &loc, true)?;
-                let (n, _) = self.expect_string("a material name", &loc)?;
-                let e = self.entity(String::new(), loc.clone(), "material")?;
-                if self.desc.named_materials.iter().any(|(m, _)| *m == n) {
-                    self.diag.warn(
-                        format!("material-redefined:{n}"),
-                        &loc,
-                        format!("named material \"{n}\" redefined; the last definition is used"),
-                    );
-                }
-                self.desc.named_materials.push((n, e));
-            }
-            "NamedMaterial" => {
-                self.require_world(name, &loc, true)?;
-                let (n, nloc) = self.expect_string("a material name", &loc)?;
-                self.gs.material = MaterialRef::Named(n, nloc);
-            }
-            "Texture" => {
-                self.require_world(name, &loc, true)?;
-                let (n, _) = self.expect_string("a texture name", &loc)?;
-                let (kind_s, kloc) =
-                    self.expect_string("a texture type (\"float\" or \"spectrum\")", &loc)?;
-                let kind = match kind_s.as_str() {
-                    "float" => TextureKind::Float,
-                    "spectrum" | "color" => TextureKind::Spectrum,
-                    _ => {
-                        return Err(syntax(
-                            &kloc,
-                            format!(
-                                "texture type must be \"float\" or \"spectrum\", found \"{kind_s}\""
-                            ),
-                        ));
-                    }
-                };
-                let (class, _) = self.expect_string("a texture class", &loc)?;
-                let e = self.entity(class, loc, "texture")?;
-                self.desc.textures.push(TextureDesc {
-                    name: n,
-                    kind,
-                    entity: e,
-                    world_from_texture: self.gs.ctm,
-                });
-            }
+            "Translate" => self.translate(loc)?,
+            "Scale" => self.scale(loc)?,
+            "Rotate" => self.rotate(loc)?,
+            "LookAt" => self.look_at(loc)?,
+            "Transform" => self.transform(loc)?,
+            "ConcatTransform" => self.concat_transform(loc)?,
+            "Identity" => self.identity(),
+            "CoordinateSystem" => self.coordinate_system(loc)?,
+            "CoordSysTransform" => self.coord_sys_transform(loc)?,
+            "ReverseOrientation" => self.reverse_orientation(),
+            "ActiveTransform" => self.active_transform(loc)?,
+            "TransformTimes" => self.transform_times(loc)?,
+            "Option" => self.option()?,
+            "ColorSpace" => self.color_space(loc)?,
+            "Camera" => self.camera(loc)?,
+            "Film" => self.film(loc)?,
+            "Sampler" => self.sampler(loc)?,
+            "Integrator" => self.integrator(loc)?,
+            "PixelFilter" => self.pixel_filter(loc)?,
+            "Accelerator" => self.accelerator(loc)?,
+            "MakeNamedMedium" => self.make_named_medium(loc)?,
+            "MediumInterface" => self.medium_interface(loc)?,
+            "WorldBegin" => self.world_begin(loc)?,
+            "WorldEnd" => self.world_end(loc),
+            "AttributeBegin" => self.attribute_begin(loc),
+            "AttributeEnd" => self.attribute_end(loc)?,
+            "TransformBegin" => self.transform_begin(loc),
+            "TransformEnd" => self.transform_end(loc)?,
+            "Attribute" => self.attribute(loc)?,
+            "Include" | "Import" => self.include(loc)?,
+            "Shape" => self.shape(loc)?,
+            "ObjectBegin" => self.object_begin(loc)?,
+            "ObjectEnd" => self.object_end(loc)?,
+            "ObjectInstance" => self.object_instance(loc)?,
+            "LightSource" => self.light_source(loc)?,
+            "AreaLightSource" => self.area_light_source(loc)?,
+            "Material" => self.material(loc)?,
+            "MakeNamedMaterial" => self.make_named_material(loc)?,
+            "NamedMaterial" => self.named_material(loc)?,
+            "Texture" => self.texture(loc)?,
             _ => return Err(syntax(&loc, format!("unknown directive '{name}'"))),
         }
         Ok(())
