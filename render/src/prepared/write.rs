@@ -133,6 +133,18 @@ pub struct QuadricEntry {
     pub alpha: u32,
 }
 
+/// One attempt's outcome: the manifest, or the size of a treelet over the budget.
+enum Cut {
+    /// The scene is cut, written and described.
+    Done(Box<Manifest>),
+    /// A treelet would be `largest` bytes, more than the budget: cut again, tighter
+    /// (nothing was written).
+    Oversize {
+        /// The largest treelet's real size.
+        largest: u64,
+    },
+}
+
 /// Prepare `scene` (loaded from `source`), handing each blob to `sink(name, bytes)`;
 /// returns the manifest (which the caller stores last, as `manifest.json`).
 pub fn prepare(
@@ -150,9 +162,9 @@ pub fn prepare(
     let mut cut_budget = budget - OVERHEAD;
     for _ in 0..8 {
         match prepare_with(scene, source, budget, cut_budget, sink, false)? {
-            Ok(m) => return Ok(m),
-            Err(biggest) => {
-                cut_budget = ((cut_budget as f64) * (budget - OVERHEAD) as f64 / biggest as f64
+            Cut::Done(m) => return Ok(*m),
+            Cut::Oversize { largest } => {
+                cut_budget = ((cut_budget as f64) * (budget - OVERHEAD) as f64 / largest as f64
                     * 0.97) as u64;
                 if cut_budget < MIN_TREELET_BYTES / 2 {
                     break;
@@ -168,15 +180,16 @@ pub fn prepare(
         sink,
         true,
     )? {
-        Ok(m) => Ok(m),
-        Err(biggest) => Err(PrepareError::TooBig(format!(
-            "could not fit the treelets into {budget} bytes (largest {biggest})"
+        Cut::Done(m) => Ok(*m),
+        Cut::Oversize { largest } => Err(PrepareError::TooBig(format!(
+            "could not fit the treelets into {budget} bytes (largest {largest})"
         ))),
     }
 }
 
-/// One attempt: `Ok(Err(size))` if the largest treelet would exceed the budget (nothing
-/// was written then, unless `last`).
+/// One attempt, cutting to `cut_budget`, stage by stage: [`Cut::Oversize`] if the
+/// largest treelet would exceed `budget` (then nothing is written), unless `last`, when
+/// the treelets are written whatever their size.
 fn prepare_with(
     scene: &Scene,
     source: &str,
@@ -184,7 +197,68 @@ fn prepare_with(
     cut_budget: u64,
     sink: &mut BlobSink,
     last: bool,
-) -> Result<Result<Manifest, u64>, PrepareError> {
+) -> Result<Cut, PrepareError> {
+    let attempt = Attempt {
+        scene,
+        source,
+        budget,
+        cut_budget,
+    };
+    let used = used_blases(scene);
+    check_analytic_fit(&attempt, &used)?;
+    let pieces = split_into_pieces(&attempt, &used);
+    let layout = pack_treelets(&attempt, pieces);
+    let mut specs = material_tables(scene);
+    let numbering = renumber(&used, &layout);
+    let datas = fill_treelets(&used, &layout, &numbering, &mut specs.tables);
+    let placement = place_images(&attempt, &datas, &specs);
+    let bands = band_images(&attempt, &placement)?;
+    // Check the real sizes before anything is written.
+    let largest = placement.sizes.iter().copied().max().unwrap_or(0);
+    if largest > budget && !last {
+        return Ok(Cut::Oversize { largest });
+    }
+    let treelet_specs = write_treelets(&datas, &used, &layout, &placement, sink)?;
+    let (partition_specs, tiles) = write_partitions(&placement, &bands, sink)?;
+    let written = Written {
+        treelet_specs,
+        partition_specs,
+        tiles,
+    };
+    Ok(Cut::Done(Box::new(manifest(
+        &attempt, &used, &layout, &numbering, specs, &placement, written,
+    ))))
+}
+
+/// The inputs of one attempt.
+#[derive(Clone, Copy)]
+struct Attempt<'s> {
+    scene: &'s Scene,
+    /// The scene file, as the manifest names it.
+    source: &'s str,
+    /// The byte budget of a treelet (and texture partition).
+    budget: u64,
+    /// The (smaller) target that the cut aims for.
+    cut_budget: u64,
+}
+
+/// The BLASes that instances use, renumbered densely, with their groups and estimated
+/// sizes.
+struct UsedBlases<'s> {
+    /// The scene's id of each stored BLAS.
+    blas_ids: Vec<u32>,
+    /// The stored id of each scene BLAS that instances use.
+    new_id: HashMap<u32, u32>,
+    /// The stored BLASes.
+    blases: Vec<&'s Blas>,
+    /// Each one's groups of nodes, with their estimated bytes.
+    trees: Vec<GroupTree>,
+    /// Each one's estimated bytes, analytic shapes included.
+    totals: Vec<u64>,
+}
+
+/// Select the BLASes to store (those instances use) and estimate their sizes.
+fn used_blases(scene: &Scene) -> UsedBlases<'_> {
     let world = &scene.world;
 
     // Only BLASes that instances use are stored; they are renumbered densely.
@@ -215,6 +289,22 @@ fn prepare_with(
         .zip(&trees)
         .map(|(b, t)| t.total_bytes() + analytic_bytes(b))
         .collect();
+    UsedBlases {
+        blas_ids,
+        new_id,
+        blases,
+        trees,
+        totals,
+    }
+}
+
+/// Fail if a BLAS's analytic shapes (which travel with its root group) cannot fit a
+/// treelet.
+fn check_analytic_fit(attempt: &Attempt, used: &UsedBlases) -> Result<(), PrepareError> {
+    let Attempt {
+        budget, cut_budget, ..
+    } = *attempt;
+    let UsedBlases { blases, trees, .. } = used;
     for (b, blas) in blases.iter().enumerate() {
         let a = analytic_bytes(blas);
         let root = trees[b].bytes.first().copied().unwrap_or(0);
@@ -225,7 +315,32 @@ fn prepare_with(
             )));
         }
     }
+    Ok(())
+}
 
+/// The pieces of the BLASes, before packing.
+struct Pieces {
+    /// The root treelet's pieces.
+    root: Vec<Piece>,
+    /// Their bytes.
+    root_used: u64,
+    /// The pieces to pack into the other treelets (or the root's rest).
+    others: Vec<Piece>,
+    /// The BLASes copied whole into the root treelet.
+    copied: Vec<bool>,
+}
+
+/// Cut the BLASes into pieces that fit the target: the root treelet's, and the others.
+fn split_into_pieces(attempt: &Attempt, used: &UsedBlases) -> Pieces {
+    let Attempt {
+        budget, cut_budget, ..
+    } = *attempt;
+    let UsedBlases {
+        blases,
+        trees,
+        totals,
+        ..
+    } = used;
     // The root treelet: small instanced objects copied whole (at most half of it), then
     // the top of the world BVH as far as it fits.
     let is_object = |b: usize| blases[b].name != "world" && blases[b].name != "world-alpha";
@@ -296,6 +411,31 @@ fn prepare_with(
             });
         }
     }
+    Pieces {
+        root,
+        root_used,
+        others,
+        copied,
+    }
+}
+
+/// Every treelet's pieces (treelet 0 is the root).
+struct Layout {
+    /// The pieces of each treelet.
+    treelets: Vec<Vec<Piece>>,
+    /// The BLASes copied whole into the root treelet.
+    copied: Vec<bool>,
+}
+
+/// Pack the pieces into treelets.
+fn pack_treelets(attempt: &Attempt, pieces: Pieces) -> Layout {
+    let cut_budget = attempt.cut_budget;
+    let Pieces {
+        root,
+        root_used,
+        others,
+        copied,
+    } = pieces;
     // Pack the pieces into treelets (treelet 0 is the root, partly filled).
     let bins = pack(
         &others.iter().map(|p| p.bytes).collect::<Vec<_>>(),
@@ -314,11 +454,49 @@ fn prepare_with(
     for pieces in &mut treelets {
         pieces.sort_by_key(|p| (p.blas, !p.analytic));
     }
+    Layout { treelets, copied }
+}
 
-    // Renumber every BLAS's nodes and blocks in treelet order.
+/// The manifest's tables (textures, images) as materials and lights fill them.
+struct Specs {
+    /// The texture and image tables.
+    tables: SpecTables,
+    /// Every material of the scene.
+    materials: Vec<MaterialSpec>,
+    /// Every light of the scene.
+    lights: Vec<LightSpec>,
+}
+
+/// The specs of the scene's materials and lights, which start the texture tables.
+fn material_tables(scene: &Scene) -> Specs {
     let mut tables = SpecTables::default();
     let materials: Vec<MaterialSpec> = scene.materials.iter().map(|m| tables.material(m)).collect();
     let lights: Vec<LightSpec> = scene.lights.iter().map(|l| tables.light(l)).collect();
+    Specs {
+        tables,
+        materials,
+        lights,
+    }
+}
+
+/// Every BLAS's nodes and blocks, renumbered in treelet order.
+struct Numbering {
+    /// Each BLAS's new number of each node.
+    node_map: Vec<Vec<u32>>,
+    /// Each BLAS's new number of each block.
+    block_map: Vec<Vec<u32>>,
+    /// Each BLAS's number of nodes.
+    next_node: Vec<u32>,
+    /// Each BLAS's number of blocks.
+    next_block: Vec<u32>,
+    /// The treelet holding each BLAS's root.
+    blas_root_treelet: Vec<u32>,
+}
+
+/// Renumber every BLAS's nodes and blocks in treelet order.
+fn renumber(used: &UsedBlases, layout: &Layout) -> Numbering {
+    let UsedBlases { blases, trees, .. } = used;
+    let treelets = &layout.treelets;
     let mut node_map: Vec<Vec<u32>> = trees
         .iter()
         .map(|t| vec![u32::MAX; t.node_blocks.len()])
@@ -365,9 +543,31 @@ fn prepare_with(
             }
         }
     }
+    Numbering {
+        node_map,
+        block_map,
+        next_node,
+        next_block,
+        blas_root_treelet,
+    }
+}
 
+/// Fill every treelet with its pieces' nodes, blocks, fragments and analytic shapes.
+fn fill_treelets(
+    used: &UsedBlases,
+    layout: &Layout,
+    numbering: &Numbering,
+    tables: &mut SpecTables,
+) -> Vec<TreeletData> {
+    let UsedBlases { blases, trees, .. } = used;
+    let treelets = &layout.treelets;
+    let Numbering {
+        node_map,
+        block_map,
+        ..
+    } = numbering;
     let mut datas: Vec<TreeletData> = Vec::with_capacity(treelets.len());
-    for pieces in &treelets {
+    for pieces in treelets {
         let mut d = TreeletData {
             bounds: (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
             ..Default::default()
@@ -380,12 +580,30 @@ fn prepare_with(
                 &trees[p.blas as usize],
                 &node_map[p.blas as usize],
                 &block_map[p.blas as usize],
-                &mut tables,
+                tables,
             );
         }
         datas.push(d);
     }
+    datas
+}
 
+/// Where the images go: into the treelets that use them, or texture partitions.
+struct ImagePlacement {
+    /// Every image of the tables.
+    images: Vec<Arc<Image>>,
+    /// Each treelet's real bytes, with the images copied into it.
+    sizes: Vec<u64>,
+    /// The treelets each image is copied into (none: it is in texture partitions).
+    copied_into: Vec<Vec<u32>>,
+}
+
+/// Copy small images into the treelets whose materials use them, where they fit.
+fn place_images(attempt: &Attempt, datas: &[TreeletData], specs: &Specs) -> ImagePlacement {
+    let budget = attempt.budget;
+    let Specs {
+        tables, materials, ..
+    } = specs;
     // Images: small ones used by a treelet's materials are copied into it when they fit;
     // the rest (and all that lights use) go to texture partitions.
     let images: Vec<Arc<Image>> = tables.images.clone();
@@ -393,7 +611,7 @@ fn prepare_with(
     for (ti, d) in datas.iter().enumerate() {
         let mut used = BTreeSet::new();
         for &m in &d.materials {
-            material_images(&materials, &TexTables::of(&tables), m, &mut used, 0);
+            material_images(materials, &TexTables::of(tables), m, &mut used, 0);
         }
         for &a in &d.alpha {
             tex_images(
@@ -428,6 +646,33 @@ fn prepare_with(
             copied_into[i] = users[i].iter().copied().collect();
         }
     }
+    ImagePlacement {
+        images,
+        sizes,
+        copied_into,
+    }
+}
+
+/// The texture partitions' contents.
+struct Bands {
+    /// (image, first row, rows) of every band.
+    items: Vec<(u32, u32, u32)>,
+    /// The partition of each band.
+    pbins: Vec<usize>,
+    /// How many partitions.
+    n_parts: usize,
+}
+
+/// Cut the images not copied into treelets into bands and pack them into partitions.
+fn band_images(attempt: &Attempt, placement: &ImagePlacement) -> Result<Bands, PrepareError> {
+    let Attempt {
+        budget, cut_budget, ..
+    } = *attempt;
+    let ImagePlacement {
+        images,
+        copied_into,
+        ..
+    } = placement;
     // Texture partitions: whole images, or bands of rows of images too big for one.
     let mut items: Vec<(u32, u32, u32)> = Vec::new(); // (image, first row, rows)
     for (i, img) in images.iter().enumerate() {
@@ -457,12 +702,28 @@ fn prepare_with(
         .collect();
     let pbins = pack(&item_bytes, &[], cut_budget);
     let n_parts = pbins.iter().copied().max().map(|m| m + 1).unwrap_or(0);
+    Ok(Bands {
+        items,
+        pbins,
+        n_parts,
+    })
+}
 
-    // Check the real sizes before anything is written.
-    let biggest = sizes.iter().copied().max().unwrap_or(0);
-    if biggest > budget && !last {
-        return Ok(Err(biggest));
-    }
+/// Write the treelet blobs (with the images copied into them) to the sink.
+fn write_treelets(
+    datas: &[TreeletData],
+    used: &UsedBlases,
+    layout: &Layout,
+    placement: &ImagePlacement,
+    sink: &mut BlobSink,
+) -> Result<Vec<TreeletSpec>, PrepareError> {
+    let blases = &used.blases;
+    let Layout { treelets, copied } = layout;
+    let ImagePlacement {
+        images,
+        copied_into,
+        ..
+    } = placement;
     // Write treelet blobs.
     let mut treelet_specs = Vec::with_capacity(datas.len());
     for (ti, d) in datas.iter().enumerate() {
@@ -517,6 +778,22 @@ fn prepare_with(
             instances_copied,
         });
     }
+    Ok(treelet_specs)
+}
+
+/// Write the texture partition blobs to the sink; their specs, and every image's tiles.
+fn write_partitions(
+    placement: &ImagePlacement,
+    bands: &Bands,
+    sink: &mut BlobSink,
+) -> Result<(Vec<PartitionSpec>, Vec<Vec<TileSpec>>), PrepareError> {
+    let images = &placement.images;
+    let Bands {
+        items,
+        pbins,
+        n_parts,
+    } = bands;
+    let n_parts = *n_parts;
     // Write texture partitions.
     let mut tiles: Vec<Vec<TileSpec>> = vec![Vec::new(); images.len()];
     let mut partition_specs = Vec::with_capacity(n_parts);
@@ -562,8 +839,67 @@ fn prepare_with(
             images: imgs.into_iter().collect(),
         });
     }
+    Ok((partition_specs, tiles))
+}
 
-    let crossings = expected_crossings(scene, &blas_ids, &trees, &treelets, &blas_root_treelet);
+/// What the blobs written hold.
+struct Written {
+    /// The treelet blobs.
+    treelet_specs: Vec<TreeletSpec>,
+    /// The texture partition blobs.
+    partition_specs: Vec<PartitionSpec>,
+    /// Each image's bands in texture partitions.
+    tiles: Vec<Vec<TileSpec>>,
+}
+
+/// Describe the prepared scene: the manifest.
+fn manifest(
+    attempt: &Attempt,
+    used: &UsedBlases,
+    layout: &Layout,
+    numbering: &Numbering,
+    specs: Specs,
+    placement: &ImagePlacement,
+    written: Written,
+) -> Manifest {
+    let Attempt {
+        scene,
+        source,
+        budget,
+        ..
+    } = *attempt;
+    let world = &scene.world;
+    let UsedBlases {
+        blas_ids,
+        new_id,
+        blases,
+        trees,
+        ..
+    } = used;
+    let Layout { treelets, copied } = layout;
+    let Numbering {
+        node_map,
+        next_node,
+        next_block,
+        blas_root_treelet,
+        ..
+    } = numbering;
+    let Specs {
+        tables,
+        materials,
+        lights,
+    } = specs;
+    let ImagePlacement {
+        images,
+        copied_into,
+        ..
+    } = placement;
+    let Written {
+        treelet_specs,
+        partition_specs,
+        tiles,
+    } = written;
+    let crossings = expected_crossings(scene, blas_ids, trees, treelets, blas_root_treelet);
     let blas_specs = blases
         .iter()
         .enumerate()
@@ -593,7 +929,7 @@ fn prepare_with(
             world_from_object: i.world_from_object,
         })
         .collect();
-    Ok(Ok(Manifest {
+    Manifest {
         format: MANIFEST_FORMAT.into(),
         version: MANIFEST_VERSION,
         source: source.to_string(),
@@ -622,7 +958,7 @@ fn prepare_with(
         texture_partitions: partition_specs,
         root_treelet: 0,
         expected_crossings_per_ray: crossings,
-    }))
+    }
 }
 
 fn treelet_size(d: &TreeletData) -> u64 {
