@@ -578,6 +578,37 @@ pub fn film_spec(f: &FilmSettings) -> FilmSpec {
 #[error("manifest: {0}")]
 pub struct SpecError(pub String);
 
+/// A texture value type a [`Resolver`] rebuilds textures of (floats or colours): its
+/// table in the manifest and its cache in the resolver.
+trait ResolveTex: Copy {
+    /// The table's name in messages.
+    const KIND: &'static str;
+    /// The manifest's table of textures of this type.
+    fn table(m: &Manifest) -> &[TexSpec<Self>];
+    /// The resolver's textures of this type built so far.
+    fn cache<'r>(r: &'r mut Resolver<'_>) -> &'r mut [Option<Arc<Tex<Self>>>];
+}
+
+impl ResolveTex for f32 {
+    const KIND: &'static str = "float";
+    fn table(m: &Manifest) -> &[TexSpec<f32>] {
+        &m.float_textures
+    }
+    fn cache<'r>(r: &'r mut Resolver<'_>) -> &'r mut [Option<Arc<Tex<f32>>>] {
+        &mut r.floats
+    }
+}
+
+impl ResolveTex for Vec3 {
+    const KIND: &'static str = "colour";
+    fn table(m: &Manifest) -> &[TexSpec<Vec3>] {
+        &m.color_textures
+    }
+    fn cache<'r>(r: &'r mut Resolver<'_>) -> &'r mut [Option<Arc<Tex<Vec3>>>] {
+        &mut r.colors
+    }
+}
+
 /// Rebuilds runtime textures, materials and lights from a manifest's tables.
 pub struct Resolver<'a> {
     m: &'a Manifest,
@@ -627,70 +658,30 @@ impl<'a> Resolver<'a> {
     /// The float texture `i`. Textures only refer to textures listed before them, so
     /// the recursion is bounded by the table (cycles are rejected).
     pub fn float(&mut self, i: u32) -> Result<Arc<FloatTex>, SpecError> {
-        self.float_depth(i, 0)
-    }
-
-    fn float_depth(&mut self, i: u32, depth: usize) -> Result<Arc<FloatTex>, SpecError> {
-        if let Some(Some(t)) = self.floats.get(i as usize) {
-            return Ok(t.clone());
-        }
-        if depth > self.m.float_textures.len() + self.m.color_textures.len() {
-            return Err(SpecError(format!("float texture {i} refers to itself")));
-        }
-        let spec = self
-            .m
-            .float_textures
-            .get(i as usize)
-            .ok_or_else(|| SpecError(format!("float texture {i} does not exist")))?;
-        let d = depth + 1;
-        let t = match spec {
-            TexSpec::Constant(v) => Tex::Constant(*v),
-            TexSpec::Image {
-                image,
-                mapping,
-                wrap,
-                scale,
-                invert,
-                point,
-            } => Tex::Image(self.lookup(*image, mapping, *wrap, *scale, *invert, *point)?),
-            TexSpec::Scale(a, s) => Tex::Scale(self.float_depth(*a, d)?, self.float_depth(*s, d)?),
-            TexSpec::Mix(a, b, m) => Tex::Mix(
-                self.float_depth(*a, d)?,
-                self.float_depth(*b, d)?,
-                self.float_depth(*m, d)?,
-            ),
-            TexSpec::DirectionMix(a, b, v) => {
-                Tex::DirectionMix(self.float_depth(*a, d)?, self.float_depth(*b, d)?, *v)
-            }
-            TexSpec::Checkerboard(c, a, b) => Tex::Checkerboard(
-                c.clone(),
-                self.float_depth(*a, d)?,
-                self.float_depth(*b, d)?,
-            ),
-            TexSpec::Bilerp(m, v) => Tex::Bilerp(m.clone(), *v),
-        };
-        let t = Arc::new(t);
-        self.floats[i as usize] = Some(t.clone());
-        Ok(t)
+        self.texture::<f32>(i, 0)
     }
 
     /// The colour texture `i`.
     pub fn color(&mut self, i: u32) -> Result<Arc<ColorTex>, SpecError> {
-        self.color_depth(i, 0)
+        self.texture::<Vec3>(i, 0)
     }
 
-    fn color_depth(&mut self, i: u32, depth: usize) -> Result<Arc<ColorTex>, SpecError> {
-        if let Some(Some(t)) = self.colors.get(i as usize) {
+    /// The texture `i` of `T`'s table (float or colour), built once and then shared;
+    /// `depth` counts the textures above it, which catches cycles. Amounts and scales
+    /// are float textures whatever `T` is.
+    fn texture<T: ResolveTex>(&mut self, i: u32, depth: usize) -> Result<Arc<Tex<T>>, SpecError> {
+        if let Some(Some(t)) = T::cache(self).get(i as usize) {
             return Ok(t.clone());
         }
         if depth > self.m.float_textures.len() + self.m.color_textures.len() {
-            return Err(SpecError(format!("colour texture {i} refers to itself")));
+            return Err(SpecError(format!(
+                "{} texture {i} refers to itself",
+                T::KIND
+            )));
         }
-        let spec = self
-            .m
-            .color_textures
+        let spec = T::table(self.m)
             .get(i as usize)
-            .ok_or_else(|| SpecError(format!("colour texture {i} does not exist")))?;
+            .ok_or_else(|| SpecError(format!("{} texture {i} does not exist", T::KIND)))?;
         let d = depth + 1;
         let t = match spec {
             TexSpec::Constant(v) => Tex::Constant(*v),
@@ -702,24 +693,26 @@ impl<'a> Resolver<'a> {
                 invert,
                 point,
             } => Tex::Image(self.lookup(*image, mapping, *wrap, *scale, *invert, *point)?),
-            TexSpec::Scale(a, s) => Tex::Scale(self.color_depth(*a, d)?, self.float_depth(*s, d)?),
+            TexSpec::Scale(a, s) => {
+                Tex::Scale(self.texture::<T>(*a, d)?, self.texture::<f32>(*s, d)?)
+            }
             TexSpec::Mix(a, b, m) => Tex::Mix(
-                self.color_depth(*a, d)?,
-                self.color_depth(*b, d)?,
-                self.float_depth(*m, d)?,
+                self.texture::<T>(*a, d)?,
+                self.texture::<T>(*b, d)?,
+                self.texture::<f32>(*m, d)?,
             ),
             TexSpec::DirectionMix(a, b, v) => {
-                Tex::DirectionMix(self.color_depth(*a, d)?, self.color_depth(*b, d)?, *v)
+                Tex::DirectionMix(self.texture::<T>(*a, d)?, self.texture::<T>(*b, d)?, *v)
             }
             TexSpec::Checkerboard(c, a, b) => Tex::Checkerboard(
                 c.clone(),
-                self.color_depth(*a, d)?,
-                self.color_depth(*b, d)?,
+                self.texture::<T>(*a, d)?,
+                self.texture::<T>(*b, d)?,
             ),
             TexSpec::Bilerp(m, v) => Tex::Bilerp(m.clone(), *v),
         };
         let t = Arc::new(t);
-        self.colors[i as usize] = Some(t.clone());
+        T::cache(self)[i as usize] = Some(t.clone());
         Ok(t)
     }
 
