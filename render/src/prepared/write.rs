@@ -758,11 +758,7 @@ fn write_treelets(
         w.add(SEC_IMAGES, &recs);
         w.add(SEC_PIXELS, &pixels);
         let bytes = w.finish();
-        let name = content_name(&bytes);
-        sink(&name, &bytes).map_err(|source| PrepareError::Store {
-            name: name.clone(),
-            source,
-        })?;
+        let name = store_blob(sink, &bytes)?;
         let instances_copied = treelets[ti]
             .iter()
             .filter(|p| copied[p.blas as usize])
@@ -828,11 +824,7 @@ fn write_partitions(
         w.add(SEC_IMAGES, &recs);
         w.add(SEC_PIXELS, &pixels);
         let bytes = w.finish();
-        let name = content_name(&bytes);
-        sink(&name, &bytes).map_err(|source| PrepareError::Store {
-            name: name.clone(),
-            source,
-        })?;
+        let name = store_blob(sink, &bytes)?;
         partition_specs.push(PartitionSpec {
             id: pi as u32,
             blob: name,
@@ -1372,4 +1364,14 @@ fn expected_crossings(
         }
     }
     total
+}
+
+/// Hand a finished blob to the sink under its content name; returns the name.
+fn store_blob(sink: &mut BlobSink, bytes: &[u8]) -> Result<String, PrepareError> {
+    let name = content_name(bytes);
+    sink(&name, bytes).map_err(|source| PrepareError::Store {
+        name: name.clone(),
+        source,
+    })?;
+    Ok(name)
 }
