@@ -1,0 +1,248 @@
+//! Phases: starting the profiling and render phases (allocation, camera bags),
+//! handing queued bags to workers, the watchdog's checks, and the end of a phase.
+
+use super::*;
+
+impl State {
+    pub(super) fn start_phase(&mut self, kind: Kind) {
+        let mut manifest = self.plan.manifest.clone();
+        if let (Kind::Profile, Some((w, d))) = (kind, self.plan.profile) {
+            apply_overrides(&mut manifest, &profile_overrides(&self.plan.manifest, w, d));
+        }
+        let services = services_of(&self.plan.manifest);
+        let live: Vec<u32> = self
+            .conns
+            .iter()
+            .filter(|(_, c)| c.tx.is_some())
+            .map(|(&id, _)| id)
+            .collect();
+        let fixed = live
+            .iter()
+            .any(|id| self.conns.get(id).is_some_and(|c| !c.fixed.is_empty()));
+        // With fixed services the allocation sizes the Deployments (the whole budget);
+        // otherwise it assigns services to the live workers.
+        let n = if fixed {
+            self.plan.workers.max(services.len() as u32)
+        } else {
+            live.len() as u32
+        };
+        let m = &self.plan.manifest;
+        let bytes = |ss: &[Service]| load_peak_bytes(m, ss);
+        let fit = self.plan.worker_memory.map(|b| Fit {
+            bytes: &bytes,
+            budget: data_budget(b),
+        });
+        let loads = match (kind, &self.profile) {
+            (Kind::Render, Some((_, loads))) => loads.as_slice(),
+            _ => &[],
+        };
+        let alloc = allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref());
+        let alloc = match alloc {
+            Ok(a) => a,
+            Err(e) => return self.fail(format!("allocation: {e}")),
+        };
+        let bags = camera_bags(&manifest);
+        let paths_total = manifest.film.bounds.area() * manifest.settings.spp as u64;
+        self.phase = Some(Phase {
+            kind,
+            job_id: job_id(),
+            manifest,
+            orch: BagScheduler::new(4),
+            core_to_reg: HashMap::new(),
+            inline: HashMap::new(),
+            metas: HashMap::new(),
+            paths_total,
+            paths_done: 0,
+            committing: false,
+            pending: Vec::new(),
+            retired: Vec::new(),
+            departed: Vec::new(),
+            start: Instant::now(),
+            deaths: 0,
+        });
+        self.metrics.paths_total().set(paths_total as i64);
+        self.stage = Stage::Running;
+        self.last_progress = Instant::now();
+        for c in self.conns.values_mut() {
+            c.core = None;
+            c.accum.clear();
+            c.film = None;
+            c.report = None;
+            c.reported = false;
+        }
+        self.vacant.clear();
+        for (i, id) in live.iter().enumerate() {
+            let f = self
+                .conns
+                .get(id)
+                .map(|c| c.fixed.clone())
+                .unwrap_or_default();
+            let s = if !f.is_empty() {
+                f
+            } else {
+                alloc.workers.get(i).cloned().unwrap_or_default()
+            };
+            self.join_phase(*id, s);
+        }
+        self.event(format!(
+            "{} phase: {} workers, {}",
+            if kind == Kind::Profile {
+                "profiling"
+            } else {
+                "render"
+            },
+            live.len(),
+            alloc.summary()
+        ));
+        if kind == Kind::Render {
+            self.allocation = Some(alloc);
+        }
+        let p = self.phase.as_mut().expect("phase just set");
+        for b in bags {
+            let m = BagMeta::from(&b);
+            p.inline.insert(b.id, b.bytes);
+            p.metas.insert(m.id, m.clone());
+            if let Err(e) = p.orch.submit(None, m) {
+                return self.fail(format!("camera work: {e}"));
+            }
+        }
+        self.pump();
+    }
+
+    /// Send every worker the bags it may hold.
+    pub fn pump(&mut self) {
+        let Some(p) = self.phase.as_mut() else { return };
+        let limit = self.plan.in_hand.max(1);
+        for (&id, c) in &self.conns {
+            let (Some(core), Some(tx)) = (c.core, c.tx.as_ref()) else {
+                continue;
+            };
+            while p.orch.worker(core).is_some_and(|w| w.in_hand < limit) {
+                let Ok(Some(b)) = p.orch.take(core) else {
+                    break;
+                };
+                let bag = Bag {
+                    id: b.id,
+                    service: b.dest.to_string(),
+                    bytes: b.bytes,
+                    inline: p.inline.get(&b.id).cloned().unwrap_or_default(),
+                };
+                if tx
+                    .send(Ok(Assignment {
+                        kind: Some(assignment::Kind::Bag(bag)),
+                    }))
+                    .is_err()
+                {
+                    // The reaper will find the closed stream.
+                    let _ = id;
+                    break;
+                }
+            }
+        }
+        let mut by_service: BTreeMap<String, i64> = BTreeMap::new();
+        for s in services_of(&self.plan.manifest) {
+            by_service.insert(s.to_string(), p.orch.queued(s) as i64);
+        }
+        for (s, n) in by_service {
+            self.metrics.queue_bags(&s).set(n);
+        }
+    }
+
+    /// Advance the job: commit when the phase's work is done, end the phase when every
+    /// worker reported.
+    pub fn check(&mut self) {
+        let Some(p) = self.phase.as_mut() else { return };
+        match p.orch.status() {
+            JobStatus::Failed(msg) => self.fail(msg),
+            JobStatus::Running => p.committing = false,
+            JobStatus::Complete if !p.pending.is_empty() => p.committing = false,
+            JobStatus::Complete => {
+                if !p.committing {
+                    p.committing = true;
+                    let job_id = p.job_id;
+                    let ids: Vec<u32> = self.conns.keys().copied().collect();
+                    for id in ids {
+                        if let Some(c) = self.conns.get_mut(&id) {
+                            c.reported = false;
+                        }
+                        self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
+                    }
+                    return;
+                }
+                let all = self.conns.values().filter(|c| c.core.is_some()).all(|c| {
+                    c.reported
+                        && (c.accum.is_empty()
+                            || c.film.as_ref().is_some_and(|f| f.2 == c.accum.len()))
+                });
+                if all {
+                    self.end_phase();
+                }
+            }
+        }
+    }
+
+    pub(super) fn end_phase(&mut self) {
+        let Some(p) = self.phase.take() else { return };
+        let mut reports = p.departed;
+        let mut film = PixelBuffer::new(p.manifest.film.bounds.size());
+        let mut counts = vec![0u32; p.manifest.film.bounds.area() as usize];
+        let mut merge = |f: &PixelBuffer, n: &[u32]| {
+            film.merge(f);
+            for (c, x) in counts.iter_mut().zip(n) {
+                *c += x;
+            }
+        };
+        for (f, n) in &p.retired {
+            merge(f, n);
+        }
+        for c in self.conns.values_mut() {
+            if c.core.is_none() {
+                continue;
+            }
+            if let Some(r) = c.report.take() {
+                reports.push(r);
+            }
+            if let Some((f, n, _)) = c.film.take() {
+                merge(&f, &n);
+            }
+        }
+        let seconds = p.start.elapsed().as_secs_f64();
+        let run = RunStats::from_reports(&p.manifest, seconds, reports, p.orch.stats());
+        let result = PhaseResult {
+            run,
+            deaths: p.deaths,
+        };
+        match p.kind {
+            Kind::Profile => {
+                let loads = loads_of(&result.run);
+                self.event(format!("profiling done in {seconds:.2}s"));
+                self.profile = Some((result, loads));
+                self.start_phase(Kind::Render);
+            }
+            Kind::Render => {
+                let size = p.manifest.film.bounds.size();
+                let image = Image {
+                    width: size.x,
+                    height: size.y,
+                    rgb: film.resolve(p.manifest.film.imaging_ratio),
+                };
+                self.event(format!("render done in {seconds:.2}s"));
+                self.result = Some(JobResult {
+                    image,
+                    film,
+                    sample_counts: counts,
+                    allocation: self.allocation.clone().unwrap_or_else(|| Allocation {
+                        workers: Vec::new(),
+                        per_service: Vec::new(),
+                        work: Vec::new(),
+                    }),
+                    profile: self.profile.take(),
+                    render: result,
+                    events: self.events.clone(),
+                });
+                self.stage = Stage::Succeeded;
+                self.stop_all("the job succeeded");
+            }
+        }
+    }
+}
