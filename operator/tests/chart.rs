@@ -88,6 +88,46 @@ fn the_example_renderjob_is_a_valid_renderjob() {
     assert!(rj.spec.scene.starts_with("s3://"));
 }
 
+/// The chart's ClusterRole grants every verb the operator calls (`API_VERBS`, kept next
+/// to the calls). Without `deletecollection` on deployments and statefulsets, `cleanup`
+/// got 403: no job reached Succeeded or Suspended and `kubectl delete rj` hung on the
+/// finalizer.
+#[test]
+fn the_cluster_role_grants_every_verb_the_operator_uses() {
+    let text =
+        std::fs::read_to_string(root().join("charts/rayfarm/templates/clusterrole.yaml")).unwrap();
+    // Drop the template lines and stub the templated values; the rules are plain YAML.
+    let plain: String = text
+        .lines()
+        .filter(|l| !l.trim_start().starts_with("{{"))
+        .map(|l| match l.find("{{") {
+            Some(i) => format!("{}templated\n", &l[..i]),
+            None => format!("{l}\n"),
+        })
+        .collect();
+    let role: Value = serde_saphyr::from_str(&plain).unwrap();
+    let rules = role["rules"].as_array().expect("rules");
+    let grants = |group: &str, resource: &str, verb: &str| {
+        rules.iter().any(|r| {
+            let has = |k: &str, v: &str| {
+                r[k].as_array()
+                    .is_some_and(|a| a.iter().any(|x| x.as_str() == Some(v)))
+            };
+            has("apiGroups", group) && has("resources", resource) && has("verbs", verb)
+        })
+    };
+    let mut missing = Vec::new();
+    for (group, resource, verbs) in rayfarm_operator::platform::kubernetes::API_VERBS {
+        for verb in *verbs {
+            if !grants(group, resource, verb) {
+                missing.push(format!("{verb} {resource} (group '{group}')"));
+            }
+        }
+    }
+    assert!(missing.is_empty(), "the ClusterRole lacks: {missing:?}");
+    assert!(grants("apps", "deployments", "deletecollection"));
+}
+
 /// Metric names `/metrics` exposes (with the `_total` of counters).
 fn exported() -> BTreeSet<String> {
     use rayfarm_telemetry::metrics::Metrics;

@@ -20,10 +20,11 @@ rules:
   - apiGroups: ["rayfarm.dev"]
     resources: ["renderjobs/finalizers"]
     verbs: ["update"]
-  # Redis shard StatefulSet and one worker Deployment per service.
+  # Redis shard StatefulSet and one worker Deployment per service; cleanup deletes them
+  # as collections (by the job's label).
   - apiGroups: ["apps"]
     resources: ["deployments", "statefulsets"]
-    verbs: ["get", "list", "watch", "create", "patch", "delete"]
+    verbs: ["get", "list", "watch", "create", "patch", "delete", "deletecollection"]
   # The shards' headless Service and the job's other Services.
   - apiGroups: [""]
     resources: ["services"]

@@ -14,6 +14,32 @@ use serde_json::{Value, json};
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Mutex;
 
+/// Every (API group, resource, verbs) this platform and the controller call, for the
+/// chart's ClusterRole to grant (`operator/tests/chart.rs` checks that it does). Keep it
+/// next to the calls: a verb missing from the role is a 403 that no mock catches.
+pub const API_VERBS: &[(&str, &str, &[&str])] = &[
+    // The controller's reflector, and server-side apply of status and finalizer patches.
+    (
+        "rayfarm.dev",
+        "renderjobs",
+        &["get", "list", "watch", "patch"],
+    ),
+    ("rayfarm.dev", "renderjobs/status", &["patch"]),
+    ("rayfarm.dev", "renderjobs/finalizers", &["update"]),
+    // Shards and worker pools: applied, read back, and removed by `cleanup` as
+    // collections (by the job's label).
+    ("apps", "deployments", &["get", "patch", "deletecollection"]),
+    (
+        "apps",
+        "statefulsets",
+        &["get", "patch", "deletecollection"],
+    ),
+    ("", "services", &["patch", "delete"]),
+    ("", "secrets", &["get", "patch"]),
+    ("", "pods", &["list"]),
+    ("events.k8s.io", "events", &["create"]),
+];
+
 /// The field manager of every apply.
 pub const MANAGER: &str = "rayfarm-operator";
 /// Label: the RenderJob an object belongs to.
