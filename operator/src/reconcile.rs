@@ -730,6 +730,15 @@ pub struct InProcess {
 
 struct Live(rayfarm_orchestrator::grpc::Handle);
 
+impl Drop for Live {
+    /// The operator dropped the job (finished, failed, deleted, suspended, or lost to an
+    /// error): its orchestrator stops serving, so the port is free for the next job and
+    /// the job's state and metric series do not linger.
+    fn drop(&mut self) {
+        self.0.shutdown();
+    }
+}
+
 impl JobRuntime for Live {
     fn progress(&self) -> rayfarm_orchestrator::plan::Progress {
         self.0.progress()

@@ -473,6 +473,7 @@ impl Cluster {
         }
         std::thread::sleep(Duration::from_millis(50));
         self.reap(false);
+        self.handle.shutdown();
         let info = self.rt.block_on(self.shards.info()).unwrap_or_default();
         let redis_bytes = info
             .iter()

@@ -24,6 +24,8 @@ use tonic::{Request, Response, Status};
 pub struct Handle {
     state: Arc<Mutex<State>>,
     changed: Arc<Notify>,
+    /// Set once by [`Handle::shutdown`]: the gRPC server and the watchdog stop.
+    stop: Arc<tokio::sync::watch::Sender<bool>>,
     /// The gRPC address workers connect to.
     pub addr: SocketAddr,
     /// The `/metrics` address.
@@ -246,13 +248,24 @@ pub async fn start_with_metrics(
             OrchestratorServer::new(svc).max_decoding_message_size(64 << 20),
             check,
         ));
+    let (stop, mut stopped) = tokio::sync::watch::channel(false);
     tokio::spawn(async move {
         let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
-        let _ = server.serve_with_incoming(incoming).await;
+        let shutdown = async move {
+            let _ = stopped.wait_for(|s| *s).await;
+        };
+        if let Err(e) = server
+            .serve_with_incoming_shutdown(incoming, shutdown)
+            .await
+        {
+            tracing::warn!(error = %e, "the orchestrator's gRPC server failed");
+        }
+        tracing::debug!(%bound, "the orchestrator's gRPC server stopped");
     });
     let h = Handle {
         state,
         changed,
+        stop: Arc::new(stop),
         addr: bound,
         metrics_addr,
     };
@@ -266,6 +279,9 @@ async fn watchdog(h: Handle, shards: Shards) {
     let mut last_ping = Instant::now();
     loop {
         tokio::time::sleep(Duration::from_millis(100)).await;
+        if *h.stop.borrow() {
+            return;
+        }
         let ping_due = last_ping.elapsed() > Duration::from_secs(1);
         {
             let Ok(mut s) = h.state.lock() else { return };
@@ -316,6 +332,15 @@ async fn watchdog(h: Handle, shards: Shards) {
 }
 
 impl Handle {
+    /// Stop serving: the gRPC server closes its port (so the next job, a resume or a
+    /// re-created job can bind it) and the watchdog ends; once the last handle is
+    /// dropped, the job's state and its metric scope (its series) go too. Call it when
+    /// the job is over for its owner; a job still running fails for its workers.
+    pub fn shutdown(&self) {
+        let _ = self.stop.send(true);
+        self.changed.notify_waiters();
+    }
+
     /// The job's progress.
     pub fn progress(&self) -> Progress {
         match self.state.lock() {

@@ -37,3 +37,59 @@ fn eight_processes_and_two_shards_render_the_single_process_image() {
     );
     std::fs::remove_dir_all(&p.dir).ok();
 }
+
+/// A job's orchestrator stops serving when its owner shuts it down (the operator does
+/// when it drops a finished, failed, deleted or suspended job): its gRPC port is free
+/// again in the same process, so the next job on that port (a resume, a re-created
+/// RenderJob) can start. Before, the server ran on until the process exited.
+#[test]
+fn a_shut_down_orchestrator_releases_its_port_for_the_next_job() {
+    use rayfarm_orchestrator::plan::JobPlan;
+    use std::net::SocketAddr;
+    use std::time::Duration;
+    let p = gallery_with((24, 16), 1, false);
+    let redis = rayfarm_orchestrator::cluster::RedisServer::start("pw").unwrap();
+    let plan = JobPlan {
+        name: String::new(),
+        token: "t".into(),
+        store_url: p.dir.display().to_string(),
+        manifest: p.manifest.clone(),
+        manifest_hash: p.hash.clone(),
+        shards: vec![redis.url.clone()],
+        workers: 1,
+        bag_bytes: 1 << 20,
+        codec: "lz4".into(),
+        profile: None,
+        cost: Default::default(),
+        heartbeat: Duration::from_millis(200),
+        dead_after: Duration::from_secs(5),
+        in_hand: 16,
+        stall_after: Duration::from_secs(60),
+        worker_memory: None,
+        adopt: true,
+    };
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let any: SocketAddr = "127.0.0.1:0".parse().unwrap();
+    let first = rt
+        .block_on(rayfarm_orchestrator::start(plan.clone(), any, any))
+        .unwrap();
+    let addr = first.addr;
+    // While it serves, the port is taken.
+    assert!(rt.block_on(tokio::net::TcpListener::bind(addr)).is_err());
+    first.shutdown();
+    drop(first);
+    // The runtime lives on (as the operator's does); the next job gets the same port.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    let second = loop {
+        match rt.block_on(rayfarm_orchestrator::start(plan.clone(), addr, any)) {
+            Ok(h) => break h,
+            Err(e) if std::time::Instant::now() > deadline => {
+                panic!("port {addr} still bound after shutdown: {e}")
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(50)),
+        }
+    };
+    assert_eq!(second.addr, addr);
+    second.shutdown();
+    std::fs::remove_dir_all(&p.dir).ok();
+}

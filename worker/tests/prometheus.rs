@@ -36,7 +36,9 @@ fn encode(q: &str) -> String {
 
 #[test]
 fn prometheus_scrapes_the_rate_of_completed_paths() {
-    let p = gallery_with((320, 200), 48, false);
+    // Long enough (tens of scrape intervals) that Prometheus, started once the workers
+    // have registered, sees the counters move on a quiet machine as on a busy one.
+    let p = gallery_with((640, 400), 48, false);
     let opts = options(4, 1);
     let c = cluster(&p, opts.clone());
     while c.handle().worker_metrics().len() < 4 {
@@ -65,7 +67,7 @@ fn prometheus_scrapes_the_rate_of_completed_paths() {
     std::fs::write(
         dir.join("prometheus.yml"),
         format!(
-            "global:\n  scrape_interval: 500ms\n  evaluation_interval: 500ms\nscrape_configs:\n  - job_name: orchestrator\n    static_configs:\n      - targets: ['{orch}']\n  - job_name: worker\n    static_configs:\n      - targets: [{targets}]\n"
+            "global:\n  scrape_interval: 250ms\n  evaluation_interval: 250ms\nscrape_configs:\n  - job_name: orchestrator\n    static_configs:\n      - targets: ['{orch}']\n  - job_name: worker\n    static_configs:\n      - targets: [{targets}]\n"
         ),
     )
     .unwrap();
@@ -87,7 +89,7 @@ fn prometheus_scrapes_the_rate_of_completed_paths() {
     let start = Instant::now();
     while start.elapsed() < Duration::from_secs(120) && seen.iter().any(Option::is_none) {
         for (i, job) in ["orchestrator", "worker"].iter().enumerate() {
-            let q = format!("rate(rayfarm_paths_completed_total{{job=\"{job}\"}}[3s])");
+            let q = format!("rate(rayfarm_paths_completed_total{{job=\"{job}\"}}[2s])");
             if let Some(v) = http_get(&prom, &format!("/api/v1/query?query={}", encode(&q)))
                 .and_then(|b| first_value(&b))
                 .filter(|&v| v > 0.0)
