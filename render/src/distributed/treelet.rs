@@ -374,22 +374,21 @@ impl LocalTreelet {
     ) -> Option<crate::world::SurfaceHit<'_>> {
         let inst = idx.instances.get(h.inst as usize)?;
         let lb = self.blases.get(inst.blas as usize)?.as_ref()?;
-        let prim = match h.prim {
-            PrimHit::Tri { prim, b1, b2 } if b1.is_nan() || b2.is_nan() => {
-                let (mesh, tri) = lb.shapes.prim_map().locate(prim)?;
-                let (oo, od) = inst.to_object(o, d);
-                let corners = lb.shapes.meshes.get(mesh as usize)?.mesh.corners(tri);
-                let (b1, b2) = crate::accel::triangle_barycentrics(&corners, oo, od);
-                PrimHit::Tri { prim, b1, b2 }
-            }
-            PrimHit::Tri { prim, .. } => {
+        let (g, attrs, light) = match h.prim {
+            PrimHit::Tri { prim, b1, b2 } => {
                 // A prim this BLAS does not hold is a corrupt record, not a surface.
-                lb.shapes.prim_map().locate(prim)?;
-                h.prim
+                let (mesh, tri) = lb.shapes.prim_map().locate(prim)?;
+                let (b1, b2) = if b1.is_nan() || b2.is_nan() {
+                    let (oo, od) = inst.to_object(o, d);
+                    let corners = lb.shapes.meshes.get(mesh as usize)?.mesh.corners(tri);
+                    crate::accel::triangle_barycentrics(&corners, oo, od)
+                } else {
+                    (b1, b2)
+                };
+                lb.shapes.triangle_surface(mesh, tri, b1, b2)
             }
-            other => other,
+            other => lb.shapes.surface(&other),
         };
-        let (g, attrs, light) = lb.shapes.surface(&prim);
         Some(crate::world::SurfaceHit {
             geom: inst.to_world(g),
             attrs,

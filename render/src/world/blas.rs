@@ -380,17 +380,29 @@ impl Blas {
         hit || self.occluded_analytic(o, d, tmax)
     }
 
+    /// Surface geometry and attributes of triangle `tri` of mesh `mesh` at (`b1`, `b2`),
+    /// for callers that have located the prim already (a worker shading a ray record).
+    pub fn triangle_surface(
+        &self,
+        mesh: u32,
+        tri: u32,
+        b1: f32,
+        b2: f32,
+    ) -> (SurfaceGeom, &PrimAttrs, Option<u32>) {
+        let m = &self.meshes[mesh as usize];
+        (
+            m.mesh.interaction(tri, b1, b2),
+            &m.attrs,
+            m.attrs.light.map(|l| l + m.source_tri(tri)),
+        )
+    }
+
     /// Surface geometry and attributes at a hit (in this BLAS's space).
     pub fn surface(&self, prim: &PrimHit) -> (SurfaceGeom, &PrimAttrs, Option<u32>) {
         match *prim {
             PrimHit::Tri { prim, b1, b2 } => {
                 let (mesh, tri) = self.locate(prim);
-                let m = &self.meshes[mesh as usize];
-                (
-                    m.mesh.interaction(tri, b1, b2),
-                    &m.attrs,
-                    m.attrs.light.map(|l| l + m.source_tri(tri)),
-                )
+                self.triangle_surface(mesh, tri, b1, b2)
             }
             PrimHit::Quadric { idx, p } => {
                 let q = &self.quadrics[idx as usize];
