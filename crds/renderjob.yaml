@@ -52,7 +52,7 @@ spec:
                 type: object
               maxDepth:
                 description: "Longest path (default: the scene's)."
-                format: uint32
+                format: int32
                 maximum: 1024.0
                 minimum: 1.0
                 nullable: true
@@ -69,20 +69,20 @@ spec:
                 properties:
                   height:
                     description: Film height of the pass.
-                    format: uint32
+                    format: int32
                     maximum: 65536.0
                     minimum: 1.0
                     type: integer
                   samplesPerPixel:
                     default: 1
                     description: Samples per pixel of the pass.
-                    format: uint32
+                    format: int32
                     maximum: 64.0
                     minimum: 1.0
                     type: integer
                   width:
                     description: Film width of the pass.
-                    format: uint32
+                    format: int32
                     maximum: 65536.0
                     minimum: 1.0
                     type: integer
@@ -96,7 +96,7 @@ spec:
                 properties:
                   workersPerShard:
                     description: One shard per this many workers.
-                    format: uint32
+                    format: int32
                     maximum: 1000.0
                     minimum: 1.0
                     type: integer
@@ -109,13 +109,13 @@ spec:
                 properties:
                   height:
                     description: Pixels down.
-                    format: uint32
+                    format: int32
                     maximum: 65536.0
                     minimum: 1.0
                     type: integer
                   width:
                     description: Pixels across.
-                    format: uint32
+                    format: int32
                     maximum: 65536.0
                     minimum: 1.0
                     type: integer
@@ -125,7 +125,7 @@ spec:
                 type: object
               samplesPerPixel:
                 description: "Samples per pixel (default: the scene's)."
-                format: uint32
+                format: int32
                 maximum: 65536.0
                 minimum: 1.0
                 nullable: true
@@ -157,17 +157,27 @@ spec:
                 nullable: true
                 properties:
                   cpu:
-                    description: CPU, e.g. `"2"` or `"500m"`.
+                    anyOf:
+                    - {}
+                    - {}
+                    description: CPU, e.g. `2` or `"500m"`.
                     nullable: true
-                    type: string
+                    pattern: >-
+                      ^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$
+                    x-kubernetes-int-or-string: true
                   memory:
+                    anyOf:
+                    - {}
+                    - {}
                     description: Memory, e.g. `4Gi`; also the worker's memory budget.
                     nullable: true
-                    type: string
+                    pattern: >-
+                      ^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$
+                    x-kubernetes-int-or-string: true
                 type: object
               workers:
                 description: Total worker budget.
-                format: uint32
+                format: int32
                 maximum: 10000.0
                 minimum: 1.0
                 type: integer
@@ -190,7 +200,7 @@ spec:
                 properties:
                   perService:
                     additionalProperties:
-                      format: uint32
+                      format: int32
                       minimum: 0.0
                       type: integer
                     description: Workers per service.
@@ -259,7 +269,7 @@ spec:
                 properties:
                   pathsDone:
                     description: Paths completed.
-                    format: uint64
+                    format: int64
                     minimum: 0.0
                     type: integer
                   pathsPerSecond:
@@ -268,7 +278,7 @@ spec:
                     type: number
                   pathsTotal:
                     description: Paths of the phase.
-                    format: uint64
+                    format: int64
                     minimum: 0.0
                     type: integer
                   percent:
@@ -289,6 +299,14 @@ spec:
         - spec
         title: RenderJob
         type: object
+        x-kubernetes-validations:
+        - message: >-
+            metadata.name must be at most 40 characters of lower-case letters, digits and
+            '-', starting with a letter and ending with a letter or digit (the job's Services,
+            StatefulSet and pods are named after it)
+          rule: >-
+            size(self.metadata.name) <= 40 &&
+            self.metadata.name.matches('^[a-z]([-a-z0-9]*[a-z0-9])?$')
     served: true
     storage: true
     subresources:

@@ -24,7 +24,8 @@ image:
     repository: rayfarm/worker
     # -- Worker image tag (default: the chart's appVersion).
     tag: ""
-    # -- Pull policy of the worker containers (passed as RAYFARM_WORKER_IMAGE_PULL_POLICY).
+    # -- Pull policy of the worker containers (passed as RAYFARM_WORKER_IMAGE_PULL_POLICY;
+    # the operator sets it on every worker Deployment).
     pullPolicy: IfNotPresent
   # The Redis ray-queue shards of each RenderJob (passed as RAYFARM_REDIS_IMAGE; a
   # RenderJob's spec.images.redis overrides it).
@@ -33,7 +34,8 @@ image:
     repository: redis
     # -- Redis image tag.
     tag: 7-alpine
-    # -- Pull policy of the Redis containers (passed as RAYFARM_REDIS_IMAGE_PULL_POLICY).
+    # -- Pull policy of the Redis containers (passed as RAYFARM_REDIS_IMAGE_PULL_POLICY;
+    # the operator sets it on every shard StatefulSet).
     pullPolicy: IfNotPresent
   # The `rayfarm` command-line tool (prepare, render, inspect). The chart starts no pod
   # from it; NOTES.txt uses it to show how to prepare a scene inside the cluster.
@@ -45,9 +47,30 @@ image:
     # -- Pull policy for pods run from the CLI image.
     pullPolicy: IfNotPresent
 
-# -- Secrets for pulling the operator image from a private registry
-# (a list of {name: SECRET}).
+# -- Secrets for pulling images from a private registry (a list of {name: SECRET}): the
+# operator's pod uses them, and the operator puts the same names on every worker and
+# Redis pod it creates, so a Secret of that name must exist in each RenderJob's namespace.
 imagePullSecrets: []
+
+# -- Namespaces whose RenderJobs this operator reconciles. Empty: every namespace, with a
+# ClusterRole. Set (e.g. [renders, previz]): a Role and RoleBinding in each of them (and
+# in the release namespace, for the orchestrator Services), so the operator can read
+# Secrets only there.
+watchNamespaces: []
+
+# -- On `helm uninstall`, a pre-delete hook (a Job running `rayfarm-operator drain` from
+# the operator image, as the operator's ServiceAccount) deletes every RenderJob the
+# operator watches and waits until the running operator has cleaned each up. Without it,
+# RenderJobs left behind keep their finalizer with no operator to remove it, and
+# `kubectl delete rj` hangs. The CRD itself stays (Helm never deletes crds/).
+cleanupOnUninstall: true
+
+# NetworkPolicies (enforced only by network plugins that implement them).
+networkPolicy:
+  # -- Limit ingress of the operator pod to the orchestrators' gRPC ports from rayfarm
+  # worker pods and to the metrics port. (Each job's Redis shards always get a
+  # NetworkPolicy from the operator: only the job's pods and the operator reach them.)
+  enabled: true
 
 # -- Log filter of the operator (RUST_LOG syntax: error, warn, info, debug, trace, or
 # per-module directives such as "info,rayfarm_operator=debug").
@@ -57,14 +80,19 @@ logLevel: info
 # line, for log collectors).
 logFormat: text
 
-# -- Resources of the operator container. The operator only holds bag metadata; the
-# rendering happens in the worker pods, sized by each RenderJob's workerResources.
+# -- Resources of the operator container. The rendering happens in the worker pods
+# (sized by each RenderJob's workerResources); the operator holds bag metadata and, when
+# a job finishes, its film: about 106 bytes per pixel while the EXR and PNG are encoded
+# and written (the film as read from Redis and decoded, the image, the two files), so
+# 0.9 GB for a 4K (3840x2160) film, on top of ~100 MB. The 3Gi limit holds two 4K jobs
+# finishing at once; raise it by 1 GiB per further 4K job that may finish concurrently
+# (or per 8 Mpixel of larger films).
 resources:
   requests:
     cpu: 100m
-    memory: 128Mi
+    memory: 256Mi
   limits:
-    memory: 1Gi
+    memory: 3Gi
 
 # The operator's ServiceAccount.
 serviceAccount:

@@ -6,6 +6,18 @@ use kube::CustomResource;
 use kube::KubeSchema;
 use serde::{Deserialize, Serialize};
 
+/// The longest RenderJob name: the objects derived from it (`<job>-orchestrator`,
+/// `<job>-redis-<i>` pods, `<job>-trace-<n>` Deployments and their pods, the
+/// StatefulSet's `controller-revision-hash` label `<job>-redis-<hash>`) must stay valid
+/// DNS-1035 labels and label values of at most 63 characters.
+pub const MAX_NAME: usize = 40;
+
+/// The CEL rule on `metadata.name` that keeps derived names valid ([`MAX_NAME`], and a
+/// first letter: Service names are DNS-1035 labels).
+const NAME_RULE: &str =
+    "size(self.metadata.name) <= 40 && self.metadata.name.matches('^[a-z]([-a-z0-9]*[a-z0-9])?$')";
+const NAME_MESSAGE: &str = "metadata.name must be at most 40 characters of lower-case letters, digits and '-', starting with a letter and ending with a letter or digit (the job's Services, StatefulSet and pods are named after it)";
+
 /// A render of a prepared scene by a pool of workers sized by a profiling pass.
 #[derive(CustomResource, KubeSchema, Deserialize, Serialize, Clone, Debug, PartialEq)]
 #[kube(
@@ -20,7 +32,8 @@ use serde::{Deserialize, Serialize};
     printcolumn = r#"{"name":"Progress","type":"string","jsonPath":".status.progress.percent"}"#,
     printcolumn = r#"{"name":"Paths/s","type":"number","jsonPath":".status.progress.pathsPerSecond"}"#,
     printcolumn = r#"{"name":"Workers","type":"integer","jsonPath":".spec.workers"}"#,
-    printcolumn = r#"{"name":"Age","type":"date","jsonPath":".metadata.creationTimestamp"}"#
+    printcolumn = r#"{"name":"Age","type":"date","jsonPath":".metadata.creationTimestamp"}"#,
+    validation = Rule::new(NAME_RULE).message(NAME_MESSAGE)
 )]
 #[x_kube(validation = Rule::new("!has(self.profiling) || !has(self.resolution) || (self.profiling.width <= self.resolution.width && self.profiling.height <= self.resolution.height)").message("profiling must not be larger than the resolution").field_path(".profiling"))]
 #[serde(rename_all = "camelCase")]
@@ -80,12 +93,68 @@ pub struct Resolution {
 /// Resources of a worker pod (Kubernetes quantities).
 #[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
 pub struct WorkerResources {
-    /// CPU, e.g. `"2"` or `"500m"`.
+    /// CPU, e.g. `2` or `"500m"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub cpu: Option<String>,
+    pub cpu: Option<Quantity>,
     /// Memory, e.g. `4Gi`; also the worker's memory budget.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub memory: Option<String>,
+    pub memory: Option<Quantity>,
+}
+
+/// A Kubernetes resource quantity (`2`, `500m`, `4Gi`, `1e9`), written as a string or,
+/// as users write CPU counts, a YAML number: the schema is Kubernetes' own for
+/// quantities (`x-kubernetes-int-or-string` and its pattern), so the API server rejects
+/// a malformed one naming the field.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Quantity(pub String);
+
+impl Quantity {
+    /// The quantity as Kubernetes prints it.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl Serialize for Quantity {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.0)
+    }
+}
+
+impl<'de> Deserialize<'de> for Quantity {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Quantity, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum IntOrString {
+            Int(i64),
+            Float(f64),
+            Str(String),
+        }
+        Ok(Quantity(match IntOrString::deserialize(d)? {
+            IntOrString::Int(i) => i.to_string(),
+            IntOrString::Float(f) => f.to_string(),
+            IntOrString::Str(s) => s,
+        }))
+    }
+}
+
+/// Kubernetes' pattern for a quantity (`k8s.io/apimachinery`'s `resource.Quantity`).
+pub const QUANTITY_PATTERN: &str = r"^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$";
+
+impl schemars::JsonSchema for Quantity {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Quantity".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "anyOf": [{ "type": "integer" }, { "type": "string" }],
+            "x-kubernetes-int-or-string": true,
+            "pattern": QUANTITY_PATTERN,
+        })
+    }
 }
 
 /// How many Redis shards hold the rays in flight.

@@ -5,13 +5,16 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use futures::StreamExt;
+use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
+use k8s_openapi::api::core::v1::Pod;
 use kube::runtime::controller::Action;
+use kube::runtime::reflector::ObjectRef;
 use kube::runtime::{Controller, WatchStreamExt, predicates, reflector, watcher};
-use kube::{Api, Client};
+use kube::{Api, Client, ResourceExt};
 use rayfarm_operator::crd::RenderJob;
-use rayfarm_operator::platform::kubernetes::Kube;
+use rayfarm_operator::platform::kubernetes::{Caches, ImagePolicy, JOB_LABEL, Kube, MANAGED};
 use rayfarm_operator::reconcile::{
-    Ctx, InProcess, Next, OperatorConfig, ReconcileError, reconcile,
+    Ctx, InProcess, Next, OperatorConfig, ReconcileError, reconcile_reporting,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -32,12 +35,18 @@ struct Cli {
 enum Command {
     /// Run the controller in a cluster (or against the current kubeconfig).
     Run {
-        /// Where /metrics is served.
-        #[arg(long, default_value = "0.0.0.0:9090", env = "RAYFARM_METRICS_ADDR")]
+        /// Where /metrics is served (`[::]` takes IPv4 too on a dual-stack host).
+        #[arg(long, default_value = "[::]:9090", env = "RAYFARM_METRICS_ADDR")]
         metrics_addr: std::net::SocketAddr,
         /// Orchestrators listen on ports from here, one per running job.
         #[arg(long, default_value_t = 50051, env = "RAYFARM_GRPC_PORT_BASE")]
         grpc_port_base: u16,
+        /// The address orchestrators listen on.
+        #[arg(long, default_value = "::", env = "RAYFARM_GRPC_HOST")]
+        grpc_host: std::net::IpAddr,
+        /// Watch RenderJobs only in these namespaces (comma-separated; default: all).
+        #[arg(long, env = "RAYFARM_WATCH_NAMESPACES", value_delimiter = ',')]
+        watch_namespaces: Vec<String>,
         /// Default worker image.
         #[arg(
             long,
@@ -60,6 +69,17 @@ enum Command {
         /// Directory for worker logs (default: inherited stderr).
         #[arg(long)]
         log_dir: Option<PathBuf>,
+    },
+    /// Delete every RenderJob (of `--namespaces`, default all) and wait until each is gone:
+    /// the chart's pre-delete hook runs it while the operator still runs, so that
+    /// `helm uninstall` leaves no RenderJob stuck behind its finalizer.
+    Drain {
+        /// Only these namespaces (comma-separated; default: all).
+        #[arg(long, env = "RAYFARM_WATCH_NAMESPACES", value_delimiter = ',')]
+        namespaces: Vec<String>,
+        /// Give up (and exit non-zero) after this many seconds.
+        #[arg(long, default_value_t = 300)]
+        timeout: u64,
     },
     /// Write the RenderJob CRD (to stdout, or into DIR/crds and DIR/charts/rayfarm/crds).
     Crdgen {
@@ -146,9 +166,15 @@ async fn run(cli: Cli) -> Result<()> {
                 }
             }
         }
+        Command::Drain {
+            namespaces,
+            timeout,
+        } => drain(namespaces, Duration::from_secs(timeout)).await,
         Command::Run {
             metrics_addr,
             grpc_port_base,
+            grpc_host,
+            watch_namespaces,
             worker_image,
             redis_image,
         } => {
@@ -157,12 +183,22 @@ async fn run(cli: Cli) -> Result<()> {
                 .context("connecting to the Kubernetes API")?;
             // The orchestrators of all jobs count into the operator's /metrics.
             let metrics = Arc::new(rayfarm_telemetry::metrics::Metrics::new());
-            let bound = rayfarm_telemetry::metrics::serve(metrics.clone(), metrics_addr).await?;
+            let bound = rayfarm_telemetry::metrics::serve(metrics.clone(), metrics_addr)
+                .await
+                .with_context(|| format!("serving /metrics on {metrics_addr}"))?;
+            let scopes = scopes(&watch_namespaces);
+            let watches: Vec<Watches> = scopes.iter().map(|ns| Watches::new(&client, ns)).collect();
+            let caches = Caches {
+                deployments: watches.iter().map(|w| w.deployments.0.clone()).collect(),
+                pods: watches.iter().map(|w| w.pods.0.clone()).collect(),
+            };
             let ctx = Arc::new(Ctx::new(
                 Kube::new(client.clone(), "rayfarm-operator")
-                    .with_home(std::env::var("RAYFARM_NAMESPACE").ok()),
+                    .with_home(std::env::var("RAYFARM_NAMESPACE").ok())
+                    .with_images(ImagePolicy::from_env())
+                    .with_caches(caches),
                 InProcess {
-                    host: std::net::IpAddr::from([0, 0, 0, 0]),
+                    host: grpc_host,
                     metrics: Some((metrics, bound)),
                 },
                 OperatorConfig {
@@ -172,30 +208,169 @@ async fn run(cli: Cli) -> Result<()> {
                     ..Default::default()
                 },
             ));
-            let api: Api<RenderJob> = Api::all(client);
-            let (reader, writer) = reflector::store();
-            let stream = reflector(writer, watcher(api, watcher::Config::default()))
-                .applied_objects()
-                .predicate_filter(predicates::generation, Default::default());
-            tracing::info!("watching RenderJobs");
-            Controller::for_stream(stream, reader)
-                .shutdown_on_signal()
-                .run(
-                    |rj, ctx: Arc<Ctx<Kube, InProcess>>| async move {
-                        reconcile(&rj, &ctx).await.map(|n| match n {
-                            Next::Requeue(d) => Action::requeue(d),
-                            Next::AwaitChange => Action::await_change(),
-                        })
-                    },
-                    |_rj, e: &ReconcileError, _ctx| {
-                        tracing::warn!(error = %e, "reconcile failed");
-                        Action::requeue(Duration::from_secs(5))
-                    },
-                    ctx,
-                )
-                .for_each(|_| futures::future::ready(()))
-                .await;
+            tracing::info!(namespaces = ?scopes, "watching RenderJobs");
+            let controllers = watches.into_iter().map(|w| w.run(ctx.clone()));
+            futures::future::join_all(controllers).await;
+            tracing::info!(running = ctx.running_jobs(), "stopped");
             Ok(())
         }
     }
+}
+
+/// The namespaces to watch: each of `names`, or the whole cluster (`None`).
+fn scopes(names: &[String]) -> Vec<Option<String>> {
+    let names: Vec<Option<String>> = names
+        .iter()
+        .map(|n| n.trim())
+        .filter(|n| !n.is_empty())
+        .map(|n| Some(n.to_string()))
+        .collect();
+    if names.is_empty() { vec![None] } else { names }
+}
+
+fn api_in<K>(client: &Client, ns: &Option<String>) -> Api<K>
+where
+    K: kube::Resource<DynamicType = (), Scope = k8s_openapi::NamespaceResourceScope>
+        + Clone
+        + serde::de::DeserializeOwned
+        + std::fmt::Debug,
+{
+    match ns {
+        Some(n) => Api::namespaced(client.clone(), n),
+        None => Api::all(client.clone()),
+    }
+}
+
+type Reflected<K> = (
+    reflector::Store<K>,
+    futures::stream::BoxStream<'static, Result<K, watcher::Error>>,
+);
+
+fn reflect<K>(api: Api<K>, cfg: watcher::Config) -> Reflected<K>
+where
+    K: kube::Resource<DynamicType = ()>
+        + Clone
+        + serde::de::DeserializeOwned
+        + std::fmt::Debug
+        + Send
+        + Sync
+        + 'static,
+{
+    let (reader, writer) = reflector::store();
+    let stream = reflector(writer, watcher(api, cfg))
+        .touched_objects()
+        .boxed();
+    (reader, stream)
+}
+
+/// The watches of one scope (a namespace or the cluster): RenderJobs, and what they
+/// own — worker Deployments, shard StatefulSets, worker pods — so that a change to any
+/// of them (a Deployment deleted by hand, a pod that crashed) wakes its RenderJob, and
+/// reconciles read them from memory instead of calling the API.
+struct Watches {
+    renderjobs: Reflected<RenderJob>,
+    deployments: Reflected<Deployment>,
+    statefulsets: Reflected<StatefulSet>,
+    pods: Reflected<Pod>,
+}
+
+impl Watches {
+    fn new(client: &Client, ns: &Option<String>) -> Watches {
+        let managed = watcher::Config::default().labels(MANAGED);
+        let workers = watcher::Config::default()
+            .labels(&format!("{MANAGED},app.kubernetes.io/component=worker"));
+        Watches {
+            renderjobs: reflect(api_in(client, ns), watcher::Config::default()),
+            deployments: reflect(api_in(client, ns), managed.clone()),
+            statefulsets: reflect(api_in(client, ns), managed),
+            pods: reflect(api_in(client, ns), workers),
+        }
+    }
+
+    async fn run(self, ctx: Arc<Ctx<Kube, InProcess>>) {
+        let (reader, stream) = self.renderjobs;
+        // Status writes bump no generation: only spec changes (and deletion, and the
+        // owned objects below) wake a RenderJob; a running job polls its orchestrator.
+        let stream = stream.predicate_filter(predicates::generation, Default::default());
+        Controller::for_stream(stream, reader)
+            .owns_stream(self.deployments.1)
+            .owns_stream(self.statefulsets.1)
+            .watches_stream(self.pods.1, |pod: Pod| {
+                let job = pod.labels().get(JOB_LABEL)?.clone();
+                Some(ObjectRef::<RenderJob>::new(&job).within(&pod.namespace()?))
+            })
+            .shutdown_on_signal()
+            .run(
+                |rj, ctx: Arc<Ctx<Kube, InProcess>>| async move {
+                    reconcile_reporting(&rj, &ctx).await.map(|n| match n {
+                        Next::Requeue(d) => Action::requeue(d),
+                        Next::AwaitChange => Action::await_change(),
+                    })
+                },
+                |_rj, _e: &ReconcileError, _ctx| Action::requeue(Duration::from_secs(5)),
+                ctx,
+            )
+            .for_each(|r| {
+                match r {
+                    Ok(_) => {}
+                    // The reconcile's own errors were reported (Event, log) by
+                    // reconcile_reporting; these are the controller's: a watch that
+                    // failed (RBAC, a CRD missing), a queue error.
+                    Err(kube::runtime::controller::Error::ReconcilerFailed(_, _)) => {}
+                    Err(e) => tracing::error!(error = %e, "controller"),
+                }
+                futures::future::ready(())
+            })
+            .await;
+    }
+}
+
+/// `rayfarm-operator drain`: delete every RenderJob in scope and wait until none is left.
+async fn drain(namespaces: Vec<String>, timeout: Duration) -> Result<()> {
+    let client = Client::try_default()
+        .await
+        .context("connecting to the Kubernetes API")?;
+    let deadline = tokio::time::Instant::now() + timeout;
+    for ns in scopes(&namespaces) {
+        let api: Api<RenderJob> = api_in(&client, &ns);
+        let lp = kube::api::ListParams::default();
+        loop {
+            let left = api.list(&lp).await.context("listing RenderJobs")?;
+            if left.items.is_empty() {
+                break;
+            }
+            for rj in &left.items {
+                if rj.metadata.deletion_timestamp.is_none() {
+                    let rns = rj.namespace().unwrap_or_default();
+                    let name = rj.name_any();
+                    tracing::info!(renderjob = %format!("{rns}/{name}"), "deleting");
+                    let r: Api<RenderJob> = Api::namespaced(client.clone(), &rns);
+                    match r.delete(&name, &Default::default()).await {
+                        Ok(_) => {}
+                        Err(kube::Error::Api(e)) if e.code == 404 => {}
+                        Err(e) => {
+                            return Err(e)
+                                .with_context(|| format!("deleting RenderJob {rns}/{name}"));
+                        }
+                    }
+                }
+            }
+            if tokio::time::Instant::now() > deadline {
+                let names: Vec<String> = left
+                    .items
+                    .iter()
+                    .map(|r| format!("{}/{}", r.namespace().unwrap_or_default(), r.name_any()))
+                    .collect();
+                bail!(
+                    "{} RenderJob(s) still there after {} s (is the operator running? it removes their finalizer): {}",
+                    names.len(),
+                    timeout.as_secs(),
+                    names.join(", ")
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+    tracing::info!("no RenderJob left");
+    Ok(())
 }

@@ -9,8 +9,8 @@ use crate::platform::{
     JobRef, JobRuntime, Orchestrators, Platform, PlatformError, Pool, WorkerSetup,
 };
 use rayfarm_orchestrator::plan::{JobPlan, Progress};
-use rayfarm_render::distributed::allocate::{Allocation, CostModel};
-use rayfarm_render::distributed::job::{apply_overrides, services_of};
+use rayfarm_render::distributed::allocate::CostModel;
+use rayfarm_render::distributed::job::{ProfilePass, apply_overrides, services_of};
 use rayfarm_render::prepared::{Manifest, parse_manifest};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -30,8 +30,14 @@ pub struct OperatorConfig {
     pub grpc_port_base: u16,
     /// A silent worker is dead after this long.
     pub dead_after: Duration,
-    /// Requeue interval while a job runs.
+    /// Requeue interval while a job runs (the orchestrator is in this process: looking
+    /// costs no API call).
     pub poll: Duration,
+    /// A running job's progress is written to its status at most this often (phase
+    /// changes at once): each write is an API call.
+    pub status_every: Duration,
+    /// Attempts at writing a finished job's output before it fails.
+    pub output_attempts: u32,
 }
 
 impl Default for OperatorConfig {
@@ -42,6 +48,8 @@ impl Default for OperatorConfig {
             grpc_port_base: 50051,
             dead_after: Duration::from_secs(10),
             poll: Duration::from_secs(1),
+            status_every: Duration::from_secs(5),
+            output_attempts: 5,
         }
     }
 }
@@ -63,12 +71,29 @@ pub enum ReconcileError {
     Platform(#[from] PlatformError),
 }
 
+/// A job whose orchestrator runs in this process. It stays in [`Ctx`]'s map until the
+/// job is over *and* its end is recorded: a failed API call mid-render leaves it there,
+/// and the next reconcile carries on from where it stood.
+#[derive(Clone)]
 struct Running {
-    rt: Box<dyn JobRuntime>,
-    last: (Instant, u64),
-    rate: f64,
-    scaled: bool,
+    rt: Arc<dyn JobRuntime>,
     port: u16,
+    /// The job's token (its Secret's content).
+    token: String,
+    /// The worker pools of the current phase: one worker per service while profiling,
+    /// the allocation while rendering.
+    pools: Vec<Pool>,
+    /// `pools` were applied (a failed apply is retried).
+    applied: bool,
+    /// The render allocation, once profiling chose it.
+    allocation: Option<AllocationStatus>,
+    /// Paths done at the last status write, and when.
+    last: (Instant, u64),
+    /// Paths per second between the last two status writes.
+    rate: f64,
+    /// The finished job's encoded outputs, and the failed attempts at writing them.
+    output: Option<Arc<Vec<(String, Vec<u8>)>>>,
+    output_failures: u32,
 }
 
 /// The reconciler's context: the platform, the orchestrators and the running jobs.
@@ -93,13 +118,25 @@ impl<P: Platform, O: Orchestrators> Ctx<P, O> {
         }
     }
 
-    fn take_job(&self, uid: &str) -> Option<Running> {
-        self.jobs.lock().ok()?.remove(uid)
+    /// Jobs whose orchestrator runs in this process.
+    pub fn running_jobs(&self) -> usize {
+        self.jobs.lock().map_or(0, |j| j.len())
+    }
+
+    fn job(&self, uid: &str) -> Option<Running> {
+        self.jobs.lock().ok()?.get(uid).cloned()
     }
 
     fn put_job(&self, uid: &str, r: Running) {
         if let Ok(mut j) = self.jobs.lock() {
             j.insert(uid.to_string(), r);
+        }
+    }
+
+    /// The job is over and recorded: its orchestrator goes with the last handle.
+    fn drop_job(&self, uid: &str) {
+        if let Ok(mut j) = self.jobs.lock() {
+            j.remove(uid);
         }
     }
 
@@ -118,9 +155,22 @@ impl<P: Platform, O: Orchestrators> Ctx<P, O> {
     }
 }
 
-/// A spec the reconciler cannot run: the field and why.
-pub fn validate(spec: &RenderJobSpec) -> Result<(), (String, String)> {
+/// A RenderJob the reconciler cannot run: the field and why. The CRD's schema rejects
+/// most of these at the API server; this is the same check for RenderJobs that did
+/// not pass through one (`rayfarm-operator local`, an older CRD).
+pub fn validate(rj: &RenderJob) -> Result<(), (String, String)> {
+    let spec = &rj.spec;
     let bad = |f: &str, m: String| Err((f.to_string(), m));
+    let name = rj.metadata.name.as_deref().unwrap_or_default();
+    if !valid_name(name) {
+        return bad(
+            "metadata.name",
+            format!(
+                "'{name}' must be at most {} characters of lower-case letters, digits and '-', starting with a letter and ending with a letter or digit",
+                crate::crd::MAX_NAME
+            ),
+        );
+    }
     if spec.scene.trim().is_empty() {
         return bad("spec.scene", "must name a prepared scene".into());
     }
@@ -163,7 +213,7 @@ pub fn validate(spec: &RenderJobSpec) -> Result<(), (String, String)> {
     if let Some(m) = spec
         .worker_resources
         .as_ref()
-        .and_then(|r| r.memory.as_deref())
+        .and_then(|r| r.memory.as_ref().map(crate::crd::Quantity::as_str))
         && parse_quantity(m).is_none()
     {
         return bad(
@@ -172,6 +222,18 @@ pub fn validate(spec: &RenderJobSpec) -> Result<(), (String, String)> {
         );
     }
     Ok(())
+}
+
+/// Whether `name` keeps every object name and label value derived from it valid (the
+/// CRD's rule on `metadata.name`).
+pub fn valid_name(name: &str) -> bool {
+    let b = name.as_bytes();
+    !b.is_empty()
+        && b.len() <= crate::crd::MAX_NAME
+        && b[0].is_ascii_lowercase()
+        && b[b.len() - 1].is_ascii_alphanumeric()
+        && b.iter()
+            .all(|&c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == b'-')
 }
 
 /// Bytes of a Kubernetes memory quantity (`4Gi`, `1536Mi`, `2G`, `500M`, `1e9`); `None`
@@ -314,25 +376,42 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
     if phase == "Succeeded" || phase == "Failed" {
         return Ok(Next::AwaitChange);
     }
-    if let Err((field, msg)) = validate(&rj.spec) {
+    if let Err((field, msg)) = validate(rj) {
         return invalid(&job, ctx, &mut st, &format!("{field} {msg}")).await;
     }
     if rj.spec.suspend {
         return suspended(&job, ctx, &mut st).await;
     }
-    let Some(run) = ctx.take_job(&job.uid) else {
+    let Some(run) = ctx.job(&job.uid) else {
         return start(rj, &job, ctx, &mut st).await;
     };
     // Running: follow the orchestrator.
     let pr = run.rt.progress();
     report_worker_failures(&ctx.platform, &job).await?;
     if let Some(err) = pr.error.clone() {
-        return failed(&job, ctx, &mut st, run, &err).await;
+        return failed(&job, ctx, &mut st, &run, &err).await;
     }
     if pr.phase == "succeeded" {
         return succeeded(rj, &job, ctx, &mut st, run).await;
     }
     running(rj, &job, ctx, &mut st, run, &pr).await
+}
+
+/// [`reconcile`], with its errors reported where users look: a Warning Event on the
+/// RenderJob (`kubectl describe rj`) and the log. The controller retries either way.
+pub async fn reconcile_reporting<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    ctx: &Ctx<P, O>,
+) -> Result<Next, ReconcileError> {
+    let r = reconcile(rj, ctx).await;
+    if let Err(e) = &r {
+        let job = JobRef::of(rj);
+        tracing::warn!(renderjob = %format!("{}/{}", job.namespace, job.name), error = %e, "reconcile failed; retrying");
+        ctx.platform
+            .event(&job, true, "ReconcileError", &format!("{e} (retrying)"))
+            .await;
+    }
+    r
 }
 
 /// The RenderJob is being deleted: stop its job, clean up, let it go.
@@ -341,11 +420,12 @@ async fn deleted<P: Platform, O: Orchestrators>(
     job: &JobRef,
     ctx: &Ctx<P, O>,
 ) -> Result<Next, ReconcileError> {
-    if let Some(r) = ctx.take_job(&job.uid) {
+    if let Some(r) = ctx.job(&job.uid) {
         r.rt.stop("the RenderJob was deleted");
     }
     ctx.platform.cleanup(job).await?;
     ctx.platform.remove_finalizer(rj).await?;
+    ctx.drop_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 
@@ -367,7 +447,7 @@ async fn suspended<P: Platform, O: Orchestrators>(
     ctx: &Ctx<P, O>,
     st: &mut RenderJobStatus,
 ) -> Result<Next, ReconcileError> {
-    if let Some(r) = ctx.take_job(&job.uid) {
+    if let Some(r) = ctx.job(&job.uid) {
         r.rt.stop("the RenderJob was suspended");
     }
     ctx.platform.cleanup(job).await?;
@@ -380,6 +460,7 @@ async fn suspended<P: Platform, O: Orchestrators>(
         "suspended: no workers run",
     )
     .await?;
+    ctx.drop_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 
@@ -396,6 +477,7 @@ async fn start<P: Platform, O: Orchestrators>(
     if st.phase.is_none() || phase == "Suspended" || phase == "Profiling" || phase == "Rendering" {
         // A job without a runtime (new, resumed, or the operator restarted) starts over.
         st.start_time.get_or_insert_with(now);
+        st.allocation = None;
         set_phase(p, job, st, "Pending", "creating the ray-queue shards").await?;
     }
     let token = p.ensure_token(job).await?;
@@ -419,11 +501,17 @@ async fn start<P: Platform, O: Orchestrators>(
         Err(e) => return scene_failed(p, job, st, &e.to_string()).await,
     };
     let services = services_of(&m);
-    let profile = spec
-        .profiling
-        .as_ref()
-        .map(|pr| (pr.width, 5))
-        .or(Some((960, 5)));
+    // The spec's pass as written (paths of 5 bounces, enough to see where rays go), or
+    // 960 pixels wide in the film's aspect at 1 spp.
+    let profile = Some(match &spec.profiling {
+        Some(pr) => ProfilePass {
+            width: pr.width,
+            height: Some(pr.height),
+            spp: pr.samples_per_pixel,
+            depth: 5,
+        },
+        None => ProfilePass::new(960, 5),
+    });
     let plan = JobPlan {
         name: format!("{}/{}", job.namespace, job.name),
         token: token.clone(),
@@ -442,33 +530,35 @@ async fn start<P: Platform, O: Orchestrators>(
         worker_memory: spec
             .worker_resources
             .as_ref()
-            .and_then(|r| r.memory.as_deref())
+            .and_then(|r| r.memory.as_ref().map(crate::crd::Quantity::as_str))
             .and_then(parse_quantity),
         in_hand: 256,
         stall_after: Duration::from_secs(600),
         adopt: false,
     };
     let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
-    let url = p.expose_orchestrator(job, port).await?;
-    let pools: Vec<Pool> = services
-        .iter()
-        .map(|&s| Pool {
-            service: s,
-            replicas: 1,
-        })
-        .collect();
-    p.scale_workers(job, &worker_setup(spec, &ctx.config, url, token), &pools)
-        .await?;
-    ctx.put_job(
-        &job.uid,
-        Running {
-            rt,
-            last: (Instant::now(), 0),
-            rate: 0.0,
-            scaled: false,
-            port,
-        },
-    );
+    let mut run = Running {
+        rt: Arc::from(rt),
+        port,
+        token,
+        pools: services
+            .iter()
+            .map(|&s| Pool {
+                service: s,
+                replicas: 1,
+            })
+            .collect(),
+        applied: false,
+        allocation: None,
+        last: (Instant::now(), 0),
+        rate: 0.0,
+        output: None,
+        output_failures: 0,
+    };
+    // From here the job is running: a failed call below is retried by the next
+    // reconcile, with this orchestrator.
+    ctx.put_job(&job.uid, run.clone());
+    apply_pools(rj, job, ctx, &mut run).await?;
     set_phase(
         p,
         job,
@@ -481,6 +571,26 @@ async fn start<P: Platform, O: Orchestrators>(
     )
     .await?;
     Ok(Next::Requeue(ctx.config.poll))
+}
+
+/// Expose the job's orchestrator and run its current pools; records that they run.
+async fn apply_pools<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    run: &mut Running,
+) -> Result<(), ReconcileError> {
+    let p = &ctx.platform;
+    let url = p.expose_orchestrator(job, run.port).await?;
+    p.scale_workers(
+        job,
+        &worker_setup(&rj.spec, &ctx.config, url, run.token.clone()),
+        &run.pools,
+    )
+    .await?;
+    run.applied = true;
+    ctx.put_job(&job.uid, run.clone());
+    Ok(())
 }
 
 /// The scene cannot be read: Failed, and nothing left running.
@@ -514,31 +624,42 @@ async fn failed<P: Platform, O: Orchestrators>(
     job: &JobRef,
     ctx: &Ctx<P, O>,
     st: &mut RenderJobStatus,
-    run: Running,
+    run: &Running,
     err: &str,
 ) -> Result<Next, ReconcileError> {
     run.rt.stop("failed");
     ctx.platform.cleanup(job).await?;
     set_phase(&ctx.platform, job, st, "Failed", err).await?;
+    ctx.drop_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 
-/// The render is done: write the output, clean up, Succeeded (Failed if the output
-/// cannot be written).
+/// The render is done: write the output, clean up, Succeeded. The encoded image is
+/// kept until it is written: a store that fails is tried again
+/// ([`OperatorConfig::output_attempts`] times) before the job fails.
 async fn succeeded<P: Platform, O: Orchestrators>(
     rj: &RenderJob,
     job: &JobRef,
     ctx: &Ctx<P, O>,
     st: &mut RenderJobStatus,
-    run: Running,
+    mut run: Running,
 ) -> Result<Next, ReconcileError> {
     let p = &ctx.platform;
-    let Some(result) = run.rt.take_result() else {
-        return Ok(Next::Requeue(ctx.config.poll));
+    let files = match run.output.clone() {
+        Some(f) => f,
+        None => {
+            let Some(result) = run.rt.take_result() else {
+                return Ok(Next::Requeue(ctx.config.poll));
+            };
+            let files =
+                Arc::new(encode_outputs(&job.name, &result.image).map_err(PlatformError::from)?);
+            run.output = Some(files.clone());
+            ctx.put_job(&job.uid, run.clone());
+            files
+        }
     };
-    let files = encode_outputs(&job.name, &result.image).map_err(PlatformError::from)?;
     match p
-        .write_output(job, &rj.spec.output, secret(&rj.spec), files)
+        .write_output(job, &rj.spec.output, secret(&rj.spec), files.to_vec())
         .await
     {
         Ok(url) => {
@@ -553,16 +674,33 @@ async fn succeeded<P: Platform, O: Orchestrators>(
             p.cleanup(job).await?;
             set_phase(p, job, st, "Succeeded", &format!("wrote {url}")).await?;
         }
+        Err(e) if run.output_failures + 1 < ctx.config.output_attempts => {
+            run.output_failures += 1;
+            ctx.put_job(&job.uid, run.clone());
+            p.event(
+                job,
+                true,
+                "OutputRetry",
+                &format!(
+                    "spec.output: {e} (attempt {} of {}; trying again)",
+                    run.output_failures, ctx.config.output_attempts
+                ),
+            )
+            .await;
+            return Ok(Next::Requeue(ctx.config.poll * 5));
+        }
         Err(e) => {
             p.cleanup(job).await?;
             set_phase(p, job, st, "Failed", &format!("spec.output: {e}")).await?;
         }
     }
+    ctx.drop_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 
-/// Profiling or Rendering: record the progress and paths/s; once profiling chose the
-/// allocation, scale to it.
+/// Profiling or Rendering: keep the pools running (re-applied when one was deleted),
+/// scale to the allocation once profiling chose it, and record the progress and paths/s
+/// (at most every [`OperatorConfig::status_every`]).
 async fn running<P: Platform, O: Orchestrators>(
     rj: &RenderJob,
     job: &JobRef,
@@ -571,11 +709,45 @@ async fn running<P: Platform, O: Orchestrators>(
     mut run: Running,
     pr: &Progress,
 ) -> Result<Next, ReconcileError> {
-    let dt = run.last.0.elapsed().as_secs_f64();
-    if dt > 0.0 && pr.paths_done >= run.last.1 {
-        run.rate = (pr.paths_done - run.last.1) as f64 / dt;
+    if pr.phase == "rendering"
+        && run.allocation.is_none()
+        && let Some(a) = run.rt.allocation()
+    {
+        // Profiling → Rendering: the worker Deployments go to the allocation.
+        run.pools = a
+            .per_service
+            .iter()
+            .map(|&(service, replicas)| Pool { service, replicas })
+            .collect();
+        run.applied = false;
+        run.allocation = Some(AllocationStatus {
+            summary: a.summary(),
+            per_service: a
+                .per_service
+                .iter()
+                .map(|(s, n)| (s.to_string(), *n))
+                .collect(),
+        });
+        ctx.put_job(&job.uid, run.clone());
+    }
+    if !run.applied || ctx.platform.pools_missing(job, &run.pools) {
+        apply_pools(rj, job, ctx, &mut run).await?;
+    }
+    let phase = if run.allocation.is_some() {
+        "Rendering"
+    } else {
+        "Profiling"
+    };
+    let changed = st.phase.as_deref() != Some(phase);
+    let dt = run.last.0.elapsed();
+    if !changed && dt < ctx.config.status_every {
+        return Ok(Next::Requeue(ctx.config.poll));
+    }
+    if dt.as_secs_f64() > 0.0 && pr.paths_done >= run.last.1 {
+        run.rate = (pr.paths_done - run.last.1) as f64 / dt.as_secs_f64();
     }
     run.last = (Instant::now(), pr.paths_done);
+    ctx.put_job(&job.uid, run.clone());
     st.progress = Some(JobProgress {
         paths_done: pr.paths_done,
         paths_total: pr.paths_total,
@@ -587,52 +759,16 @@ async fn running<P: Platform, O: Orchestrators>(
         ),
         paths_per_second: (run.rate * 10.0).round() / 10.0,
     });
-    if pr.phase == "rendering"
-        && !run.scaled
-        && let Some(a) = run.rt.allocation()
-    {
-        return profiled(rj, job, ctx, st, run, a).await;
+    st.allocation = run.allocation.clone();
+    if changed {
+        let msg = match &run.allocation {
+            Some(a) => format!("rendering on {}", a.summary),
+            None => "profiling with one worker per service".to_string(),
+        };
+        set_phase(&ctx.platform, job, st, phase, &msg).await?;
+    } else {
+        ctx.platform.patch_status(job, st).await?;
     }
-    ctx.put_job(&job.uid, run);
-    ctx.platform.patch_status(job, st).await?;
-    Ok(Next::Requeue(ctx.config.poll))
-}
-
-/// Profiling → Rendering: scale the worker Deployments to the allocation `a`.
-async fn profiled<P: Platform, O: Orchestrators>(
-    rj: &RenderJob,
-    job: &JobRef,
-    ctx: &Ctx<P, O>,
-    st: &mut RenderJobStatus,
-    mut run: Running,
-    a: Allocation,
-) -> Result<Next, ReconcileError> {
-    let p = &ctx.platform;
-    let pools: Vec<Pool> = a
-        .per_service
-        .iter()
-        .map(|&(service, replicas)| Pool { service, replicas })
-        .collect();
-    let token = p.ensure_token(job).await?;
-    let url = p.expose_orchestrator(job, run.port).await?;
-    p.scale_workers(
-        job,
-        &worker_setup(&rj.spec, &ctx.config, url, token),
-        &pools,
-    )
-    .await?;
-    st.allocation = Some(AllocationStatus {
-        summary: a.summary(),
-        per_service: a
-            .per_service
-            .iter()
-            .map(|(s, n)| (s.to_string(), *n))
-            .collect(),
-    });
-    run.scaled = true;
-    let msg = format!("rendering on {}", a.summary());
-    ctx.put_job(&job.uid, run);
-    set_phase(p, job, st, "Rendering", &msg).await?;
     Ok(Next::Requeue(ctx.config.poll))
 }
 
@@ -656,65 +792,53 @@ fn worker_setup(
             .as_ref()
             .and_then(|i| i.worker.clone())
             .unwrap_or_else(|| config.worker_image.clone()),
-        cpu: spec.worker_resources.as_ref().and_then(|r| r.cpu.clone()),
+        cpu: spec
+            .worker_resources
+            .as_ref()
+            .and_then(|r| r.cpu.as_ref().map(|q| q.0.clone())),
         memory: spec
             .worker_resources
             .as_ref()
-            .and_then(|r| r.memory.clone()),
+            .and_then(|r| r.memory.as_ref().map(|q| q.0.clone())),
         storage_secret: secret(spec).map(str::to_string),
     }
 }
 
+/// Operator memory per film pixel while a finished job's output is encoded and written:
+/// the film as read from Redis and decoded (32 + 32 bytes), the RGB image (12), and the
+/// EXR and PNG files with the copy handed to the store (2 × 15). The chart's default
+/// memory limit is sized with it (`operator/tests/chart.rs`).
+pub const OUTPUT_BYTES_PER_PIXEL: u64 = 106;
+
 /// Why a finished job's image could not be encoded for its output.
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
-    /// The scratch directory or a scratch file failed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or directory.
-        path: std::path::PathBuf,
-        /// Why.
-        #[source]
-        source: std::io::Error,
-    },
     /// The EXR or PNG encoder failed.
     #[error("encoding the image: {0}")]
     Image(#[from] rayfarm_render::imageio::ImageError),
 }
 
-/// The job's EXR and PNG, as named files.
+/// The job's EXR and PNG, as named files, encoded in memory: nothing goes through the
+/// operator's `/tmp` (a 4K film is about 100 MB of EXR).
 pub fn encode_outputs(
     name: &str,
     img: &rayfarm_render::render::Image,
 ) -> Result<Vec<(String, Vec<u8>)>, OutputError> {
-    let dir = std::env::temp_dir().join(format!(
-        "rayfarm-out-{}-{:x}",
-        std::process::id(),
-        rand::random::<u64>()
-    ));
-    let io = |path: &std::path::Path| {
-        let path = path.to_path_buf();
-        move |source| OutputError::Io { path, source }
-    };
-    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let exr = dir.join(format!("{name}.exr"));
-    let png = dir.join(format!("{name}.png"));
-    let r = (|| {
-        rayfarm_render::imageio::write_exr(&exr, img.width, img.height, &img.rgb)?;
-        rayfarm_render::imageio::write_png_srgb(&png, img.width, img.height, &img.rgb)?;
-        Ok(vec![
-            (
-                format!("{name}.exr"),
-                std::fs::read(&exr).map_err(io(&exr))?,
-            ),
-            (
-                format!("{name}.png"),
-                std::fs::read(&png).map_err(io(&png))?,
-            ),
-        ])
-    })();
-    let _ = std::fs::remove_dir_all(&dir);
-    r
+    let exr = format!("{name}.exr");
+    let png = format!("{name}.png");
+    let e = rayfarm_render::imageio::encode_exr(
+        std::path::Path::new(&exr),
+        img.width,
+        img.height,
+        &img.rgb,
+    )?;
+    let p = rayfarm_render::imageio::encode_png_srgb(
+        std::path::Path::new(&png),
+        img.width,
+        img.height,
+        &img.rgb,
+    )?;
+    Ok(vec![(exr, e), (png, p)])
 }
 
 /// The real orchestrators: the gRPC server of [`rayfarm_orchestrator::grpc`] in this process.

@@ -84,7 +84,7 @@ fn every_chart_yaml_that_is_not_a_template_parses() {
 fn the_example_renderjob_is_a_valid_renderjob() {
     let text = std::fs::read_to_string(root().join("examples/renderjob.yaml")).unwrap();
     let rj: RenderJob = serde_saphyr::from_str(&text).unwrap();
-    assert!(rayfarm_operator::reconcile::validate(&rj.spec).is_ok());
+    assert!(rayfarm_operator::reconcile::validate(&rj).is_ok());
     assert!(rj.spec.scene.starts_with("s3://"));
 }
 
@@ -94,17 +94,18 @@ fn the_example_renderjob_is_a_valid_renderjob() {
 /// finalizer.
 #[test]
 fn the_cluster_role_grants_every_verb_the_operator_uses() {
+    // The ClusterRole and the per-namespace Roles share the rules of "rayfarm.rules".
     let text =
-        std::fs::read_to_string(root().join("charts/rayfarm/templates/clusterrole.yaml")).unwrap();
-    // Drop the template lines and stub the templated values; the rules are plain YAML.
-    let plain: String = text
-        .lines()
-        .filter(|l| !l.trim_start().starts_with("{{"))
-        .map(|l| match l.find("{{") {
-            Some(i) => format!("{}templated\n", &l[..i]),
-            None => format!("{l}\n"),
-        })
-        .collect();
+        std::fs::read_to_string(root().join("charts/rayfarm/templates/_helpers.tpl")).unwrap();
+    let start = text
+        .find(r#"{{- define "rayfarm.rules" -}}"#)
+        .expect("the rayfarm.rules template");
+    let body = &text[start..];
+    let body = &body[body.find('\n').unwrap() + 1..body.find("{{- end }}").unwrap()];
+    let plain = format!(
+        "rules:\n{}",
+        body.lines().map(|l| format!("  {l}\n")).collect::<String>()
+    );
     let role: Value = serde_saphyr::from_str(&plain).unwrap();
     let rules = role["rules"].as_array().expect("rules");
     let grants = |group: &str, resource: &str, verb: &str| {
@@ -207,4 +208,42 @@ fn dashboards_query_only_metrics_the_code_exports() {
         }
     }
     assert!(n >= 5, "{n} queries");
+}
+
+#[test]
+fn the_operators_default_memory_holds_two_4k_jobs_finishing_at_once() {
+    use rayfarm_operator::reconcile::{OUTPUT_BYTES_PER_PIXEL, parse_quantity};
+    let values: Value = serde_saphyr::from_str(
+        &std::fs::read_to_string(root().join("charts/rayfarm/values.yaml")).unwrap(),
+    )
+    .unwrap();
+    let limit = values["resources"]["limits"]["memory"].as_str().unwrap();
+    let limit = parse_quantity(limit).unwrap();
+    let base = 256 << 20;
+    let film_4k = 3840 * 2160 * OUTPUT_BYTES_PER_PIXEL;
+    assert!(
+        limit >= base + 2 * film_4k,
+        "limit {limit} < {} (two 4K outputs of {film_4k} bytes and {base} for the rest)",
+        base + 2 * film_4k
+    );
+    // Outputs are encoded in memory: /tmp needs no room for them.
+    let d =
+        std::fs::read_to_string(root().join("charts/rayfarm/templates/deployment.yaml")).unwrap();
+    assert!(d.contains("sizeLimit: 64Mi"), "the /tmp emptyDir is small");
+}
+
+#[test]
+fn a_4k_image_encodes_without_a_file_system() {
+    // Encoded in memory: the bytes of both files, with no scratch file (the operator's
+    // /tmp is small and its root file system read-only).
+    let img = rayfarm_render::render::Image {
+        width: 3840,
+        height: 2160,
+        rgb: vec![0.5; 3840 * 2160 * 3],
+    };
+    let files = rayfarm_operator::reconcile::encode_outputs("big", &img).unwrap();
+    assert_eq!(files[0].0, "big.exr");
+    assert_eq!(&files[0].1[..4], &[0x76, 0x2f, 0x31, 0x01], "EXR magic");
+    assert_eq!(files[1].0, "big.png");
+    assert_eq!(&files[1].1[1..4], b"PNG");
 }

@@ -36,6 +36,8 @@ struct World {
     log: Vec<Req>,
     /// Ready replicas reported for StatefulSets.
     ready: bool,
+    /// Requests ("METHOD path") answered once with a 500, as an API server under load.
+    fail_once: Vec<String>,
 }
 
 fn object_path(path: &str) -> String {
@@ -60,7 +62,15 @@ async fn serve(
             body: body.clone(),
         });
         let key = object_path(&path);
+        let call = format!("{method} {path}");
         let (status, out) = match method.as_str() {
+            _ if world.fail_once.contains(&call) => {
+                world.fail_once.retain(|c| *c != call);
+                (
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    json!({"kind": "Status", "apiVersion": "v1", "status": "Failure", "reason": "InternalError", "code": 500, "message": "etcdserver: request timed out"}),
+                )
+            }
             "GET" if path.ends_with("/pods") => (
                 StatusCode::OK,
                 json!({"apiVersion": "v1", "kind": "PodList", "metadata": {}, "items": world.pods}),
@@ -244,7 +254,11 @@ fn env_with_home(home: Option<&str>) -> Env {
         ctx: Ctx::new(
             Kube::new(client, "rayfarm-operator").with_home(home.map(String::from)),
             FakeOrchestrators(script.clone()),
-            OperatorConfig::default(),
+            OperatorConfig {
+                // Every reconcile writes the progress (the throttle has its own test).
+                status_every: std::time::Duration::ZERO,
+                ..OperatorConfig::default()
+            },
         ),
         world,
         script,
@@ -309,6 +323,7 @@ const NS: &str = "/api/v1/namespaces/renders";
 const APPS: &str = "/apis/apps/v1/namespaces/renders";
 const RJ: &str = "/apis/rayfarm.dev/v1alpha1/namespaces/renders/renderjobs/gallery";
 const EVENTS: &str = "/apis/events.k8s.io/v1/namespaces/renders/events";
+const NETPOL: &str = "/apis/networking.k8s.io/v1/namespaces/renders/networkpolicies";
 
 /// First reconcile: shards, orchestrator Service, one worker Deployment per service with
 /// one replica, status Profiling.
@@ -325,6 +340,7 @@ async fn start(e: &Env) -> RenderJob {
             format!("GET {NS}/secrets/gallery-token"),
             format!("PATCH {NS}/secrets/gallery-token"),
             format!("PATCH {NS}/services/gallery-redis"),
+            format!("PATCH {NETPOL}/gallery-redis"),
             format!("PATCH {APPS}/statefulsets/gallery-redis"),
             format!("GET {APPS}/statefulsets/gallery-redis"),
             format!("PATCH {NS}/services/gallery-orchestrator"),
@@ -342,13 +358,24 @@ async fn start(e: &Env) -> RenderJob {
     );
     assert!(log[3].query.contains("force=true"));
     // Two shards for 4 workers at 2 per shard, owned by the RenderJob, password from the token.
-    let sts = &log[5].body;
+    let sts = &log[6].body;
+    // The shards answer only the job's pods and the operator.
+    let np = &log[5].body;
+    assert_eq!(
+        np["spec"]["podSelector"]["matchLabels"]["rayfarm.dev/job"],
+        "gallery"
+    );
+    assert_eq!(
+        np["spec"]["ingress"][0]["from"][0]["podSelector"]["matchLabels"]["rayfarm.dev/job"],
+        "gallery"
+    );
+    assert_eq!(np["metadata"]["ownerReferences"][0]["uid"], "uid-1");
     assert_eq!(sts["spec"]["replicas"], 2);
     assert_eq!(sts["metadata"]["ownerReferences"][0]["kind"], "RenderJob");
     assert_eq!(sts["metadata"]["ownerReferences"][0]["uid"], "uid-1");
     assert_eq!(log[4].body["spec"]["clusterIP"], "None");
-    assert_eq!(log[7].body["spec"]["ports"][0]["port"], 50051);
-    for d in [&log[8].body, &log[9].body] {
+    assert_eq!(log[8].body["spec"]["ports"][0]["port"], 50051);
+    for d in [&log[9].body, &log[10].body] {
         assert_eq!(d["spec"]["replicas"], 1);
         let env = d["spec"]["template"]["spec"]["containers"][0]["env"]
             .as_array()
@@ -376,9 +403,9 @@ async fn start(e: &Env) -> RenderJob {
             .unwrap()["value"]
             .clone()
     };
-    assert_eq!(svc_env(8), "trace[0]");
-    assert_eq!(svc_env(9), "accum");
-    let st = &log[10].body["status"];
+    assert_eq!(svc_env(9), "trace[0]");
+    assert_eq!(svc_env(10), "accum");
+    let st = &log[11].body["status"];
     assert_eq!(st["phase"], "Profiling");
     assert_eq!(st["observedGeneration"], 3);
     let cond = st["conditions"].as_array().unwrap();
@@ -386,7 +413,7 @@ async fn start(e: &Env) -> RenderJob {
         cond.iter()
             .any(|c| c["type"] == "Progressing" && c["status"] == "True")
     );
-    assert_eq!(log[11].body["reason"], "Profiling");
+    assert_eq!(log[12].body["reason"], "Profiling");
     // The orchestrator got the shards (with the token as password) and fixed-service mode.
     let plan = e.script.plans.lock().unwrap()[0].clone();
     assert_eq!(plan.shards.len(), 2);
@@ -429,7 +456,6 @@ async fn to_rendering(e: &Env, rj: RenderJob) -> RenderJob {
         calls(&log),
         vec![
             format!("GET {NS}/pods"),
-            format!("GET {NS}/secrets/gallery-token"),
             format!("PATCH {NS}/services/gallery-orchestrator"),
             format!("PATCH {APPS}/deployments/gallery-trace-0"),
             format!("PATCH {APPS}/deployments/gallery-accum"),
@@ -444,9 +470,9 @@ async fn to_rendering(e: &Env, rj: RenderJob) -> RenderJob {
         "{}",
         log[0].query
     );
-    assert_eq!(log[3].body["spec"]["replicas"], 3);
-    assert_eq!(log[4].body["spec"]["replicas"], 1);
-    let st = &log[5].body["status"];
+    assert_eq!(log[2].body["spec"]["replicas"], 3);
+    assert_eq!(log[3].body["spec"]["replicas"], 1);
+    let st = &log[4].body["status"];
     assert_eq!(st["phase"], "Rendering");
     assert_eq!(st["allocation"]["perService"]["trace[0]"], 3);
     assert_eq!(st["progress"]["pathsDone"], 100);
@@ -511,6 +537,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
             format!("GET {NS}/pods"),
             format!("DELETE {APPS}/deployments"),
             format!("DELETE {APPS}/statefulsets"),
+            format!("DELETE {NETPOL}"),
             format!("DELETE {NS}/services/gallery-redis"),
             format!("DELETE {NS}/services/gallery-orchestrator"),
             format!("PATCH {RJ}/status"),
@@ -522,7 +549,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
             .query
             .contains("labelSelector=rayfarm.dev%2Fjob%3Dgallery")
     );
-    let st = &log[5].body["status"];
+    let st = &log[6].body["status"];
     assert_eq!(st["phase"], "Succeeded");
     let url = st["outputUrl"].as_str().unwrap();
     assert!(url.ends_with("/gallery.exr"), "{url}");
@@ -621,12 +648,13 @@ async fn deletion_stops_the_job_cleans_up_and_removes_the_finalizer() {
         vec![
             format!("DELETE {APPS}/deployments"),
             format!("DELETE {APPS}/statefulsets"),
+            format!("DELETE {NETPOL}"),
             format!("DELETE {NS}/services/gallery-redis"),
             format!("DELETE {NS}/services/gallery-orchestrator"),
             format!("PATCH {RJ}"),
         ]
     );
-    assert_eq!(log[4].body["metadata"]["finalizers"], json!([]));
+    assert_eq!(log[5].body["metadata"]["finalizers"], json!([]));
     assert_eq!(e.script.stopped.lock().unwrap().len(), 1);
 }
 
@@ -704,4 +732,259 @@ async fn a_job_outside_the_operators_namespace_gets_its_orchestrator_service_the
         "{:?}",
         calls(&log)
     );
+}
+
+/// A finished job's result, as the orchestrator hands it over.
+fn result(e: &Env) -> JobResult {
+    let img = rayfarm_render::render::Image {
+        width: 2,
+        height: 1,
+        rgb: vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125],
+    };
+    let m = e.script.plans.lock().unwrap()[0].manifest.clone();
+    let run = RunStats::from_reports(&m, 1.0, Vec::new(), BagScheduler::new(1).stats());
+    JobResult {
+        image: img,
+        film: rayfarm_render::film::PixelBuffer::new(glam::UVec2::new(2, 1)),
+        sample_counts: vec![1, 1],
+        allocation: allocation(),
+        profile: None,
+        render: PhaseResult { run, deaths: 0 },
+        events: Vec::new(),
+    }
+}
+
+#[tokio::test]
+async fn a_failed_api_call_mid_render_keeps_the_render() {
+    let e = env();
+    let rj = start(&e).await;
+    let rj = to_rendering(&e, rj).await;
+    // The progress write fails once: the reconcile fails (and is retried)...
+    *e.script.progress.lock().unwrap() = Some(progress("rendering", 500));
+    e.world
+        .lock()
+        .unwrap()
+        .fail_once
+        .push(format!("PATCH {RJ}/status"));
+    assert!(reconcile(&rj, &e.ctx).await.is_err());
+    // ...and the retry carries on with the same orchestrator: nothing stopped, nothing
+    // started again, the progress recorded.
+    reconcile(&rj, &e.ctx).await.unwrap();
+    assert!(e.script.stopped.lock().unwrap().is_empty());
+    assert_eq!(e.script.plans.lock().unwrap().len(), 1);
+    assert_eq!(status_of(&e)["progress"]["pathsDone"], 500);
+    assert_eq!(e.ctx.running_jobs(), 1);
+    // The same when the render is done and the Succeeded write fails: the image (which
+    // the orchestrator hands over once) is kept and written by the retry.
+    *e.script.result.lock().unwrap() = Some(result(&e));
+    *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
+    e.world
+        .lock()
+        .unwrap()
+        .fail_once
+        .push(format!("DELETE {APPS}/deployments"));
+    take_log(&e);
+    assert!(reconcile(&rj, &e.ctx).await.is_err());
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    assert_eq!(status_of(&e)["phase"], "Succeeded");
+    let exr = rayfarm_render::imageio::read_image(
+        &e.out.join("gallery.exr"),
+        rayfarm_render::imageio::ColorEncoding::Linear,
+    )
+    .unwrap();
+    assert_eq!(exr.pixels, vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125]);
+    assert_eq!(e.ctx.running_jobs(), 0, "the finished job is dropped");
+}
+
+#[tokio::test]
+async fn a_reconcile_error_reaches_the_renderjobs_events() {
+    let e = env();
+    let rj = job(&e, json!({}));
+    e.world
+        .lock()
+        .unwrap()
+        .fail_once
+        .push(format!("GET {NS}/secrets/gallery-token"));
+    let err = rayfarm_operator::reconcile::reconcile_reporting(&rj, &e.ctx)
+        .await
+        .unwrap_err();
+    let log = take_log(&e);
+    let ev = log
+        .iter()
+        .rfind(|r| r.path == EVENTS)
+        .unwrap_or_else(|| panic!("no event in {:?}", calls(&log)));
+    assert_eq!(ev.body["type"], "Warning");
+    assert_eq!(ev.body["reason"], "ReconcileError");
+    let note = ev.body["note"].as_str().unwrap();
+    assert!(note.contains("request timed out"), "{note}");
+    assert!(err.to_string().contains("request timed out"));
+}
+
+#[tokio::test]
+async fn a_running_job_writes_its_progress_at_most_every_few_seconds() {
+    let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
+    let world = Arc::new(Mutex::new(World {
+        ready: true,
+        ..Default::default()
+    }));
+    tokio::spawn(serve(handle, world.clone()));
+    let script = Arc::new(Script::default());
+    let e = Env {
+        ctx: Ctx::new(
+            Kube::new(Client::new(svc, "default"), "rayfarm-operator"),
+            FakeOrchestrators(script.clone()),
+            OperatorConfig::default(),
+        ),
+        world,
+        script,
+        scene: prepared_scene(),
+        out: tmpdir("out"),
+    };
+    let rj = start(&e).await;
+    // Polled every second, the job makes no write between status intervals (only the
+    // worker pod check, which a watch serves from memory in the operator).
+    for done in [10, 20, 30] {
+        *e.script.progress.lock().unwrap() = Some(progress("profiling", done));
+        reconcile(&rj, &e.ctx).await.unwrap();
+    }
+    let log = take_log(&e);
+    assert!(log.iter().all(|r| r.method == "GET"), "{:?}", calls(&log));
+    // A phase change is written at once.
+    to_rendering(&e, rj).await;
+}
+
+#[tokio::test]
+async fn a_worker_deployment_deleted_by_hand_is_created_again() {
+    use k8s_openapi::api::apps::v1::Deployment;
+    use kube::runtime::{reflector, watcher};
+    let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
+    let world = Arc::new(Mutex::new(World {
+        ready: true,
+        ..Default::default()
+    }));
+    tokio::spawn(serve(handle, world.clone()));
+    let (deployments, mut writer) = reflector::store::<Deployment>();
+    let (pods, _pw) = reflector::store();
+    let script = Arc::new(Script::default());
+    let e = Env {
+        ctx: Ctx::new(
+            Kube::new(Client::new(svc, "default"), "rayfarm-operator").with_caches(
+                rayfarm_operator::platform::kubernetes::Caches {
+                    deployments: vec![deployments],
+                    pods: vec![pods],
+                },
+            ),
+            FakeOrchestrators(script.clone()),
+            OperatorConfig {
+                status_every: std::time::Duration::ZERO,
+                ..OperatorConfig::default()
+            },
+        ),
+        world,
+        script,
+        scene: prepared_scene(),
+        out: tmpdir("out"),
+    };
+    let rj = job(&e, json!({}));
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let rj = with_status(&e, rj);
+    // The watch has seen both Deployments: nothing to repair.
+    let deploy = |name: &str| -> Deployment {
+        serde_json::from_value(json!({
+            "apiVersion": "apps/v1", "kind": "Deployment",
+            "metadata": {"name": name, "namespace": "renders"},
+        }))
+        .unwrap()
+    };
+    writer.apply_watcher_event(&watcher::Event::Apply(deploy("gallery-trace-0")));
+    writer.apply_watcher_event(&watcher::Event::Apply(deploy("gallery-accum")));
+    take_log(&e);
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let applied = |log: &[Req]| {
+        log.iter()
+            .filter(|r| r.method == "PATCH" && r.path.starts_with(&format!("{APPS}/deployments/")))
+            .count()
+    };
+    assert_eq!(applied(&take_log(&e)), 0);
+    // Someone deletes one: the next reconcile (the watch wakes it) applies the pools again.
+    writer.apply_watcher_event(&watcher::Event::Delete(deploy("gallery-accum")));
+    reconcile(&rj, &e.ctx).await.unwrap();
+    assert_eq!(applied(&take_log(&e)), 2);
+}
+
+#[test]
+fn pods_get_the_charts_pull_policy_and_secrets() {
+    use rayfarm_operator::platform::kubernetes::{ImagePolicy, shard_objects, worker_deployment};
+    use rayfarm_operator::platform::{JobRef, Pool, WorkerSetup};
+    let job = JobRef {
+        namespace: "renders".into(),
+        name: "gallery".into(),
+        uid: "u".into(),
+        generation: 1,
+    };
+    let images = ImagePolicy {
+        worker_pull_policy: Some("Always".into()),
+        redis_pull_policy: Some("Never".into()),
+        pull_secrets: vec!["registry".into()],
+    };
+    let (sts, _) = shard_objects(&job, 2, "redis:7", &images);
+    let pod = &sts["spec"]["template"]["spec"];
+    assert_eq!(pod["containers"][0]["imagePullPolicy"], "Never");
+    assert_eq!(pod["imagePullSecrets"], json!([{"name": "registry"}]));
+    let setup = WorkerSetup {
+        orchestrator_url: "http://o:1".into(),
+        token: "gallery-token".into(),
+        image: "w:1".into(),
+        cpu: None,
+        memory: None,
+        storage_secret: None,
+    };
+    let d = worker_deployment(
+        &job,
+        &setup,
+        &Pool {
+            service: Service::Accum,
+            replicas: 1,
+        },
+        &images,
+    );
+    let pod = &d["spec"]["template"]["spec"];
+    assert_eq!(pod["containers"][0]["imagePullPolicy"], "Always");
+    assert_eq!(pod["imagePullSecrets"], json!([{"name": "registry"}]));
+    // Unset: the cluster's default, no secrets.
+    let (sts, _) = shard_objects(&job, 1, "redis:7", &ImagePolicy::default());
+    let pod = &sts["spec"]["template"]["spec"];
+    assert!(pod["containers"][0].get("imagePullPolicy").is_none());
+    assert!(pod.get("imagePullSecrets").is_none());
+}
+
+#[test]
+fn event_notes_are_cut_to_the_apis_byte_limit_at_a_character_boundary() {
+    use rayfarm_operator::platform::kubernetes::event_note;
+    assert_eq!(event_note("short"), "short");
+    // 'é' is two bytes: 1000 of them are 2000 bytes, which the Events API refuses.
+    let long = "é".repeat(1000);
+    let note = event_note(&long);
+    assert!(note.len() <= 1024, "{}", note.len());
+    assert!(note.ends_with('…'));
+    assert!(long.starts_with(note.trim_end_matches('…')));
+}
+
+#[test]
+fn names_that_would_make_derived_names_invalid_are_refused() {
+    use rayfarm_operator::reconcile::valid_name;
+    assert!(valid_name("gallery"));
+    assert!(valid_name(&"a".repeat(40)));
+    assert!(!valid_name(&"a".repeat(41)));
+    assert!(!valid_name("1job"));
+    assert!(!valid_name("job-"));
+    assert!(!valid_name("Job"));
+    assert!(!valid_name("a.b"));
+    let e_job = RenderJob::new(
+        "9lives",
+        serde_json::from_value(json!({"scene": "s3://a/b", "output": "s3://c/", "workers": 1}))
+            .unwrap(),
+    );
+    let (field, _) = rayfarm_operator::reconcile::validate(&e_job).unwrap_err();
+    assert_eq!(field, "metadata.name");
 }

@@ -53,8 +53,8 @@ pub struct LocalOptions {
     pub bag_bytes: u64,
     /// Bag codec name.
     pub codec: String,
-    /// Profiling pass (film width, depth), or an even split.
-    pub profile: Option<(u32, u32)>,
+    /// Profiling pass, or an even split.
+    pub profile: Option<rayfarm_render::distributed::job::ProfilePass>,
     /// Start a new worker when one dies.
     pub replace_dead: bool,
     /// Heartbeat period.
@@ -79,7 +79,7 @@ impl Default for LocalOptions {
             worker_env: Vec::new(),
             bag_bytes: 1 << 20,
             codec: "lz4".into(),
-            profile: Some((960, 5)),
+            profile: Some(rayfarm_render::distributed::job::ProfilePass::new(960, 5)),
             replace_dead: false,
             heartbeat: Duration::from_millis(250),
             dead_after: Duration::from_secs(3),

@@ -29,8 +29,8 @@ pub struct JobPlan {
     pub bag_bytes: u64,
     /// Bag codec name (`lz4`, `zstd:1`, `none`).
     pub codec: String,
-    /// Profiling pass: film width and path depth (`None`: an even split, no profiling).
-    pub profile: Option<(u32, u32)>,
+    /// The profiling pass (`None`: an even split, no profiling).
+    pub profile: Option<rayfarm_render::distributed::job::ProfilePass>,
     /// Cost model of the allocation.
     pub cost: CostModel,
     /// How often workers heartbeat.

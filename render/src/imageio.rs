@@ -329,6 +329,29 @@ pub fn write_png_srgb(path: &Path, width: u32, height: u32, rgb: &[f32]) -> Resu
     ldr::write_png_srgb8(path, width, height, rgb)
 }
 
+/// [`write_exr`]'s file as bytes, without a file system (the operator writes outputs
+/// straight to object storage; `name` names the image in errors).
+pub fn encode_exr(
+    name: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[f32],
+) -> Result<Vec<u8>, ImageError> {
+    check_rgb_buffer(name, width, height, rgb)?;
+    exr_io::encode_exr_rgb(name, width, height, rgb)
+}
+
+/// [`write_png_srgb`]'s file as bytes, without a file system.
+pub fn encode_png_srgb(
+    name: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[f32],
+) -> Result<Vec<u8>, ImageError> {
+    check_rgb_buffer(name, width, height, rgb)?;
+    ldr::encode_png_srgb8(name, width, height, rgb)
+}
+
 /// Quantises a linear value to 8-bit sRGB the way [`write_png_srgb`] does.
 pub fn linear_to_srgb8(v: f32) -> u8 {
     let v = if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) };

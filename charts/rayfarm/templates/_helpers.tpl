@@ -79,3 +79,66 @@ Usage: include "rayfarm.image" (list . .Values.image.worker)
 {{- $image := index . 1 }}
 {{- printf "%s:%s" $image.repository (default $root.Chart.AppVersion $image.tag) }}
 {{- end }}
+
+{{/*
+The namespaces that get a Role when watchNamespaces is set: each watched one and the
+release namespace (orchestrator Services of jobs elsewhere go there), as a JSON list.
+*/}}
+{{- define "rayfarm.roleNamespaces" -}}
+{{- append .Values.watchNamespaces .Release.Namespace | uniq | toJson }}
+{{- end }}
+
+{{/*
+The operator's RBAC rules, shared by the ClusterRole and the per-namespace Roles.
+*/}}
+{{- define "rayfarm.rules" -}}
+# The custom resource it reconciles (watched; finalizer patches; `drain` deletes).
+- apiGroups: ["rayfarm.dev"]
+  resources: ["renderjobs"]
+  verbs: ["get", "list", "watch", "patch", "update", "delete"]
+# Phase, progress, allocation and conditions.
+- apiGroups: ["rayfarm.dev"]
+  resources: ["renderjobs/status"]
+  verbs: ["get", "patch", "update"]
+# The cleanup finalizer; also needed to set blockOwnerDeletion on owned objects.
+- apiGroups: ["rayfarm.dev"]
+  resources: ["renderjobs/finalizers"]
+  verbs: ["update"]
+# Redis shard StatefulSet and one worker Deployment per service: applied, watched (a
+# change wakes the RenderJob), deleted as collections (by the job's label) by cleanup.
+- apiGroups: ["apps"]
+  resources: ["deployments", "statefulsets"]
+  verbs: ["get", "list", "watch", "create", "patch", "delete", "deletecollection"]
+# The shards' headless Service and the orchestrator Service.
+- apiGroups: [""]
+  resources: ["services"]
+  verbs: ["get", "list", "watch", "create", "patch", "delete"]
+# The per-job token Secret (created), and the user's storage Secret (read).
+- apiGroups: [""]
+  resources: ["secrets"]
+  verbs: ["get", "create", "patch", "delete"]
+# Worker pods, watched to notice failures (crash loops, OOM kills, unschedulable pods).
+- apiGroups: [""]
+  resources: ["pods"]
+  verbs: ["get", "list", "watch"]
+# The NetworkPolicy that limits each job's Redis shards to the job's pods.
+- apiGroups: ["networking.k8s.io"]
+  resources: ["networkpolicies"]
+  verbs: ["get", "create", "patch", "delete", "deletecollection"]
+# Events on RenderJobs, through either Events API.
+- apiGroups: [""]
+  resources: ["events"]
+  verbs: ["create", "patch"]
+- apiGroups: ["events.k8s.io"]
+  resources: ["events"]
+  verbs: ["create", "patch"]
+{{- end }}
+
+{{/*
+The names of .Values.imagePullSecrets, comma-separated.
+*/}}
+{{- define "rayfarm.pullSecretNames" -}}
+{{- $names := list }}
+{{- range .Values.imagePullSecrets }}{{- $names = append $names .name }}{{- end }}
+{{- join "," $names }}
+{{- end }}

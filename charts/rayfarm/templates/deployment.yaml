@@ -42,7 +42,7 @@ spec:
           args:
             - run
             - --metrics-addr
-            - "0.0.0.0:{{ .Values.metrics.port }}"
+            - "[::]:{{ .Values.metrics.port }}"
             - --grpc-port-base
             - {{ .Values.grpcPortBase | quote }}
           env:
@@ -56,6 +56,12 @@ spec:
               value: {{ include "rayfarm.image" (list . .Values.image.redis) | quote }}
             - name: RAYFARM_REDIS_IMAGE_PULL_POLICY
               value: {{ .Values.image.redis.pullPolicy | quote }}
+            # Pull secrets of the worker and Redis pods (names, comma-separated).
+            - name: RAYFARM_IMAGE_PULL_SECRETS
+              value: {{ include "rayfarm.pullSecretNames" . | quote }}
+            # Namespaces to watch (empty: all).
+            - name: RAYFARM_WATCH_NAMESPACES
+              value: {{ join "," .Values.watchNamespaces | quote }}
             # The operator's namespace, and its pod name (the reporting instance of
             # the Events it records).
             - name: RAYFARM_NAMESPACE
@@ -100,13 +106,14 @@ spec:
           securityContext:
             {{- toYaml .Values.securityContext | nindent 12 }}
           volumeMounts:
-            # The root filesystem is read-only; scratch files go to /tmp.
+            # The root filesystem is read-only; /tmp is scratch (outputs are encoded in
+            # memory and written to the store directly).
             - name: tmp
               mountPath: /tmp
       volumes:
         - name: tmp
           emptyDir:
-            sizeLimit: 256Mi
+            sizeLimit: 64Mi
       {{- with .Values.nodeSelector }}
       nodeSelector:
         {{- toYaml . | nindent 8 }}

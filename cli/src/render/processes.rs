@@ -160,7 +160,8 @@ fn render(
         worker_command: vec![exe.into(), "worker".into()],
         bag_bytes,
         codec: args.codec.clone(),
-        profile: (!args.no_profile).then_some((960, 5)),
+        profile: (!args.no_profile)
+            .then_some(rayfarm_render::distributed::job::ProfilePass::new(960, 5)),
         dead_after: Duration::from_secs(5),
         worker_memory: args.worker_memory,
         ..Default::default()

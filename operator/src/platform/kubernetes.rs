@@ -7,6 +7,7 @@ use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::FINALIZER;
 use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
 use k8s_openapi::api::core::v1::{ObjectReference, Pod, Secret, Service};
+use k8s_openapi::api::networking::v1::NetworkPolicy;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
 use kube::runtime::events::{Event, EventType, Recorder, Reporter};
 use kube::{Client, Resource, ResourceExt};
@@ -18,27 +19,97 @@ use std::sync::Mutex;
 /// chart's ClusterRole to grant (`operator/tests/chart.rs` checks that it does). Keep it
 /// next to the calls: a verb missing from the role is a 403 that no mock catches.
 pub const API_VERBS: &[(&str, &str, &[&str])] = &[
-    // The controller's reflector, and server-side apply of status and finalizer patches.
+    // The controller's reflector, finalizer patches, and `rayfarm-operator drain`.
     (
         "rayfarm.dev",
         "renderjobs",
-        &["get", "list", "watch", "patch"],
+        &["get", "list", "watch", "patch", "delete"],
     ),
     ("rayfarm.dev", "renderjobs/status", &["patch"]),
     ("rayfarm.dev", "renderjobs/finalizers", &["update"]),
-    // Shards and worker pools: applied, read back, and removed by `cleanup` as
-    // collections (by the job's label).
-    ("apps", "deployments", &["get", "patch", "deletecollection"]),
+    // Shards and worker pools: applied, read back, watched (a change or deletion wakes
+    // the owning RenderJob), and removed by `cleanup` as collections (by the job's label).
+    (
+        "apps",
+        "deployments",
+        &["get", "list", "watch", "patch", "deletecollection"],
+    ),
     (
         "apps",
         "statefulsets",
-        &["get", "patch", "deletecollection"],
+        &["get", "list", "watch", "patch", "deletecollection"],
     ),
     ("", "services", &["patch", "delete"]),
     ("", "secrets", &["get", "patch"]),
-    ("", "pods", &["list"]),
-    ("events.k8s.io", "events", &["create"]),
+    // Worker pods, watched for failures.
+    ("", "pods", &["list", "watch"]),
+    // The shards' NetworkPolicy.
+    (
+        "networking.k8s.io",
+        "networkpolicies",
+        &["patch", "deletecollection"],
+    ),
+    ("events.k8s.io", "events", &["create", "patch"]),
 ];
+
+/// How the pods the operator creates get their images (the chart's `image.*.pullPolicy`
+/// and `imagePullSecrets`, passed as `RAYFARM_*` variables).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImagePolicy {
+    /// `imagePullPolicy` of the worker containers (`None`: the cluster's default).
+    pub worker_pull_policy: Option<String>,
+    /// `imagePullPolicy` of the Redis containers.
+    pub redis_pull_policy: Option<String>,
+    /// Names of Secrets in each job's namespace for pulling from private registries.
+    pub pull_secrets: Vec<String>,
+}
+
+impl ImagePolicy {
+    /// From `RAYFARM_WORKER_IMAGE_PULL_POLICY`, `RAYFARM_REDIS_IMAGE_PULL_POLICY` and
+    /// `RAYFARM_IMAGE_PULL_SECRETS` (comma-separated names).
+    pub fn from_env() -> ImagePolicy {
+        let var = |k: &str| std::env::var(k).ok().filter(|v| !v.trim().is_empty());
+        ImagePolicy {
+            worker_pull_policy: var("RAYFARM_WORKER_IMAGE_PULL_POLICY"),
+            redis_pull_policy: var("RAYFARM_REDIS_IMAGE_PULL_POLICY"),
+            pull_secrets: var("RAYFARM_IMAGE_PULL_SECRETS")
+                .map(|v| {
+                    v.split(',')
+                        .map(|s| s.trim().to_string())
+                        .filter(|s| !s.is_empty())
+                        .collect()
+                })
+                .unwrap_or_default(),
+        }
+    }
+
+    fn apply(&self, pod: &mut Value, container: &mut Value, policy: &Option<String>) {
+        if let Some(p) = policy {
+            container["imagePullPolicy"] = json!(p);
+        }
+        if !self.pull_secrets.is_empty() {
+            pod["imagePullSecrets"] = self
+                .pull_secrets
+                .iter()
+                .map(|n| json!({ "name": n }))
+                .collect();
+        }
+    }
+}
+
+/// What the controller already watches, so that a reconcile reads it instead of
+/// calling the API: the operator's worker Deployments and worker pods (one store per
+/// watched namespace, or one for the cluster).
+#[derive(Clone)]
+pub struct Caches {
+    /// Deployments labelled `app.kubernetes.io/managed-by=rayfarm-operator`.
+    pub deployments: Vec<kube::runtime::reflector::Store<Deployment>>,
+    /// Worker pods (`app.kubernetes.io/component=worker`, managed by the operator).
+    pub pods: Vec<kube::runtime::reflector::Store<Pod>>,
+}
+
+/// The label selector of everything the operator creates.
+pub const MANAGED: &str = "app.kubernetes.io/managed-by=rayfarm-operator";
 
 /// The field manager of every apply.
 pub const MANAGER: &str = "rayfarm-operator";
@@ -57,6 +128,8 @@ pub struct Kube {
     restarts: Mutex<HashMap<String, i32>>,
     /// The operator's own namespace, where its pod (and so every orchestrator) runs.
     home: Option<String>,
+    images: ImagePolicy,
+    caches: Option<Caches>,
 }
 
 impl Kube {
@@ -74,7 +147,21 @@ impl Kube {
             recorder,
             restarts: Mutex::new(HashMap::new()),
             home: None,
+            images: ImagePolicy::default(),
+            caches: None,
         }
+    }
+
+    /// Pull policies and pull secrets of the pods it creates.
+    pub fn with_images(mut self, images: ImagePolicy) -> Kube {
+        self.images = images;
+        self
+    }
+
+    /// Read Deployments and worker pods from the controller's watches.
+    pub fn with_caches(mut self, caches: Caches) -> Kube {
+        self.caches = Some(caches);
+        self
     }
 
     /// The operator runs in `namespace` (`RAYFARM_NAMESPACE`, from the downward API): the
@@ -155,7 +242,7 @@ pub fn token_secret(job: &JobRef, token: &str) -> Value {
 }
 
 /// The Redis shards: a StatefulSet of `n` and its headless Service.
-pub fn shard_objects(job: &JobRef, n: u32, image: &str) -> (Value, Value) {
+pub fn shard_objects(job: &JobRef, n: u32, image: &str, images: &ImagePolicy) -> (Value, Value) {
     let name = format!("{}-redis", job.name);
     let sel = json!({ JOB_LABEL: job.name, "app.kubernetes.io/component": "redis" });
     let sts = json!({
@@ -188,6 +275,14 @@ pub fn shard_objects(job: &JobRef, n: u32, image: &str) -> (Value, Value) {
             },
         },
     });
+    let mut sts = sts;
+    let mut container = sts["spec"]["template"]["spec"]["containers"][0].take();
+    images.apply(
+        &mut sts["spec"]["template"]["spec"],
+        &mut container,
+        &images.redis_pull_policy,
+    );
+    sts["spec"]["template"]["spec"]["containers"][0] = container;
     let svc = json!({
         "apiVersion": "v1",
         "kind": "Service",
@@ -199,6 +294,35 @@ pub fn shard_objects(job: &JobRef, n: u32, image: &str) -> (Value, Value) {
         },
     });
     (sts, svc)
+}
+
+/// The shards' NetworkPolicy: Redis answers only the job's own pods (its workers) and
+/// the operator's pods (the orchestrator), in whichever namespace the operator runs. A
+/// password guards the shards too; this keeps other tenants from even connecting.
+/// (Only enforced where the cluster's network plugin implements NetworkPolicy.)
+pub fn shard_network_policy(job: &JobRef) -> Value {
+    json!({
+        "apiVersion": "networking.k8s.io/v1",
+        "kind": "NetworkPolicy",
+        "metadata": meta(job, &format!("{}-redis", job.name), "redis"),
+        "spec": {
+            "podSelector": { "matchLabels": { JOB_LABEL: job.name, "app.kubernetes.io/component": "redis" } },
+            "policyTypes": ["Ingress"],
+            "ingress": [{
+                "from": [
+                    { "podSelector": { "matchLabels": { JOB_LABEL: job.name } } },
+                    {
+                        "namespaceSelector": {},
+                        "podSelector": { "matchLabels": {
+                            "app.kubernetes.io/part-of": "rayfarm",
+                            "app.kubernetes.io/component": "operator",
+                        } },
+                    },
+                ],
+                "ports": [{ "protocol": "TCP", "port": 6379 }],
+            }],
+        },
+    })
 }
 
 /// The Service workers reach the job's orchestrator through (it runs in the operator pod).
@@ -242,7 +366,12 @@ pub fn orchestrator_place(job: &JobRef, home: Option<&str>) -> (String, String) 
 }
 
 /// The Deployment of one service's workers.
-pub fn worker_deployment(job: &JobRef, setup: &WorkerSetup, pool: &Pool) -> Value {
+pub fn worker_deployment(
+    job: &JobRef,
+    setup: &WorkerSetup,
+    pool: &Pool,
+    images: &ImagePolicy,
+) -> Value {
     let svc = pool.service.to_string();
     let slug = service_slug(&svc);
     let name = format!("{}-{slug}", job.name);
@@ -273,7 +402,7 @@ pub fn worker_deployment(job: &JobRef, setup: &WorkerSetup, pool: &Pool) -> Valu
         Some(s) => json!([{ "secretRef": { "name": s } }]),
         None => json!([]),
     };
-    json!({
+    let mut d = json!({
         "apiVersion": "apps/v1",
         "kind": "Deployment",
         "metadata": { "name": name, "namespace": job.namespace, "labels": l.clone(), "ownerReferences": owner(job) },
@@ -297,7 +426,15 @@ pub fn worker_deployment(job: &JobRef, setup: &WorkerSetup, pool: &Pool) -> Valu
                 },
             },
         },
-    })
+    });
+    let mut container = d["spec"]["template"]["spec"]["containers"][0].take();
+    images.apply(
+        &mut d["spec"]["template"]["spec"],
+        &mut container,
+        &images.worker_pull_policy,
+    );
+    d["spec"]["template"]["spec"]["containers"][0] = container;
+    d
 }
 
 async fn apply<K>(api: &Api<K>, name: &str, obj: &Value) -> Result<(), PlatformError>
@@ -368,9 +505,15 @@ impl Platform for Kube {
         password: &str,
         image: &str,
     ) -> Result<Option<Vec<String>>, PlatformError> {
-        let (sts, svc) = shard_objects(job, n, image);
+        let (sts, svc) = shard_objects(job, n, image, &self.images);
         let name = format!("{}-redis", job.name);
         apply(&self.api::<Service>(&job.namespace), &name, &svc).await?;
+        apply(
+            &self.api::<NetworkPolicy>(&job.namespace),
+            &name,
+            &shard_network_policy(job),
+        )
+        .await?;
         let api = self.api::<StatefulSet>(&job.namespace);
         apply(&api, &name, &sts).await?;
         let cur = api.get(&name).await.map_err(kerr)?;
@@ -416,7 +559,7 @@ impl Platform for Kube {
         let mut setup = setup.clone();
         setup.token = format!("{}-token", job.name);
         for pool in pools {
-            let d = worker_deployment(job, &setup, pool);
+            let d = worker_deployment(job, &setup, pool, &self.images);
             let name = d["metadata"]["name"]
                 .as_str()
                 .unwrap_or_default()
@@ -427,14 +570,31 @@ impl Platform for Kube {
     }
 
     async fn worker_failures(&self, job: &JobRef) -> Result<Vec<String>, PlatformError> {
-        let pods = self
-            .api::<Pod>(&job.namespace)
-            .list(&ListParams::default().labels(&format!(
-                "{JOB_LABEL}={},app.kubernetes.io/component=worker",
-                job.name
-            )))
-            .await
-            .map_err(kerr)?;
+        let is_worker = |p: &Pod| {
+            let l = p.labels();
+            p.namespace().as_deref() == Some(job.namespace.as_str())
+                && l.get(JOB_LABEL) == Some(&job.name)
+                && l.get("app.kubernetes.io/component").map(String::as_str) == Some("worker")
+        };
+        let pods: Vec<Pod> = match &self.caches {
+            Some(c) => c
+                .pods
+                .iter()
+                .flat_map(|s| s.state())
+                .filter(|p| is_worker(p))
+                .map(|p| (*p).clone())
+                .collect(),
+            None => {
+                self.api::<Pod>(&job.namespace)
+                    .list(&ListParams::default().labels(&format!(
+                        "{JOB_LABEL}={},app.kubernetes.io/component=worker",
+                        job.name
+                    )))
+                    .await
+                    .map_err(kerr)?
+                    .items
+            }
+        };
         let mut out = Vec::new();
         let mut seen = self
             .restarts
@@ -487,6 +647,18 @@ impl Platform for Kube {
         .await
     }
 
+    fn pools_missing(&self, job: &JobRef, pools: &[Pool]) -> bool {
+        let Some(c) = &self.caches else {
+            return false;
+        };
+        pools.iter().filter(|p| p.replicas > 0).any(|p| {
+            let name = format!("{}-{}", job.name, service_slug(&p.service.to_string()));
+            let r = kube::runtime::reflector::ObjectRef::<Deployment>::new(&name)
+                .within(&job.namespace);
+            c.deployments.iter().all(|s| s.get(&r).is_none())
+        })
+    }
+
     async fn cleanup(&self, job: &JobRef) -> Result<(), PlatformError> {
         let ns = &job.namespace;
         let lp = ListParams::default().labels(&format!("{JOB_LABEL}={}", job.name));
@@ -496,6 +668,10 @@ impl Platform for Kube {
             .await
             .map_err(kerr)?;
         self.api::<StatefulSet>(ns)
+            .delete_collection(&dp, &lp)
+            .await
+            .map_err(kerr)?;
+        self.api::<NetworkPolicy>(ns)
             .delete_collection(&dp, &lp)
             .await
             .map_err(kerr)?;
@@ -582,7 +758,7 @@ impl Platform for Kube {
                 EventType::Normal
             },
             reason: reason.into(),
-            note: Some(message.chars().take(1000).collect()),
+            note: Some(event_note(message)),
             action: "Reconcile".into(),
             secondary: None,
         };
@@ -590,6 +766,20 @@ impl Platform for Kube {
             tracing::warn!(job = %job.name, error = %e, "cannot publish an event");
         }
     }
+}
+
+/// The Events API takes notes of at most 1024 *bytes*: longer messages are cut at a
+/// character boundary, with an ellipsis.
+pub fn event_note(message: &str) -> String {
+    const MAX: usize = 1024;
+    if message.len() <= MAX {
+        return message.to_string();
+    }
+    let mut end = MAX - '…'.len_utf8();
+    while !message.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}…", &message[..end])
 }
 
 /// Labels as a map (tests).

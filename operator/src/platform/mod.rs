@@ -128,6 +128,11 @@ pub trait Platform: Send + Sync + 'static {
         secret: Option<&str>,
         files: Vec<(String, Vec<u8>)>,
     ) -> Result<String, PlatformError>;
+    /// Whether a pool of `pools` with workers has no Deployment (deleted by hand), from
+    /// what the platform already watches: no API call. `false` when it cannot tell.
+    fn pools_missing(&self, _job: &JobRef, _pools: &[Pool]) -> bool {
+        false
+    }
     /// Remove the job's workers and shards (what owner references do not).
     async fn cleanup(&self, job: &JobRef) -> Result<(), PlatformError>;
     /// Replace the job's status.

@@ -6,8 +6,8 @@ use super::*;
 impl State {
     pub(super) fn start_phase(&mut self, kind: Kind) {
         let mut manifest = self.plan.manifest.clone();
-        if let (Kind::Profile, Some((w, d))) = (kind, self.plan.profile) {
-            apply_overrides(&mut manifest, &profile_overrides(&self.plan.manifest, w, d));
+        if let (Kind::Profile, Some(pass)) = (kind, &self.plan.profile) {
+            apply_overrides(&mut manifest, &profile_overrides(&self.plan.manifest, pass));
         }
         let services = services_of(&self.plan.manifest);
         let live: Vec<u32> = self

@@ -12,6 +12,7 @@ use super::*;
 use rayfarm_proto::v1::BagMeta as WireMeta;
 use rayfarm_render::distributed::allocate::CostModel;
 use rayfarm_render::distributed::bag::open_bag;
+use rayfarm_render::distributed::job::ProfilePass;
 use rayfarm_render::distributed::records::Record;
 use rayfarm_render::distributed::worker::{ServiceWork, WorkerStats};
 use rayfarm_telemetry::metrics::Metrics;
@@ -658,7 +659,7 @@ fn in_hand_limits_the_bags_sent_and_acks_release_more() {
 #[test]
 fn an_undisturbed_job_profiles_renders_and_counts_every_sample_once() {
     let mut p = plan(1, 3);
-    p.profile = Some((24, 2));
+    p.profile = Some(ProfilePass::new(24, 2));
     let mut sim = Sim::new(p);
     let ids = [sim.join(), sim.join(), sim.join()];
     assert_eq!(sim.phase(), "profiling");
@@ -811,7 +812,7 @@ fn an_ack_listing_a_bag_twice_is_refused() {
 #[test]
 fn an_ack_with_the_previous_phase_job_id_is_refused() {
     let mut p = plan(1, 2);
-    p.profile = Some((16, 2));
+    p.profile = Some(ProfilePass::new(16, 2));
     let mut sim = Sim::new(p);
     let (t, _a) = (sim.join(), sim.join());
     let old = sim.s.job_id();
@@ -1006,7 +1007,7 @@ fn a_worker_joining_the_render_phase_hosts_its_fixed_services() {
     // Kubernetes: one Deployment per service, then more pods once profiling allocated.
     let mut p = plan(2, 5);
     p.adopt = false;
-    p.profile = Some((16, 2));
+    p.profile = Some(ProfilePass::new(16, 2));
     let mut sim = Sim::new(p);
     for s in [Service::Trace(0), Service::Trace(1), Service::Accum] {
         sim.join_fixed(&[s]);
@@ -1254,7 +1255,7 @@ fn a_replacement_joining_during_a_commit_round_is_asked_to_commit() {
 #[test]
 fn a_death_right_after_the_switch_to_render_requeues_its_render_bags() {
     let mut p = plan(1, 3);
-    p.profile = Some((24, 2));
+    p.profile = Some(ProfilePass::new(24, 2));
     let mut sim = Sim::new(p);
     let _ids = [sim.join(), sim.join(), sim.join()];
     sim.run_until(|s| s.phase() == "rendering");
@@ -1284,7 +1285,7 @@ fn a_death_right_after_the_switch_to_render_requeues_its_render_bags() {
 #[test]
 fn a_death_between_the_profile_commit_and_its_report() {
     let mut p = plan(1, 3);
-    p.profile = Some((24, 2));
+    p.profile = Some(ProfilePass::new(24, 2));
     let mut sim = Sim::new(p);
     let ids = [sim.join(), sim.join(), sim.join()];
     sim.run_until(|s| ids.iter().all(|&i| s.w(i).commits > 0));
@@ -1310,7 +1311,7 @@ fn a_death_between_the_profile_commit_and_its_report() {
 #[test]
 fn an_accum_death_during_profiling_replays_before_the_switch() {
     let mut p = plan(1, 3);
-    p.profile = Some((24, 2));
+    p.profile = Some(ProfilePass::new(24, 2));
     let mut sim = Sim::new(p);
     let _ids = [sim.join(), sim.join(), sim.join()];
     let a = sim.hosts("accum")[0];

@@ -5,7 +5,8 @@
 use super::allocate::{Allocation, CostModel, Fit, ServiceLoad, allocate_within};
 use super::bag::{Codec, SealedBag};
 use super::job::{
-    RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides, services_of,
+    ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides,
+    services_of,
 };
 use super::memory::{data_budget, load_peak_bytes, load_within};
 use super::queue::RayQueue;
@@ -147,7 +148,7 @@ fn profile_manifest(m: &Manifest, opts: &DistOptions) -> Manifest {
     let mut pm = m.clone();
     apply_overrides(
         &mut pm,
-        &profile_overrides(m, opts.profile_width, opts.profile_depth),
+        &profile_overrides(m, &ProfilePass::new(opts.profile_width, opts.profile_depth)),
     );
     pm
 }

@@ -169,16 +169,44 @@ pub fn services_of(m: &Manifest) -> Vec<Service> {
     s
 }
 
-/// The overrides that turn a job into its profiling pass: `width` pixels wide (at most
-/// the film's) in the film's aspect, 1 spp, paths of at most `depth` bounces.
-pub fn profile_overrides(m: &Manifest, width: u32, depth: u32) -> Overrides {
+/// The size of a profiling pass: a small, short render whose per-service work sizes the
+/// worker pool before the real one starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ProfilePass {
+    /// Film width in pixels (at most the film's).
+    pub width: u32,
+    /// Film height (`None`: the film's aspect at `width`; at most the film's).
+    pub height: Option<u32>,
+    /// Samples per pixel.
+    pub spp: u32,
+    /// Paths of at most this many bounces.
+    pub depth: u32,
+}
+
+impl ProfilePass {
+    /// `width` pixels wide in the film's aspect, 1 spp, paths of at most `depth` bounces.
+    pub fn new(width: u32, depth: u32) -> ProfilePass {
+        ProfilePass {
+            width,
+            height: None,
+            spp: 1,
+            depth,
+        }
+    }
+}
+
+/// The overrides that turn a job into its profiling pass `p`.
+pub fn profile_overrides(m: &Manifest, p: &ProfilePass) -> Overrides {
     let res = m.film.resolution;
-    let w = width.min(res.x).max(1);
-    let h = ((w as f64 * res.y as f64 / res.x as f64).round() as u32).max(1);
+    let w = p.width.min(res.x).max(1);
+    let h = match p.height {
+        Some(h) => h.min(res.y).max(1),
+        None => ((w as f64 * res.y as f64 / res.x as f64).round() as u32).max(1),
+    };
     Overrides {
-        spp: Some(1),
+        spp: Some(p.spp.max(1)),
         resolution: Some(UVec2::new(w, h)),
-        max_depth: Some(depth),
+        max_depth: Some(p.depth),
         seed: None,
     }
 }

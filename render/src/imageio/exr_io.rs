@@ -167,6 +167,20 @@ pub(super) fn write_exr_rgb(
     height: u32,
     rgb: &[f32],
 ) -> Result<(), ImageError> {
+    let bytes = encode_exr_rgb(path, width, height, rgb)?;
+    std::fs::write(path, bytes).map_err(|e| ImageError::Write {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })
+}
+
+/// The EXR file's bytes, encoded in memory (`path` names it in errors).
+pub(super) fn encode_exr_rgb(
+    path: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[f32],
+) -> Result<Vec<u8>, ImageError> {
     use exr::prelude::WritableImage;
     let w = width as usize;
     let channels = exr::image::SpecificChannels::rgb(|pos: exr::math::Vec2<usize>| {
@@ -178,10 +192,15 @@ pub(super) fn write_exr_rgb(
         exr::image::Encoding::SMALL_LOSSLESS,
         channels,
     );
-    image.write().to_file(path).map_err(|e| ImageError::Write {
-        path: path.to_path_buf(),
-        detail: e.to_string(),
-    })
+    let mut out = std::io::Cursor::new(Vec::new());
+    image
+        .write()
+        .to_buffered(&mut out)
+        .map_err(|e| ImageError::Write {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        })?;
+    Ok(out.into_inner())
 }
 
 #[cfg(test)]

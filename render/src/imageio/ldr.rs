@@ -167,6 +167,20 @@ pub(super) fn write_png_srgb8(
     height: u32,
     rgb: &[f32],
 ) -> Result<(), ImageError> {
+    let out = encode_png_srgb8(path, width, height, rgb)?;
+    std::fs::write(path, out).map_err(|e| ImageError::Write {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })
+}
+
+/// The 8-bit sRGB PNG's bytes, encoded in memory (`path` names it in errors).
+pub(super) fn encode_png_srgb8(
+    path: &Path,
+    width: u32,
+    height: u32,
+    rgb: &[f32],
+) -> Result<Vec<u8>, ImageError> {
     use image::ImageEncoder;
     let bytes: Vec<u8> = rgb.iter().map(|&v| linear_to_srgb8(v)).collect();
     let mut out = Vec::new();
@@ -176,10 +190,7 @@ pub(super) fn write_png_srgb8(
             path: path.to_path_buf(),
             detail: e.to_string(),
         })?;
-    std::fs::write(path, out).map_err(|e| ImageError::Write {
-        path: path.to_path_buf(),
-        detail: e.to_string(),
-    })
+    Ok(out)
 }
 
 #[cfg(test)]

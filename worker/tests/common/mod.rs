@@ -108,7 +108,7 @@ pub fn options(n: u32, k: u32) -> LocalOptions {
         redis_shards: k,
         worker_command: vec![worker_exe().into()],
         bag_bytes: 64 << 10,
-        profile: Some((32, 5)),
+        profile: Some(rayfarm_render::distributed::job::ProfilePass::new(32, 5)),
         heartbeat: Duration::from_millis(200),
         dead_after: Duration::from_secs(3),
         stall_after: Duration::from_secs(60),

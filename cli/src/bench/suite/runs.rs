@@ -240,7 +240,7 @@ fn processes(
         redis_shards: workers.div_ceil(8),
         worker_command: vec![exe.into(), "worker".into()],
         log_dir: Some(logs),
-        profile: Some((160, 5)),
+        profile: Some(rayfarm_render::distributed::job::ProfilePass::new(160, 5)),
         stall_after: std::time::Duration::from_secs(600),
         dead_after: std::time::Duration::from_secs(30),
         ..Default::default()
