@@ -71,6 +71,9 @@ pub enum ReconcileError {
     Platform(#[from] PlatformError),
 }
 
+/// Named files of a job's output (`<name>.exr`, `<name>.png`).
+type OutputFiles = Vec<(String, Vec<u8>)>;
+
 /// A job whose orchestrator runs in this process. It stays in [`Ctx`]'s map until the
 /// job is over *and* its end is recorded: a failed API call mid-render leaves it there,
 /// and the next reconcile carries on from where it stood.
@@ -92,7 +95,7 @@ struct Running {
     /// Paths per second between the last two status writes.
     rate: f64,
     /// The finished job's encoded outputs, and the failed attempts at writing them.
-    output: Option<Arc<Vec<(String, Vec<u8>)>>>,
+    output: Option<Arc<OutputFiles>>,
     output_failures: u32,
 }
 
