@@ -317,6 +317,11 @@ impl Watches {
                     // reconcile_reporting; these are the controller's: a watch that
                     // failed (RBAC, a CRD missing), a queue error.
                     Err(kube::runtime::controller::Error::ReconcilerFailed(_, _)) => {}
+                    // A wake-up for an object deleted since (a RenderJob gone with its
+                    // owned objects): nothing to do.
+                    Err(kube::runtime::controller::Error::ObjectNotFound(r)) => {
+                        tracing::debug!(object = %r, "gone before its reconcile")
+                    }
                     Err(e) => tracing::error!(error = %e, "controller"),
                 }
                 futures::future::ready(())

@@ -370,6 +370,11 @@ async fn start(e: &Env) -> RenderJob {
         "gallery"
     );
     assert_eq!(np["metadata"]["ownerReferences"][0]["uid"], "uid-1");
+    // The operator's pods only in its own namespace (unknown here: the job's).
+    assert_eq!(
+        np["spec"]["ingress"][0]["from"][1]["namespaceSelector"]["matchLabels"]["kubernetes.io/metadata.name"],
+        "renders"
+    );
     assert_eq!(sts["spec"]["replicas"], 2);
     assert_eq!(sts["metadata"]["ownerReferences"][0]["kind"], "RenderJob");
     assert_eq!(sts["metadata"]["ownerReferences"][0]["uid"], "uid-1");

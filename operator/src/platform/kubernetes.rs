@@ -297,10 +297,12 @@ pub fn shard_objects(job: &JobRef, n: u32, image: &str, images: &ImagePolicy) ->
 }
 
 /// The shards' NetworkPolicy: Redis answers only the job's own pods (its workers) and
-/// the operator's pods (the orchestrator), in whichever namespace the operator runs. A
+/// the operator's pods (the orchestrator) in the operator's namespace `home` (the job's
+/// when unknown) — not pods labelled so elsewhere, which any tenant could create. A
 /// password guards the shards too; this keeps other tenants from even connecting.
 /// (Only enforced where the cluster's network plugin implements NetworkPolicy.)
-pub fn shard_network_policy(job: &JobRef) -> Value {
+pub fn shard_network_policy(job: &JobRef, home: Option<&str>) -> Value {
+    let home = home.unwrap_or(&job.namespace);
     json!({
         "apiVersion": "networking.k8s.io/v1",
         "kind": "NetworkPolicy",
@@ -312,7 +314,7 @@ pub fn shard_network_policy(job: &JobRef) -> Value {
                 "from": [
                     { "podSelector": { "matchLabels": { JOB_LABEL: job.name } } },
                     {
-                        "namespaceSelector": {},
+                        "namespaceSelector": { "matchLabels": { "kubernetes.io/metadata.name": home } },
                         "podSelector": { "matchLabels": {
                             "app.kubernetes.io/part-of": "rayfarm",
                             "app.kubernetes.io/component": "operator",
@@ -511,7 +513,7 @@ impl Platform for Kube {
         apply(
             &self.api::<NetworkPolicy>(&job.namespace),
             &name,
-            &shard_network_policy(job),
+            &shard_network_policy(job, self.home.as_deref()),
         )
         .await?;
         let api = self.api::<StatefulSet>(&job.namespace);
