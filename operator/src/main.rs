@@ -14,7 +14,7 @@ use kube::{Api, Client, ResourceExt};
 use rayfarm_operator::crd::RenderJob;
 use rayfarm_operator::platform::kubernetes::{Caches, ImagePolicy, JOB_LABEL, Kube, MANAGED};
 use rayfarm_operator::reconcile::{
-    Ctx, InProcess, Next, OperatorConfig, ReconcileError, reconcile_reporting,
+    Ctx, InProcess, Next, OperatorConfig, ReconcileError, reconcile_reporting, unsupported_family,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -183,8 +183,20 @@ async fn run(cli: Cli) -> Result<()> {
                 .context("connecting to the Kubernetes API")?;
             // The orchestrators of all jobs count into the operator's /metrics.
             let metrics = Arc::new(rayfarm_telemetry::metrics::Metrics::new());
-            let bound = rayfarm_telemetry::metrics::serve(metrics.clone(), metrics_addr)
-                .await
+            let bound =
+                match rayfarm_telemetry::metrics::serve(metrics.clone(), metrics_addr).await {
+                    // `[::]` on a host without IPv6: the same port on IPv4.
+                    Err(e)
+                        if metrics_addr.ip()
+                            == std::net::IpAddr::from(std::net::Ipv6Addr::UNSPECIFIED)
+                            && unsupported_family(&e) =>
+                    {
+                        let v4 = std::net::SocketAddr::from(([0, 0, 0, 0], metrics_addr.port()));
+                        tracing::warn!(%metrics_addr, %v4, "no IPv6 here: /metrics on IPv4 only");
+                        rayfarm_telemetry::metrics::serve(metrics.clone(), v4).await
+                    }
+                    other => other,
+                }
                 .with_context(|| format!("serving /metrics on {metrics_addr}"))?;
             let scopes = scopes(&watch_namespaces);
             let watches: Vec<Watches> = scopes.iter().map(|ns| Watches::new(&client, ns)).collect();
@@ -205,6 +217,8 @@ async fn run(cli: Cli) -> Result<()> {
                     worker_image,
                     redis_image,
                     grpc_port_base,
+                    // The StatefulSet watch wakes a job whose shard got ready.
+                    pending_poll: Duration::from_secs(30),
                     ..Default::default()
                 },
             ));

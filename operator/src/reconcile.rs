@@ -38,6 +38,9 @@ pub struct OperatorConfig {
     pub status_every: Duration,
     /// Attempts at writing a finished job's output before it fails.
     pub output_attempts: u32,
+    /// Requeue interval of a job waiting for its shards. On Kubernetes the StatefulSet
+    /// watch wakes the job when a shard gets ready, so this is only a safety net.
+    pub pending_poll: Duration,
 }
 
 impl Default for OperatorConfig {
@@ -50,6 +53,7 @@ impl Default for OperatorConfig {
             poll: Duration::from_secs(1),
             status_every: Duration::from_secs(5),
             output_attempts: 5,
+            pending_poll: Duration::from_secs(2),
         }
     }
 }
@@ -493,7 +497,7 @@ async fn start<P: Platform, O: Orchestrators>(
         .ensure_shards(job, shards_for(spec), &token, &redis_image)
         .await?
     else {
-        return Ok(Next::Requeue(ctx.config.poll * 2));
+        return Ok(Next::Requeue(ctx.config.pending_poll));
     };
     let (store_url, bytes) = match p.read_manifest(job, &spec.scene, secret(spec)).await {
         Ok(x) => x,
@@ -889,7 +893,37 @@ impl Orchestrators for InProcess {
         port: u16,
     ) -> Result<(Box<dyn JobRuntime>, u16), PlatformError> {
         let addr = std::net::SocketAddr::new(self.host, port);
-        let h = match &self.metrics {
+        let h = self.start_at(plan.clone(), addr).await;
+        let h = match h {
+            // `::` on a host without IPv6 (a kernel booted with ipv6.disable=1): IPv4.
+            Err(rayfarm_orchestrator::OrchestratorError::Bind { source, .. })
+                if self.host == std::net::IpAddr::from(std::net::Ipv6Addr::UNSPECIFIED)
+                    && unsupported_family(&source) =>
+            {
+                let v4 = std::net::SocketAddr::new(std::net::Ipv4Addr::UNSPECIFIED.into(), port);
+                tracing::warn!(%addr, %v4, "no IPv6 here: the orchestrator listens on IPv4 only");
+                self.start_at(plan, v4).await
+            }
+            other => other,
+        }
+        .map_err(PlatformError::Orchestrator)?;
+        let port = h.addr.port();
+        Ok((Box::new(Live(h)), port))
+    }
+}
+
+/// Whether a bind failed because the address family is missing (IPv6 disabled).
+pub fn unsupported_family(e: &std::io::Error) -> bool {
+    e.raw_os_error() == Some(libc::EAFNOSUPPORT) || e.kind() == std::io::ErrorKind::AddrNotAvailable
+}
+
+impl InProcess {
+    async fn start_at(
+        &self,
+        plan: JobPlan,
+        addr: std::net::SocketAddr,
+    ) -> Result<rayfarm_orchestrator::grpc::Handle, rayfarm_orchestrator::OrchestratorError> {
+        match &self.metrics {
             Some((m, at)) => {
                 rayfarm_orchestrator::grpc::start_with_metrics(plan, addr, m, *at).await
             }
@@ -897,14 +931,11 @@ impl Orchestrators for InProcess {
                 rayfarm_orchestrator::grpc::start(
                     plan,
                     addr,
-                    std::net::SocketAddr::new(self.host, 0),
+                    std::net::SocketAddr::new(addr.ip(), 0),
                 )
                 .await
             }
         }
-        .map_err(PlatformError::Orchestrator)?;
-        let port = h.addr.port();
-        Ok((Box::new(Live(h)), port))
     }
 }
 

@@ -692,6 +692,9 @@ fn the_operator_reconciles_renderjobs_under_the_charts_rbac() {
         "1b the shards get the pull policy and a network policy",
         |_| operator::the_shards_get_the_pull_policy_and_a_network_policy(&w),
     );
+    run.run("1c a StatefulSet deleted by hand comes back", |_| {
+        operator::a_statefulset_deleted_by_hand_comes_back(&w)
+    });
     run.run(
         "2 the status is Pending with conditions, and kubectl get shows it",
         |_| operator::the_status_is_pending_with_conditions_and_kubectl_get_shows_it(&w),
@@ -741,6 +744,12 @@ fn the_operator_reconciles_renderjobs_under_the_charts_rbac() {
         |_| operator::every_request_of_the_operator_was_allowed_by_the_cluster_role(&w),
     );
     drop(run.op.take());
+    // Only now that the cluster-wide operator is gone can another one run without both
+    // reconciling the same RenderJobs.
+    run.run(
+        "12 an operator with watchNamespaces works under its Roles",
+        |_| operator::an_operator_with_watch_namespaces_works_under_its_roles(&c, &s, &dir),
+    );
 
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     let errors: Vec<&str> = text.lines().filter(|l| l.contains("ERROR")).collect();

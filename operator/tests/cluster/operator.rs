@@ -48,11 +48,40 @@ impl<'a> World<'a> {
     /// `helm install` of the chart in `rf-op-SUFFIX` (no pod runs: there is no node) and
     /// the job namespaces.
     pub fn install(c: &'a Cluster, s: &str, dir: &Path) -> World<'a> {
-        let home = format!("rf-op-{s}");
-        let sets = vec![
+        World::install_with(c, s, dir, "op", &[], &[])
+    }
+
+    /// `install`, with the release namespace `rf-PREFIX-SUFFIX`, job namespaces
+    /// `rj-PREFIX-a-SUFFIX` and `-b-`, and more `--set` values; `watch` lists job
+    /// namespaces (`a`, `b`) for `watchNamespaces`.
+    pub fn install_with(
+        c: &'a Cluster,
+        s: &str,
+        dir: &Path,
+        prefix: &str,
+        extra: &[String],
+        watch: &[&str],
+    ) -> World<'a> {
+        let home = format!("rf-{prefix}-{s}");
+        let ns = |x: &str| {
+            if prefix == "op" {
+                format!("rj-{x}-{s}")
+            } else {
+                format!("rj-{prefix}-{x}-{s}")
+            }
+        };
+        let mut sets = vec![
             format!("metrics.port={}", free_port()),
             format!("image.redis.pullPolicy={REDIS_PULL_POLICY}"),
         ];
+        sets.extend(extra.iter().cloned());
+        if !watch.is_empty() {
+            let names: Vec<String> = watch.iter().map(|x| ns(x)).collect();
+            sets.push(format!("watchNamespaces={{{}}}", names.join(",")));
+        }
+        // The job namespaces first: with watchNamespaces a Role goes into each.
+        c.create_namespace(&ns("a"));
+        c.create_namespace(&ns("b"));
         // The release is named after its namespace.
         let mut args = vec![
             "install",
@@ -71,8 +100,8 @@ impl<'a> World<'a> {
         c.must_helm(&args);
         let mut w = World {
             c,
-            a: format!("rj-a-{s}"),
-            b: format!("rj-b-{s}"),
+            a: ns("a"),
+            b: ns("b"),
             home,
             sets,
             sa: String::new(),
@@ -83,8 +112,6 @@ impl<'a> World<'a> {
             .as_str()
             .expect("the rendered Deployment has a serviceAccountName")
             .to_string();
-        c.create_namespace(&w.a);
-        c.create_namespace(&w.b);
         w
     }
 
@@ -736,6 +763,105 @@ pub fn the_uninstall_hook_deletes_every_renderjob(w: &World) {
         );
         w.wait_nothing_left(ns, "drained", "after the drain");
     }
+}
+
+/// 1c. A StatefulSet deleted by hand is back within seconds: the operator watches what
+///    it owns (`owns`), and the deletion wakes the RenderJob (its periodic look while
+///    Pending is 30 s away).
+pub fn a_statefulset_deleted_by_hand_comes_back(w: &World) {
+    let (ns, job) = (w.a.as_str(), "repaired");
+    let uid = w.create_job(ns, job);
+    w.wait_status(ns, job, "Pending");
+    let old = w.wait_owned(ns, "statefulset", "repaired-redis", job, &uid);
+    let old_uid = old["metadata"]["uid"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    w.c.must(&[
+        "-n",
+        ns,
+        "delete",
+        "statefulset",
+        "repaired-redis",
+        "--wait=true",
+    ]);
+    wait_until(
+        "the deleted StatefulSet repaired-redis to be created again",
+        Duration::from_secs(15),
+        || match w.c.get_opt("statefulset", "repaired-redis", ns)? {
+            Some(sts) if sts["metadata"]["uid"] != old_uid.as_str() => Ok(()),
+            Some(_) => Err("still the old one".to_string()),
+            None => Err("not there".to_string()),
+        },
+    );
+    w.delete_job(ns, job);
+    w.wait_nothing_left(ns, job, "after its delete");
+}
+
+/// 12. An operator installed with `watchNamespaces: [a]` (Roles in `a` and its own
+///    namespace, no ClusterRole) reconciles RenderJobs in `a` under those Roles and leaves
+///    those of `b` alone; the API server denies none of its requests.
+pub fn an_operator_with_watch_namespaces_works_under_its_roles(c: &Cluster, s: &str, dir: &Path) {
+    let w = World::install_with(c, s, dir, "ns", &[], &["a"]);
+    let roles = w.c.must(&["-n", &w.a, "get", "role", "-o", "name"]);
+    assert!(
+        roles.contains("role.rbac.authorization.k8s.io/"),
+        "no Role in {}: {roles}",
+        w.a
+    );
+    let op = w.start_operator();
+    let uid = w.create_job(&w.a, "watched");
+    w.create_job(&w.b, "unwatched");
+    w.wait_status(&w.a, "watched", "Pending");
+    w.wait_job_objects(&w.a, "watched", &uid);
+    // Another namespace's RenderJob gets nothing: no finalizer, no status, no shards.
+    std::thread::sleep(Duration::from_secs(3));
+    let other =
+        w.c.get_one(RJ, "unwatched", &w.b)
+            .unwrap_or_else(|e| panic!("{e}"));
+    assert!(other["metadata"]["finalizers"].is_null(), "{other}");
+    assert!(other["status"].is_null(), "{other}");
+    assert!(
+        w.c.get_opt("statefulset", "unwatched-redis", &w.b)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .is_none()
+    );
+    w.delete_job(&w.a, "watched");
+    w.wait_nothing_left(&w.a, "watched", "after its delete");
+    drop(op);
+    w.c.must(&["-n", &w.b, "delete", RJ, "unwatched", "--wait=true"]);
+    // RBAC by use: nothing of this operator was denied.
+    let path =
+        w.c.kubeconfig
+            .parent()
+            .map(|d| d.join("audit.log"))
+            .unwrap_or_default();
+    let user = w.user();
+    let needle = format!("\"username\":\"{user}\"");
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    let mut n = 0;
+    let mut denied = Vec::new();
+    for line in text.lines().filter(|l| l.contains(&needle)) {
+        let Ok(e) = serde_json::from_str::<Value>(line) else {
+            continue;
+        };
+        n += 1;
+        if e["responseStatus"]["code"] == 403
+            && e["annotations"]["authorization.k8s.io/decision"] != "allow"
+        {
+            denied.push(format!("{} {}", e["verb"], e["requestURI"]));
+        }
+    }
+    assert!(n > 0, "no request of {user} in {}", path.display());
+    assert!(denied.is_empty(), "{user} was denied: {denied:#?}");
+    println!("watchNamespaces operator: {n} requests, none denied");
+    for ns in [&w.a, &w.b] {
+        let _ = w.c.kubectl(&["delete", "namespace", ns, "--wait=false"]);
+    }
+    let _ =
+        w.c.helm(&["uninstall", &w.home, "-n", &w.home, "--no-hooks"]);
+    let _ =
+        w.c.kubectl(&["delete", "namespace", &w.home, "--wait=false"]);
 }
 
 /// The longest name the CRD allows.
