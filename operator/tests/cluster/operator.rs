@@ -799,8 +799,8 @@ pub fn a_statefulset_deleted_by_hand_comes_back(w: &World) {
 }
 
 /// 12. An operator installed with `watchNamespaces: [a]` (Roles in `a` and its own
-///    namespace, no ClusterRole) reconciles RenderJobs in `a` under those Roles and leaves
-///    those of `b` alone; the API server denies none of its requests.
+///     namespace, no ClusterRole) reconciles RenderJobs in `a` under those Roles and leaves
+///     those of `b` alone; the API server denies none of its requests.
 pub fn an_operator_with_watch_namespaces_works_under_its_roles(c: &Cluster, s: &str, dir: &Path) {
     let w = World::install_with(c, s, dir, "ns", &[], &["a"]);
     let roles = w.c.must(&["-n", &w.a, "get", "role", "-o", "name"]);
