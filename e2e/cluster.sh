@@ -2,7 +2,8 @@
 # A real Kubernetes control plane on this machine's loopback, from the components that
 # e2e/cluster/ pins and builds (no Docker, no download but the Go module proxy):
 # etcd, kube-apiserver (TLS, Node+RBAC authorization, service-account issuer and keys,
-# the default admission plugins plus NodeRestriction, an audit log),
+# the default admission plugins plus NodeRestriction and
+# OwnerReferencesPermissionEnforcement, an audit log),
 # kube-controller-manager (every default controller: garbage collector, namespace,
 # Deployment, ReplicaSet, StatefulSet, service-account and token controllers) and
 # kube-scheduler. No node: pods are created and stay Pending (issue 14 adds one).
@@ -195,7 +196,7 @@ EOF
         --kubelet-client-certificate "$pki/apiserver-kubelet-client.crt" \
         --kubelet-client-key "$pki/apiserver-kubelet-client.key" \
         --authorization-mode Node,RBAC \
-        --enable-admission-plugins NodeRestriction \
+        --enable-admission-plugins NodeRestriction,OwnerReferencesPermissionEnforcement \
         --service-account-issuer https://kubernetes.default.svc.cluster.local \
         --service-account-key-file "$pki/sa.pub" \
         --service-account-signing-key-file "$pki/sa.key" \

@@ -126,6 +126,35 @@ fn the_cluster_role_grants_every_verb_the_operator_uses() {
         }
     }
     assert!(missing.is_empty(), "the ClusterRole lacks: {missing:?}");
+    // ...and nothing more: least privilege.
+    let mut extra = Vec::new();
+    for r in rules {
+        let strs = |k: &str| -> Vec<String> {
+            r[k].as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|x| x.as_str().map(str::to_string))
+                .collect()
+        };
+        for group in strs("apiGroups") {
+            for resource in strs("resources") {
+                for verb in strs("verbs") {
+                    let used = rayfarm_operator::platform::kubernetes::API_VERBS
+                        .iter()
+                        .any(|(g, res, vs)| {
+                            *g == group && *res == resource && vs.contains(&verb.as_str())
+                        });
+                    if !used {
+                        extra.push(format!("{verb} {resource} (group '{group}')"));
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        extra.is_empty(),
+        "the ClusterRole grants what the operator never calls: {extra:?}"
+    );
     assert!(grants("apps", "deployments", "deletecollection"));
 }
 

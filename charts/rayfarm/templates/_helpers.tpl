@@ -92,43 +92,53 @@ release namespace (orchestrator Services of jobs elsewhere go there), as a JSON 
 The operator's RBAC rules, shared by the ClusterRole and the per-namespace Roles.
 */}}
 {{- define "rayfarm.rules" -}}
-# The custom resource it reconciles (watched; finalizer patches; `drain` deletes).
+# The custom resource it reconciles: watched, finalizer patches, `drain` deletes.
 - apiGroups: ["rayfarm.dev"]
   resources: ["renderjobs"]
-  verbs: ["get", "list", "watch", "patch", "update", "delete"]
-# Phase, progress, allocation and conditions.
+  verbs: ["list", "watch", "patch", "delete"]
+# Phase, progress, allocation and conditions (server-side apply).
 - apiGroups: ["rayfarm.dev"]
   resources: ["renderjobs/status"]
-  verbs: ["get", "patch", "update"]
-# The cleanup finalizer; also needed to set blockOwnerDeletion on owned objects.
+  verbs: ["patch"]
+# Owned objects carry blockOwnerDeletion, which needs this where the
+# OwnerReferencesPermissionEnforcement admission plugin runs (the e2e cluster enables it).
 - apiGroups: ["rayfarm.dev"]
   resources: ["renderjobs/finalizers"]
   verbs: ["update"]
-# Redis shard StatefulSet and one worker Deployment per service: applied, watched (a
-# change wakes the RenderJob), deleted as collections (by the job's label) by cleanup.
+# Every object below is written with server-side apply: a patch, which the API server also
+# authorizes as create when the object does not exist yet; and, where
+# OwnerReferencesPermissionEnforcement runs, changing an existing object's ownerReferences
+# (one left by an earlier RenderJob of the same name) needs delete ("cannot set an
+# ownerRef on a resource you can't delete"), and blockOwnerDeletion needs the finalizers
+# grant above ("cannot set blockOwnerDeletion if an ownerReference refers to a resource
+# you can't set finalizers on") - both seen on the e2e cluster.
+#
+# One worker Deployment per service and the Redis shard StatefulSet: also watched (a
+# change wakes the RenderJob) and deleted as collections (by the job's label) by cleanup;
+# the StatefulSet is read back for its ready replicas.
 - apiGroups: ["apps"]
-  resources: ["deployments", "statefulsets"]
+  resources: ["deployments"]
+  verbs: ["list", "watch", "create", "patch", "delete", "deletecollection"]
+- apiGroups: ["apps"]
+  resources: ["statefulsets"]
   verbs: ["get", "list", "watch", "create", "patch", "delete", "deletecollection"]
 # The shards' headless Service and the orchestrator Service.
 - apiGroups: [""]
   resources: ["services"]
-  verbs: ["get", "list", "watch", "create", "patch", "delete"]
-# The per-job token Secret (created), and the user's storage Secret (read).
+  verbs: ["create", "patch", "delete"]
+# The per-job token Secret (applied), and the user's storage Secret (read).
 - apiGroups: [""]
   resources: ["secrets"]
   verbs: ["get", "create", "patch", "delete"]
 # Worker pods, watched to notice failures (crash loops, OOM kills, unschedulable pods).
 - apiGroups: [""]
   resources: ["pods"]
-  verbs: ["get", "list", "watch"]
+  verbs: ["list", "watch"]
 # The NetworkPolicy that limits each job's Redis shards to the job's pods.
 - apiGroups: ["networking.k8s.io"]
   resources: ["networkpolicies"]
-  verbs: ["get", "create", "patch", "delete", "deletecollection"]
-# Events on RenderJobs, through either Events API.
-- apiGroups: [""]
-  resources: ["events"]
-  verbs: ["create", "patch"]
+  verbs: ["create", "patch", "delete", "deletecollection"]
+# Events on RenderJobs (a repeated event is patched).
 - apiGroups: ["events.k8s.io"]
   resources: ["events"]
   verbs: ["create", "patch"]

@@ -23,31 +23,53 @@ pub const API_VERBS: &[(&str, &str, &[&str])] = &[
     (
         "rayfarm.dev",
         "renderjobs",
-        &["get", "list", "watch", "patch", "delete"],
+        &["list", "watch", "patch", "delete"],
     ),
     ("rayfarm.dev", "renderjobs/status", &["patch"]),
+    // Setting blockOwnerDeletion on owned objects (OwnerReferencesPermissionEnforcement).
     ("rayfarm.dev", "renderjobs/finalizers", &["update"]),
-    // Shards and worker pools: applied, read back, watched (a change or deletion wakes
-    // the owning RenderJob), and removed by `cleanup` as collections (by the job's label).
+    // Everything below is written with server-side apply: a patch, which the API server
+    // also authorizes as create when the object is new (the real-cluster test found
+    // this); under the OwnerReferencesPermissionEnforcement admission plugin, changing an
+    // existing object's ownerReferences (one left by an earlier RenderJob of the same
+    // name) needs delete.
+    //
+    // Shards and worker pools: also read back, watched (a change or deletion wakes the
+    // owning RenderJob), and removed by `cleanup` as collections (by the job's label).
     (
         "apps",
         "deployments",
-        &["get", "list", "watch", "patch", "deletecollection"],
+        &[
+            "list",
+            "watch",
+            "create",
+            "patch",
+            "delete",
+            "deletecollection",
+        ],
     ),
     (
         "apps",
         "statefulsets",
-        &["get", "list", "watch", "patch", "deletecollection"],
+        &[
+            "get",
+            "list",
+            "watch",
+            "create",
+            "patch",
+            "delete",
+            "deletecollection",
+        ],
     ),
-    ("", "services", &["patch", "delete"]),
-    ("", "secrets", &["get", "patch"]),
+    ("", "services", &["create", "patch", "delete"]),
+    ("", "secrets", &["get", "create", "patch", "delete"]),
     // Worker pods, watched for failures.
     ("", "pods", &["list", "watch"]),
     // The shards' NetworkPolicy.
     (
         "networking.k8s.io",
         "networkpolicies",
-        &["patch", "deletecollection"],
+        &["create", "patch", "delete", "deletecollection"],
     ),
     ("events.k8s.io", "events", &["create", "patch"]),
 ];
