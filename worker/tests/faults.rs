@@ -26,6 +26,9 @@ fn disturb(c: &Cluster, at: &[f64], signal: i32) -> usize {
 
 fn disturb_with(c: &Cluster, at: &[f64], signal: i32, accum_first: bool) -> usize {
     let mut sent = 0;
+    // A signalled worker may still look alive for a while (to the orchestrator until its
+    // death is noticed, to the cluster until it is reaped): never pick it twice.
+    let mut signalled: Vec<u32> = Vec::new();
     let start = Instant::now();
     while sent < at.len() && start.elapsed() < Duration::from_secs(120) {
         let p = c.handle().progress();
@@ -40,7 +43,7 @@ fn disturb_with(c: &Cluster, at: &[f64], signal: i32, accum_first: bool) -> usiz
             let live: Vec<u32> = c
                 .worker_pids()
                 .into_iter()
-                .filter(|p| pids.contains(p))
+                .filter(|p| pids.contains(p) && !signalled.contains(p))
                 .collect();
             if live.len() > 1 {
                 let accum = c.handle().pids_hosting("accum");
@@ -61,6 +64,7 @@ fn disturb_with(c: &Cluster, at: &[f64], signal: i32, accum_first: bool) -> usiz
                 );
                 // SAFETY: kill(2) on a child of this process.
                 unsafe { libc::kill(pid as i32, signal) };
+                signalled.push(pid);
                 sent += 1;
                 // Let the orchestrator notice before the next one.
                 std::thread::sleep(Duration::from_millis(100));
