@@ -242,6 +242,18 @@ fn env() -> Env {
 
 /// An operator running in namespace `home` (None: unknown, as outside a pod).
 fn env_with_home(home: Option<&str>) -> Env {
+    env_with(
+        |k| k.with_home(home.map(String::from)),
+        OperatorConfig {
+            // Every reconcile writes the progress (the throttle has its own test).
+            status_every: std::time::Duration::ZERO,
+            ..OperatorConfig::default()
+        },
+    )
+}
+
+/// An operator whose platform `platform` adjusts, with `config`.
+fn env_with(platform: impl FnOnce(Kube) -> Kube, config: OperatorConfig) -> Env {
     let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
     let world = Arc::new(Mutex::new(World {
         ready: true,
@@ -252,13 +264,9 @@ fn env_with_home(home: Option<&str>) -> Env {
     let script = Arc::new(Script::default());
     Env {
         ctx: Ctx::new(
-            Kube::new(client, "rayfarm-operator").with_home(home.map(String::from)),
+            platform(Kube::new(client, "rayfarm-operator")),
             FakeOrchestrators(script.clone()),
-            OperatorConfig {
-                // Every reconcile writes the progress (the throttle has its own test).
-                status_every: std::time::Duration::ZERO,
-                ..OperatorConfig::default()
-            },
+            config,
         ),
         world,
         script,
@@ -827,24 +835,7 @@ async fn a_reconcile_error_reaches_the_renderjobs_events() {
 
 #[tokio::test]
 async fn a_running_job_writes_its_progress_at_most_every_few_seconds() {
-    let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
-    let world = Arc::new(Mutex::new(World {
-        ready: true,
-        ..Default::default()
-    }));
-    tokio::spawn(serve(handle, world.clone()));
-    let script = Arc::new(Script::default());
-    let e = Env {
-        ctx: Ctx::new(
-            Kube::new(Client::new(svc, "default"), "rayfarm-operator"),
-            FakeOrchestrators(script.clone()),
-            OperatorConfig::default(),
-        ),
-        world,
-        script,
-        scene: prepared_scene(),
-        out: tmpdir("out"),
-    };
+    let e = env_with(|k| k, OperatorConfig::default());
     let rj = start(&e).await;
     // Polled every second, the job makes no write between status intervals (only the
     // worker pod check, which a watch serves from memory in the operator).
@@ -862,34 +853,19 @@ async fn a_running_job_writes_its_progress_at_most_every_few_seconds() {
 async fn a_worker_deployment_deleted_by_hand_is_created_again() {
     use k8s_openapi::api::apps::v1::Deployment;
     use kube::runtime::{reflector, watcher};
-    let (svc, handle) = tower_test::mock::pair::<Request<Body>, Response<Body>>();
-    let world = Arc::new(Mutex::new(World {
-        ready: true,
-        ..Default::default()
-    }));
-    tokio::spawn(serve(handle, world.clone()));
     let (deployments, mut writer) = reflector::store::<Deployment>();
     let (pods, _pw) = reflector::store();
-    let script = Arc::new(Script::default());
-    let e = Env {
-        ctx: Ctx::new(
-            Kube::new(Client::new(svc, "default"), "rayfarm-operator").with_caches(
-                rayfarm_operator::platform::kubernetes::Caches {
-                    deployments: vec![deployments],
-                    pods: vec![pods],
-                },
-            ),
-            FakeOrchestrators(script.clone()),
-            OperatorConfig {
-                status_every: std::time::Duration::ZERO,
-                ..OperatorConfig::default()
-            },
-        ),
-        world,
-        script,
-        scene: prepared_scene(),
-        out: tmpdir("out"),
+    let caches = rayfarm_operator::platform::kubernetes::Caches {
+        deployments: vec![deployments],
+        pods: vec![pods],
     };
+    let e = env_with(
+        |k| k.with_caches(caches),
+        OperatorConfig {
+            status_every: std::time::Duration::ZERO,
+            ..OperatorConfig::default()
+        },
+    );
     let rj = job(&e, json!({}));
     reconcile(&rj, &e.ctx).await.unwrap();
     let rj = with_status(&e, rj);

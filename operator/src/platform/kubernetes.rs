@@ -105,9 +105,10 @@ impl ImagePolicy {
         }
     }
 
-    fn apply(&self, pod: &mut Value, container: &mut Value, policy: &Option<String>) {
+    /// Set `policy` on the first container of the pod spec `pod`, and the pull secrets.
+    fn apply(&self, pod: &mut Value, policy: &Option<String>) {
         if let Some(p) = policy {
-            container["imagePullPolicy"] = json!(p);
+            pod["containers"][0]["imagePullPolicy"] = json!(p);
         }
         if !self.pull_secrets.is_empty() {
             pod["imagePullSecrets"] = self
@@ -298,13 +299,10 @@ pub fn shard_objects(job: &JobRef, n: u32, image: &str, images: &ImagePolicy) ->
         },
     });
     let mut sts = sts;
-    let mut container = sts["spec"]["template"]["spec"]["containers"][0].take();
     images.apply(
         &mut sts["spec"]["template"]["spec"],
-        &mut container,
         &images.redis_pull_policy,
     );
-    sts["spec"]["template"]["spec"]["containers"][0] = container;
     let svc = json!({
         "apiVersion": "v1",
         "kind": "Service",
@@ -451,13 +449,10 @@ pub fn worker_deployment(
             },
         },
     });
-    let mut container = d["spec"]["template"]["spec"]["containers"][0].take();
     images.apply(
         &mut d["spec"]["template"]["spec"],
-        &mut container,
         &images.worker_pull_policy,
     );
-    d["spec"]["template"]["spec"]["containers"][0] = container;
     d
 }
 
