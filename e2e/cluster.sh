@@ -6,17 +6,27 @@
 # OwnerReferencesPermissionEnforcement, an audit log),
 # kube-controller-manager (every default controller: garbage collector, namespace,
 # Deployment, ReplicaSet, StatefulSet, service-account and token controllers) and
-# kube-scheduler. No node: pods are created and stay Pending (issue 14 adds one).
+# kube-scheduler. Without --node, pods are created and stay Pending; with it, a node
+# runs them (e2e/cluster/node.sh: containerd, runc, CNI, kubelet, kube-proxy, CoreDNS),
+# with the locally built images imported, the in-cluster S3 server and the chart
+# installed.
 #
-#   bash e2e/cluster.sh up     # build what is missing (cached), start, wait for /readyz
-#   bash e2e/cluster.sh env    # print export lines: KUBECONFIG, PATH (kubectl, helm)
+#   bash e2e/cluster.sh up [--node] # build what is missing (cached), start, wait until ready;
+#                                   # with --node on a running node cluster: reuse it,
+#                                   # re-import changed images, upgrade the chart
+#   bash e2e/cluster.sh env    # print export lines: KUBECONFIG, PATH (kubectl, helm), and
+#                              # with a node the in-cluster S3 (AWS_*) and RAYFARM_E2E_*
 #   bash e2e/cluster.sh down   # stop every process it started; nothing is left behind
 #   bash e2e/cluster.sh status # which components run
 #
-# Everything it writes goes to e2e/out/cluster/ (certificates, kubeconfigs, etcd's data,
-# logs, the audit log); `up` after `down` starts from an empty etcd. Ports (loopback
-# only): RAYFARM_E2E_APISERVER_PORT (default 6443), RAYFARM_E2E_ETCD_PORT (2379; the
-# peer port is the next one). Works as root and as any user that may bind them.
+# Everything the control plane writes goes to e2e/out/cluster/ (certificates,
+# kubeconfigs, etcd's data, logs, the audit log); the node's state goes to
+# /var/lib/rayfarm-e2e (RAYFARM_E2E_NODE_ROOT); `up` after `down` starts from an empty
+# etcd. Ports: RAYFARM_E2E_APISERVER_PORT (default 6443), RAYFARM_E2E_ETCD_PORT (2379;
+# the peer port is the next one), on loopback only, except that with --node the
+# apiserver listens on every address (pods reach it at the machine's address) and the
+# kubelet on the machine's address (10250). Without --node it works as any user that
+# may bind the ports; the node needs root.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 out="$here/out/cluster"
@@ -28,6 +38,8 @@ etcd_port=${RAYFARM_E2E_ETCD_PORT:-2379}
 etcd_peer=$((etcd_port + 1))
 server="https://127.0.0.1:$api_port"
 components=(etcd kube-apiserver kube-controller-manager kube-scheduler)
+# shellcheck source=e2e/cluster/node.sh
+. "$here/cluster/node.sh"
 
 die() { echo "cluster.sh: $*" >&2; exit 1; }
 
@@ -80,6 +92,7 @@ EOF
 }
 
 make_pki() {
+    local extra_ip=${1:+,IP:$1}
     rm -rf "$pki"
     mkdir -p "$pki"
     openssl genrsa -out "$pki/ca.key" 2048 2>/dev/null
@@ -87,7 +100,7 @@ make_pki() {
         -sha256 -out "$pki/ca.crt" 2>/dev/null
     # 10.0.0.1: the first address of the service range (the `kubernetes` Service).
     cert apiserver "/CN=kube-apiserver" \
-        "IP:127.0.0.1,IP:10.0.0.1,DNS:localhost,DNS:kubernetes,DNS:kubernetes.default,DNS:kubernetes.default.svc,DNS:kubernetes.default.svc.cluster.local"
+        "IP:127.0.0.1,IP:10.0.0.1$extra_ip,DNS:localhost,DNS:kubernetes,DNS:kubernetes.default,DNS:kubernetes.default.svc,DNS:kubernetes.default.svc.cluster.local"
     cert admin "/O=system:masters/CN=rayfarm-e2e-admin"
     cert controller-manager "/CN=system:kube-controller-manager"
     cert scheduler "/CN=system:kube-scheduler"
@@ -143,7 +156,15 @@ check_port() {
 }
 
 up() {
-    for c in "${components[@]}"; do
+    local node=0 ip=""
+    [ "${1:-}" = --node ] && node=1
+    if [ $node = 1 ] && [ -f "$run/node" ] && status >/dev/null 2>&1; then
+        echo "cluster.sh: reusing the running cluster and node"
+        node_addons
+        echo "cluster.sh: images and chart up to date"
+        return 0
+    fi
+    for c in "${components[@]}" "${node_components[@]}"; do
         alive "$c" && die "$c is already running (pid $(cat "$run/$c.pid")); 'bash e2e/cluster.sh down' first"
     done
     command -v openssl >/dev/null || die "openssl is needed for the cluster's certificates"
@@ -153,12 +174,19 @@ up() {
     check_port "$etcd_peer" ETCD_PORT
     check_port 10257 "(controller-manager's 10257)"
     check_port 10259 "(scheduler's 10259)"
+    if [ $node = 1 ]; then
+        node_prereqs
+        ip=$(node_ip)
+        check_port 10250 "(kubelet's 10250)"
+        [ -e "$node_root" ] && die "$node_root exists (a node left running?): 'bash e2e/cluster.sh down' first"
+    fi
     local bin
     bin=$(bin_dir)
     rm -rf "$out"
     mkdir -p "$logs" "$run" "$out/etcd"
     echo "$bin" >"$run/bin"
-    make_pki
+    make_pki "$ip"
+    [ $node = 1 ] && echo node >"$run/node"
     cat >"$out/audit-policy.yaml" <<'EOF'
 # Every request of a service account at Metadata level (who, verb, resource, code): the
 # e2e tests read the verbs the operator used from it. Others are not logged.
@@ -186,15 +214,18 @@ EOF
     done
     # The endpoint reconciler publishes the advertise address as the `kubernetes`
     # Service's endpoint, which may not be a loopback address: with the apiserver on
-    # loopback only, there is no such endpoint to publish (pods come with issue 14).
+    # loopback only, there is no such endpoint to publish; with a node, pods reach it at
+    # the machine's address.
+    local addr=(--bind-address 127.0.0.1 --advertise-address 127.0.0.1 --endpoint-reconciler-type none)
+    [ $node = 1 ] && addr=(--bind-address 0.0.0.0 --advertise-address "$ip")
     start kube-apiserver "$bin/kube-apiserver" \
         --etcd-servers "http://127.0.0.1:$etcd_port" \
-        --bind-address 127.0.0.1 --advertise-address 127.0.0.1 --secure-port "$api_port" \
-        --endpoint-reconciler-type none \
+        "${addr[@]}" --secure-port "$api_port" \
         --tls-cert-file "$pki/apiserver.crt" --tls-private-key-file "$pki/apiserver.key" \
         --client-ca-file "$pki/ca.crt" \
         --kubelet-client-certificate "$pki/apiserver-kubelet-client.crt" \
         --kubelet-client-key "$pki/apiserver-kubelet-client.key" \
+        --kubelet-preferred-address-types InternalIP,Hostname \
         --authorization-mode Node,RBAC \
         --enable-admission-plugins NodeRestriction,OwnerReferencesPermissionEnforcement \
         --service-account-issuer https://kubernetes.default.svc.cluster.local \
@@ -244,9 +275,17 @@ EOF
         sleep 0.2
     done
     echo "cluster.sh: control plane up in $((SECONDS - t0)) s at $server (kubeconfig $out/admin.kubeconfig)"
+    if [ $node = 1 ]; then
+        node_up "$bin" "$ip"
+        echo "cluster.sh: node $node_name, images, CoreDNS, S3 and the chart up in $((SECONDS - t0)) s"
+    fi
 }
 
 down() {
+    if [ -f "$run/node" ] || [ -e "$node_root" ]; then
+        node_down
+        rm -f "$run/node"
+    fi
     local pids=()
     for c in kube-scheduler kube-controller-manager kube-apiserver etcd; do
         [ -f "$run/$c.pid" ] || continue
@@ -277,24 +316,35 @@ down() {
 }
 
 status() {
-    local n=0
-    for c in "${components[@]}"; do
+    local n=0 all=("${components[@]}")
+    [ -f "$run/node" ] && all+=("${node_components[@]}")
+    for c in "${all[@]}"; do
         if alive "$c"; then echo "$c running (pid $(cat "$run/$c.pid"))"; n=$((n + 1))
         else echo "$c stopped"; fi
     done
-    [ $n -eq ${#components[@]} ]
+    [ $n -eq ${#all[@]} ]
 }
 
 env_lines() {
     [ -f "$run/bin" ] || die "no cluster here; 'bash e2e/cluster.sh up' first"
     echo "export KUBECONFIG=$out/admin.kubeconfig"
     echo "export PATH=$(cat "$run/bin"):\$PATH"
+    if [ -f "$run/node" ] && [ -f "$out/s3.env" ]; then
+        # shellcheck disable=SC1091
+        . "$out/s3.env"
+        echo "export AWS_ENDPOINT_URL=http://$s3_ip:9000"
+        echo "export AWS_ACCESS_KEY_ID=$S3_KEY"
+        echo "export AWS_SECRET_ACCESS_KEY=$S3_SECRET"
+        echo "export AWS_REGION=us-east-1"
+        echo "export RAYFARM_E2E_NAMESPACE=$e2e_ns"
+        echo "export RAYFARM_E2E_S3_SECRET=rayfarm-s3"
+    fi
 }
 
 case ${1:-} in
-    up) up ;;
+    up) shift; up "$@" ;;
     down) down ;;
     env) env_lines ;;
     status) status ;;
-    *) echo "usage: bash e2e/cluster.sh up|down|env|status" >&2; exit 2 ;;
+    *) echo "usage: bash e2e/cluster.sh up [--node]|down|env|status" >&2; exit 2 ;;
 esac

@@ -212,6 +212,9 @@ async fn run(cli: Cli) -> Result<()> {
                 InProcess {
                     host: grpc_host,
                     metrics: Some((metrics, bound)),
+                    metrics_linger: Duration::from_secs(
+                        rayfarm_operator::platform::kubernetes::METRICS_LINGER_SECONDS,
+                    ),
                 },
                 OperatorConfig {
                     worker_image,

@@ -8,9 +8,9 @@ use crate::crd::{
 use crate::platform::{
     JobRef, JobRuntime, Orchestrators, Platform, PlatformError, Pool, WorkerSetup,
 };
-use rayfarm_orchestrator::plan::{JobPlan, Progress};
+use rayfarm_orchestrator::plan::{JobPlan, JobResult, Progress};
 use rayfarm_render::distributed::allocate::CostModel;
-use rayfarm_render::distributed::job::{ProfilePass, apply_overrides, services_of};
+use rayfarm_render::distributed::job::{ProfilePass, RunStats, apply_overrides, services_of};
 use rayfarm_render::prepared::{Manifest, parse_manifest};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -101,6 +101,8 @@ struct Running {
     /// The finished job's encoded outputs, and the failed attempts at writing them.
     output: Option<Arc<OutputFiles>>,
     output_failures: u32,
+    /// Workers gone so far that have an Event.
+    departures_reported: usize,
 }
 
 /// The reconciler's context: the platform, the orchestrators and the running jobs.
@@ -561,6 +563,7 @@ async fn start<P: Platform, O: Orchestrators>(
         rate: 0.0,
         output: None,
         output_failures: 0,
+        departures_reported: 0,
     };
     // From here the job is running: a failed call below is retried by the next
     // reconcile, with this orchestrator.
@@ -612,6 +615,34 @@ async fn scene_failed<P: Platform>(
     Ok(Next::AwaitChange)
 }
 
+/// Events for the workers gone from the job since the last look, as the orchestrator
+/// saw them: a Warning `WorkerLost` for one declared dead (killed, OOM, node or network
+/// gone: its bags are redone), a Normal `WorkerLeft` for one that left on SIGTERM (a pod
+/// deleted, evicted or scaled away: it committed its work first). A pod deleted leaves
+/// no failed container behind for [`report_worker_failures`] to see.
+async fn report_departures<P: Platform, O: Orchestrators>(
+    ctx: &Ctx<P, O>,
+    job: &JobRef,
+    run: &mut Running,
+) {
+    let gone = run.rt.departures(run.departures_reported);
+    if gone.is_empty() {
+        return;
+    }
+    run.departures_reported += gone.len();
+    ctx.put_job(&job.uid, run.clone());
+    for d in gone {
+        let (reason, then) = if d.dead {
+            ("WorkerLost", "its bags are reassigned")
+        } else {
+            ("WorkerLeft", "its committed work is kept")
+        };
+        ctx.platform
+            .event(job, d.dead, reason, &format!("{}; {then}", d.what))
+            .await;
+    }
+}
+
 /// Events for the worker pods that failed since the last look (their bags are redone).
 async fn report_worker_failures<P: Platform>(p: &P, job: &JobRef) -> Result<(), PlatformError> {
     for f in p.worker_failures(job).await? {
@@ -658,6 +689,9 @@ async fn succeeded<P: Platform, O: Orchestrators>(
             let Some(result) = run.rt.take_result() else {
                 return Ok(Next::Requeue(ctx.config.poll));
             };
+            // Handed over once: the job's own totals are reported now, once.
+            p.event(job, false, "Rendered", &rendered_note(&result))
+                .await;
             let files =
                 Arc::new(encode_outputs(&job.name, &result.image).map_err(PlatformError::from)?);
             run.output = Some(files.clone());
@@ -676,7 +710,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
                 paths_done: total,
                 paths_total: total,
                 percent: "100%".into(),
-                paths_per_second: run.rate,
+                paths_per_second: run.rate.round(),
             });
             p.cleanup(job).await?;
             set_phase(p, job, st, "Succeeded", &format!("wrote {url}")).await?;
@@ -703,6 +737,43 @@ async fn succeeded<P: Platform, O: Orchestrators>(
     }
     ctx.drop_job(&job.uid);
     Ok(Next::AwaitChange)
+}
+
+/// The note of the `Rendered` event: the job's own totals over its phases (profiling,
+/// then render), as `paths=N seconds=S bytesSent=B bytesReceived=R rays=N
+/// phases=profiling+render`. The first three are what the dashboard's rate panels
+/// integrate to over the job:
+///
+/// - `paths`: camera paths the workers generated ([`RunStats::paths`]; in a complete
+///   phase each finished once), counted by the orchestrator's
+///   `rayfarm_paths_completed_total` as the accepted acknowledgements' finished paths;
+/// - `bytesSent`: bytes of the bags the workers sealed, headers and compressed payloads
+///   ([`RunStats::bytes_compressed`]), the workers' `rayfarm_bytes_sent_total`;
+/// - `bytesReceived`: bytes of every bag the scheduler was given, the camera bags and
+///   the workers' output (`orchestrator.total.bytes`; each bag is processed once), the
+///   workers' `rayfarm_bytes_received_total`;
+/// - `seconds`: the phases' wall time; `rays`: closest-hit and shadow rays (as
+///   `rayfarm render --stats` counts them; not what `rayfarm_rays_traced_total` counts).
+///
+/// `paths` and `bytesSent` sum the workers' reports: exact when no worker died (a dead
+/// worker's report is lost, the counters it was scraped with are not).
+fn rendered_note(result: &JobResult) -> String {
+    let profile = result.profile.as_ref().map(|(p, _)| &p.run);
+    let runs: Vec<_> = profile.into_iter().chain([&result.render.run]).collect();
+    let sum = |f: fn(&RunStats) -> u64| runs.iter().copied().map(f).sum::<u64>();
+    format!(
+        "paths={} seconds={:.2} bytesSent={} bytesReceived={} rays={} phases={}",
+        sum(|r| r.paths),
+        runs.iter().map(|r| r.seconds).sum::<f64>(),
+        sum(|r| r.bytes_compressed),
+        sum(|r| r.orchestrator.total.bytes),
+        sum(|r| r.closest_rays + r.shadow_rays),
+        if profile.is_some() {
+            "profiling+render"
+        } else {
+            "render"
+        },
+    )
 }
 
 /// Profiling or Rendering: keep the pools running (re-applied when one was deleted),
@@ -740,6 +811,7 @@ async fn running<P: Platform, O: Orchestrators>(
     if !run.applied || ctx.platform.pools_missing(job, &run.pools) {
         apply_pools(rj, job, ctx, &mut run).await?;
     }
+    report_departures(ctx, job, &mut run).await;
     let phase = if run.allocation.is_some() {
         "Rendering"
     } else {
@@ -764,7 +836,7 @@ async fn running<P: Platform, O: Orchestrators>(
                 .checked_div(pr.paths_total)
                 .unwrap_or(0)
         ),
-        paths_per_second: (run.rate * 10.0).round() / 10.0,
+        paths_per_second: run.rate.round(),
     });
     st.allocation = run.allocation.clone();
     if changed {
@@ -857,16 +929,29 @@ pub struct InProcess {
         Arc<rayfarm_telemetry::metrics::Metrics>,
         std::net::SocketAddr,
     )>,
+    /// How long a dropped job's series stay on `/metrics` (its last counts must reach
+    /// a scraper that polls less often than the job's last seconds).
+    pub metrics_linger: Duration,
 }
 
-struct Live(rayfarm_orchestrator::grpc::Handle);
+struct Live(rayfarm_orchestrator::grpc::Handle, Duration);
 
 impl Drop for Live {
     /// The operator dropped the job (finished, failed, deleted, suspended, or lost to an
-    /// error): its orchestrator stops serving, so the port is free for the next job and
-    /// the job's state and metric series do not linger.
+    /// error): its orchestrator stops serving at once, so the port is free for the next
+    /// job; its state and metric series go after the linger (a clone of the handle keeps
+    /// them), so that the final counts are scraped.
     fn drop(&mut self) {
         self.0.shutdown();
+        if !self.1.is_zero()
+            && let Ok(rt) = tokio::runtime::Handle::try_current()
+        {
+            let (keep, linger) = (self.0.clone(), self.1);
+            rt.spawn(async move {
+                tokio::time::sleep(linger).await;
+                drop(keep);
+            });
+        }
     }
 }
 
@@ -882,6 +967,9 @@ impl JobRuntime for Live {
     }
     fn stop(&self, why: &str) {
         self.0.fail(why.to_string());
+    }
+    fn departures(&self, seen: usize) -> Vec<rayfarm_orchestrator::grpc::Departure> {
+        self.0.departures(seen)
     }
 }
 
@@ -908,7 +996,7 @@ impl Orchestrators for InProcess {
         }
         .map_err(PlatformError::Orchestrator)?;
         let port = h.addr.port();
-        Ok((Box::new(Live(h)), port))
+        Ok((Box::new(Live(h, self.metrics_linger)), port))
     }
 }
 

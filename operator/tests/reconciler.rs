@@ -9,6 +9,7 @@ use rayfarm_operator::crd::{RenderJob, RenderJobSpec};
 use rayfarm_operator::platform::kubernetes::Kube;
 use rayfarm_operator::platform::{JobRuntime, Orchestrators, PlatformError};
 use rayfarm_operator::reconcile::{Ctx, FINALIZER, Next, OperatorConfig, reconcile};
+use rayfarm_orchestrator::grpc::Departure;
 use rayfarm_orchestrator::plan::{JobPlan, JobResult, PhaseResult, Progress};
 use rayfarm_render::distributed::allocate::Allocation;
 use rayfarm_render::distributed::job::RunStats;
@@ -148,6 +149,8 @@ struct Script {
     result: Mutex<Option<JobResult>>,
     plans: Mutex<Vec<JobPlan>>,
     stopped: Mutex<Vec<String>>,
+    /// The workers gone so far.
+    gone: Mutex<Vec<Departure>>,
 }
 
 struct Fake(Arc<Script>);
@@ -171,6 +174,16 @@ impl JobRuntime for Fake {
     }
     fn stop(&self, why: &str) {
         self.0.stopped.lock().unwrap().push(why.into());
+    }
+    fn departures(&self, seen: usize) -> Vec<Departure> {
+        self.0
+            .gone
+            .lock()
+            .unwrap()
+            .iter()
+            .skip(seen)
+            .cloned()
+            .collect()
     }
 }
 
@@ -531,14 +544,23 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
         rgb: vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125],
     };
     let m = e.script.plans.lock().unwrap()[0].manifest.clone();
-    let run = RunStats::from_reports(&m, 1.0, Vec::new(), BagScheduler::new(1).stats());
+    // What the two phases measured (the figures the dashboards integrate to).
+    let phase = |paths, seconds, sent, received, closest, shadow| {
+        let mut run = RunStats::from_reports(&m, seconds, Vec::new(), BagScheduler::new(1).stats());
+        run.paths = paths;
+        run.bytes_compressed = sent;
+        run.orchestrator.total.bytes = received;
+        run.closest_rays = closest;
+        run.shadow_rays = shadow;
+        PhaseResult { run, deaths: 0 }
+    };
     *e.script.result.lock().unwrap() = Some(JobResult {
         image: img,
         film: rayfarm_render::film::PixelBuffer::new(glam::UVec2::new(2, 1)),
         sample_counts: vec![1, 1],
         allocation: allocation(),
-        profile: None,
-        render: PhaseResult { run, deaths: 0 },
+        profile: Some((phase(600, 0.5, 1000, 1100, 900, 300), Vec::new())),
+        render: phase(256_000, 12.25, 40_000, 42_000, 500_000, 200_000),
         events: Vec::new(),
     });
     *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
@@ -548,6 +570,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
         calls(&log),
         vec![
             format!("GET {NS}/pods"),
+            format!("POST {EVENTS}"),
             format!("DELETE {APPS}/deployments"),
             format!("DELETE {APPS}/statefulsets"),
             format!("DELETE {NETPOL}"),
@@ -557,12 +580,24 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
             format!("POST {EVENTS}"),
         ]
     );
+    // The job's own totals, summed over both phases, before the job is Succeeded.
+    let rendered = &log[1].body;
+    assert_eq!(rendered["type"], "Normal");
+    assert_eq!(rendered["reason"], "Rendered");
+    assert_eq!(
+        rendered["note"],
+        "paths=256600 seconds=12.75 bytesSent=41000 bytesReceived=43100 rays=701200 \
+         phases=profiling+render"
+    );
+    assert_eq!(rendered["regarding"]["kind"], "RenderJob");
+    assert_eq!(rendered["regarding"]["name"], "gallery");
+    assert_eq!(log[8].body["reason"], "Succeeded");
     assert!(
-        log[1]
+        log[2]
             .query
             .contains("labelSelector=rayfarm.dev%2Fjob%3Dgallery")
     );
-    let st = &log[6].body["status"];
+    let st = &log[7].body["status"];
     assert_eq!(st["phase"], "Succeeded");
     let url = st["outputUrl"].as_str().unwrap();
     assert!(url.ends_with("/gallery.exr"), "{url}");
@@ -614,6 +649,64 @@ async fn a_worker_pod_failure_is_reported_and_the_job_continues() {
     );
     assert_eq!(log[2].body["status"]["phase"], "Rendering");
     assert_eq!(log[2].body["status"]["progress"]["pathsDone"], 400);
+}
+
+#[tokio::test]
+async fn each_worker_gone_gets_one_event_naming_it() {
+    // A pod deleted leaves no failed container behind: only the orchestrator sees the
+    // worker go (declared dead, or left on SIGTERM). Each is reported once.
+    let e = env();
+    let rj = start(&e).await;
+    let rj = to_rendering(&e, rj).await;
+    e.script.gone.lock().unwrap().extend([
+        Departure {
+            what: "worker 3 (gallery-accum-7f-x2, pid 1) declared dead: disconnected; \
+                   it hosted accum"
+                .into(),
+            dead: true,
+        },
+        Departure {
+            what: "worker 4 (gallery-trace-0-9c-k1, pid 1) left (SIGTERM); it hosted trace[0]"
+                .into(),
+            dead: false,
+        },
+    ]);
+    *e.script.progress.lock().unwrap() = Some(progress("rendering", 400));
+    assert!(matches!(
+        reconcile(&rj, &e.ctx).await.unwrap(),
+        Next::Requeue(_)
+    ));
+    let log = take_log(&e);
+    let with = |reason: &str| -> Vec<serde_json::Value> {
+        log.iter()
+            .filter(|c| c.body["reason"] == reason)
+            .map(|c| c.body.clone())
+            .collect()
+    };
+    let lost = with("WorkerLost");
+    assert_eq!(lost.len(), 1, "{:?}", calls(&log));
+    assert_eq!(lost[0]["type"], "Warning");
+    let note = lost[0]["note"].as_str().unwrap();
+    assert!(note.contains("gallery-accum-7f-x2"), "{note}");
+    assert!(note.contains("its bags are reassigned"), "{note}");
+    let left = with("WorkerLeft");
+    assert_eq!(left.len(), 1, "{:?}", calls(&log));
+    assert_eq!(left[0]["type"], "Normal");
+    assert!(
+        left[0]["note"]
+            .as_str()
+            .unwrap()
+            .contains("gallery-trace-0-9c-k1")
+    );
+    // The next look has nothing new to report.
+    let rj = with_status(&e, rj);
+    reconcile(&rj, &e.ctx).await.unwrap();
+    assert!(
+        !take_log(&e)
+            .iter()
+            .any(|c| c.body["reason"] == "WorkerLost" || c.body["reason"] == "WorkerLeft"),
+        "reported twice"
+    );
 }
 
 #[tokio::test]
@@ -800,6 +893,18 @@ async fn a_failed_api_call_mid_render_keeps_the_render() {
     assert!(reconcile(&rj, &e.ctx).await.is_err());
     assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
     assert_eq!(status_of(&e)["phase"], "Succeeded");
+    // The job's totals were reported once, by the reconcile that took the result.
+    let rendered: Vec<Value> = take_log(&e)
+        .into_iter()
+        .filter(|r| r.path == EVENTS && r.body["reason"] == "Rendered")
+        .map(|r| r.body["note"].clone())
+        .collect();
+    assert_eq!(
+        rendered,
+        vec![json!(
+            "paths=0 seconds=1.00 bytesSent=0 bytesReceived=0 rays=0 phases=render"
+        )]
+    );
     let exr = rayfarm_render::imageio::read_image(
         &e.out.join("gallery.exr"),
         rayfarm_render::imageio::ColorEncoding::Linear,

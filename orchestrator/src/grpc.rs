@@ -149,7 +149,7 @@ impl Api for Svc {
 
     async fn leave(&self, r: Request<LeaveRequest>) -> Result<Response<LeaveReply>, Status> {
         let r = r.into_inner();
-        self.with(|s| s.remove(r.worker_id, &format!("left ({})", r.reason), true))?;
+        self.with(|s| s.remove(r.worker_id, &format!("{LEFT}{})", r.reason), true))?;
         Ok(Response::new(LeaveReply {}))
     }
 }
@@ -304,7 +304,7 @@ async fn watchdog(h: Handle, shards: Shards) {
                 })
                 .collect();
             for (id, why) in dead {
-                s.remove(id, &format!("declared dead: {why}"), false);
+                s.remove(id, &format!("{DECLARED_DEAD}{why}"), false);
             }
             let stall = s.plan.stall_after;
             if s.last_progress.elapsed() > stall {
@@ -331,6 +331,20 @@ async fn watchdog(h: Handle, shards: Shards) {
     }
 }
 
+/// How the event of a worker's death reads (`worker 3 (NAME, pid P) declared dead: ...`).
+const DECLARED_DEAD: &str = "declared dead: ";
+/// How the event of a worker's clean leave reads (`worker 3 (NAME, pid P) left (SIGTERM)`).
+const LEFT: &str = "left (";
+
+/// A worker gone from a job ([`Handle::departures`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Departure {
+    /// `worker ID (NAME, pid P) declared dead: WHY; it hosted ...` or `... left (WHY); ...`.
+    pub what: String,
+    /// Declared dead (its unacknowledged bags are redone); else it left after committing.
+    pub dead: bool,
+}
+
 impl Handle {
     /// Stop serving: the gRPC server closes its port (so the next job, a resume or a
     /// re-created job can bind it) and the watchdog ends; once the last handle is
@@ -354,6 +368,30 @@ impl Handle {
                 error: Some("state lock poisoned".into()),
             },
         }
+    }
+
+    /// The workers gone so far, skipping the first `seen`: each declared dead (its
+    /// stream closed, or its heartbeats stopped) or left (SIGTERM: a pod deleted or
+    /// scaled away), with a line naming the worker (its pod on Kubernetes) and what it
+    /// hosted: what an operator reports as they happen.
+    pub fn departures(&self, seen: usize) -> Vec<Departure> {
+        self.state
+            .lock()
+            .map(|s| {
+                s.events
+                    .iter()
+                    .filter_map(|e| {
+                        let dead = e.contains(DECLARED_DEAD);
+                        let left = e.contains(&format!(") {LEFT}"));
+                        (dead || left).then(|| Departure {
+                            what: e.clone(),
+                            dead,
+                        })
+                    })
+                    .skip(seen)
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// Pids of the registered workers.

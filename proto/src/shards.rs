@@ -8,6 +8,7 @@
 
 use redis::AsyncCommands;
 use redis::aio::{ConnectionManager, ConnectionManagerConfig};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 /// Why a shard operation failed; names the shard.
@@ -28,6 +29,14 @@ pub enum ShardError {
         url: String,
         /// The Redis error or the deadline.
         msg: String,
+    },
+    /// The shard answers, but it is another Redis server than the one the job started
+    /// with (its `run_id` changed: a restarted process, or a replaced pod at the same
+    /// address): whatever it held is gone.
+    #[error("ray-queue shard {url} restarted (its run_id changed) and lost the bags it held")]
+    Restarted {
+        /// The shard.
+        url: String,
     },
     /// A bag that must be on its shard is not.
     #[error("bag {id:016x} is missing from ray-queue shard {url}")]
@@ -88,6 +97,8 @@ pub struct Shards {
     urls: Vec<String>,
     conns: Vec<ConnectionManager>,
     deadline: Duration,
+    /// Each shard's `run_id` as first seen by [`Shards::ping`] (shared by clones).
+    run_ids: Arc<Mutex<Vec<Option<String>>>>,
 }
 
 impl Shards {
@@ -120,6 +131,7 @@ impl Shards {
         }
         Ok(Shards {
             urls: urls.iter().map(|u| redact(u)).collect(),
+            run_ids: Arc::new(Mutex::new(vec![None; conns.len()])),
             conns,
             deadline,
         })
@@ -244,12 +256,27 @@ impl Shards {
             })
     }
 
-    /// Answer a `PING` from every shard, or name the first that does not.
+    /// Check that every shard answers and is still the server it was at the first
+    /// check (same `run_id`): names the first that does not answer, or that restarted
+    /// (the connection reconnects by itself, so a restarted shard would otherwise look
+    /// healthy while the bags it held are gone).
     pub async fn ping(&self) -> Result<(), ShardError> {
         for s in 0..self.len() {
             let mut c = self.conns[s].clone();
-            self.timed(s, redis::cmd("PING").query_async::<String>(&mut c))
+            let text: String = self
+                .timed(s, redis::cmd("INFO").arg("server").query_async(&mut c))
                 .await?;
+            let id = parse_run_id(&text);
+            let mut ids = self.run_ids.lock().unwrap_or_else(|e| e.into_inner());
+            match (&ids[s], id) {
+                (Some(first), Some(now)) if *first != now => {
+                    return Err(ShardError::Restarted {
+                        url: self.urls[s].clone(),
+                    });
+                }
+                (None, now) => ids[s] = now,
+                _ => {}
+            }
         }
         Ok(())
     }
@@ -306,6 +333,13 @@ fn unreachable(url: &str, msg: &str) -> ShardError {
         url: url.to_string(),
         msg: msg.to_string(),
     }
+}
+
+/// The `run_id` of an `INFO` reply: random per Redis process start.
+fn parse_run_id(text: &str) -> Option<String> {
+    text.lines()
+        .find_map(|l| l.trim().strip_prefix("run_id:"))
+        .map(str::to_string)
 }
 
 /// The counters of an `INFO all` reply that the statistics use.

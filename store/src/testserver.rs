@@ -1,4 +1,4 @@
-//! An in-process S3 server for tests (feature `test-server`).
+//! S3 servers for tests and for the e2e cluster (feature `test-server`).
 //!
 //! Tests of this crate and of programs that use it (e.g. `rayfarm prepare --out
 //! s3://...` run as a child process) need a real S3 API with real SigV4 checking, without
@@ -7,8 +7,13 @@
 //! It records every authenticated request ([`TestS3::requests`]) and can fail chosen
 //! ones ([`TestS3::fail_requests`]), so tests can check how a client splits large blobs
 //! and how it handles a failure in the middle of an upload.
+//!
+//! [`FsServer`] is the same server without the test hooks, for callers that bring their
+//! own runtime and listener: the `rayfarm-s3` binary serves a directory with it in the
+//! e2e cluster, where it stands in for MinIO.
 
 use std::future::Future;
+use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::pin::Pin;
@@ -23,6 +28,113 @@ use s3s::auth::SimpleAuth;
 use s3s::service::{S3Service, S3ServiceBuilder};
 
 use super::s3::{S3Config, S3Store, StaticCredentials};
+
+/// Why an [`FsServer`] could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// A bucket name that S3 does not allow (3-63 characters of lowercase letters,
+    /// digits, `.` and `-`, starting and ending with a letter or digit, not an IP
+    /// address): it would not be a safe directory name either.
+    #[error(
+        "invalid bucket name '{0}': S3 bucket names are 3-63 characters of lowercase \
+         letters, digits, '.' and '-', starting and ending with a letter or digit"
+    )]
+    InvalidBucket(String),
+    /// The root or a bucket directory cannot be created or opened.
+    #[error("{path}: {source}")]
+    Io {
+        /// The directory.
+        path: PathBuf,
+        /// The file-system error.
+        #[source]
+        source: io::Error,
+    },
+}
+
+/// An S3-compatible server for a directory: each bucket is a subdirectory of the root
+/// and each object a file (`s3s-fs`), and only requests signed (SigV4) with the one
+/// access key and secret it was built with are served.
+pub struct FsServer {
+    service: S3Service,
+}
+
+impl FsServer {
+    /// A server for the buckets under `root`, creating `root` and each of `buckets` that
+    /// is missing (existing buckets and their objects are kept; buckets created later
+    /// through the API are served too).
+    pub fn new<'a>(
+        root: &Path,
+        buckets: impl IntoIterator<Item = &'a str>,
+        access_key: &str,
+        secret_key: &str,
+    ) -> Result<FsServer, ServerError> {
+        Self::build(root, buckets, access_key, secret_key, None)
+    }
+
+    /// [`FsServer::new`] with an optional access hook replacing s3s's default rule.
+    fn build<'a>(
+        root: &Path,
+        buckets: impl IntoIterator<Item = &'a str>,
+        access_key: &str,
+        secret_key: &str,
+        access: Option<Recorder>,
+    ) -> Result<FsServer, ServerError> {
+        let io_err = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| ServerError::Io { path, source }
+        };
+        std::fs::create_dir_all(root).map_err(io_err(root))?;
+        for bucket in buckets {
+            if !s3s::path::check_bucket_name(bucket) {
+                return Err(ServerError::InvalidBucket(bucket.to_string()));
+            }
+            let dir = root.join(bucket);
+            std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        }
+        let fs = s3s_fs::FileSystem::new(root).map_err(|e| ServerError::Io {
+            path: root.to_path_buf(),
+            source: io::Error::other(format!("{e:?}")),
+        })?;
+        let mut b = S3ServiceBuilder::new(fs);
+        b.set_auth(SimpleAuth::from_single(access_key, secret_key));
+        if let Some(access) = access {
+            b.set_access(access);
+        }
+        Ok(FsServer { service: b.build() })
+    }
+
+    /// Accepts connections on `listener` until `shutdown` completes, serving each on its
+    /// own task (HTTP/1.1 or HTTP/2). Connections still open when it returns keep being
+    /// served until the runtime drops their tasks.
+    pub async fn serve(
+        self,
+        listener: tokio::net::TcpListener,
+        shutdown: impl Future<Output = ()>,
+    ) {
+        let http = ConnBuilder::new(TokioExecutor::new());
+        let mut shutdown = std::pin::pin!(shutdown);
+        loop {
+            tokio::select! {
+                accepted = listener.accept() => match accepted {
+                    Ok((socket, _)) => {
+                        let conn = http
+                            .serve_connection(TokioIo::new(socket), self.service.clone())
+                            .into_owned();
+                        tokio::spawn(async move {
+                            let _ = conn.await;
+                        });
+                    }
+                    Err(e) => {
+                        // Out of file descriptors and the like: wait instead of spinning.
+                        tracing::warn!("S3 server: accept failed: {e}");
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                },
+                () = &mut shutdown => break,
+            }
+        }
+    }
+}
 
 /// A running in-process S3 server with one bucket; dropping it stops the server.
 pub struct TestS3 {
@@ -57,17 +169,15 @@ impl TestS3 {
     /// this is test support, and a test cannot go on without its server.
     pub fn start(root_dir: &Path) -> TestS3 {
         let bucket = Self::BUCKET.to_string();
-        std::fs::create_dir_all(root_dir.join(&bucket))
-            .unwrap_or_else(|e| panic!("TestS3: cannot create {}: {e}", root_dir.display()));
-        let fs = s3s_fs::FileSystem::new(root_dir)
-            .unwrap_or_else(|e| panic!("TestS3: s3s-fs on {}: {e:?}", root_dir.display()));
         let shared = Arc::new(Shared::default());
-        let service = {
-            let mut b = S3ServiceBuilder::new(fs);
-            b.set_auth(SimpleAuth::from_single(Self::ACCESS_KEY, Self::SECRET_KEY));
-            b.set_access(Recorder(shared.clone()));
-            b.build()
-        };
+        let server = FsServer::build(
+            root_dir,
+            [bucket.as_str()],
+            Self::ACCESS_KEY,
+            Self::SECRET_KEY,
+            Some(Recorder(shared.clone())),
+        )
+        .unwrap_or_else(|e| panic!("TestS3: {e}"));
         let listener = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.set_nonblocking(true).map(|()| l))
             .unwrap_or_else(|e| panic!("TestS3: cannot listen on 127.0.0.1: {e}"));
@@ -84,7 +194,17 @@ impl TestS3 {
                     .enable_all()
                     .build()
                     .unwrap_or_else(|e| panic!("TestS3: runtime: {e}"));
-                rt.block_on(serve(listener, service, stop_rx));
+                rt.block_on(async move {
+                    match tokio::net::TcpListener::from_std(listener) {
+                        Ok(listener) => {
+                            let stop = async move {
+                                let _ = stop_rx.await;
+                            };
+                            server.serve(listener, stop).await;
+                        }
+                        Err(e) => tracing::error!("TestS3: cannot register the listener: {e}"),
+                    }
+                });
                 // Drops open connections; waits briefly for in-flight file operations.
                 rt.shutdown_timeout(Duration::from_secs(5));
             })
@@ -251,41 +371,6 @@ impl S3Access for Recorder {
     {
         let result = self.decide(cx);
         Box::pin(std::future::ready(result))
-    }
-}
-
-/// Accepts connections until `stop` fires, serving each on its own task.
-async fn serve(
-    listener: std::net::TcpListener,
-    service: S3Service,
-    mut stop: tokio::sync::oneshot::Receiver<()>,
-) {
-    let listener = match tokio::net::TcpListener::from_std(listener) {
-        Ok(l) => l,
-        Err(e) => {
-            tracing::error!("TestS3: cannot register the listener: {e}");
-            return;
-        }
-    };
-    let http = ConnBuilder::new(TokioExecutor::new());
-    loop {
-        tokio::select! {
-            accepted = listener.accept() => match accepted {
-                Ok((socket, _)) => {
-                    let conn = http
-                        .serve_connection(TokioIo::new(socket), service.clone())
-                        .into_owned();
-                    tokio::spawn(async move {
-                        let _ = conn.await;
-                    });
-                }
-                Err(e) => {
-                    tracing::warn!("TestS3: accept failed: {e}");
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
-            },
-            _ = &mut stop => break,
-        }
     }
 }
 

@@ -41,6 +41,10 @@ pub struct WorkerArgs {
     /// Memory this worker may use, in bytes (reported to the orchestrator).
     #[arg(long, env = "RAYFARM_WORKER_MEMORY", default_value_t = 0)]
     pub memory: u64,
+    /// Seconds to keep serving /metrics after the work is done (a job's end, SIGTERM),
+    /// so that a scraper polling every N seconds sees the final counts (N or more).
+    #[arg(long, env = "RAYFARM_METRICS_LINGER", default_value_t = 0.0)]
+    pub metrics_linger: f64,
 }
 
 /// The standalone binary's arguments.
@@ -71,6 +75,7 @@ pub fn main(args: WorkerArgs) -> ExitCode {
         metrics_addr: args.metrics_addr,
         connect_timeout: Duration::from_secs_f64(args.connect_timeout.clamp(0.1, 3600.0)),
         memory_bytes: args.memory,
+        metrics_linger: Duration::from_secs_f64(args.metrics_linger.clamp(0.0, 3600.0)),
     };
     let rt = match tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

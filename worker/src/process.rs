@@ -51,6 +51,8 @@ pub struct Config {
     pub name: String,
     /// Where to serve `/metrics`.
     pub metrics_addr: SocketAddr,
+    /// How long to keep serving `/metrics` (with the final counts) after the work ends.
+    pub metrics_linger: Duration,
     /// How long to keep trying to reach the orchestrator or a shard.
     pub connect_timeout: Duration,
     /// Memory the worker may use (reported at registration).
@@ -167,6 +169,19 @@ pub async fn run(cfg: Config) -> Result<()> {
         .with_context(|| format!("serving /metrics on {}", cfg.metrics_addr))?;
     // A worker serves one job at a time; its pod's labels say which.
     let scope = metrics.scope(&[]);
+    let linger = cfg.metrics_linger;
+    let result = work(cfg, metrics_addr, &scope).await;
+    // The scope (its series) lives until here: a scraper polling every `linger` or
+    // more often sees the final counts.
+    if !linger.is_zero() {
+        tracing::info!("serving the final /metrics for {linger:?} more");
+        tokio::time::sleep(linger).await;
+    }
+    result
+}
+
+/// Register, then serve the job's phases until it ends or this worker must stop.
+async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) -> Result<()> {
     let mut client = connect(&cfg).await?;
     let reg = call(
         "register",
@@ -336,7 +351,7 @@ pub async fn run(cfg: Config) -> Result<()> {
                         None => break,
                     }
                 }
-                process_batch(&mut client, id, p, batch, &scope, &counters).await?;
+                process_batch(&mut client, id, p, batch, scope, &counters).await?;
                 if dead.load(Ordering::SeqCst) {
                     bail!("worker {id}: declared dead by the orchestrator");
                 }

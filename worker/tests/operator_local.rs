@@ -43,9 +43,21 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
         .collect();
     assert_eq!(
         phases,
-        ["Pending", "Profiling", "Rendering", "Succeeded"],
+        ["Pending", "Profiling", "Rendering", "Rendered", "Succeeded"],
         "{events:?}"
     );
+    // The job's own totals: every path of both phases, the bags' bytes.
+    let note = events[3].split_once(": ").map_or("", |(_, n)| n);
+    let figure = |k: &str| -> f64 {
+        note.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(k)?.strip_prefix('=')?.parse().ok())
+            .unwrap_or_else(|| panic!("no {k} in {note:?}"))
+    };
+    assert_eq!(figure("paths"), (64 * 40 * 4 + 32 * 20) as f64, "{note}");
+    assert!(figure("bytesSent") > 0.0, "{note}");
+    // The workers received what they sent and the camera bags.
+    assert!(figure("bytesReceived") > figure("bytesSent"), "{note}");
+    assert!(note.ends_with("phases=profiling+render"), "{note}");
     let alloc = st.allocation.expect("allocation in the status");
     assert_eq!(alloc.per_service.len(), services);
     assert_eq!(

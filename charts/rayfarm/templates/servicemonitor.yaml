@@ -25,6 +25,10 @@ spec:
     - port: metrics
       path: /metrics
       interval: {{ .Values.serviceMonitor.interval }}
+      # The orchestrators' series carry their own `service` (the ray service, e.g.
+      # trace[0]) and `renderjob` labels: they must win over the target's `service`
+      # (the operator's Service name), or the by-service panels collapse to one line.
+      honorLabels: true
       relabelings:
         - targetLabel: role
           replacement: orchestrator

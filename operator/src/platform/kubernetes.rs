@@ -387,6 +387,12 @@ pub fn orchestrator_place(job: &JobRef, home: Option<&str>) -> (String, String) 
     }
 }
 
+/// Seconds a worker pod keeps serving /metrics after its work (within the pod's 30 s
+/// termination grace), and a finished job's orchestrator series stay on the operator's:
+/// longer than the chart's default scrape interval (15 s), so that the last counts of a
+/// job reach Prometheus before they go.
+pub const METRICS_LINGER_SECONDS: u64 = 20;
+
 /// The Deployment of one service's workers.
 pub fn worker_deployment(
     job: &JobRef,
@@ -415,6 +421,7 @@ pub fn worker_deployment(
         json!({ "name": "RAYFARM_TOKEN", "valueFrom": { "secretKeyRef": { "name": setup.token, "key": "token" } } }),
         json!({ "name": "RAYFARM_SERVICES", "value": svc }),
         json!({ "name": "RAYFARM_METRICS_ADDR", "value": "0.0.0.0:9100" }),
+        json!({ "name": "RAYFARM_METRICS_LINGER", "value": METRICS_LINGER_SECONDS.to_string() }),
         json!({ "name": "RAYFARM_WORKER_NAME", "valueFrom": { "fieldRef": { "fieldPath": "metadata.name" } } }),
     ];
     if let Some(m) = &setup.memory {

@@ -298,6 +298,7 @@ pub async fn run_local(
         InProcess {
             host: std::net::IpAddr::from([127, 0, 0, 1]),
             metrics: None,
+            metrics_linger: Duration::ZERO,
         },
         OperatorConfig {
             grpc_port_base: 0,

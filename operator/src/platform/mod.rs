@@ -159,6 +159,8 @@ pub trait JobRuntime: Send + Sync {
     fn take_result(&self) -> Option<JobResult>;
     /// Stop the job (deletion, suspension).
     fn stop(&self, why: &str);
+    /// The workers gone from the job (declared dead, or left), after the first `seen`.
+    fn departures(&self, seen: usize) -> Vec<rayfarm_orchestrator::grpc::Departure>;
 }
 
 /// Starts orchestrators.

@@ -421,6 +421,7 @@ impl Sim {
         w.stats.paths_generated += p.req.paths_generated;
         w.stats.paths_finished += p.req.paths_finished;
         w.stats.bags_out += p.req.produced.len() as u64;
+        w.stats.bytes_out += p.req.produced.iter().map(|m| m.bytes).sum::<u64>();
         // Profiling measures tracing as the expensive part.
         for s in w.job.iter().flat_map(|j| j.services.iter()) {
             let work = w.stats.work.entry(s.clone()).or_insert(ServiceWork {
@@ -1027,6 +1028,77 @@ fn a_worker_joining_the_render_phase_hosts_its_fixed_services() {
     let r = sim.finish();
     assert_film(&r);
     assert_eq!(r.render.deaths, 2);
+}
+
+#[test]
+fn workers_joining_a_running_phase_count_in_its_statistics_once() {
+    // Kubernetes: the render phase starts with the pods there are (one trace[0], one
+    // Accum) while the allocation asks for three trace[0]; the Deployment is scaled and
+    // two more trace[0] pods register mid-phase, take camera tiles, and commit with the
+    // others. The phase's statistics are the sum of every worker's report.
+    let mut p = plan(1, 4);
+    p.adopt = false;
+    p.in_hand = 1;
+    p.profile = Some(ProfilePass::new(24, 2));
+    // 80×48: fifteen camera tiles, enough to be left for the late pods.
+    let (w, h) = (2 * W, 2 * H);
+    let ov = rayfarm_render::builder::Overrides {
+        resolution: Some(glam::UVec2::new(w, h)),
+        ..Default::default()
+    };
+    apply_overrides(&mut p.manifest, &ov);
+    let mut sim = Sim::new(p);
+    let t0 = sim.join_fixed(&[Service::Trace(0)]);
+    let a = sim.join_fixed(&[Service::Accum]);
+    assert_eq!(sim.phase(), "profiling");
+    sim.run_until(|s| s.phase() == "rendering");
+    let phases: Vec<&String> = sim
+        .s
+        .events
+        .iter()
+        .filter(|e| e.contains(" phase: "))
+        .collect();
+    assert_eq!(
+        phases,
+        [
+            "profiling phase: 2 workers, trace[0]×2 accum×2",
+            "render phase: 2 workers, trace[0]×3 accum×1"
+        ]
+    );
+    // t0 traces a tile before the others are there.
+    assert!(sim.ack_all(t0));
+    let t1 = sim.join_fixed(&[Service::Trace(0)]);
+    let t2 = sim.join_fixed(&[Service::Trace(0)]);
+    assert_eq!(sim.hosts("trace[0]"), vec![t0, t1, t2]);
+    // Both take tiles of their own before anyone commits.
+    assert!(!sim.hand(t1).is_empty() && !sim.hand(t2).is_empty());
+    assert!(sim.ack_all(t1));
+    assert!(sim.ack_all(t2));
+    let r = sim.finish();
+    let paths = (w * h * SPP) as u64;
+    assert_eq!(r.sample_counts.len(), (w * h) as usize);
+    assert!(r.sample_counts.iter().all(|&c| c == SPP));
+    let reports: Vec<WorkerReport> = [t0, a, t1, t2].iter().map(|&i| sim.report_of(i)).collect();
+    for id in [t0, t1, t2] {
+        assert!(
+            sim.report_of(id).stats.paths_generated > 0,
+            "worker {id} traced camera tiles"
+        );
+    }
+    let sum = |f: fn(&WorkerReport) -> u64| reports.iter().map(f).sum::<u64>();
+    let run = &r.render.run;
+    let mut ids: Vec<u32> = run.workers.iter().map(|w| w.id).collect();
+    ids.sort();
+    assert_eq!(ids, vec![t0, a, t1, t2], "each worker's report once");
+    assert_eq!(run.paths, sum(|w| w.stats.paths_generated));
+    assert_eq!(run.paths, paths);
+    assert_eq!(run.film_samples, paths);
+    assert_eq!(run.bytes_compressed, sum(|w| w.stats.bytes_out));
+    assert!(run.bytes_compressed > 0);
+    assert_eq!(run.bags, sum(|w| w.stats.bags_out));
+    // Its seconds are the phase's wall time, the figure the operator logs.
+    let done = format!("render done in {:.2}s", run.seconds);
+    assert!(r.events.contains(&done), "{done}: {:?}", r.events);
 }
 
 // ---- Accum deaths and film commits ----

@@ -1,0 +1,384 @@
+#!/usr/bin/env bash
+# The user's story end to end on a real single-node cluster on this machine, nothing
+# mocked (no Docker needed): e2e/cluster.sh up --node (control plane, containerd, kubelet,
+# kube-proxy, CoreDNS, the locally built images, the in-cluster S3 server, the chart),
+# the bundled subdiv-gallery scene prepared from the host into the in-cluster S3, and
+# RenderJobs applied with kubectl. Checks:
+#   1. a job reaches Succeeded, `kubectl get rj` showed Profiling and Rendering with
+#      progress and paths/s, and its EXR equals the single-process render (rel. 1e-5);
+#   2. a worker pod force-deleted mid-render: same image, and a WorkerFailed Event;
+#   3. suspend mid-render: Suspended with no worker left; resumed: finishes, same image;
+#   4. kubectl delete rj mid-render: within 60 s nothing labelled with the job is left;
+#   5. two RenderJobs at once, one in another namespace: both succeed, each image right;
+#   6. a Redis shard pod force-deleted mid-render: the job fails with a condition naming
+#      the shard (the design: a lost shard lost its bags), and nothing is left running;
+#   7. Prometheus (Debian's) scraping the cluster through kubernetes_sd_configs with the
+#      chart's PodMonitor and ServiceMonitor relabelling: every dashboard query returns
+#      series during job 1, and the paths/s and bytes/s panels agree with the job's own
+#      totals (its Rendered Event) within 10 %.
+# Also: the peak memory of every pod against its limit (e2e/out/local/memory.md).
+#
+# Usage: bash e2e/local.sh [--keep] [--only 1,3,...]
+#   --keep   leave the cluster up afterwards (default: `e2e/cluster.sh down` on exit;
+#            a cluster that was already up when the script started is always kept)
+#   --only   run only these checks (1 and 7 go together)
+# Outputs and, on failure, diagnostics (operator and worker logs, `kubectl describe`)
+# go to e2e/out/local/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+out=$root/e2e/out/local
+KEEP=0
+ONLY=""
+while [ $# -gt 0 ]; do
+    case $1 in
+        --keep) KEEP=1 ;;
+        --only) ONLY=",$2,"; shift ;;
+        -h | --help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
+        *) echo "e2e/local.sh: unknown argument $1 (see --help)" >&2; exit 2 ;;
+    esac
+    shift
+done
+want() { [ -z "$ONLY" ] || [[ $ONLY == *",$1,"* ]]; }
+
+t_start=$SECONDS
+step() { printf '\n==> [%4d s] %s\n' $((SECONDS - t_start)) "$*"; }
+die() { echo "e2e/local.sh: FAILED: $*" >&2; exit 1; }
+rm -rf "$out"
+mkdir -p "$out"
+
+# ---- cluster ------------------------------------------------------------------------
+was_up=0
+bash e2e/cluster.sh status >/dev/null 2>&1 && [ -f e2e/out/cluster/run/node ] && was_up=1
+step "cluster (e2e/cluster.sh up --node)"
+bash e2e/cluster.sh up --node
+eval "$(bash e2e/cluster.sh env)"
+ns=$RAYFARM_E2E_NAMESPACE
+other=rayfarm-e2e-other
+rf="$root/target/debug/rayfarm"
+k() { kubectl -n "$ns" "$@"; }
+
+# ---- diagnostics and cleanup --------------------------------------------------------
+sampler=""
+prom=""
+diagnose() {
+    local d="$out/diagnostics"
+    mkdir -p "$d"
+    echo "==> diagnostics (in $d)"
+    {
+        echo "--- renderjobs"; kubectl get rj -A -o wide 2>&1
+        echo "--- describe renderjobs"; kubectl describe rj -A 2>&1
+        echo "--- pods"; kubectl get pods -A -o wide 2>&1
+        echo "--- pods not Running"
+        kubectl get pods -A --field-selector status.phase!=Running --no-headers \
+            -o custom-columns=NS:.metadata.namespace,NAME:.metadata.name 2>/dev/null |
+            sed -n 1,5p | while read -r pns pname; do kubectl -n "$pns" describe pod "$pname" 2>&1 || true; done
+        echo "--- events"; kubectl get events -A --sort-by=.lastTimestamp 2>&1 | tail -80
+    } >"$d/cluster.txt" 2>&1 || true
+    tail -60 "$d/cluster.txt"
+    kubectl -n "$ns" logs deployment/rayfarm --tail=2000 >"$d/operator.log" 2>&1 || true
+    echo "--- operator log (end; all of it in $d/operator.log)"
+    tail -40 "$d/operator.log"
+    kubectl get pods -A -l app.kubernetes.io/component=worker --no-headers \
+        -o custom-columns=NS:.metadata.namespace,NAME:.metadata.name 2>/dev/null |
+        while read -r pns pname; do
+            echo "--- $pns/$pname"
+            kubectl -n "$pns" logs "$pname" --tail=200 2>&1 || true
+        done >"$d/workers.log" 2>&1 || true
+    echo "--- worker logs (end; all of them in $d/workers.log)"
+    tail -30 "$d/workers.log"
+    cp e2e/out/cluster/logs/*.log "$d/" 2>/dev/null || true
+}
+on_exit() {
+    local rc=$?
+    [ -n "$sampler" ] && kill "$sampler" 2>/dev/null
+    [ -n "$prom" ] && kill "$prom" 2>/dev/null
+    [ $rc -ne 0 ] && diagnose
+    if [ $KEEP = 1 ] || [ $was_up = 1 ]; then
+        echo "e2e/local.sh: the cluster stays up: eval \"\$(bash e2e/cluster.sh env)\"; bash e2e/cluster.sh down"
+    else
+        bash e2e/cluster.sh down >/dev/null 2>&1 || true
+    fi
+    if [ $rc -eq 0 ]; then echo "e2e/local.sh: PASSED in $((SECONDS - t_start)) s"
+    else echo "e2e/local.sh: FAILED (exit $rc) after $((SECONDS - t_start)) s" >&2; fi
+    exit $rc
+}
+trap on_exit EXIT
+
+# Peak memory of every pod (cgroup v1 memory.max_usage_in_bytes of the pod's cgroup),
+# sampled every 2 s while the pods live, with the pod's name and memory limit.
+sample_memory() {
+    while :; do
+        kubectl get pods -A -o jsonpath='{range .items[*]}{.metadata.uid} {.metadata.namespace}/{.metadata.name} {.spec.containers[0].resources.limits.memory}{"\n"}{end}' \
+            >"$out/pods.now" 2>/dev/null && cat "$out/pods.now" >>"$out/pods.seen"
+        for f in /sys/fs/cgroup/memory/kubepods/pod*/memory.max_usage_in_bytes \
+            /sys/fs/cgroup/memory/kubepods/*/pod*/memory.max_usage_in_bytes; do
+            [ -f "$f" ] || continue
+            local uid=${f%/memory.max_usage_in_bytes}
+            uid=${uid##*/pod}
+            echo "$uid $(cat "$f" 2>/dev/null || echo 0)"
+        done >>"$out/memory.samples"
+        sleep 2
+    done
+}
+memory_report() {
+    {
+        echo "| pod | peak memory (MiB) | limit |"
+        echo "|---|---|---|"
+        sort -u "$out/pods.seen" | while read -r uid name limit; do
+            local peak
+            peak=$(awk -v u="$uid" '$1 == u && $2 > m { m = $2 } END { print m + 0 }' "$out/memory.samples")
+            [ "$peak" -gt 0 ] || continue
+            echo "| $name | $((peak / 1048576)) | ${limit:-none} |"
+        done | sort -u
+    } >"$out/memory.md"
+    echo "peak memory of the pods (e2e/out/local/memory.md):"
+    cat "$out/memory.md"
+}
+
+# ---- jobs ---------------------------------------------------------------------------
+SCENE=examples/subdiv-gallery/scene.pbrt
+# The render every job makes (unless given others): long enough on 2 cores for the
+# checks to act mid-render.
+RES=${RAYFARM_E2E_RESOLUTION:-800x500}
+SPP=${RAYFARM_E2E_SPP:-96}
+DEPTH=5
+
+# apply_job NAMESPACE NAME [RESOLUTION SPP WORKERS]
+apply_job() {
+    local n=$1 name=$2 res=${3:-$RES} spp=${4:-$SPP} workers=${5:-4}
+    # A job of that name left by an earlier run (a kept cluster) would already be done.
+    kubectl -n "$n" delete rj "$name" --ignore-not-found --wait=true --timeout=120s >/dev/null
+    rm -f "$out/$name.watch"
+    kubectl -n "$n" apply -f - >/dev/null <<EOF
+apiVersion: rayfarm.dev/v1alpha1
+kind: RenderJob
+metadata:
+  name: $name
+spec:
+  scene: s3://scenes/gallery/manifest.json
+  output: s3://renders/$n/$name/
+  resolution: {width: ${res%x*}, height: ${res#*x}}
+  samplesPerPixel: $spp
+  maxDepth: $DEPTH
+  workers: $workers
+  # No CPU request or limit: the workers share the node's 2 cores; memory is bounded.
+  workerResources: {memory: 768Mi}
+  rayQueue: {workersPerShard: 2}
+  profiling: {width: 120, height: 75, samplesPerPixel: 1}
+  storageSecretRef: {name: $RAYFARM_E2E_S3_SECRET}
+EOF
+}
+jp() { kubectl -n "$1" get rj "$2" -o jsonpath="$3" 2>/dev/null || true; }
+
+# wait_job NAMESPACE NAME UNTIL TIMEOUT: polls `kubectl get rj` (logged to
+# $out/NAME.watch) until UNTIL is true: "succeeded", "rendering PCT" (Rendering with at
+# least PCT % done), or a phase name. Fails on an unexpected Failed or the timeout.
+wait_job() {
+    local n=$1 name=$2 until=$3 timeout=$4 deadline=$((SECONDS + $4)) line phase pct
+    while :; do
+        line=$(kubectl -n "$n" get rj "$name" --no-headers 2>/dev/null || true)
+        [ -n "$line" ] && echo "$(date +%T) $line" >>"$out/$name.watch"
+        phase=$(jp "$n" "$name" '{.status.phase}')
+        pct=$(jp "$n" "$name" '{.status.progress.percent}'); pct=${pct%\%}
+        case $until in
+            succeeded) [ "$phase" = Succeeded ] && return 0 ;;
+            rendering*) [ "$phase" = Rendering ] && [ "${pct:-0}" -ge "${until#rendering }" ] && return 0 ;;
+            *) [ "$phase" = "$until" ] && return 0 ;;
+        esac
+        if [ "$phase" = Failed ] && [ "$until" != Failed ]; then
+            die "renderjob $n/$name failed: $(jp "$n" "$name" '{.status.conditions[?(@.type=="Failed")].message}')"
+        fi
+        [ $SECONDS -lt $deadline ] || die "renderjob $n/$name: not $until within $timeout s (phase ${phase:-none}, ${pct:-0} %)"
+        sleep 1
+    done
+}
+
+# The references: one local single-process render per resolution and spp.
+reference() {
+    local res=$1 spp=$2 f="$out/reference-$1-$2.exr"
+    [ -f "$f" ] || "$rf" render "$SCENE" --resolution "$res" --spp "$spp" --max-depth $DEPTH \
+        -o "$f" --quiet >/dev/null
+    echo "$f"
+}
+
+# check_image NAMESPACE NAME [RESOLUTION SPP]: fetch the job's EXR from the in-cluster S3
+# (curl's SigV4, as any S3 client) and compare it with the single-process render.
+check_image() {
+    local n=$1 name=$2 res=${3:-$RES} spp=${4:-$SPP} url
+    url=$(jp "$n" "$name" '{.status.outputUrl}')
+    [ -n "$url" ] || die "renderjob $n/$name has no status.outputUrl"
+    # S3 wants the payload's hash signed too (curl 7.88 does not add it): an empty one.
+    curl -sf --aws-sigv4 "aws:amz:$AWS_REGION:s3" --user "$AWS_ACCESS_KEY_ID:$AWS_SECRET_ACCESS_KEY" \
+        -H "x-amz-content-sha256: e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855" \
+        "$AWS_ENDPOINT_URL/renders/$n/$name/$name.exr" -o "$out/$name.exr" ||
+        die "cannot fetch s3://renders/$n/$name/$name.exr (outputUrl $url)"
+    "$rf" compare "$(reference "$res" "$spp")" "$out/$name.exr" --tolerance 1e-5 ||
+        die "renderjob $n/$name: its image differs from the single-process render"
+    echo "   $n/$name: EXR equals the single-process render (relative 1e-5)"
+}
+
+# Objects labelled with the job, in its namespace and (orchestrator Service) the chart's.
+leftovers() {
+    local n=$1 name=$2
+    {
+        kubectl -n "$n" get pods,deployments,statefulsets,services,secrets,networkpolicies \
+            -l "rayfarm.dev/job=$name" -o name 2>/dev/null
+        [ "$n" = "$ns" ] || kubectl -n "$ns" get services -l "rayfarm.dev/job=$name" -o name 2>/dev/null
+    } | sort -u
+}
+
+# The Events of this RenderJob (by uid: an earlier job of the same name has its own).
+events_of() {
+    local uid
+    uid=$(jp "$1" "$2" '{.metadata.uid}')
+    kubectl -n "$1" get events --field-selector "involvedObject.uid=$uid" \
+        -o jsonpath='{range .items[*]}{.reason}: {.message}{"\n"}{end}' 2>/dev/null || true
+}
+
+# ---- the scene ----------------------------------------------------------------------
+step "building rayfarm (dev profile) and preparing $SCENE into the in-cluster S3 ($AWS_ENDPOINT_URL)"
+cargo build -q -p rayfarm --all-features --bin rayfarm
+"$rf" prepare "$SCENE" --out s3://scenes/gallery
+
+sample_memory &
+sampler=$!
+
+# ---- 1 and 7: a job, watched by kubectl and Prometheus --------------------------------
+if want 1 || want 7; then
+    step "Prometheus (e2e/prometheus) with the chart's PodMonitor and ServiceMonitor (kubernetes_sd_configs)"
+    prometheus=$(bash e2e/prometheus/build.sh)/prometheus
+    helm template rayfarm charts/rayfarm -n "$ns" --set serviceMonitor.enabled=true \
+        --set serviceMonitor.interval=5s >"$out/chart.yaml"
+    pki=$root/e2e/out/cluster/pki
+    /usr/bin/python3 e2e/local/promcheck.py config --chart-manifests "$out/chart.yaml" \
+        --api-server https://127.0.0.1:6443 --ca "$pki/ca.crt" --cert "$pki/admin.crt" \
+        --key "$pki/admin.key" --out "$out/prometheus.yml" --scrape-interval 5s
+    prom_port=${RAYFARM_E2E_PROMETHEUS_PORT:-9391}
+    "$prometheus" --config.file "$out/prometheus.yml" --storage.tsdb.path "$out/prometheus-data" \
+        --web.listen-address "127.0.0.1:$prom_port" >"$out/prometheus.log" 2>&1 &
+    prom=$!
+    purl=http://127.0.0.1:$prom_port
+
+    step "check 1: renderjob $ns/first ($RES, $SPP spp, 4 workers)"
+    reference "$RES" "$SPP" >/dev/null
+    t1=$(date +%s)
+    apply_job "$ns" first
+    wait_job "$ns" first "rendering 30" 300
+    step "check 7: every dashboard query returns series during the render"
+    /usr/bin/python3 e2e/local/promcheck.py check --prometheus "$purl" \
+        --dashboard charts/rayfarm/dashboards/rayfarm-overview.json --renderjob "$ns/first" --wait 90 --rates-nonzero
+    wait_job "$ns" first succeeded 600
+    t2=$(date +%s)
+    grep -q ' Profiling ' "$out/first.watch" || die "kubectl get rj never showed Profiling ($out/first.watch)"
+    awk '$3 == "Rendering" && $4 ~ /%$/ && $4 != "0%" && $5 + 0 > 0 { ok = 1 } END { exit !ok }' \
+        "$out/first.watch" || die "kubectl get rj never showed Rendering with progress and paths/s ($out/first.watch)"
+    echo "   kubectl get rj on the way (first lines of each phase):"
+    awk '!seen[$3]++' "$out/first.watch" | sed 's/^/     /'
+    check_image "$ns" first
+    stats=$(events_of "$ns" first | sed -n 's/^Rendered: //p' | sed -n 1p)
+    [ -n "$stats" ] || die "no Rendered event with the job's own totals"
+    echo "   the job's own totals (Rendered event): $stats"
+    step "check 7: the paths/s and bytes/s panels against the job's own totals"
+    /usr/bin/python3 e2e/local/promcheck.py agree --prometheus "$purl" \
+        --dashboard charts/rayfarm/dashboards/rayfarm-overview.json --renderjob "$ns/first" \
+        --start "$t1" --end "$t2" --rendered-note "$stats" --tolerance 0.10
+    kill "$prom" 2>/dev/null; prom=""
+fi
+
+# ---- 2: a worker pod force-deleted ----------------------------------------------------
+if want 2; then
+    step "check 2: a worker pod deleted with --grace-period=0 --force mid-render"
+    apply_job "$ns" podkill
+    wait_job "$ns" podkill "rendering 20" 300
+    pod=pod/$(k get pods -l rayfarm.dev/job=podkill,app.kubernetes.io/component=worker -o jsonpath='{.items[0].metadata.name}')
+    [ "$pod" != pod/ ] || die "no worker pod of podkill"
+    k delete "$pod" --grace-period=0 --force 2>&1 | grep -v '^Warning' || true
+    echo "   deleted $pod at $(jp "$ns" podkill '{.status.progress.percent}')"
+    # And a hard death, as an OOM kill gives: SIGKILL to another worker's process (the
+    # kubelet restarts the container).
+    victim=$(k get pods -l rayfarm.dev/job=podkill,app.kubernetes.io/component=worker \
+        -o jsonpath='{range .items[*]}{.metadata.name} {.status.containerStatuses[0].containerID}{"\n"}{end}' |
+        grep -v "^${pod#pod/} " | grep containerd:// | sed -n 1p || true)
+    [ -n "$victim" ] || die "no second worker pod of podkill to kill"
+    sock=${RAYFARM_E2E_NODE_ROOT:-/var/lib/rayfarm-e2e}/containerd/containerd.sock
+    ctr --address "$sock" -n k8s.io tasks kill -s SIGKILL "${victim#*containerd://}"
+    echo "   SIGKILLed the worker of pod ${victim%% *} at $(jp "$ns" podkill '{.status.progress.percent}')"
+    wait_job "$ns" podkill succeeded 600
+    check_image "$ns" podkill
+    for p in "${pod#pod/}" "${victim%% *}"; do
+        ev=$(events_of "$ns" podkill | grep "^Worker.*$p" || true)
+        [ -n "$ev" ] || die "no WorkerLeft, WorkerLost or WorkerFailed event naming $p: $(events_of "$ns" podkill)"
+        echo "$ev" | sed 's/^/   event: /'
+    done
+fi
+
+# ---- 3: suspend and resume ------------------------------------------------------------
+if want 3; then
+    step "check 3: suspend mid-render, then resume"
+    apply_job "$ns" pause
+    wait_job "$ns" pause "rendering 20" 300
+    k patch rj pause --type merge -p '{"spec":{"suspend":true}}' >/dev/null
+    wait_job "$ns" pause Suspended 120
+    deadline=$((SECONDS + 60))
+    until [ -z "$(k get pods -l rayfarm.dev/job=pause,app.kubernetes.io/component=worker -o name)" ]; do
+        [ $SECONDS -lt $deadline ] || die "suspended job pause still has worker pods: $(k get pods -l rayfarm.dev/job=pause -o name)"
+        sleep 1
+    done
+    echo "   Suspended, no worker pod left ($(k get deploy -l rayfarm.dev/job=pause -o name | wc -l) Deployments)"
+    k patch rj pause --type merge -p '{"spec":{"suspend":false}}' >/dev/null
+    wait_job "$ns" pause succeeded 600
+    check_image "$ns" pause
+fi
+
+# ---- 4: delete mid-render --------------------------------------------------------------
+if want 4; then
+    step "check 4: kubectl delete rj mid-render"
+    apply_job "$ns" gone
+    wait_job "$ns" gone "rendering 10" 300
+    k delete rj gone --wait=false >/dev/null
+    t0=$SECONDS
+    until [ -z "$(leftovers "$ns" gone)" ] && ! k get rj gone >/dev/null 2>&1; do
+        [ $((SECONDS - t0)) -lt 60 ] || die "60 s after kubectl delete rj gone, left: $(leftovers "$ns" gone | tr '\n' ' ')"
+        sleep 1
+    done
+    echo "   nothing labelled rayfarm.dev/job=gone left after $((SECONDS - t0)) s"
+fi
+
+# ---- 5: two jobs at once, two namespaces ----------------------------------------------
+if want 5; then
+    step "check 5: two RenderJobs at once, $ns/twin-a and $other/twin-b"
+    kubectl create namespace "$other" --dry-run=client -o yaml | kubectl apply -f - >/dev/null
+    k get secret "$RAYFARM_E2E_S3_SECRET" -o json |
+        jq 'del(.metadata.namespace, .metadata.uid, .metadata.resourceVersion, .metadata.creationTimestamp, .metadata.managedFields)' |
+        kubectl -n "$other" apply -f - >/dev/null
+    reference 320x200 "$SPP" >/dev/null
+    apply_job "$ns" twin-a
+    apply_job "$other" twin-b 320x200 "$SPP" 3
+    wait_job "$ns" twin-a succeeded 900
+    wait_job "$other" twin-b succeeded 900
+    check_image "$ns" twin-a
+    check_image "$other" twin-b 320x200 "$SPP"
+fi
+
+# ---- 6: a Redis shard pod force-deleted ------------------------------------------------
+if want 6; then
+    step "check 6: a Redis shard pod deleted with --grace-period=0 --force mid-render"
+    apply_job "$ns" shardkill
+    wait_job "$ns" shardkill "rendering 20" 300
+    k delete pod shardkill-redis-0 --grace-period=0 --force 2>&1 | grep -v '^Warning' || true
+    t0=$SECONDS
+    wait_job "$ns" shardkill Failed 180
+    msg=$(jp "$ns" shardkill '{.status.conditions[?(@.type=="Failed")].message}')
+    [[ $msg == *shardkill-redis-0* ]] || die "shardkill failed, but its condition does not name the shard: $msg"
+    echo "   Failed $((SECONDS - t0)) s after the kill: $msg"
+    deadline=$((SECONDS + 60))
+    until [ -z "$(leftovers "$ns" shardkill | grep -v '^secret/')" ]; do
+        [ $SECONDS -lt $deadline ] || die "failed job shardkill left: $(leftovers "$ns" shardkill | tr '\n' ' ')"
+        sleep 1
+    done
+    echo "   nothing of shardkill left running"
+fi
+
+kill "$sampler" 2>/dev/null; sampler=""
+memory_report
