@@ -237,8 +237,10 @@ events_of() {
 }
 
 # ---- the scene ----------------------------------------------------------------------
-step "building rayfarm (dev profile) and preparing $SCENE into the in-cluster S3 ($AWS_ENDPOINT_URL)"
-cargo build -q -p rayfarm --all-features --bin rayfarm
+# target/debug/rayfarm is the CLI that e2e/images.sh built (with the test build's
+# features: a plain `cargo build` would rebuild the dependencies without dev features).
+step "preparing $SCENE into the in-cluster S3 ($AWS_ENDPOINT_URL)"
+[ -x "$rf" ] || die "$rf is missing (e2e/images.sh builds it)"
 "$rf" prepare "$SCENE" --out s3://scenes/gallery
 
 sample_memory &
