@@ -251,21 +251,25 @@ if want 1 || want 7; then
     step "Prometheus (e2e/prometheus) with the chart's PodMonitor and ServiceMonitor (kubernetes_sd_configs)"
     prometheus=$(bash e2e/prometheus/build.sh)/prometheus
     helm template rayfarm charts/rayfarm -n "$ns" --set serviceMonitor.enabled=true \
-        --set serviceMonitor.interval=5s >"$out/chart.yaml"
+        --set serviceMonitor.interval=2s >"$out/chart.yaml"
     pki=$root/e2e/out/cluster/pki
     /usr/bin/python3 e2e/local/promcheck.py config --chart-manifests "$out/chart.yaml" \
         --api-server https://127.0.0.1:6443 --ca "$pki/ca.crt" --cert "$pki/admin.crt" \
-        --key "$pki/admin.key" --out "$out/prometheus.yml" --scrape-interval 5s
+        --key "$pki/admin.key" --out "$out/prometheus.yml" --scrape-interval 2s
     prom_port=${RAYFARM_E2E_PROMETHEUS_PORT:-9391}
+    # A new pod is scraped within about 3 s of starting (discovery applied every second,
+    # 2 s interval): what a worker sends before its first scrape is invisible to rate().
     "$prometheus" --config.file "$out/prometheus.yml" --storage.tsdb.path "$out/prometheus-data" \
+        --scrape.discovery-reload-interval=1s \
         --web.listen-address "127.0.0.1:$prom_port" >"$out/prometheus.log" 2>&1 &
     prom=$!
     purl=http://127.0.0.1:$prom_port
 
-    step "check 1: renderjob $ns/first ($RES, $SPP spp, 4 workers)"
-    reference "$RES" "$SPP" >/dev/null
+    first_spp=$SPP
+    step "check 1: renderjob $ns/first ($RES, $first_spp spp, 4 workers)"
+    reference "$RES" "$first_spp" >/dev/null
     t1=$(date +%s)
-    apply_job "$ns" first
+    apply_job "$ns" first "$RES" "$first_spp"
     wait_job "$ns" first "rendering 30" 300
     step "check 7: every dashboard query returns series during the render"
     /usr/bin/python3 e2e/local/promcheck.py check --prometheus "$purl" \
@@ -277,7 +281,7 @@ if want 1 || want 7; then
         "$out/first.watch" || die "kubectl get rj never showed Rendering with progress and paths/s ($out/first.watch)"
     echo "   kubectl get rj on the way (first lines of each phase):"
     awk '!seen[$3]++' "$out/first.watch" | sed 's/^/     /'
-    check_image "$ns" first
+    check_image "$ns" first "$RES" "$first_spp"
     stats=$(events_of "$ns" first | sed -n 's/^Rendered: //p' | sed -n 1p)
     [ -n "$stats" ] || die "no Rendered event with the job's own totals"
     echo "   the job's own totals (Rendered event): $stats"
