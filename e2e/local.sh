@@ -6,13 +6,14 @@
 # RenderJobs applied with kubectl. Checks:
 #   1. a job reaches Succeeded, `kubectl get rj` showed Profiling and Rendering with
 #      progress and paths/s, and its EXR equals the single-process render (rel. 1e-5);
-#   2. a worker pod force-deleted mid-render: same image, and a WorkerFailed Event;
+#   2. a worker pod force-deleted and another worker's process SIGKILLed mid-render: same
+#      image, and Events naming each (WorkerLeft or WorkerLost, WorkerFailed);
 #   3. suspend mid-render: Suspended with no worker left; resumed: finishes, same image;
 #   4. kubectl delete rj mid-render: within 60 s nothing labelled with the job is left;
 #   5. two RenderJobs at once, one in another namespace: both succeed, each image right;
 #   6. a Redis shard pod force-deleted mid-render: the job fails with a condition naming
 #      the shard (the design: a lost shard lost its bags), and nothing is left running;
-#   7. Prometheus (Debian's) scraping the cluster through kubernetes_sd_configs with the
+#   7. Prometheus (built by e2e/prometheus/build.sh, with Kubernetes discovery) scraping the cluster through kubernetes_sd_configs with the
 #      chart's PodMonitor and ServiceMonitor relabelling: every dashboard query returns
 #      series during job 1, and the paths/s and bytes/s panels agree with the job's own
 #      totals (its Rendered Event) within 10 %.
@@ -312,15 +313,17 @@ if want 2; then
     echo "   SIGKILLed the worker of pod ${victim%% *} at $(jp "$ns" podkill '{.status.progress.percent}')"
     wait_job "$ns" podkill succeeded 600
     check_image "$ns" podkill
-    # The SIGKILLed worker must be named (WorkerLost from the orchestrator, WorkerFailed
-    # from the container restart). The force-deleted pod gets SIGTERM and leaves
-    # cleanly; its WorkerLeft Event was missing in one of three runs (not understood
-    # yet), so it is reported, not required.
+    # Both workers must be named: the SIGKILLed one (WorkerLost from the orchestrator,
+    # WorkerFailed from the container restart), and the force-deleted one (WorkerLeft if
+    # it left on SIGTERM within the 2 s the kubelet gives a forced deletion, else
+    # WorkerLost). Each is its own Event, related to its pod: two WorkerLost Events of
+    # one job are not folded into one series naming only the first.
     ev=$(events_of "$ns" podkill | grep "^Worker.*${victim%% *}" || true)
     [ -n "$ev" ] || die "no WorkerLost or WorkerFailed event naming ${victim%% *}: $(events_of "$ns" podkill)"
     echo "$ev" | sed 's/^/   event: /'
-    ev=$(events_of "$ns" podkill | grep "^Worker.*${pod#pod/}" || true)
-    echo "${ev:-(no Event names ${pod#pod/})}" | sed 's/^/   event: /'
+    ev=$(events_of "$ns" podkill | grep -E "^Worker(Left|Lost).*${pod#pod/}" || true)
+    [ -n "$ev" ] || die "no WorkerLeft or WorkerLost event naming ${pod#pod/}: $(events_of "$ns" podkill)"
+    echo "$ev" | sed 's/^/   event: /'
     k get events --field-selector "involvedObject.name=${pod#pod/}" --no-headers 2>/dev/null | sed 's/^/   pod event: /' || true
 fi
 

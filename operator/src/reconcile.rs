@@ -391,12 +391,14 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
     if rj.spec.suspend {
         return suspended(&job, ctx, &mut st).await;
     }
-    let Some(run) = ctx.job(&job.uid) else {
+    let Some(mut run) = ctx.job(&job.uid) else {
         return start(rj, &job, ctx, &mut st).await;
     };
-    // Running: follow the orchestrator.
+    // Running: follow the orchestrator. Workers gone are reported on every path (a worker
+    // deleted just before the job ends is reported too).
     let pr = run.rt.progress();
     report_worker_failures(&ctx.platform, &job).await?;
+    report_departures(ctx, &job, &mut run).await;
     if let Some(err) = pr.error.clone() {
         return failed(&job, ctx, &mut st, &run, &err).await;
     }
@@ -638,7 +640,13 @@ async fn report_departures<P: Platform, O: Orchestrators>(
             ("WorkerLeft", "its committed work is kept")
         };
         ctx.platform
-            .event(job, d.dead, reason, &format!("{}; {then}", d.what))
+            .worker_event(
+                job,
+                &d.worker,
+                d.dead,
+                reason,
+                &format!("{}; {then}", d.what),
+            )
             .await;
     }
 }
@@ -646,11 +654,12 @@ async fn report_departures<P: Platform, O: Orchestrators>(
 /// Events for the worker pods that failed since the last look (their bags are redone).
 async fn report_worker_failures<P: Platform>(p: &P, job: &JobRef) -> Result<(), PlatformError> {
     for f in p.worker_failures(job).await? {
-        p.event(
+        p.worker_event(
             job,
+            &f.worker,
             true,
             "WorkerFailed",
-            &format!("{f}; its bags are reassigned"),
+            &format!("{}; its bags are reassigned", f.what),
         )
         .await;
     }
@@ -811,7 +820,6 @@ async fn running<P: Platform, O: Orchestrators>(
     if !run.applied || ctx.platform.pools_missing(job, &run.pools) {
         apply_pools(rj, job, ctx, &mut run).await?;
     }
-    report_departures(ctx, job, &mut run).await;
     let phase = if run.allocation.is_some() {
         "Rendering"
     } else {

@@ -654,21 +654,32 @@ async fn a_worker_pod_failure_is_reported_and_the_job_continues() {
 #[tokio::test]
 async fn each_worker_gone_gets_one_event_naming_it() {
     // A pod deleted leaves no failed container behind: only the orchestrator sees the
-    // worker go (declared dead, or left on SIGTERM). Each is reported once.
+    // worker go (declared dead, or left on SIGTERM). Each is reported once, as its own
+    // Event related to its pod: two workers lost are two Events, not one series whose
+    // note names only the first (the Events API keys series on reason and objects).
     let e = env();
     let rj = start(&e).await;
     let rj = to_rendering(&e, rj).await;
     e.script.gone.lock().unwrap().extend([
         Departure {
+            worker: "gallery-accum-7f-x2".into(),
             what: "worker 3 (gallery-accum-7f-x2, pid 1) declared dead: disconnected; \
                    it hosted accum"
                 .into(),
             dead: true,
         },
         Departure {
+            worker: "gallery-trace-0-9c-k1".into(),
             what: "worker 4 (gallery-trace-0-9c-k1, pid 1) left (SIGTERM); it hosted trace[0]"
                 .into(),
             dead: false,
+        },
+        Departure {
+            worker: "gallery-trace-1-3d-q8".into(),
+            what: "worker 5 (gallery-trace-1-3d-q8, pid 1) declared dead: stopped \
+                   heartbeating; it hosted trace[1]"
+                .into(),
+            dead: true,
         },
     ]);
     *e.script.progress.lock().unwrap() = Some(progress("rendering", 400));
@@ -680,18 +691,35 @@ async fn each_worker_gone_gets_one_event_naming_it() {
     let with = |reason: &str| -> Vec<serde_json::Value> {
         log.iter()
             .filter(|c| c.body["reason"] == reason)
+            .inspect(|c| {
+                assert_eq!(
+                    c.method,
+                    "POST",
+                    "{reason} is a new Event: {:?}",
+                    calls(&log)
+                )
+            })
             .map(|c| c.body.clone())
             .collect()
     };
     let lost = with("WorkerLost");
-    assert_eq!(lost.len(), 1, "{:?}", calls(&log));
-    assert_eq!(lost[0]["type"], "Warning");
-    let note = lost[0]["note"].as_str().unwrap();
-    assert!(note.contains("gallery-accum-7f-x2"), "{note}");
-    assert!(note.contains("its bags are reassigned"), "{note}");
+    assert_eq!(lost.len(), 2, "{:?}", calls(&log));
+    for (ev, pod) in lost
+        .iter()
+        .zip(["gallery-accum-7f-x2", "gallery-trace-1-3d-q8"])
+    {
+        assert_eq!(ev["type"], "Warning");
+        let note = ev["note"].as_str().unwrap();
+        assert!(note.contains(pod), "{note}");
+        assert!(note.contains("its bags are reassigned"), "{note}");
+        assert_eq!(ev["related"]["kind"], "Pod", "{ev}");
+        assert_eq!(ev["related"]["name"], pod, "{ev}");
+        assert_eq!(ev["regarding"]["kind"], "RenderJob", "{ev}");
+    }
     let left = with("WorkerLeft");
     assert_eq!(left.len(), 1, "{:?}", calls(&log));
     assert_eq!(left[0]["type"], "Normal");
+    assert_eq!(left[0]["related"]["name"], "gallery-trace-0-9c-k1");
     assert!(
         left[0]["note"]
             .as_str()

@@ -2,6 +2,7 @@
 //! watchdog that declares silent workers dead, checks the shards and fails a stalled job.
 
 use crate::job::{Stage, State};
+pub use crate::plan::Departure;
 use crate::plan::{JobPlan, JobResult, Progress};
 use rayfarm_proto::TOKEN_HEADER;
 use rayfarm_proto::shards::Shards;
@@ -336,15 +337,6 @@ const DECLARED_DEAD: &str = "declared dead: ";
 /// How the event of a worker's clean leave reads (`worker 3 (NAME, pid P) left (SIGTERM)`).
 const LEFT: &str = "left (";
 
-/// A worker gone from a job ([`Handle::departures`]).
-#[derive(Clone, Debug, PartialEq)]
-pub struct Departure {
-    /// `worker ID (NAME, pid P) declared dead: WHY; it hosted ...` or `... left (WHY); ...`.
-    pub what: String,
-    /// Declared dead (its unacknowledged bags are redone); else it left after committing.
-    pub dead: bool,
-}
-
 impl Handle {
     /// Stop serving: the gRPC server closes its port (so the next job, a resume or a
     /// re-created job can bind it) and the watchdog ends; once the last handle is
@@ -377,20 +369,7 @@ impl Handle {
     pub fn departures(&self, seen: usize) -> Vec<Departure> {
         self.state
             .lock()
-            .map(|s| {
-                s.events
-                    .iter()
-                    .filter_map(|e| {
-                        let dead = e.contains(DECLARED_DEAD);
-                        let left = e.contains(&format!(") {LEFT}"));
-                        (dead || left).then(|| Departure {
-                            what: e.clone(),
-                            dead,
-                        })
-                    })
-                    .skip(seen)
-                    .collect()
-            })
+            .map(|s| s.departures.iter().skip(seen).cloned().collect())
             .unwrap_or_default()
     }
 

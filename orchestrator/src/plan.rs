@@ -76,6 +76,18 @@ pub struct JobResult {
     pub events: Vec<String>,
 }
 
+/// A worker gone from a job: what an operator reports as it happens (on Kubernetes an
+/// Event about the worker's pod), recorded when the orchestrator removes the worker.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Departure {
+    /// The worker's name (its pod's name on Kubernetes).
+    pub worker: String,
+    /// `worker ID (NAME, pid P) declared dead: WHY; it hosted ...` or `... left (WHY); ...`.
+    pub what: String,
+    /// Declared dead (its unacknowledged bags are redone); else it left after committing.
+    pub dead: bool,
+}
+
 /// Where a job stands.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Progress {

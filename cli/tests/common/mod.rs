@@ -20,12 +20,37 @@ pub fn rayfarm_env(args: &[&str], cwd: &Path, env: &[(String, String)]) -> Outpu
     c.output().expect("run rayfarm")
 }
 
-/// A fresh, empty temporary folder for one test.
-pub fn tmpdir(name: &str) -> PathBuf {
+/// A fresh, empty temporary folder for one test, removed when the test is done with it
+/// (a failing test's folder is kept for a look, its path is in the panic message).
+pub struct TmpDir(PathBuf);
+
+impl std::ops::Deref for TmpDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TmpDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// Create the [`TmpDir`] of one test.
+pub fn tmpdir(name: &str) -> TmpDir {
     let d = std::env::temp_dir().join(format!("rayfarm-cli-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TmpDir(d)
 }
 
 /// The bundled scene with many triangles (cuts into several treelets).

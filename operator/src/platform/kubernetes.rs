@@ -2,7 +2,7 @@
 //! StatefulSet and headless Service, the orchestrator Service, one worker Deployment per
 //! service), applied with server-side apply, plus status, finalizer and events.
 
-use super::{JobRef, Platform, PlatformError, Pool, WorkerSetup};
+use super::{JobRef, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::FINALIZER;
 use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
@@ -595,7 +595,7 @@ impl Platform for Kube {
         Ok(())
     }
 
-    async fn worker_failures(&self, job: &JobRef) -> Result<Vec<String>, PlatformError> {
+    async fn worker_failures(&self, job: &JobRef) -> Result<Vec<WorkerFailure>, PlatformError> {
         let is_worker = |p: &Pod| {
             let l = p.labels();
             p.namespace().as_deref() == Some(job.namespace.as_str())
@@ -637,7 +637,10 @@ impl Platform for Kube {
                 .insert(name.clone(), restarts + failed as i32)
                 .unwrap_or(0);
             if restarts + failed as i32 > before {
-                out.push(format!("worker pod {name} failed (restarts: {restarts})"));
+                out.push(WorkerFailure {
+                    what: format!("worker pod {name} failed (restarts: {restarts})"),
+                    worker: name,
+                });
             }
         }
         Ok(out)
@@ -769,6 +772,38 @@ impl Platform for Kube {
     }
 
     async fn event(&self, job: &JobRef, warning: bool, reason: &str, message: &str) {
+        self.publish(job, None, warning, reason, message).await
+    }
+
+    async fn worker_event(
+        &self,
+        job: &JobRef,
+        worker: &str,
+        warning: bool,
+        reason: &str,
+        message: &str,
+    ) {
+        let pod = ObjectReference {
+            api_version: Some("v1".into()),
+            kind: Some("Pod".into()),
+            name: Some(worker.into()),
+            namespace: Some(job.namespace.clone()),
+            ..Default::default()
+        };
+        self.publish(job, Some(pod), warning, reason, message).await
+    }
+}
+
+impl Kube {
+    /// An Event regarding the job's RenderJob, `related` to one of its pods if given.
+    async fn publish(
+        &self,
+        job: &JobRef,
+        related: Option<ObjectReference>,
+        warning: bool,
+        reason: &str,
+        message: &str,
+    ) {
         let reference = ObjectReference {
             api_version: Some("rayfarm.dev/v1alpha1".into()),
             kind: Some("RenderJob".into()),
@@ -786,7 +821,7 @@ impl Platform for Kube {
             reason: reason.into(),
             note: Some(event_note(message)),
             action: "Reconcile".into(),
-            secondary: None,
+            secondary: related,
         };
         if let Err(e) = self.recorder.publish(&ev, &reference).await {
             tracing::warn!(job = %job.name, error = %e, "cannot publish an event");

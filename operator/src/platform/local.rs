@@ -3,7 +3,7 @@
 //! set of worker processes restarted when they die (as a Deployment would), the status
 //! lives in memory, events go to stderr.
 
-use super::{JobRef, Platform, PlatformError, Pool, WorkerSetup};
+use super::{JobRef, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::{Ctx, InProcess, Next, OperatorConfig, reconcile};
 use rayfarm_orchestrator::cluster::{LocalError, RedisServer, reap_pid, spawn_worker_process};
@@ -29,7 +29,7 @@ pub struct LocalPlatform {
     redis: Mutex<Vec<RedisServer>>,
     pools: Mutex<Pools>,
     status: Mutex<RenderJobStatus>,
-    failures: Mutex<Vec<String>>,
+    failures: Mutex<Vec<WorkerFailure>>,
     /// Events published, in order.
     pub events: Mutex<Vec<String>>,
 }
@@ -105,7 +105,10 @@ impl LocalPlatform {
         }
         for (s, how) in restart {
             if let Ok(mut f) = self.failures.lock() {
-                f.push(format!("worker of {s} ({how})"));
+                f.push(WorkerFailure {
+                    worker: s.to_string(),
+                    what: format!("worker of {s} ({how})"),
+                });
             }
             self.spawn(&mut p, s)?;
         }
@@ -206,7 +209,7 @@ impl Platform for LocalPlatform {
         Ok(())
     }
 
-    async fn worker_failures(&self, _job: &JobRef) -> Result<Vec<String>, PlatformError> {
+    async fn worker_failures(&self, _job: &JobRef) -> Result<Vec<WorkerFailure>, PlatformError> {
         self.supervise()?;
         Ok(self
             .failures

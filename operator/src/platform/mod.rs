@@ -112,7 +112,7 @@ pub trait Platform: Send + Sync + 'static {
         pools: &[Pool],
     ) -> Result<(), PlatformError>;
     /// Worker failures seen since the last call (for events; the job goes on).
-    async fn worker_failures(&self, job: &JobRef) -> Result<Vec<String>, PlatformError>;
+    async fn worker_failures(&self, job: &JobRef) -> Result<Vec<WorkerFailure>, PlatformError>;
     /// The store URL and manifest bytes of the prepared scene at `scene`.
     async fn read_manifest(
         &self,
@@ -147,6 +147,30 @@ pub trait Platform: Send + Sync + 'static {
     async fn remove_finalizer(&self, rj: &RenderJob) -> Result<(), PlatformError>;
     /// Publish an event about the job.
     async fn event(&self, job: &JobRef, warning: bool, reason: &str, message: &str);
+    /// Publish an event about one worker of the job, named `worker` (its pod on
+    /// Kubernetes, where it is the event's related object): events of different workers
+    /// with the same reason stay apart, while repeats for one worker are counted as one
+    /// series (the Events API keys series on reason and objects, never on the note).
+    async fn worker_event(
+        &self,
+        job: &JobRef,
+        worker: &str,
+        warning: bool,
+        reason: &str,
+        message: &str,
+    ) {
+        let _ = worker;
+        self.event(job, warning, reason, message).await
+    }
+}
+
+/// A worker that failed ([`Platform::worker_failures`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorkerFailure {
+    /// The worker's name: its pod's on Kubernetes.
+    pub worker: String,
+    /// What happened, for people (`worker pod NAME failed (restarts: 2)`).
+    pub what: String,
 }
 
 /// A running orchestrator as the reconciler sees it.

@@ -12,12 +12,18 @@ impl State {
         if !clean {
             self.deaths += 1;
         }
-        self.event(format!(
+        let what = format!(
             "worker {id} ({}, pid {}) {why}; it hosted {}",
             c.name,
             c.pid,
             names(&c.services)
-        ));
+        );
+        self.departures.push(Departure {
+            worker: c.name.clone(),
+            what: what.clone(),
+            dead: !clean,
+        });
+        self.event(what);
         let Some(p) = self.phase.as_mut() else { return };
         if !clean {
             p.deaths += 1;

@@ -12,7 +12,7 @@
 //! watchdog), `ledger` (acknowledgements), `faults` (deaths, departures, adoption,
 //! failure) and `film` (commits). `tests` drives it with simulated workers.
 
-use crate::plan::{JobPlan, JobResult, PhaseResult, Progress};
+use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Progress};
 use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, Job, Stop, assignment};
 use rayfarm_render::distributed::allocate::{Allocation, Fit, ServiceLoad, allocate_within};
 use rayfarm_render::distributed::job::{
@@ -118,6 +118,8 @@ pub struct State {
     result: Option<JobResult>,
     /// What happened.
     pub events: Vec<String>,
+    /// The workers removed so far, in order.
+    pub departures: Vec<Departure>,
     /// Last time a bag was acknowledged (or the job started).
     pub last_progress: Instant,
     deaths: u32,
@@ -142,6 +144,7 @@ impl State {
             profile: None,
             result: None,
             events: Vec::new(),
+            departures: Vec::new(),
             last_progress: Instant::now(),
             deaths: 0,
         }

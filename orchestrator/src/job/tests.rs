@@ -930,6 +930,16 @@ fn a_dead_workers_bags_go_to_the_survivor_and_its_late_ack_is_refused() {
     assert_eq!(sim.s.progress().deaths, 1);
     assert_eq!(sim.s.progress().workers, 2);
     assert!(sim.s.events.iter().any(|e| e.contains("declared dead")));
+    // One departure, naming the worker, for the operator's Events.
+    assert_eq!(sim.s.departures.len(), 1);
+    let d = &sim.s.departures[0];
+    assert!(d.dead);
+    assert_eq!(d.worker, "w0", "t1 registered first");
+    assert!(
+        d.what.contains("declared dead") && d.what.contains("trace[0]"),
+        "{}",
+        d.what
+    );
     let r = sim.finish();
     assert_film(&r);
     assert_eq!(r.render.deaths, 1);
