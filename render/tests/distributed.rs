@@ -115,6 +115,19 @@ fn distributed_equals_single_process_on_the_gallery() {
     check_run(&out, &m);
     assert_eq!(out.run.workers.len(), 8);
     assert!(out.run.ray_transfers > 0, "no ray crossed a treelet");
+    // No reload at the profiling→render switch: every treelet the profiling workers held
+    // went to a render worker hosting it (a replica beyond the first is loaded).
+    let kept: u32 = out.run.workers.iter().map(|w| w.kept_treelets).sum();
+    let distinct: std::collections::BTreeSet<u32> = out
+        .run
+        .workers
+        .iter()
+        .flat_map(|w| w.treelets.iter().copied())
+        .collect();
+    assert_eq!(kept as usize, distinct.len(), "{:?}", out.run.workers);
+    for w in &out.run.workers {
+        assert!(w.kept_treelets as usize <= w.treelets.len());
+    }
     // Profiling: every service has a worker; the busiest has the most.
     let per: HashMap<Service, u32> = out.allocation.per_service.iter().copied().collect();
     assert!(per.values().all(|&n| n >= 1));

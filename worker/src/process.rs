@@ -20,9 +20,9 @@ use rayfarm_render::distributed::bag::SealedBag;
 use rayfarm_render::distributed::film_bytes::encode_film;
 use rayfarm_render::distributed::job::WorkerReport;
 use rayfarm_render::distributed::service::Service;
-use rayfarm_render::distributed::worker::{Worker, thread_cpu_seconds};
+use rayfarm_render::distributed::worker::{Kept, Worker, thread_cpu_seconds};
 use rayfarm_telemetry::metrics::{Metrics, Scope};
-use std::collections::HashSet;
+use std::collections::{BTreeSet, HashSet};
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -397,12 +397,31 @@ async fn start_phase(
             )
         }
     };
-    // A new job's worker replaces the old one: free the old treelets before the new
-    // ones load, so the two never share the memory budget.
-    let prev = prev.filter(|p| p.job.job_id == job.job_id);
+    // A new phase of the same scene (profiling, then rendering) keeps the treelets the
+    // worker holds and still needs; everything else of the old phase is freed before the
+    // new one loads, so the two never share the memory budget.
+    let kept = Kept::default();
+    let prev = match prev {
+        Some(mut p) if p.job.job_id != job.job_id => {
+            if p.job.manifest_hash == job.manifest_hash {
+                p.worker.leave_treelets(&kept);
+                let wanted: BTreeSet<&str> = services
+                    .iter()
+                    .filter_map(|s| match s {
+                        Service::Trace(t) => scene.manifest.treelets.get(*t as usize),
+                        _ => None,
+                    })
+                    .map(|t| t.blob.as_str())
+                    .collect();
+                kept.retain(&wanted);
+            }
+            None
+        }
+        p => p,
+    };
     rayfarm_telemetry::cpu::release_free_memory();
     let (s2, j2, sv) = (scene.clone(), job.clone(), services.clone());
-    let mut worker = tokio::task::spawn_blocking(move || load_worker(id, &s2, &sv, &j2))
+    let mut worker = tokio::task::spawn_blocking(move || load_worker(id, &s2, &sv, &j2, &kept))
         .await
         .map_err(|e| anyhow!("loading: {e}"))??;
     counters
@@ -618,6 +637,7 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
         cpu_seconds: thread_cpu_seconds() - p.cpu0,
         stats: w.stats.clone(),
         peak_rss_bytes: rayfarm_telemetry::cpu::peak_rss_bytes(),
+        kept_treelets: w.kept_treelets,
     };
     let mut req = ReportRequest {
         worker_id: id,

@@ -9,7 +9,7 @@ use rayfarm_render::distributed::job::apply_overrides;
 use rayfarm_render::distributed::memory::load_within;
 use rayfarm_render::distributed::service::Service;
 use rayfarm_render::distributed::treelet::SceneIndex;
-use rayfarm_render::distributed::worker::Worker;
+use rayfarm_render::distributed::worker::{Kept, Worker};
 use rayfarm_render::prepared::BlobIoError;
 use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::{MANIFEST, Manifest, manifest_hash, parse_manifest};
@@ -72,8 +72,15 @@ pub fn parse_services(names: &[String]) -> Result<Vec<Service>> {
         .collect()
 }
 
-/// Load a worker hosting `services` of the job's scene.
-pub fn load_worker(id: u32, scene: &JobScene, services: &[Service], job: &Job) -> Result<Worker> {
+/// Load a worker hosting `services` of the job's scene, taking the treelets an earlier
+/// phase left in `kept`.
+pub fn load_worker(
+    id: u32,
+    scene: &JobScene,
+    services: &[Service],
+    job: &Job,
+    kept: &Kept,
+) -> Result<Worker> {
     let codec = Codec::parse(&job.codec).ok_or_else(|| anyhow!("job codec '{}'", job.codec))?;
     let fetch = |name: &str| -> Result<BlobBytes, BlobIoError> {
         scene
@@ -91,7 +98,7 @@ pub fn load_worker(id: u32, scene: &JobScene, services: &[Service], job: &Job) -
             services,
             m,
             scene.index.clone(),
-            &fetch,
+            (&fetch, kept),
             bag_bytes,
             codec,
         )

@@ -24,6 +24,14 @@ fn eight_processes_and_two_shards_render_the_single_process_image() {
         "{:?}",
         r.allocation.per_service
     );
+    // The render phase's workers took the allocation's workers whose treelets they held
+    // from profiling and kept them resident.
+    let kept: u32 = r.render.run.workers.iter().map(|w| w.kept_treelets).sum();
+    assert!(
+        kept > 0,
+        "every treelet was loaded again: {}",
+        r.allocation.summary()
+    );
     assert_eq!(out.cpu.workers.len(), 8);
     assert_eq!(out.cpu.redis.len(), 2);
     assert!(out.cpu.workers.iter().all(|&s| s > 0.0));

@@ -36,7 +36,14 @@ impl State {
             (Kind::Render, Some((_, loads))) => loads.as_slice(),
             _ => &[],
         };
-        let alloc = allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref());
+        // A pod started for its service hosts that one; workers given their services
+        // here may host several, heavy services replicated.
+        let sharing = if fixed {
+            Sharing::OnePerWorker
+        } else {
+            Sharing::Balanced
+        };
+        let alloc = allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref(), sharing);
         let alloc = match alloc {
             Ok(a) => a,
             Err(e) => return self.fail(format!("allocation: {e}")),
@@ -71,7 +78,23 @@ impl State {
             c.reported = false;
         }
         self.vacant.clear();
-        for (i, id) in live.iter().enumerate() {
+        // Each worker takes the allocation's worker whose treelets it already holds the
+        // most of (it keeps them resident: no reload at the profiling→render switch).
+        let held: Vec<Vec<Service>> = live
+            .iter()
+            .map(|id| {
+                self.conns
+                    .get(id)
+                    .map(|c| c.services.clone())
+                    .unwrap_or_default()
+            })
+            .collect();
+        let treelet_bytes = |s: Service| match s {
+            Service::Trace(t) => m.treelets.get(t as usize).map_or(0, |t| t.bytes),
+            _ => 0,
+        };
+        let slots = keep_resident(&held, &alloc.workers, &treelet_bytes);
+        for (id, slot) in live.iter().zip(slots) {
             let f = self
                 .conns
                 .get(id)
@@ -80,7 +103,7 @@ impl State {
             let s = if !f.is_empty() {
                 f
             } else {
-                alloc.workers.get(i).cloned().unwrap_or_default()
+                alloc.workers.get(slot).cloned().unwrap_or_default()
             };
             self.join_phase(*id, s);
         }

@@ -483,6 +483,7 @@ impl Sim {
             cpu_seconds: 0.0,
             stats: w.stats.clone(),
             peak_rss_bytes: 0,
+            kept_treelets: 0,
         }
     }
 
@@ -685,8 +686,11 @@ fn an_undisturbed_job_profiles_renders_and_counts_every_sample_once() {
         assert_eq!(commits, vec![&Msg::Commit(profile_job)], "worker {id}");
     }
     // Profiling measured tracing as the work: it gets two of the three workers.
+    // (Accum's share is small: trace[0] is replicated on every worker, one of them
+    // hosting Accum too, rather than Accum keeping a worker to itself.)
     let a = sim.s.allocation().expect("the render allocation");
-    assert_eq!(a.summary(), "trace[0]×2 accum×1");
+    assert!(a.hosts(Service::Trace(0)).len() >= 2, "{}", a.summary());
+    assert_eq!(a.hosts(Service::Accum).len(), 1, "{}", a.summary());
     let r = sim.finish();
     assert_film(&r);
     assert_eq!(r.render.deaths, 0);
@@ -1342,21 +1346,20 @@ fn a_death_right_after_the_switch_to_render_requeues_its_render_bags() {
     let _ids = [sim.join(), sim.join(), sim.join()];
     sim.run_until(|s| s.phase() == "rendering");
     let traces = sim.hosts("trace[0]");
-    assert_eq!(traces.len(), 2);
-    let (dead, heir) = (traces[0], traces[1]);
+    assert!(traces.len() >= 2, "{traces:?}");
+    let (dead, heirs) = (traces[0], traces[1..].to_vec());
     let held = sim.hand(dead);
     assert!(!held.is_empty());
-    let before = sim.received(heir).len();
+    let before: Vec<usize> = heirs.iter().map(|&h| sim.received(h).len()).collect();
     // It dies before acknowledging anything of the render phase.
     sim.kill(dead);
     sim.deliver_all();
-    assert_eq!(
-        sim.received(heir)[before..]
-            .iter()
-            .copied()
-            .collect::<BTreeSet<_>>(),
-        held.iter().copied().collect()
-    );
+    let redone: BTreeSet<_> = heirs
+        .iter()
+        .zip(&before)
+        .flat_map(|(&h, &b)| sim.received(h)[b..].to_vec())
+        .collect();
+    assert_eq!(redone, held.iter().copied().collect());
     let r = sim.finish();
     assert_film(&r);
     assert_eq!(r.render.deaths, 1);

@@ -1,10 +1,15 @@
-//! Profiling-based worker allocation: how many workers each service gets.
+//! Profiling-based worker allocation: which services each worker hosts.
 //!
 //! A profiling run measures, per service, how many bags it processed, the compute time
 //! spent and the bytes received. A service's work `W_s` is the time it keeps workers busy,
 //! bounded below by both compute and communication (a worker's network link is a shared
-//! resource just like its cores). Workers are then split in proportion to `W_s`; with
-//! fewer workers than services, services are packed onto workers to balance total work.
+//! resource just like its cores). The allocation balances work, not services: a worker's
+//! load is the sum over its services of `W_s / hosts(s)` (bags go to the least-loaded
+//! host of their service), and the busiest worker bounds the job. A service heavier than
+//! a worker's fair share (`ΣW / workers`) is replicated on several workers, light services
+//! share workers; with one worker per service or more, workers may instead each host one
+//! service, split in proportion to `W_s` (what a Kubernetes pod started for its service
+//! needs, [`Sharing::OnePerWorker`]).
 
 use serde::{Serialize, Serializer};
 
@@ -111,6 +116,19 @@ pub struct Fit<'a> {
     pub budget: u64,
 }
 
+/// How services may share workers in an allocation ([`allocate_within`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sharing {
+    /// With at least as many workers as services, each worker hosts exactly one service,
+    /// heavy services on several (a Kubernetes pod is started for its service); with
+    /// fewer workers, as [`Sharing::Balanced`].
+    OnePerWorker,
+    /// Whatever leaves the busiest worker least busy: heavy services replicated, light
+    /// ones sharing workers; one service per worker when that is as good (less memory
+    /// per worker).
+    Balanced,
+}
+
 /// Which services each worker hosts, decided by [`allocate`].
 #[derive(Clone, Debug, Serialize)]
 pub struct Allocation {
@@ -153,6 +171,29 @@ impl Allocation {
         out.join(" ")
     }
 
+    /// The modelled load of each worker: the sum over its services of `W_s` divided by
+    /// the number of workers hosting `s`. The busiest bounds the job; see
+    /// [`Allocation::imbalance`].
+    pub fn worker_loads(&self) -> Vec<f64> {
+        let hosts = |s: &Service| {
+            self.per_service
+                .iter()
+                .find(|p| p.0 == *s)
+                .map_or(1, |p| p.1)
+        };
+        let work = |s: &Service| self.work.iter().find(|p| p.0 == *s).map_or(0.0, |p| p.1);
+        self.workers
+            .iter()
+            .map(|w| w.iter().map(|s| work(s) / hosts(s).max(1) as f64).sum())
+            .collect()
+    }
+
+    /// The busiest worker's modelled load over the mean (1 = perfectly balanced; 1 with
+    /// no measured work).
+    pub fn imbalance(&self) -> f64 {
+        spread(&self.worker_loads())
+    }
+
     /// The indices of the workers hosting `s` (ascending); empty if none does.
     pub fn hosts(&self, s: Service) -> Vec<u32> {
         (0u32..)
@@ -163,35 +204,54 @@ impl Allocation {
     }
 }
 
+/// Max over mean of `xs` (1 for an empty or all-zero list): how much longer the busiest
+/// worker is busy than the average one.
+pub fn spread(xs: &[f64]) -> f64 {
+    let total: f64 = xs.iter().sum();
+    if xs.is_empty() || total <= 0.0 || !total.is_finite() {
+        return 1.0;
+    }
+    xs.iter().copied().fold(0.0, f64::max) / (total / xs.len() as f64)
+}
+
 /// Allocates `n_workers` workers to `services` (every service that must exist; duplicates
 /// are merged, order does not matter) from profiled `loads` (entries for the same service
-/// are summed; entries for services not listed are ignored).
-///
-/// With at least one worker per service, each service gets one dedicated worker and the
-/// rest are split in proportion to `W_s` by largest remainder (ties: larger `W_s`, then
-/// smaller service; all-zero work spreads them round-robin); every worker hosts one
-/// service. With fewer workers than services, services are packed by LPT: by `W_s`
-/// descending (ties: service order) onto the worker with the least total work so far
-/// (ties: fewer services, so zero-work services spread out, then smaller index).
+/// are summed; entries for services not listed are ignored), balanced
+/// ([`Sharing::Balanced`]) and without a memory budget.
 pub fn allocate(
     loads: &[ServiceLoad],
     services: &[Service],
     n_workers: u32,
     m: &CostModel,
 ) -> Result<Allocation, AllocError> {
-    allocate_within(loads, services, n_workers, m, None)
+    allocate_within(loads, services, n_workers, m, None, Sharing::Balanced)
 }
 
-/// As [`allocate`], keeping every worker's scene bytes within `fit` (when given): each
-/// service must fit a worker alone, and packed services go to the least-loaded worker
-/// with room; if that greedy packing fails, services are placed largest first where
-/// most room is left, which packs tighter but balances work less.
+/// As [`allocate`], keeping every worker's scene bytes within `fit` (when given), with
+/// services shared as `sharing` allows.
+///
+/// Candidates, the one with the least busy busiest worker winning (ties: the earlier):
+/// * one service per worker (at least one worker per service): each service one worker,
+///   the rest split in proportion to `W_s` by largest remainder (ties: larger `W_s`, then
+///   smaller service; all-zero work spreads them round-robin);
+/// * packed (always with fewer workers than services; with [`Sharing::Balanced`]):
+///   LPT over *pieces*, each service cut into as many replicas as its work has fair
+///   shares (`⌈W_s / share⌉`), each replica on a different worker, by piece work
+///   descending onto the worker with the least work so far that has room (ties: fewer
+///   services, so zero-work services spread out, then smaller index); then, while the
+///   busiest worker is more than 5 % over the share, the heaviest piece on it is split
+///   once more. Plain LPT (no replica) is a candidate too, so packing never balances
+///   worse than it.
+///
+/// If no packing fits the budget, services are placed largest first where most room is
+/// left, which packs tighter but balances work less.
 pub fn allocate_within(
     loads: &[ServiceLoad],
     services: &[Service],
     n_workers: u32,
     m: &CostModel,
     fit: Option<&Fit<'_>>,
+    sharing: Sharing,
 ) -> Result<Allocation, AllocError> {
     if n_workers == 0 {
         return Err(AllocError::NoWorkers);
@@ -225,33 +285,169 @@ pub fn allocate_within(
         }
     }
     let n = n_workers as usize;
-    let (workers, per_service) = if n >= svcs.len() {
+    let mut candidates: Vec<Vec<Vec<Service>>> = Vec::new();
+    if n >= svcs.len() {
         let counts = proportional(&w, n - svcs.len());
         let mut workers = Vec::with_capacity(n);
         for (s, &c) in svcs.iter().zip(&counts) {
             workers.extend((0..=c).map(|_| vec![*s]));
         }
-        let per = svcs.iter().copied().zip(counts.iter().map(|c| c + 1));
-        (workers, per.collect())
-    } else {
-        let packed = match fit {
-            // Without a budget every service finds a worker.
-            None => lpt(&svcs, &w, n, None).unwrap_or_default(),
-            Some(f) => lpt(&svcs, &w, n, Some(f))
-                .or_else(|| roomiest_first(&svcs, n, f))
-                .ok_or_else(|| AllocError::DoesNotFit {
-                    bytes: (f.bytes)(&svcs),
-                    workers: n_workers,
-                    budget: f.budget,
-                })?,
-        };
-        (packed, svcs.iter().map(|&s| (s, 1)).collect())
+        candidates.push(workers);
+    }
+    if n < svcs.len() || sharing == Sharing::Balanced {
+        candidates.extend(packed(&svcs, &w, n, fit));
+    }
+    let workers = match candidates
+        .into_iter()
+        .map(|ws| (bottleneck(&svcs, &w, &ws), ws))
+        .reduce(|best, c| if c.0 < best.0 * (1.0 - 1e-9) { c } else { best })
+    {
+        Some((_, ws)) => ws,
+        // Only with a budget: no packing that balances work fits it.
+        None => fit
+            .and_then(|f| roomiest_first(&svcs, n, f))
+            .ok_or_else(|| AllocError::DoesNotFit {
+                bytes: fit.map_or(0, |f| (f.bytes)(&svcs)),
+                workers: n_workers,
+                budget: fit.map_or(0, |f| f.budget),
+            })?,
     };
+    let per_service = svcs
+        .iter()
+        .map(|s| {
+            (
+                *s,
+                workers.iter().filter(|ws| ws.contains(s)).count() as u32,
+            )
+        })
+        .collect();
     Ok(Allocation {
         workers,
         per_service,
         work,
     })
+}
+
+/// Which of the allocation's workers each live worker becomes, so that what is already
+/// resident stays: worker `k` holds `held[k]` (its services of the previous phase) and
+/// takes slot `result[k]` of `slots` (an allocation's workers, as many as `held`). Pairs
+/// are matched greedily by the bytes they have in common (`bytes` of a service's data;
+/// ties: lower worker, then lower slot); workers with nothing in common take the
+/// remaining slots in order.
+pub fn keep_resident(
+    held: &[Vec<Service>],
+    slots: &[Vec<Service>],
+    bytes: &dyn Fn(Service) -> u64,
+) -> Vec<usize> {
+    let mut pairs: Vec<(u64, usize, usize)> = Vec::new();
+    for (k, h) in held.iter().enumerate() {
+        for (j, s) in slots.iter().enumerate() {
+            let common: u64 = h.iter().filter(|x| s.contains(x)).map(|&x| bytes(x)).sum();
+            if common > 0 {
+                pairs.push((common, k, j));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut slot_of: Vec<Option<usize>> = vec![None; held.len()];
+    let mut taken = vec![false; slots.len()];
+    for (_, k, j) in pairs {
+        if slot_of[k].is_none() && !taken[j] {
+            slot_of[k] = Some(j);
+            taken[j] = true;
+        }
+    }
+    let mut free = (0..slots.len()).filter(|&j| !taken[j]);
+    slot_of
+        .into_iter()
+        .map(|s| s.or_else(|| free.next()).unwrap_or(usize::MAX))
+        .collect()
+}
+
+/// The busiest worker's modelled load: each service's work `w` split evenly over the
+/// workers hosting it.
+fn bottleneck(svcs: &[Service], w: &[f64], workers: &[Vec<Service>]) -> f64 {
+    let hosts: Vec<usize> = svcs
+        .iter()
+        .map(|s| workers.iter().filter(|ws| ws.contains(s)).count().max(1))
+        .collect();
+    workers
+        .iter()
+        .map(|ws| {
+            ws.iter()
+                .filter_map(|s| svcs.binary_search(s).ok())
+                .map(|i| w[i] / hosts[i] as f64)
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Packings of the services onto `n` workers with room under `fit`: plain LPT, and LPT
+/// over replicas sized to the fair share, refined by splitting the busiest worker's
+/// heaviest piece (see [`allocate_within`]). Empty if none fits.
+fn packed(svcs: &[Service], w: &[f64], n: usize, fit: Option<&Fit<'_>>) -> Vec<Vec<Vec<Service>>> {
+    let mut out: Vec<Vec<Vec<Service>>> = Vec::new();
+    let ones = vec![1usize; svcs.len()];
+    out.extend(lpt(svcs, w, &ones, n, fit));
+    let total: f64 = w.iter().sum();
+    if total <= 0.0 || n < 2 {
+        return out;
+    }
+    let share = total / n as f64;
+    let fair: Vec<usize> = w
+        .iter()
+        .map(|&x| ((x / share) - 1e-9).ceil().clamp(1.0, n as f64) as usize)
+        .collect();
+    let mut refined = refine(svcs, w, fair, n, fit, share, (svcs.len() + n).min(256));
+    if refined.is_empty() {
+        // The fair replicas do not fit the budget: add replicas one at a time instead.
+        refined = refine(svcs, w, ones, n, fit, share, 64);
+    }
+    out.extend(refined);
+    out
+}
+
+/// LPT packings from replica counts `r`, each round splitting the heaviest piece of the
+/// busiest worker once more, until that worker is within 5 % of `share`, nothing can be
+/// split, a packing does not fit, or `rounds` are done.
+fn refine(
+    svcs: &[Service],
+    w: &[f64],
+    mut r: Vec<usize>,
+    n: usize,
+    fit: Option<&Fit<'_>>,
+    share: f64,
+    rounds: usize,
+) -> Vec<Vec<Vec<Service>>> {
+    let mut out = Vec::new();
+    for _ in 0..rounds {
+        let Some(ws) = lpt(svcs, w, &r, n, fit) else {
+            break; // more replicas do not fit the budget
+        };
+        let load = |k: usize| -> f64 {
+            ws[k]
+                .iter()
+                .filter_map(|s| svcs.binary_search(s).ok())
+                .map(|i| w[i] / r[i] as f64)
+                .sum()
+        };
+        let busiest = (0..n).max_by(|&a, &b| load(a).total_cmp(&load(b)).then(b.cmp(&a)));
+        let heaviest = busiest.filter(|&k| load(k) > share * 1.05).and_then(|k| {
+            ws[k]
+                .iter()
+                .filter_map(|s| svcs.binary_search(s).ok())
+                .filter(|&i| r[i] < n)
+                .max_by(|&a, &b| {
+                    (w[a] / r[a] as f64)
+                        .total_cmp(&(w[b] / r[b] as f64))
+                        .then(b.cmp(&a))
+                })
+        });
+        out.push(ws);
+        let Some(i) = heaviest else { break };
+        r[i] += 1;
+    }
+    out
 }
 
 /// Splits `extra` workers over entries with weights `w` by the largest-remainder method.
@@ -303,20 +499,30 @@ fn proportional(w: &[f64], extra: usize) -> Vec<u32> {
     counts
 }
 
-/// Packs services onto `n` workers, longest processing time first, onto workers with
-/// room under `fit`; `None` if some service finds no worker with room.
-fn lpt(svcs: &[Service], w: &[f64], n: usize, fit: Option<&Fit<'_>>) -> Option<Vec<Vec<Service>>> {
-    let mut order: Vec<usize> = (0..svcs.len()).collect();
-    order.sort_by(|&a, &b| w[b].total_cmp(&w[a]).then(a.cmp(&b)));
+/// Packs `r[i]` replicas of each service `i` (each carrying `w[i] / r[i]`, each on a
+/// different worker) onto `n` workers, longest processing time first, onto workers with
+/// room under `fit`; `None` if some replica finds no worker with room.
+fn lpt(
+    svcs: &[Service],
+    w: &[f64],
+    r: &[usize],
+    n: usize,
+    fit: Option<&Fit<'_>>,
+) -> Option<Vec<Vec<Service>>> {
+    let mut order: Vec<(f64, usize)> = (0..svcs.len())
+        .flat_map(|i| std::iter::repeat_n((w[i] / r[i].max(1) as f64, i), r[i].clamp(1, n)))
+        .collect();
+    order.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
     let mut workers: Vec<Vec<Service>> = vec![Vec::new(); n];
     let mut totals = vec![0.0f64; n];
-    for i in order {
+    for (piece, i) in order {
         let room = |k: usize| {
-            fit.is_none_or(|f| {
-                let mut with = workers[k].clone();
-                with.push(svcs[i]);
-                (f.bytes)(&with) <= f.budget
-            })
+            !workers[k].contains(&svcs[i])
+                && fit.is_none_or(|f| {
+                    let mut with = workers[k].clone();
+                    with.push(svcs[i]);
+                    (f.bytes)(&with) <= f.budget
+                })
         };
         let best = (0..n).filter(|&k| room(k)).min_by(|&a, &b| {
             totals[a]
@@ -324,7 +530,7 @@ fn lpt(svcs: &[Service], w: &[f64], n: usize, fit: Option<&Fit<'_>>) -> Option<V
                 .then(workers[a].len().cmp(&workers[b].len()))
                 .then(a.cmp(&b))
         })?;
-        totals[best] += w[i];
+        totals[best] += piece;
         workers[best].push(svcs[i]);
     }
     for ws in &mut workers {
@@ -390,6 +596,16 @@ mod tests {
         bandwidth_bytes_per_second: 1.25e9,
     };
 
+    /// The proportional split, as for Kubernetes pods started for their service.
+    fn one_per_worker(
+        loads: &[ServiceLoad],
+        svcs: &[Service],
+        n: u32,
+        m: &CostModel,
+    ) -> Result<Allocation, AllocError> {
+        allocate_within(loads, svcs, n, m, None, Sharing::OnePerWorker)
+    }
+
     fn count(a: &Allocation, s: Service) -> u32 {
         a.per_service.iter().find(|p| p.0 == s).map_or(0, |p| p.1)
     }
@@ -414,7 +630,7 @@ mod tests {
             load(Shade, 3.0, 0),
             load(Accum, 1.0, 0),
         ];
-        let a = allocate(&loads, &SVCS, 13, &M).unwrap();
+        let a = one_per_worker(&loads, &SVCS, 13, &M).unwrap();
         assert_eq!(a.per_service, vec![(Trace(0), 7), (Shade, 4), (Accum, 2)]);
         assert_eq!(a.workers.len(), 13);
         assert!(a.workers.iter().all(|w| w.len() == 1));
@@ -431,7 +647,7 @@ mod tests {
             load(Shade, 5.0, 0),
         ];
         for n in 4..40 {
-            let a = allocate(&loads, &svcs, n, &M).unwrap();
+            let a = one_per_worker(&loads, &svcs, n, &M).unwrap();
             let total: u32 = a.per_service.iter().map(|p| p.1).sum();
             assert_eq!(total, n);
             assert_eq!(a.workers.len(), n as usize);
@@ -440,7 +656,7 @@ mod tests {
             assert!(count(&a, Trace(1)) >= count(&a, Shade));
             assert_eq!(count(&a, Accum), 1); // zero work: only its dedicated worker
         }
-        let a = allocate(&loads, &svcs, 10, &M).unwrap();
+        let a = one_per_worker(&loads, &svcs, 10, &M).unwrap();
         assert!(count(&a, Trace(0)) > count(&a, Trace(1)));
     }
 
@@ -473,14 +689,14 @@ mod tests {
     fn comm_bound_service_weighted_by_bytes() {
         // Shade: 0.1 s compute but 12.5e9 B = 10 s on the wire; Trace(0): 5 s compute.
         let loads = [load(Trace(0), 5.0, 0), load(Shade, 0.1, 12_500_000_000)];
-        let a = allocate(&loads, &[Trace(0), Shade], 5, &M).unwrap();
+        let a = one_per_worker(&loads, &[Trace(0), Shade], 5, &M).unwrap();
         assert!((a.work[1].1 - 10.0).abs() < 1e-9);
         assert_eq!(a.per_service, vec![(Trace(0), 2), (Shade, 3)]);
     }
 
     #[test]
     fn zero_work_and_errors() {
-        let a = allocate(&[], &SVCS, 8, &M).unwrap();
+        let a = one_per_worker(&[], &SVCS, 8, &M).unwrap();
         assert_eq!(a.per_service, vec![(Trace(0), 3), (Shade, 3), (Accum, 2)]);
         let p = allocate(&[], &[Trace(0), Trace(1), Shade, Accum], 2, &M).unwrap();
         assert!(p.workers.iter().all(|w| w.len() == 2)); // zero-work services spread out
@@ -506,10 +722,10 @@ mod tests {
             load(Shade, 3.0, 0),
             load(Accum, 1.0, 0),
         ];
-        let a = allocate(&loads, &SVCS, 6, &M).unwrap();
+        let a = one_per_worker(&loads, &SVCS, 6, &M).unwrap();
         let mut rev = SVCS;
         rev.reverse();
-        let b = allocate(&loads, &rev, 6, &M).unwrap();
+        let b = one_per_worker(&loads, &rev, 6, &M).unwrap();
         assert_eq!(a.workers, b.workers);
         // 3 extra: quotas 9/7, 9/7, 3/7 → floors 1,1,0, remainders 2/7, 2/7, 3/7.
         assert_eq!(a.per_service, vec![(Trace(0), 2), (Shade, 2), (Accum, 2)]);
@@ -535,7 +751,7 @@ mod tests {
             budget: 700,
         };
         for n in [4u32, 5, 8, 12] {
-            let a = allocate_within(&loads, &svcs, n, &M, Some(&fit)).unwrap();
+            let a = allocate_within(&loads, &svcs, n, &M, Some(&fit), Sharing::Balanced).unwrap();
             assert_eq!(a.workers.len(), n as usize);
             for w in &a.workers {
                 assert!(sized(w) <= 700, "{n} workers: {w:?} holds {}", sized(w));
@@ -549,7 +765,7 @@ mod tests {
             bytes: &sized,
             budget: 700,
         };
-        let e = allocate_within(&loads, &svcs, 3, &M, Some(&tight)).unwrap_err();
+        let e = allocate_within(&loads, &svcs, 3, &M, Some(&tight), Sharing::Balanced).unwrap_err();
         assert!(
             matches!(e, AllocError::DoesNotFit { workers: 3, .. }),
             "{e}"
@@ -559,7 +775,7 @@ mod tests {
             bytes: &sized,
             budget: 500,
         };
-        let e = allocate_within(&loads, &svcs, 8, &M, Some(&small)).unwrap_err();
+        let e = allocate_within(&loads, &svcs, 8, &M, Some(&small), Sharing::Balanced).unwrap_err();
         assert_eq!(
             e,
             AllocError::ServiceTooBig {
@@ -581,9 +797,158 @@ mod tests {
             bytes: &sized,
             budget: 700,
         };
-        let a = allocate_within(&loads, &svcs, 3, &M, Some(&exact)).unwrap();
+        let a = allocate_within(&loads, &svcs, 3, &M, Some(&exact), Sharing::Balanced).unwrap();
         for w in &a.workers {
             assert_eq!(sized(w), 700, "{:?}", a.workers);
         }
+    }
+
+    /// `n` trace services and Accum, trace[0] carrying `root` of the work, the rest equal.
+    fn root_heavy(n: u32, root: f64) -> (Vec<Service>, Vec<ServiceLoad>) {
+        let svcs: Vec<Service> = (0..n).map(Trace).chain([Accum]).collect();
+        let rest = (1.0 - root) / n as f64;
+        let loads = svcs
+            .iter()
+            .map(|&s| load(s, if s == Trace(0) { root } else { rest }, 0))
+            .collect();
+        (svcs, loads)
+    }
+
+    #[test]
+    fn a_service_heavier_than_a_workers_share_is_replicated() {
+        // The measured case: 2 workers, the root treelet 97 % of the work. Packing
+        // services whole left one worker with 14.5 CPU-s and the other with 0.46.
+        let (svcs, loads) = root_heavy(3, 0.97);
+        let a = allocate(&loads, &svcs, 2, &M).unwrap();
+        assert_eq!(a.hosts(Trace(0)), vec![0, 1], "{}", a.summary());
+        assert!(
+            a.imbalance() <= 1.05,
+            "{} {:?}",
+            a.summary(),
+            a.worker_loads()
+        );
+        for s in &svcs {
+            assert!(!a.hosts(*s).is_empty(), "{s} unhosted");
+        }
+        // 13 services on 4 workers, the root half of the work: on two or more workers,
+        // no worker more than 10 % over the mean.
+        let (svcs, loads) = root_heavy(12, 0.5);
+        let a = allocate(&loads, &svcs, 4, &M).unwrap();
+        assert!(a.hosts(Trace(0)).len() >= 2, "{}", a.summary());
+        assert!(
+            a.imbalance() <= 1.10,
+            "{} {:?}",
+            a.summary(),
+            a.worker_loads()
+        );
+        assert_eq!(a.workers.len(), 4);
+    }
+
+    #[test]
+    fn with_a_worker_per_service_balanced_may_mix_one_per_worker_does_not() {
+        // 3 services on 3 workers, one 10× the others: one service per worker leaves the
+        // heavy one alone on a worker (bottleneck 10 of 12); balanced splits it.
+        let loads = [
+            load(Trace(0), 10.0, 0),
+            load(Shade, 1.0, 0),
+            load(Accum, 1.0, 0),
+        ];
+        let one = allocate_within(&loads, &SVCS, 3, &M, None, Sharing::OnePerWorker).unwrap();
+        assert!(one.workers.iter().all(|w| w.len() == 1));
+        assert!(
+            (one.imbalance() - 2.5).abs() < 1e-9,
+            "{:?}",
+            one.worker_loads()
+        );
+        let bal = allocate(&loads, &SVCS, 3, &M).unwrap();
+        assert_eq!(bal.hosts(Trace(0)), vec![0, 1, 2], "{}", bal.summary());
+        assert!(bal.imbalance() < 1.1, "{:?}", bal.worker_loads());
+        // Equal work: one service per worker is as good and holds less; it is kept.
+        let even = [
+            load(Trace(0), 1.0, 0),
+            load(Shade, 1.0, 0),
+            load(Accum, 1.0, 0),
+        ];
+        let a = allocate(&even, &SVCS, 3, &M).unwrap();
+        assert!(a.workers.iter().all(|w| w.len() == 1), "{}", a.summary());
+    }
+
+    #[test]
+    fn replicas_respect_the_memory_budget() {
+        // trace[t] holds (t + 1) × 100 bytes, 2100 in all, on 3 workers of 900: trace[0]
+        // carries nearly all the work and its fair share is a replica on every worker,
+        // but that does not fit; two replicas do, and that is what it gets.
+        let svcs: Vec<Service> = (0..6).map(Trace).collect();
+        let loads: Vec<ServiceLoad> = svcs
+            .iter()
+            .map(|&s| load(s, if s == Trace(0) { 10.0 } else { 0.1 }, 0))
+            .collect();
+        let fit = Fit {
+            bytes: &sized,
+            budget: 900,
+        };
+        let a = allocate_within(&loads, &svcs, 3, &M, Some(&fit), Sharing::Balanced).unwrap();
+        for w in &a.workers {
+            assert!(sized(w) <= 900, "{w:?} holds {}", sized(w));
+        }
+        for s in &svcs {
+            assert!(!a.hosts(*s).is_empty(), "{s} unhosted");
+        }
+        assert_eq!(a.hosts(Trace(0)).len(), 2, "{}", a.summary());
+    }
+
+    #[test]
+    fn packing_never_balances_worse_than_whole_services() {
+        // Pseudo-random loads (a fixed LCG): the chosen allocation's busiest worker is
+        // never busier than plain LPT's, and every service is hosted.
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) as f64 / (1u64 << 31) as f64
+        };
+        for case in 0..200 {
+            let k = 2 + (next() * 14.0) as u32;
+            let svcs: Vec<Service> = (0..k).map(Trace).chain([Shade, Accum]).collect();
+            let loads: Vec<ServiceLoad> = svcs
+                .iter()
+                .map(|&s| load(s, next().powi(4) * 10.0, 0))
+                .collect();
+            let n = 1 + (next() * 20.0) as u32;
+            let a = allocate(&loads, &svcs, n, &M).unwrap();
+            let w: Vec<f64> = a.work.iter().map(|p| p.1).collect();
+            let ones = vec![1; svcs.len()];
+            let plain = lpt(&svcs, &w, &ones, n as usize, None).unwrap();
+            let chosen = a.worker_loads().into_iter().fold(0.0, f64::max);
+            assert!(
+                chosen <= bottleneck(&svcs, &w, &plain) * (1.0 + 1e-9),
+                "case {case}: {} against {plain:?}",
+                a.summary()
+            );
+            for s in &svcs {
+                assert!(!a.hosts(*s).is_empty(), "case {case}: {s} unhosted");
+            }
+        }
+    }
+
+    #[test]
+    fn workers_keep_the_slots_whose_data_they_hold() {
+        let bytes = |s: Service| match s {
+            Trace(t) => 100 * (t as u64 + 1),
+            _ => 1,
+        };
+        // Profiling left w0 with trace[2], w1 with trace[0]+trace[1], w2 with accum.
+        let held = vec![vec![Trace(2)], vec![Trace(0), Trace(1)], vec![Accum]];
+        let slots = vec![
+            vec![Trace(0), Accum],
+            vec![Trace(0), Trace(1)],
+            vec![Trace(2), Shade],
+        ];
+        assert_eq!(keep_resident(&held, &slots, &bytes), vec![2, 1, 0]);
+        // Nothing in common: slots in order.
+        let none = vec![vec![Shade], vec![Shade], vec![Shade]];
+        let slots = vec![vec![Trace(0)], vec![Trace(1)], vec![Accum]];
+        assert_eq!(keep_resident(&none, &slots, &bytes), vec![0, 1, 2]);
     }
 }

@@ -2,7 +2,7 @@
 //! [`RayQueue`], and one [`BagScheduler`] behind a mutex schedules them. The same worker
 //! and orchestrator code runs in the process and Kubernetes modes.
 
-use super::allocate::{Allocation, CostModel, Fit, ServiceLoad, allocate_within};
+use super::allocate::{Allocation, CostModel, Fit, ServiceLoad, Sharing, allocate_within};
 use super::bag::{Codec, SealedBag};
 use super::job::{
     ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides,
@@ -13,7 +13,7 @@ use super::queue::RayQueue;
 use super::scheduler::{BagMeta, BagScheduler, JobStatus};
 use super::service::Service;
 use super::treelet::SceneIndex;
-use super::worker::{Worker, thread_cpu_seconds};
+use super::worker::{Kept, Worker, thread_cpu_seconds};
 use super::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::prepared::spec::Manifest;
@@ -101,17 +101,40 @@ pub fn render_embedded(
     });
     if let Some(f) = &fit {
         // Say now, before anything loads, if the budget cannot hold the scene.
-        allocate_within(&[], &services, opts.workers, &opts.cost, Some(f))?;
+        allocate_within(
+            &[],
+            &services,
+            opts.workers,
+            &opts.cost,
+            Some(f),
+            Sharing::Balanced,
+        )?;
     }
+    // The profiling workers' treelets, for the render phase's workers to take.
+    let kept = Kept::default();
     let (allocation, profile) = if opts.profile {
         let pm = profile_manifest(m, opts);
         let one: Vec<Vec<Service>> = services.iter().map(|s| vec![*s]).collect();
-        let run = run_job(&pm, &idx, fetch, &one, opts, queue)?;
+        let run = run_job(&pm, &idx, fetch, &one, opts, (queue, &kept))?;
         let loads = loads_of(&run.1);
-        let a = allocate_within(&loads, &services, opts.workers, &opts.cost, fit.as_ref())?;
+        let a = allocate_within(
+            &loads,
+            &services,
+            opts.workers,
+            &opts.cost,
+            fit.as_ref(),
+            Sharing::Balanced,
+        )?;
         (a, Some((run.1, loads)))
     } else {
-        let a = allocate_within(&[], &services, opts.workers, &opts.cost, fit.as_ref())?;
+        let a = allocate_within(
+            &[],
+            &services,
+            opts.workers,
+            &opts.cost,
+            fit.as_ref(),
+            Sharing::Balanced,
+        )?;
         (a, None)
     };
     let mut allocation = allocation;
@@ -126,7 +149,7 @@ pub fn render_embedded(
             }
         }
     }
-    let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, queue)?;
+    let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, (queue, &kept))?;
     let size = m.film.bounds.size();
     let image = Image {
         width: size.x,
@@ -167,6 +190,8 @@ struct Shared<'a> {
     permit_freed: Condvar,
     wakes: Vec<Condvar>,
     queue: &'a dyn RayQueue,
+    /// Treelets the previous phase left resident, for this phase's workers to take.
+    kept: &'a Kept,
     abort: Mutex<Option<String>>,
 }
 
@@ -237,14 +262,15 @@ impl Shared<'_> {
 
 type JobResult = (PixelBuffer, RunStats, Vec<u32>);
 
-/// Run one job with workers hosting `workers[i]`.
+/// Run one job with workers hosting `workers[i]`, taking the treelets they need from
+/// `kept` where they are and leaving theirs there when done.
 fn run_job(
     m: &Manifest,
     idx: &Arc<SceneIndex>,
     fetch: &Fetch<'_>,
     workers: &[Vec<Service>],
     opts: &DistOptions,
-    queue: &dyn RayQueue,
+    (queue, kept): (&dyn RayQueue, &Kept),
 ) -> Result<JobResult, DistError> {
     let start = Instant::now();
     let mut orch = BagScheduler::new(opts.inbox_depth.max(1));
@@ -262,6 +288,7 @@ fn run_job(
         }),
         permit_freed: Condvar::new(),
         queue,
+        kept,
         abort: Mutex::new(None),
     };
     for bag in camera_bags(m) {
@@ -318,7 +345,7 @@ fn run_job(
     let mut film = PixelBuffer::new(b.size());
     let mut counts = vec![0u32; b.area() as usize];
     let mut reports = Vec::new();
-    for (w, load, cpu) in done {
+    for (mut w, load, cpu) in done {
         if let Some(f) = w.film() {
             film.merge(f);
             for (c, x) in counts.iter_mut().zip(w.sample_counts()) {
@@ -334,7 +361,9 @@ fn run_job(
             cpu_seconds: cpu,
             stats: w.stats.clone(),
             peak_rss_bytes: 0,
+            kept_treelets: w.kept_treelets,
         });
+        w.leave_treelets(kept);
     }
     let run = RunStats::from_reports(m, start.elapsed().as_secs_f64(), reports, orch.stats());
     Ok((film, run, counts))
@@ -351,7 +380,10 @@ fn worker_loop(
     shared: &Shared,
 ) -> Result<(Worker, f64, f64), DistError> {
     let t0 = Instant::now();
-    let load = || Worker::load(id, services, m, idx, fetch, opts.bag_bytes, opts.codec);
+    let load = || {
+        let from = (fetch, shared.kept);
+        Worker::load(id, services, m, idx, from, opts.bag_bytes, opts.codec)
+    };
     let mut w = match load_within(m, id, services, opts.worker_memory, load) {
         Ok(w) => w,
         Err(e) => {

@@ -36,6 +36,10 @@ pub struct WorkerReport {
     /// bytes; 0 where workers are threads of one process (the embedded runtime).
     #[serde(default)]
     pub peak_rss_bytes: u64,
+    /// Treelets it took as an earlier phase of the job left them resident, instead of
+    /// loading them (the profiling→render switch).
+    #[serde(default)]
+    pub kept_treelets: u32,
 }
 
 /// One job (profiling or final) run.
@@ -51,6 +55,9 @@ pub struct RunStats {
     pub load_seconds: f64,
     /// Thread CPU seconds of work over all workers (loading excluded).
     pub cpu_seconds: f64,
+    /// The busiest worker's CPU seconds over the mean (1: perfectly balanced): how much
+    /// longer than necessary the job kept its workers.
+    pub worker_cpu_spread: f64,
     /// Rays in bags that crossed services.
     pub ray_transfers: u64,
     /// Bags sent.
@@ -95,6 +102,7 @@ impl RunStats {
             seconds,
             load_seconds: 0.0,
             cpu_seconds: 0.0,
+            worker_cpu_spread: 1.0,
             ray_transfers: 0,
             bags: 0,
             bytes_uncompressed: 0,
@@ -127,6 +135,8 @@ impl RunStats {
             run.bad_contributions += s.bad_contributions;
             run.compress_seconds += s.compress_seconds;
         }
+        let cpu: Vec<f64> = workers.iter().map(|w| w.cpu_seconds).collect();
+        run.worker_cpu_spread = super::allocate::spread(&cpu);
         run.workers = workers;
         run
     }

@@ -10,6 +10,7 @@ use super::shading::ShadingData;
 use super::treelet::{LocalTreelet, Next, SceneIndex, Scratch};
 
 mod load;
+pub use load::Kept;
 
 use crate::camera::Ray;
 use crate::film::{PixelBounds, PixelBuffer};
@@ -99,6 +100,11 @@ pub struct Worker {
     services: BTreeSet<Service>,
     idx: Arc<SceneIndex>,
     treelets: Vec<Option<LocalTreelet>>,
+    /// The blob names of the resident treelets that hold all their data (no alpha mask,
+    /// no image copy): a later phase may take them as they are ([`Kept`]).
+    plain: BTreeMap<u32, String>,
+    /// Treelets taken from [`Kept`] instead of loaded.
+    pub kept_treelets: u32,
     /// Hosted services by slot ([`Worker::slot`]): the hot-path membership test.
     hosted: Vec<bool>,
     shading: Option<ShadingData>,
@@ -161,6 +167,17 @@ impl Worker {
         }
         self.stats = std::mem::take(&mut old.stats);
         self.next_bag = self.next_bag.max(old.next_bag);
+    }
+
+    /// Give the self-contained resident treelets to `kept`, for the next phase's workers
+    /// (the worker is done: it holds no treelet after).
+    pub fn leave_treelets(&mut self, kept: &Kept) {
+        for (t, name) in std::mem::take(&mut self.plain) {
+            if let Some(lt) = self.treelets.get_mut(t as usize).and_then(Option::take) {
+                self.resident_bytes = self.resident_bytes.saturating_sub(lt.bytes);
+                kept.put(name, lt);
+            }
+        }
     }
 
     #[inline]

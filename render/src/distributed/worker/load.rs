@@ -14,18 +14,64 @@ use crate::prepared::load::{TreeletView, assemble_images};
 use crate::prepared::sections::{ImageRec, SEC_IMAGES, SEC_PIXELS};
 use crate::prepared::spec::{Manifest, Resolver};
 use crate::prepared::write::{TexTables, tex_images};
-use std::collections::BTreeSet;
-use std::sync::Arc;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::sync::{Arc, Mutex};
+
+/// Treelets left resident by an earlier phase of the same scene (profiling), for the
+/// workers of the next phase that host them to take as they are instead of fetching and
+/// loading them again: the profiling→render switch moves only what changes. Keyed by
+/// blob name, so a treelet is only ever taken by a worker of the scene it was cut from.
+/// Only self-contained treelets are kept (no alpha mask, no image copy: their loading
+/// also gathers images).
+#[derive(Default)]
+pub struct Kept(Mutex<HashMap<String, Vec<LocalTreelet>>>);
+
+impl Kept {
+    /// Keep `t`, loaded from blob `name`.
+    pub fn put(&self, name: String, t: LocalTreelet) {
+        if let Ok(mut m) = self.0.lock() {
+            m.entry(name).or_default().push(t);
+        }
+    }
+
+    /// Take a treelet loaded from blob `name`, if one is kept.
+    pub fn take(&self, name: &str) -> Option<LocalTreelet> {
+        let mut m = self.0.lock().ok()?;
+        let v = m.get_mut(name)?;
+        let t = v.pop();
+        if v.is_empty() {
+            m.remove(name);
+        }
+        t
+    }
+
+    /// Drop every kept treelet whose blob is not in `wanted` (before loading a phase that
+    /// does not need them, so they do not count against its memory).
+    pub fn retain(&self, wanted: &BTreeSet<&str>) {
+        if let Ok(mut m) = self.0.lock() {
+            m.retain(|name, _| wanted.contains(name.as_str()));
+        }
+    }
+
+    /// Bytes of geometry kept.
+    pub fn bytes(&self) -> u64 {
+        self.0
+            .lock()
+            .map(|m| m.values().flatten().map(|t| t.bytes).sum())
+            .unwrap_or(0)
+    }
+}
 
 impl Worker {
-    /// Load what `services` need: their treelets, the images their materials read (and
-    /// the lights'), the film for Accum.
+    /// Load what `services` need: their treelets (taken from `kept` where an earlier
+    /// phase left them, else fetched), the images their materials read (and the
+    /// lights'), the film for Accum.
     pub fn load(
         id: u32,
         services: &[Service],
         m: &Manifest,
         idx: Arc<SceneIndex>,
-        fetch: &Fetch<'_>,
+        (fetch, kept): (&Fetch<'_>, &Kept),
         bag_bytes: usize,
         codec: Codec,
     ) -> Result<Worker, DistError> {
@@ -43,12 +89,20 @@ impl Worker {
         let mut loaded: Vec<LocalTreelet> = Vec::new();
         let mut deferred: Vec<TreeletView> = Vec::new();
         let mut copied: Vec<(String, Vec<ImageRec>, Vec<f32>)> = Vec::new();
+        let mut plain: BTreeMap<u32, String> = BTreeMap::new();
+        let mut kept_treelets = 0;
         for s in &services {
             if let Service::Trace(t) = *s {
                 let spec = m
                     .treelets
                     .get(t as usize)
                     .ok_or_else(|| DistError::Manifest(format!("no treelet {t}")))?;
+                if let Some(lt) = kept.take(&spec.blob).filter(|lt| lt.id == t) {
+                    plain.insert(t, spec.blob.clone());
+                    kept_treelets += 1;
+                    loaded.push(lt);
+                    continue;
+                }
                 let bytes = fetch(&spec.blob).map_err(|source| DistError::Fetch {
                     name: spec.blob.clone(),
                     source,
@@ -85,6 +139,8 @@ impl Worker {
                 let (recs, px) = v.images();
                 if !recs.is_empty() {
                     copied.push((v.name().to_string(), recs.to_vec(), px.to_vec()));
+                } else if alphas.is_empty() {
+                    plain.insert(t, spec.blob.clone());
                 }
                 if alphas.is_empty() {
                     loaded.push(LocalTreelet::load(&v, m, &mut Resolver::new(m, &[]))?);
@@ -189,6 +245,8 @@ impl Worker {
             services,
             idx,
             treelets,
+            plain,
+            kept_treelets,
             shading,
             sample_counts: if film.is_some() {
                 vec![0; m.film.bounds.area() as usize]
