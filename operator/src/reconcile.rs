@@ -87,10 +87,9 @@ struct Running {
     port: u16,
     /// The job's token (its Secret's content).
     token: String,
-    /// The worker pools of the current phase: one worker per service while profiling,
-    /// the allocation while rendering.
-    pools: Vec<Pool>,
-    /// `pools` were applied (a failed apply is retried).
+    /// The job's workers (`spec.workers` of them, in both phases).
+    pool: Pool,
+    /// `pool` was applied (a failed apply is retried).
     applied: bool,
     /// The render allocation, once profiling chose it.
     allocation: Option<AllocationStatus>,
@@ -475,7 +474,7 @@ async fn suspended<P: Platform, O: Orchestrators>(
     Ok(Next::AwaitChange)
 }
 
-/// Pending → Profiling: token, shards, scene, orchestrator, one worker per service.
+/// Pending → Profiling: token, shards, scene, orchestrator, the worker pool.
 async fn start<P: Platform, O: Orchestrators>(
     rj: &RenderJob,
     job: &JobRef,
@@ -530,7 +529,7 @@ async fn start<P: Platform, O: Orchestrators>(
         manifest: m,
         manifest_hash: rayfarm_render::prepared::manifest_hash(&bytes),
         shards,
-        workers: spec.workers.max(services.len() as u32),
+        workers: spec.workers,
         bag_bytes: 1 << 20,
         codec: "lz4".into(),
         profile,
@@ -552,13 +551,9 @@ async fn start<P: Platform, O: Orchestrators>(
         rt: Arc::from(rt),
         port,
         token,
-        pools: services
-            .iter()
-            .map(|&s| Pool {
-                service: s,
-                replicas: 1,
-            })
-            .collect(),
+        pool: Pool {
+            replicas: spec.workers,
+        },
         applied: false,
         allocation: None,
         last: (Instant::now(), 0),
@@ -570,14 +565,15 @@ async fn start<P: Platform, O: Orchestrators>(
     // From here the job is running: a failed call below is retried by the next
     // reconcile, with this orchestrator.
     ctx.put_job(&job.uid, run.clone());
-    apply_pools(rj, job, ctx, &mut run).await?;
+    apply_pool(rj, job, ctx, &mut run).await?;
     set_phase(
         p,
         job,
         st,
         "Profiling",
         &format!(
-            "profiling with one worker per service ({} services)",
+            "profiling on {} workers ({} services)",
+            spec.workers,
             services.len()
         ),
     )
@@ -585,8 +581,8 @@ async fn start<P: Platform, O: Orchestrators>(
     Ok(Next::Requeue(ctx.config.poll))
 }
 
-/// Expose the job's orchestrator and run its current pools; records that they run.
-async fn apply_pools<P: Platform, O: Orchestrators>(
+/// Expose the job's orchestrator and run its worker pool; records that it runs.
+async fn apply_pool<P: Platform, O: Orchestrators>(
     rj: &RenderJob,
     job: &JobRef,
     ctx: &Ctx<P, O>,
@@ -597,7 +593,7 @@ async fn apply_pools<P: Platform, O: Orchestrators>(
     p.scale_workers(
         job,
         &worker_setup(&rj.spec, &ctx.config, url, run.token.clone()),
-        &run.pools,
+        &run.pool,
     )
     .await?;
     run.applied = true;
@@ -785,9 +781,10 @@ fn rendered_note(result: &JobResult) -> String {
     )
 }
 
-/// Profiling or Rendering: keep the pools running (re-applied when one was deleted),
-/// scale to the allocation once profiling chose it, and record the progress and paths/s
-/// (at most every [`OperatorConfig::status_every`]).
+/// Profiling or Rendering: keep the pool running (re-applied when it was deleted),
+/// record the allocation once profiling chose it (the orchestrator gives the same pods
+/// their render services), and the progress and paths/s (at most every
+/// [`OperatorConfig::status_every`]).
 async fn running<P: Platform, O: Orchestrators>(
     rj: &RenderJob,
     job: &JobRef,
@@ -800,13 +797,7 @@ async fn running<P: Platform, O: Orchestrators>(
         && run.allocation.is_none()
         && let Some(a) = run.rt.allocation()
     {
-        // Profiling → Rendering: the worker Deployments go to the allocation.
-        run.pools = a
-            .per_service
-            .iter()
-            .map(|&(service, replicas)| Pool { service, replicas })
-            .collect();
-        run.applied = false;
+        // Profiling → Rendering: the same workers, their services per the allocation.
         run.allocation = Some(AllocationStatus {
             summary: a.summary(),
             per_service: a
@@ -817,8 +808,8 @@ async fn running<P: Platform, O: Orchestrators>(
         });
         ctx.put_job(&job.uid, run.clone());
     }
-    if !run.applied || ctx.platform.pools_missing(job, &run.pools) {
-        apply_pools(rj, job, ctx, &mut run).await?;
+    if !run.applied || ctx.platform.pool_missing(job, &run.pool) {
+        apply_pool(rj, job, ctx, &mut run).await?;
     }
     let phase = if run.allocation.is_some() {
         "Rendering"
@@ -850,7 +841,7 @@ async fn running<P: Platform, O: Orchestrators>(
     if changed {
         let msg = match &run.allocation {
             Some(a) => format!("rendering on {}", a.summary),
-            None => "profiling with one worker per service".to_string(),
+            None => format!("profiling on {} workers", run.pool.replicas),
         };
         set_phase(&ctx.platform, job, st, phase, &msg).await?;
     } else {

@@ -346,8 +346,8 @@ const RJ: &str = "/apis/rayfarm.dev/v1alpha1/namespaces/renders/renderjobs/galle
 const EVENTS: &str = "/apis/events.k8s.io/v1/namespaces/renders/events";
 const NETPOL: &str = "/apis/networking.k8s.io/v1/namespaces/renders/networkpolicies";
 
-/// First reconcile: shards, orchestrator Service, one worker Deployment per service with
-/// one replica, status Profiling.
+/// First reconcile: shards, orchestrator Service, the worker Deployment with the whole
+/// budget (`workers: 4`) and no service of its own, status Profiling.
 async fn start(e: &Env) -> RenderJob {
     let rj = job(e, json!({}));
     let next = reconcile(&rj, &e.ctx).await.unwrap();
@@ -365,8 +365,7 @@ async fn start(e: &Env) -> RenderJob {
             format!("PATCH {APPS}/statefulsets/gallery-redis"),
             format!("GET {APPS}/statefulsets/gallery-redis"),
             format!("PATCH {NS}/services/gallery-orchestrator"),
-            format!("PATCH {APPS}/deployments/gallery-trace-0"),
-            format!("PATCH {APPS}/deployments/gallery-accum"),
+            format!("PATCH {APPS}/deployments/gallery-workers"),
             format!("PATCH {RJ}/status"),
             format!("POST {EVENTS}"),
         ]
@@ -401,8 +400,13 @@ async fn start(e: &Env) -> RenderJob {
     assert_eq!(sts["metadata"]["ownerReferences"][0]["uid"], "uid-1");
     assert_eq!(log[4].body["spec"]["clusterIP"], "None");
     assert_eq!(log[8].body["spec"]["ports"][0]["port"], 50051);
-    for d in [&log[9].body, &log[10].body] {
-        assert_eq!(d["spec"]["replicas"], 1);
+    {
+        let d = &log[9].body;
+        assert_eq!(d["spec"]["replicas"], 4);
+        assert_eq!(
+            d["spec"]["selector"]["matchLabels"]["app.kubernetes.io/component"],
+            "worker"
+        );
         let env = d["spec"]["template"]["spec"]["containers"][0]["env"]
             .as_array()
             .unwrap();
@@ -420,18 +424,15 @@ async fn start(e: &Env) -> RenderJob {
             true
         );
     }
-    let svc_env = |i: usize| {
-        log[i].body["spec"]["template"]["spec"]["containers"][0]["env"]
+    // The orchestrator gives each pod its services.
+    assert!(
+        log[9].body["spec"]["template"]["spec"]["containers"][0]["env"]
             .as_array()
             .unwrap()
             .iter()
-            .find(|v| v["name"] == "RAYFARM_SERVICES")
-            .unwrap()["value"]
-            .clone()
-    };
-    assert_eq!(svc_env(9), "trace[0]");
-    assert_eq!(svc_env(10), "accum");
-    let st = &log[11].body["status"];
+            .all(|v| v["name"] != "RAYFARM_SERVICES")
+    );
+    let st = &log[10].body["status"];
     assert_eq!(st["phase"], "Profiling");
     assert_eq!(st["observedGeneration"], 3);
     let cond = st["conditions"].as_array().unwrap();
@@ -439,9 +440,10 @@ async fn start(e: &Env) -> RenderJob {
         cond.iter()
             .any(|c| c["type"] == "Progressing" && c["status"] == "True")
     );
-    assert_eq!(log[12].body["reason"], "Profiling");
-    // The orchestrator got the shards (with the token as password) and fixed-service mode.
+    assert_eq!(log[11].body["reason"], "Profiling");
+    // The orchestrator got the shards (with the token as password) and the budget.
     let plan = e.script.plans.lock().unwrap()[0].clone();
+    assert_eq!(plan.workers, 4);
     assert_eq!(plan.shards.len(), 2);
     assert!(plan.shards[0].starts_with("redis://:"));
     assert!(plan.shards[0].ends_with("@gallery-redis-0.gallery-redis.renders.svc:6379/"));
@@ -482,9 +484,6 @@ async fn to_rendering(e: &Env, rj: RenderJob) -> RenderJob {
         calls(&log),
         vec![
             format!("GET {NS}/pods"),
-            format!("PATCH {NS}/services/gallery-orchestrator"),
-            format!("PATCH {APPS}/deployments/gallery-trace-0"),
-            format!("PATCH {APPS}/deployments/gallery-accum"),
             format!("PATCH {RJ}/status"),
             format!("POST {EVENTS}"),
         ]
@@ -496,9 +495,8 @@ async fn to_rendering(e: &Env, rj: RenderJob) -> RenderJob {
         "{}",
         log[0].query
     );
-    assert_eq!(log[2].body["spec"]["replicas"], 3);
-    assert_eq!(log[3].body["spec"]["replicas"], 1);
-    let st = &log[4].body["status"];
+    // The same pods render: the Deployment is not touched.
+    let st = &log[1].body["status"];
     assert_eq!(st["phase"], "Rendering");
     assert_eq!(st["allocation"]["perService"]["trace[0]"], 3);
     assert_eq!(st["progress"]["pathsDone"], 100);
@@ -507,7 +505,7 @@ async fn to_rendering(e: &Env, rj: RenderJob) -> RenderJob {
 }
 
 #[tokio::test]
-async fn first_reconcile_creates_shards_and_one_worker_per_service() {
+async fn first_reconcile_creates_shards_and_the_worker_pool() {
     let e = env();
     start(&e).await;
 }
@@ -527,7 +525,7 @@ async fn a_missing_finalizer_is_added_first() {
 }
 
 #[tokio::test]
-async fn profiling_done_scales_the_deployments_to_the_allocation() {
+async fn profiling_done_records_the_allocation_and_keeps_the_same_workers() {
     let e = env();
     let rj = start(&e).await;
     to_rendering(&e, rj).await;
@@ -841,7 +839,7 @@ async fn a_job_outside_the_operators_namespace_gets_its_orchestrator_service_the
     assert!(!calls(&log).contains(&format!("PATCH {NS}/services/gallery-orchestrator")));
     let d = log
         .iter()
-        .find(|r| r.path == format!("{APPS}/deployments/gallery-accum"))
+        .find(|r| r.path == format!("{APPS}/deployments/gallery-workers"))
         .unwrap();
     let env = d.body["spec"]["template"]["spec"]["containers"][0]["env"]
         .as_array()
@@ -1002,7 +1000,7 @@ async fn a_worker_deployment_deleted_by_hand_is_created_again() {
     let rj = job(&e, json!({}));
     reconcile(&rj, &e.ctx).await.unwrap();
     let rj = with_status(&e, rj);
-    // The watch has seen both Deployments: nothing to repair.
+    // The watch has seen the Deployment: nothing to repair.
     let deploy = |name: &str| -> Deployment {
         serde_json::from_value(json!({
             "apiVersion": "apps/v1", "kind": "Deployment",
@@ -1010,8 +1008,7 @@ async fn a_worker_deployment_deleted_by_hand_is_created_again() {
         }))
         .unwrap()
     };
-    writer.apply_watcher_event(&watcher::Event::Apply(deploy("gallery-trace-0")));
-    writer.apply_watcher_event(&watcher::Event::Apply(deploy("gallery-accum")));
+    writer.apply_watcher_event(&watcher::Event::Apply(deploy("gallery-workers")));
     take_log(&e);
     reconcile(&rj, &e.ctx).await.unwrap();
     let applied = |log: &[Req]| {
@@ -1020,10 +1017,10 @@ async fn a_worker_deployment_deleted_by_hand_is_created_again() {
             .count()
     };
     assert_eq!(applied(&take_log(&e)), 0);
-    // Someone deletes one: the next reconcile (the watch wakes it) applies the pools again.
-    writer.apply_watcher_event(&watcher::Event::Delete(deploy("gallery-accum")));
+    // Someone deletes it: the next reconcile (the watch wakes it) applies it again.
+    writer.apply_watcher_event(&watcher::Event::Delete(deploy("gallery-workers")));
     reconcile(&rj, &e.ctx).await.unwrap();
-    assert_eq!(applied(&take_log(&e)), 2);
+    assert_eq!(applied(&take_log(&e)), 1);
 }
 
 #[test]
@@ -1053,15 +1050,7 @@ fn pods_get_the_charts_pull_policy_and_secrets() {
         memory: None,
         storage_secret: None,
     };
-    let d = worker_deployment(
-        &job,
-        &setup,
-        &Pool {
-            service: Service::Accum,
-            replicas: 1,
-        },
-        &images,
-    );
+    let d = worker_deployment(&job, &setup, &Pool { replicas: 1 }, &images);
     let pod = &d["spec"]["template"]["spec"];
     assert_eq!(pod["containers"][0]["imagePullPolicy"], "Always");
     assert_eq!(pod["imagePullSecrets"], json!([{"name": "registry"}]));

@@ -1,10 +1,13 @@
 //! The operator's reconciler run locally (`rayfarm-operator local`): the same lifecycle
-//! as on Kubernetes — shards, one worker pool per service, profiling, scaling to the
-//! allocation, output, cleanup — with processes on this machine.
+//! as on Kubernetes — shards, the worker pool, profiling, the allocation on the same
+//! workers, output, cleanup — with processes on this machine.
 
 mod common;
 use common::*;
 use rayfarm_operator::crd::RenderJob;
+
+/// The RenderJob's budget: fewer workers than services, as in most real jobs.
+const WORKERS: u32 = 3;
 
 #[test]
 fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
@@ -15,8 +18,9 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
         "apiVersion: rayfarm.dev/v1alpha1\nkind: RenderJob\nmetadata:\n  name: gallery\nspec:\n  scene: {}\n  output: {}\n  resolution: {{width: 64, height: 40}}\n  samplesPerPixel: 4\n  maxDepth: 5\n  workers: {}\n  rayQueue: {{workersPerShard: 4}}\n  profiling: {{width: 32, height: 20}}\n",
         p.dir.display(),
         out.display(),
-        services + 2
+        WORKERS
     );
+    assert!(services > WORKERS as usize, "{services} services");
     let rj: RenderJob = serde_saphyr::from_str(&yaml).unwrap();
     let logs = tmpdir("rj-logs");
     let rt = tokio::runtime::Runtime::new().unwrap();
@@ -58,12 +62,21 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
     // The workers received what they sent and the camera bags.
     assert!(figure("bytesReceived") > figure("bytesSent"), "{note}");
     assert!(note.ends_with("phases=profiling+render"), "{note}");
+    // `workers` is the budget: that many worker processes ran both phases (one log each,
+    // none restarted), hosting every service between them.
     let alloc = st.allocation.expect("allocation in the status");
     assert_eq!(alloc.per_service.len(), services);
-    assert_eq!(
-        alloc.per_service.values().sum::<u32>() as usize,
-        services + 2
+    assert!(alloc.per_service.values().all(|&n| n >= 1), "{alloc:?}");
+    assert!(
+        alloc.summary.contains(&format!("on {WORKERS} workers")),
+        "{alloc:?}"
     );
+    let worker_logs = std::fs::read_dir(&logs)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("worker-"))
+        .count();
+    assert_eq!(worker_logs, WORKERS as usize);
     let url = st.output_url.unwrap();
     assert!(url.ends_with("gallery.exr"), "{url}");
     let img = rayfarm_render::imageio::read_image(

@@ -138,8 +138,6 @@ pub const MANAGED: &str = "app.kubernetes.io/managed-by=rayfarm-operator";
 pub const MANAGER: &str = "rayfarm-operator";
 /// Label: the RenderJob an object belongs to.
 pub const JOB_LABEL: &str = "rayfarm.dev/job";
-/// Label: the service a worker Deployment runs.
-pub const SERVICE_LABEL: &str = "rayfarm.dev/service";
 /// Label with the RenderJob's namespace, on objects kept in the operator's namespace.
 pub const JOB_NAMESPACE_LABEL: &str = "rayfarm.dev/job-namespace";
 
@@ -206,11 +204,6 @@ impl Kube {
 
 fn kerr(e: kube::Error) -> PlatformError {
     PlatformError::Kube(e.to_string())
-}
-
-/// A service's name in object names: `trace[3]` → `trace-3`.
-pub fn service_slug(s: &str) -> String {
-    s.replace('[', "-").replace(']', "")
 }
 
 fn labels(job: &JobRef, component: &str) -> Value {
@@ -393,18 +386,21 @@ pub fn orchestrator_place(job: &JobRef, home: Option<&str>) -> (String, String) 
 /// job reach Prometheus before they go.
 pub const METRICS_LINGER_SECONDS: u64 = 20;
 
-/// The Deployment of one service's workers.
+/// The name of the job's worker Deployment.
+pub fn workers_name(job: &JobRef) -> String {
+    format!("{}-workers", job.name)
+}
+
+/// The Deployment of the job's workers: identical pods, no service of their own (the
+/// orchestrator assigns services, see [`Pool`]).
 pub fn worker_deployment(
     job: &JobRef,
     setup: &WorkerSetup,
     pool: &Pool,
     images: &ImagePolicy,
 ) -> Value {
-    let svc = pool.service.to_string();
-    let slug = service_slug(&svc);
-    let name = format!("{}-{slug}", job.name);
-    let mut l = labels(job, "worker");
-    l[SERVICE_LABEL] = json!(slug);
+    let name = workers_name(job);
+    let l = labels(job, "worker");
     let mut resources = json!({});
     let mut q = serde_json::Map::new();
     if let Some(c) = &setup.cpu {
@@ -419,7 +415,6 @@ pub fn worker_deployment(
     let mut env = vec![
         json!({ "name": "RAYFARM_ORCHESTRATOR", "value": setup.orchestrator_url }),
         json!({ "name": "RAYFARM_TOKEN", "valueFrom": { "secretKeyRef": { "name": setup.token, "key": "token" } } }),
-        json!({ "name": "RAYFARM_SERVICES", "value": svc }),
         json!({ "name": "RAYFARM_METRICS_ADDR", "value": "0.0.0.0:9100" }),
         json!({ "name": "RAYFARM_METRICS_LINGER", "value": METRICS_LINGER_SECONDS.to_string() }),
         json!({ "name": "RAYFARM_WORKER_NAME", "valueFrom": { "fieldRef": { "fieldPath": "metadata.name" } } }),
@@ -437,7 +432,7 @@ pub fn worker_deployment(
         "metadata": { "name": name, "namespace": job.namespace, "labels": l.clone(), "ownerReferences": owner(job) },
         "spec": {
             "replicas": pool.replicas,
-            "selector": { "matchLabels": { JOB_LABEL: job.name, SERVICE_LABEL: slug } },
+            "selector": { "matchLabels": { JOB_LABEL: job.name, "app.kubernetes.io/component": "worker" } },
             "template": {
                 "metadata": { "labels": l },
                 "spec": {
@@ -579,20 +574,13 @@ impl Platform for Kube {
         &self,
         job: &JobRef,
         setup: &WorkerSetup,
-        pools: &[Pool],
+        pool: &Pool,
     ) -> Result<(), PlatformError> {
         let api = self.api::<Deployment>(&job.namespace);
         let mut setup = setup.clone();
         setup.token = format!("{}-token", job.name);
-        for pool in pools {
-            let d = worker_deployment(job, &setup, pool, &self.images);
-            let name = d["metadata"]["name"]
-                .as_str()
-                .unwrap_or_default()
-                .to_string();
-            apply(&api, &name, &d).await?;
-        }
-        Ok(())
+        let d = worker_deployment(job, &setup, pool, &self.images);
+        apply(&api, &workers_name(job), &d).await
     }
 
     async fn worker_failures(&self, job: &JobRef) -> Result<Vec<WorkerFailure>, PlatformError> {
@@ -676,16 +664,13 @@ impl Platform for Kube {
         .await
     }
 
-    fn pools_missing(&self, job: &JobRef, pools: &[Pool]) -> bool {
+    fn pool_missing(&self, job: &JobRef, pool: &Pool) -> bool {
         let Some(c) = &self.caches else {
             return false;
         };
-        pools.iter().filter(|p| p.replicas > 0).any(|p| {
-            let name = format!("{}-{}", job.name, service_slug(&p.service.to_string()));
-            let r = kube::runtime::reflector::ObjectRef::<Deployment>::new(&name)
-                .within(&job.namespace);
-            c.deployments.iter().all(|s| s.get(&r).is_none())
-        })
+        let r = kube::runtime::reflector::ObjectRef::<Deployment>::new(&workers_name(job))
+            .within(&job.namespace);
+        pool.replicas > 0 && c.deployments.iter().all(|s| s.get(&r).is_none())
     }
 
     async fn cleanup(&self, job: &JobRef) -> Result<(), PlatformError> {

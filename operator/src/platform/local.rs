@@ -1,5 +1,5 @@
 //! The operator without Kubernetes (`rayfarm-operator local`): the reconciler drives a
-//! RenderJob on this machine. Shards are `redis-server` children, each worker pool is a
+//! RenderJob on this machine. Shards are `redis-server` children, the worker pool is a
 //! set of worker processes restarted when they die (as a Deployment would), the status
 //! lives in memory, events go to stderr.
 
@@ -7,8 +7,7 @@ use super::{JobRef, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::{Ctx, InProcess, Next, OperatorConfig, reconcile};
 use rayfarm_orchestrator::cluster::{LocalError, RedisServer, reap_pid, spawn_worker_process};
-use rayfarm_render::distributed::service::Service;
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::sync::Mutex;
@@ -16,8 +15,8 @@ use std::time::Duration;
 
 struct Pools {
     setup: Option<WorkerSetup>,
-    /// Live pids per service.
-    procs: HashMap<Service, Vec<u32>>,
+    /// Live workers: pid → name.
+    procs: BTreeMap<u32, String>,
     next: u32,
 }
 
@@ -48,7 +47,7 @@ impl LocalPlatform {
             redis: Mutex::new(Vec::new()),
             pools: Mutex::new(Pools {
                 setup: None,
-                procs: HashMap::new(),
+                procs: BTreeMap::new(),
                 next: 0,
             }),
             status: Mutex::new(RenderJobStatus::default()),
@@ -62,26 +61,23 @@ impl LocalPlatform {
         self.status.lock().map(|s| s.clone()).unwrap_or_default()
     }
 
-    fn spawn(&self, p: &mut Pools, s: Service) -> Result<(), PlatformError> {
+    fn spawn(&self, p: &mut Pools) -> Result<(), PlatformError> {
         let Some(setup) = p.setup.clone() else {
             return Ok(());
         };
         p.next += 1;
+        let name = format!("worker-{}", p.next);
         let pid = spawn_worker_process(
             &self.worker_command,
             &setup.orchestrator_url,
             &setup.token,
-            &format!(
-                "{}-{}",
-                crate::platform::kubernetes::service_slug(&s.to_string()),
-                p.next
-            ),
-            &[s.to_string()],
+            &name,
+            &[],
             &[],
             self.log_dir.as_deref(),
         )
         .map_err(lerr)?;
-        p.procs.entry(s).or_default().push(pid);
+        p.procs.insert(pid, name);
         Ok(())
     }
 
@@ -92,38 +88,34 @@ impl LocalPlatform {
             .lock()
             .map_err(|_| PlatformError::Local("lock".into()))?;
         let mut restart = Vec::new();
-        for (s, pids) in p.procs.iter_mut() {
-            pids.retain(|&pid| match reap_pid(pid) {
-                Some((_, how, ok)) => {
-                    if !ok {
-                        restart.push((*s, how));
-                    }
-                    false
+        p.procs.retain(|&pid, name| match reap_pid(pid) {
+            Some((_, how, ok)) => {
+                if !ok {
+                    restart.push((name.clone(), how));
                 }
-                None => true,
-            });
-        }
-        for (s, how) in restart {
+                false
+            }
+            None => true,
+        });
+        for (name, how) in restart {
             if let Ok(mut f) = self.failures.lock() {
                 f.push(WorkerFailure {
-                    worker: s.to_string(),
-                    what: format!("worker of {s} ({how})"),
+                    what: format!("worker {name} failed ({how})"),
+                    worker: name,
                 });
             }
-            self.spawn(&mut p, s)?;
+            self.spawn(&mut p)?;
         }
         Ok(())
     }
 
     fn stop_all(&self) {
         if let Ok(mut p) = self.pools.lock() {
-            for pids in p.procs.values() {
-                for &pid in pids {
-                    // SAFETY: kill(2) on our own child.
-                    unsafe { libc::kill(pid as i32, libc::SIGTERM) };
-                }
+            for &pid in p.procs.keys() {
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(pid as i32, libc::SIGTERM) };
             }
-            let all: Vec<u32> = p.procs.values().flatten().copied().collect();
+            let all: Vec<u32> = p.procs.keys().copied().collect();
             let deadline = std::time::Instant::now() + Duration::from_secs(10);
             let mut left = all;
             while !left.is_empty() && std::time::Instant::now() < deadline {
@@ -185,26 +177,27 @@ impl Platform for LocalPlatform {
         &self,
         _job: &JobRef,
         setup: &WorkerSetup,
-        pools: &[Pool],
+        pool: &Pool,
     ) -> Result<(), PlatformError> {
         let mut p = self
             .pools
             .lock()
             .map_err(|_| PlatformError::Local("lock".into()))?;
         p.setup = Some(setup.clone());
-        for pool in pools {
-            let have = p.procs.get(&pool.service).map_or(0, Vec::len) as u32;
-            for _ in have..pool.replicas {
-                self.spawn(&mut p, pool.service)?;
-            }
-            if have > pool.replicas
-                && let Some(pids) = p.procs.get_mut(&pool.service)
-            {
-                for pid in pids.drain(pool.replicas as usize..) {
-                    // SAFETY: kill(2) on our own child; it drains and leaves.
-                    unsafe { libc::kill(pid as i32, libc::SIGTERM) };
-                }
-            }
+        let have = p.procs.len() as u32;
+        for _ in have..pool.replicas {
+            self.spawn(&mut p)?;
+        }
+        let extra: Vec<u32> = p
+            .procs
+            .keys()
+            .copied()
+            .skip(pool.replicas as usize)
+            .collect();
+        for pid in extra {
+            p.procs.remove(&pid);
+            // SAFETY: kill(2) on our own child; it drains and leaves.
+            unsafe { libc::kill(pid as i32, libc::SIGTERM) };
         }
         Ok(())
     }

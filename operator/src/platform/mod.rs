@@ -9,7 +9,6 @@ pub mod local;
 use crate::crd::{RenderJob, RenderJobStatus};
 use rayfarm_orchestrator::plan::{JobPlan, JobResult, Progress};
 use rayfarm_render::distributed::allocate::Allocation;
-use rayfarm_render::distributed::service::Service;
 
 /// Why a platform call failed.
 #[derive(Debug, thiserror::Error)]
@@ -63,11 +62,13 @@ impl JobRef {
     }
 }
 
-/// A worker pool of one service.
+/// The job's workers: identical pods (one Deployment on Kubernetes) that the
+/// orchestrator gives their services, and new ones at the profiling→render switch. The
+/// RenderJob's `workers` is the whole budget, heavy services are replicated and light
+/// ones share pods as the allocation decides, and no pod restarts to change services
+/// (it keeps the treelets it holds and still needs).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pool {
-    /// The service its workers host.
-    pub service: Service,
     /// Workers.
     pub replicas: u32,
 }
@@ -104,12 +105,12 @@ pub trait Platform: Send + Sync + 'static {
     ) -> Result<Option<Vec<String>>, PlatformError>;
     /// Make the orchestrator listening on `port` reachable; returns the URL workers dial.
     async fn expose_orchestrator(&self, job: &JobRef, port: u16) -> Result<String, PlatformError>;
-    /// Run each pool at its size (create, scale up or down; 0 stops a pool).
+    /// Run the pool at its size (create, scale up or down; 0 stops it).
     async fn scale_workers(
         &self,
         job: &JobRef,
         setup: &WorkerSetup,
-        pools: &[Pool],
+        pool: &Pool,
     ) -> Result<(), PlatformError>;
     /// Worker failures seen since the last call (for events; the job goes on).
     async fn worker_failures(&self, job: &JobRef) -> Result<Vec<WorkerFailure>, PlatformError>;
@@ -128,9 +129,9 @@ pub trait Platform: Send + Sync + 'static {
         secret: Option<&str>,
         files: Vec<(String, Vec<u8>)>,
     ) -> Result<String, PlatformError>;
-    /// Whether a pool of `pools` with workers has no Deployment (deleted by hand), from
-    /// what the platform already watches: no API call. `false` when it cannot tell.
-    fn pools_missing(&self, _job: &JobRef, _pools: &[Pool]) -> bool {
+    /// Whether the pool has workers but no Deployment (deleted by hand), from what the
+    /// platform already watches: no API call. `false` when it cannot tell.
+    fn pool_missing(&self, _job: &JobRef, _pool: &Pool) -> bool {
         false
     }
     /// Remove the job's workers and shards (what owner references do not).

@@ -47,8 +47,8 @@ pub struct Conn {
     pub tx: Option<Outbox>,
     /// Last heartbeat (or any call).
     pub last_seen: Instant,
-    /// Services it was started for (a Kubernetes Deployment per service); empty: the
-    /// orchestrator chooses.
+    /// Services it was started for (`RAYFARM_SERVICES`); empty: the orchestrator
+    /// chooses (the operator's pods, `--processes`).
     fixed: Vec<Service>,
     /// Its id in the current phase's scheduler.
     core: Option<u32>,

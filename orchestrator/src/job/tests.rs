@@ -1019,7 +1019,7 @@ fn without_adoption_a_replacement_takes_the_vacancy_and_the_waiting_bags() {
 
 #[test]
 fn a_worker_joining_the_render_phase_hosts_its_fixed_services() {
-    // Kubernetes: one Deployment per service, then more pods once profiling allocated.
+    // Workers started for their services (RAYFARM_SERVICES), then more once profiling allocated.
     let mut p = plan(2, 5);
     p.adopt = false;
     p.profile = Some(ProfilePass::new(16, 2));
