@@ -113,6 +113,10 @@ pub struct Ctx<P: Platform, O: Orchestrators> {
     /// Settings.
     pub config: OperatorConfig,
     jobs: Mutex<HashMap<String, Running>>,
+    /// Jobs this process ended (Succeeded or Failed), by uid: a reconcile of a cached
+    /// RenderJob whose status patch the watch has not delivered yet must not start it
+    /// again.
+    ended: Mutex<std::collections::HashSet<String>>,
 }
 
 impl<P: Platform, O: Orchestrators> Ctx<P, O> {
@@ -123,6 +127,7 @@ impl<P: Platform, O: Orchestrators> Ctx<P, O> {
             orchestrators,
             config,
             jobs: Mutex::new(HashMap::new()),
+            ended: Mutex::new(std::collections::HashSet::new()),
         }
     }
 
@@ -141,10 +146,31 @@ impl<P: Platform, O: Orchestrators> Ctx<P, O> {
         }
     }
 
-    /// The job is over and recorded: its orchestrator goes with the last handle.
+    /// The job stopped (suspended, deleted) and is recorded: its orchestrator goes with
+    /// the last handle.
     fn drop_job(&self, uid: &str) {
         if let Ok(mut j) = self.jobs.lock() {
             j.remove(uid);
+        }
+    }
+
+    /// The job ended (Succeeded or Failed, status written): as [`Ctx::drop_job`], and it
+    /// is never started again by this process.
+    fn end_job(&self, uid: &str) {
+        self.drop_job(uid);
+        if let Ok(mut e) = self.ended.lock() {
+            e.insert(uid.to_string());
+        }
+    }
+
+    fn has_ended(&self, uid: &str) -> bool {
+        self.ended.lock().is_ok_and(|e| e.contains(uid))
+    }
+
+    fn forget(&self, uid: &str) {
+        self.drop_job(uid);
+        if let Ok(mut e) = self.ended.lock() {
+            e.remove(uid);
         }
     }
 
@@ -381,7 +407,7 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
     }
     let mut st = rj.status.clone().unwrap_or_default();
     let phase = st.phase.clone().unwrap_or_default();
-    if phase == "Succeeded" || phase == "Failed" {
+    if phase == "Succeeded" || phase == "Failed" || ctx.has_ended(&job.uid) {
         return Ok(Next::AwaitChange);
     }
     if let Err((field, msg)) = validate(rj) {
@@ -435,7 +461,7 @@ async fn deleted<P: Platform, O: Orchestrators>(
     }
     ctx.platform.cleanup(job).await?;
     ctx.platform.remove_finalizer(rj).await?;
-    ctx.drop_job(&job.uid);
+    ctx.forget(&job.uid);
     Ok(Next::AwaitChange)
 }
 
@@ -504,11 +530,11 @@ async fn start<P: Platform, O: Orchestrators>(
     };
     let (store_url, bytes) = match p.read_manifest(job, &spec.scene, secret(spec)).await {
         Ok(x) => x,
-        Err(e) => return scene_failed(p, job, st, &e.to_string()).await,
+        Err(e) => return scene_failed(ctx, job, st, &e.to_string()).await,
     };
     let m = match manifest_for(spec, &bytes, &spec.scene) {
         Ok(m) => m,
-        Err(e) => return scene_failed(p, job, st, &e.to_string()).await,
+        Err(e) => return scene_failed(ctx, job, st, &e.to_string()).await,
     };
     let services = services_of(&m);
     // The spec's pass as written (paths of 5 bounces, enough to see where rays go), or
@@ -602,14 +628,22 @@ async fn apply_pool<P: Platform, O: Orchestrators>(
 }
 
 /// The scene cannot be read: Failed, and nothing left running.
-async fn scene_failed<P: Platform>(
-    p: &P,
+async fn scene_failed<P: Platform, O: Orchestrators>(
+    ctx: &Ctx<P, O>,
     job: &JobRef,
     st: &mut RenderJobStatus,
     e: &str,
 ) -> Result<Next, ReconcileError> {
-    set_phase(p, job, st, "Failed", &format!("spec.scene: {e}")).await?;
-    p.cleanup(job).await?;
+    set_phase(
+        &ctx.platform,
+        job,
+        st,
+        "Failed",
+        &format!("spec.scene: {e}"),
+    )
+    .await?;
+    ctx.platform.cleanup(job).await?;
+    ctx.end_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 
@@ -673,7 +707,7 @@ async fn failed<P: Platform, O: Orchestrators>(
     run.rt.stop("failed");
     ctx.platform.cleanup(job).await?;
     set_phase(&ctx.platform, job, st, "Failed", err).await?;
-    ctx.drop_job(&job.uid);
+    ctx.end_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 
@@ -740,7 +774,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
             set_phase(p, job, st, "Failed", &format!("spec.output: {e}")).await?;
         }
     }
-    ctx.drop_job(&job.uid);
+    ctx.end_job(&job.uid);
     Ok(Next::AwaitChange)
 }
 

@@ -736,6 +736,44 @@ async fn each_worker_gone_gets_one_event_naming_it() {
 }
 
 #[tokio::test]
+async fn a_failed_job_is_not_started_again_from_a_stale_cached_object() {
+    // The shard was lost: the orchestrator failed the job, the reconciler wrote Failed and
+    // cleaned up. The next reconcile can come from the controller's cache before the
+    // watch delivered that status (the RenderJob still says Rendering): before, it found
+    // no running job and started the render over from scratch, which then "succeeded".
+    let e = env();
+    let rj = start(&e).await;
+    let rj = to_rendering(&e, rj).await;
+    *e.script.progress.lock().unwrap() = Some(Progress {
+        error: Some("ray-queue shard redis://gallery-redis-0 is unreachable".into()),
+        ..progress("rendering", 400)
+    });
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    let failed = log
+        .iter()
+        .find(|r| r.path == format!("{RJ}/status"))
+        .expect("a status patch");
+    assert_eq!(failed.body["status"]["phase"], "Failed");
+    let stale = rj.clone();
+    assert_eq!(
+        stale.status.as_ref().and_then(|s| s.phase.as_deref()),
+        Some("Rendering")
+    );
+    assert_eq!(reconcile(&stale, &e.ctx).await.unwrap(), Next::AwaitChange);
+    assert_eq!(
+        calls(&take_log(&e)),
+        Vec::<String>::new(),
+        "nothing done again"
+    );
+    assert_eq!(
+        e.script.plans.lock().unwrap().len(),
+        1,
+        "no second orchestrator"
+    );
+}
+
+#[tokio::test]
 async fn an_invalid_spec_fails_with_a_condition_naming_the_field() {
     let e = env();
     let rj = job(&e, json!({"workers": 0}));
