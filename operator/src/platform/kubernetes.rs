@@ -768,13 +768,7 @@ impl Platform for Kube {
         reason: &str,
         message: &str,
     ) {
-        let pod = ObjectReference {
-            api_version: Some("v1".into()),
-            kind: Some("Pod".into()),
-            name: Some(worker.into()),
-            namespace: Some(job.namespace.clone()),
-            ..Default::default()
-        };
+        let pod = object_ref("v1", "Pod", worker, &job.namespace, None);
         self.publish(job, Some(pod), warning, reason, message).await
     }
 }
@@ -789,14 +783,13 @@ impl Kube {
         reason: &str,
         message: &str,
     ) {
-        let reference = ObjectReference {
-            api_version: Some("rayfarm.dev/v1alpha1".into()),
-            kind: Some("RenderJob".into()),
-            name: Some(job.name.clone()),
-            namespace: Some(job.namespace.clone()),
-            uid: Some(job.uid.clone()),
-            ..Default::default()
-        };
+        let reference = object_ref(
+            "rayfarm.dev/v1alpha1",
+            "RenderJob",
+            &job.name,
+            &job.namespace,
+            Some(&job.uid),
+        );
         let ev = Event {
             type_: if warning {
                 EventType::Warning
@@ -811,6 +804,24 @@ impl Kube {
         if let Err(e) = self.recorder.publish(&ev, &reference).await {
             tracing::warn!(job = %job.name, error = %e, "cannot publish an event");
         }
+    }
+}
+
+/// A reference to an object for an Event (`regarding` or `related`).
+fn object_ref(
+    api_version: &str,
+    kind: &str,
+    name: &str,
+    namespace: &str,
+    uid: Option<&str>,
+) -> ObjectReference {
+    ObjectReference {
+        api_version: Some(api_version.into()),
+        kind: Some(kind.into()),
+        name: Some(name.into()),
+        namespace: Some(namespace.into()),
+        uid: uid.map(Into::into),
+        ..Default::default()
     }
 }
 

@@ -386,25 +386,30 @@ fn bottleneck(svcs: &[Service], w: &[f64], workers: &[Vec<Service>]) -> f64 {
 /// over replicas sized to the fair share, refined by splitting the busiest worker's
 /// heaviest piece (see [`allocate_within`]). Empty if none fits.
 fn packed(svcs: &[Service], w: &[f64], n: usize, fit: Option<&Fit<'_>>) -> Vec<Vec<Vec<Service>>> {
-    let mut out: Vec<Vec<Vec<Service>>> = Vec::new();
     let ones = vec![1usize; svcs.len()];
-    out.extend(lpt(svcs, w, &ones, n, fit));
     let total: f64 = w.iter().sum();
     if total <= 0.0 || n < 2 {
-        return out;
+        return lpt(svcs, w, &ones, n, fit).into_iter().collect();
     }
     let share = total / n as f64;
     let fair: Vec<usize> = w
         .iter()
         .map(|&x| ((x / share) - 1e-9).ceil().clamp(1.0, n as f64) as usize)
         .collect();
-    let mut refined = refine(svcs, w, fair, n, fit, share, (svcs.len() + n).min(256));
-    if refined.is_empty() {
-        // The fair replicas do not fit the budget: add replicas one at a time instead.
-        refined = refine(svcs, w, ones, n, fit, share, 64);
+    let rounds = (svcs.len() + n).min(256);
+    if fair == ones {
+        return refine(svcs, w, ones, n, fit, share, rounds); // its first is plain LPT
     }
-    out.extend(refined);
-    out
+    let refined = refine(svcs, w, fair, n, fit, share, rounds);
+    if refined.is_empty() {
+        // The fair replicas do not fit the budget: add replicas one at a time instead,
+        // from plain LPT.
+        return refine(svcs, w, ones, n, fit, share, 64);
+    }
+    lpt(svcs, w, &ones, n, fit)
+        .into_iter()
+        .chain(refined)
+        .collect()
 }
 
 /// LPT packings from replica counts `r`, each round splitting the heaviest piece of the

@@ -112,32 +112,24 @@ pub fn render_embedded(
     }
     // The profiling workers' treelets, for the render phase's workers to take.
     let kept = Kept::default();
-    let (allocation, profile) = if opts.profile {
+    let profile = if opts.profile {
         let pm = profile_manifest(m, opts);
         let one: Vec<Vec<Service>> = services.iter().map(|s| vec![*s]).collect();
         let run = run_job(&pm, &idx, fetch, &one, opts, (queue, &kept))?;
         let loads = loads_of(&run.1);
-        let a = allocate_within(
-            &loads,
-            &services,
-            opts.workers,
-            &opts.cost,
-            fit.as_ref(),
-            Sharing::Balanced,
-        )?;
-        (a, Some((run.1, loads)))
+        Some((run.1, loads))
     } else {
-        let a = allocate_within(
-            &[],
-            &services,
-            opts.workers,
-            &opts.cost,
-            fit.as_ref(),
-            Sharing::Balanced,
-        )?;
-        (a, None)
+        None
     };
-    let mut allocation = allocation;
+    let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
+    let mut allocation = allocate_within(
+        loads,
+        &services,
+        opts.workers,
+        &opts.cost,
+        fit.as_ref(),
+        Sharing::Balanced,
+    )?;
     if opts.replicate_root {
         let root = Service::Trace(m.root_treelet);
         for w in &mut allocation.workers {
