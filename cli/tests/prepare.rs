@@ -1,6 +1,7 @@
 //! `rayfarm prepare`, `inspect` and rendering prepared scenes, from a local directory and
 //! from a real S3-compatible server on 127.0.0.1.
 
+#[cfg(feature = "s3")]
 use rayfarm_store::testserver::TestS3;
 mod common;
 

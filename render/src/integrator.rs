@@ -288,9 +288,12 @@ pub fn on_hit(
     if bs.is_transmission() {
         st.eta_scale *= bs.eta * bs.eta;
     }
+    // The ray leaves along the sampled direction snapped to the direction grid (so it
+    // travels in 4 bytes, see crate::direction); the throughput above is the sample's.
+    let d = crate::direction::snap(bs.wi);
     let next = Ray {
-        o: spawn_origin(&geom, bs.wi),
-        d: bs.wi,
+        o: spawn_origin(&geom, d),
+        d,
     };
     // The MIS reference point is the spawned origin (within the point's rounding error
     // of the surface point): then a ray in flight need not carry it.

@@ -7,6 +7,7 @@ pub mod bsdf;
 pub mod builder;
 pub mod camera;
 pub mod diag;
+pub mod direction;
 pub mod distributed;
 pub mod film;
 pub mod geometry;

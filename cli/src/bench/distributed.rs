@@ -43,7 +43,8 @@ pub fn single_rates(scene: &Scene, repeat: usize) -> Result<HashMap<usize, f64>>
     Ok(single_rate)
 }
 
-/// bmw-m6 at 480x270, 8 spp, depth 5 (what the distributed benchmarks render).
+/// bmw-m6 at 480x270, `--dist-spp` samples, depth 5 (what the distributed benchmarks
+/// render).
 pub fn bench_scene(a: &BenchArgs) -> Result<Scene> {
     let path = a.scenes.join("bmw-m6").join("scene.pbrt");
     if !path.exists() {
@@ -53,7 +54,7 @@ pub fn bench_scene(a: &BenchArgs) -> Result<Scene> {
         );
     }
     let ov = Overrides {
-        spp: Some(8),
+        spp: Some(a.dist_spp),
         resolution: Some(glam::UVec2::new(480, 270)),
         max_depth: Some(5),
         seed: None,
@@ -79,7 +80,8 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
         },
     )?;
     println!(
-        "bmw-m6 at 480x270, 8 spp, depth 5: {} treelets of at most {}, {} workers",
+        "bmw-m6 at 480x270, {} spp, depth 5: {} treelets of at most {}, {} workers",
+        a.dist_spp,
         m.treelets.len(),
         crate::size::show_size(a.treelet_bytes_dist),
         a.workers,
@@ -105,26 +107,35 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
             replicate_root: rep,
             ..Default::default()
         };
-        let mut best: Option<rayfarm_render::distributed::embedded::DistOutput> = None;
+        // (output, (the whole job's CPU of every thread, its wall time))
+        let mut best: Option<(
+            rayfarm_render::distributed::embedded::DistOutput,
+            (f64, f64),
+        )> = None;
         for _ in 0..a.repeat {
+            let (c0, t0) = (process_cpu_seconds(), std::time::Instant::now());
             let out = render_embedded(&m, &fetch, &opts, &MemQueue::default())?;
+            let job = (process_cpu_seconds() - c0, t0.elapsed().as_secs_f64());
             if best
                 .as_ref()
-                .is_none_or(|b| out.run.cpu_seconds < b.run.cpu_seconds)
+                .is_none_or(|b| out.run.cpu_seconds < b.0.run.cpu_seconds)
             {
-                best = Some(out);
+                best = Some((out, job));
             }
         }
-        let Some(out) = best else { continue };
+        let Some((out, (job_cpu, job_wall))) = best else {
+            continue;
+        };
         let r = &out.run;
         let rays = r.closest_rays + r.shadow_rays;
         let rate = rays as f64 / r.cpu_seconds;
         println!(
             "distributed, {codec:?}, {concurrency} at a time, root replicated {rep}: {:.1} B per ray transfer ({:.1} B uncompressed, \
-             ratio {:.2}), compression {:.2} GB/s per core, {:.3} ray transfers per path, {} bags",
+             ratio {:.2}), {:.1} wire bytes per path (every bag), compression {:.2} GB/s per core, {:.3} ray transfers per path, {} bags",
             r.ray_bag_bytes as f64 / r.ray_transfers.max(1) as f64,
             r.ray_bag_bytes_uncompressed as f64 / r.ray_transfers.max(1) as f64,
             r.bytes_uncompressed as f64 / r.bytes_compressed.max(1) as f64,
+            r.bytes_compressed as f64 / r.paths.max(1) as f64,
             r.bytes_uncompressed as f64 / r.compress_seconds.max(1e-9) / 1e9,
             r.ray_transfers as f64 / r.paths.max(1) as f64,
             r.bags
@@ -137,6 +148,12 @@ pub fn bench_dist(a: &BenchArgs) -> Result<()> {
             r.workers.len(),
             100.0 * rate / single_rate[&concurrency],
             100.0 * rate / single_rate[&1],
+        );
+        let job_rate = rays as f64 / job_cpu.max(1e-9);
+        println!(
+            "  whole job ({job_cpu:.2} CPU-s of every thread, profiling, loads and orchestration included, {job_wall:.2}s wall): \
+             efficiency {:.0}% of the single process at the same concurrency",
+            100.0 * job_rate / single_rate[&concurrency],
         );
         let kinds: Vec<(u64, u64)> = (0..3)
             .map(|k| {

@@ -39,6 +39,10 @@ pub struct BenchArgs {
     /// Treelet size for the distributed benchmark.
     #[arg(long, default_value = "4MiB", value_parser = crate::size::parse_size)]
     pub treelet_bytes_dist: u64,
+    /// Samples per pixel of the distributed and multi-process benchmarks (64: the
+    /// render phase is well over 10× the treelet loads, as in a production render).
+    #[arg(long, default_value_t = 64)]
+    pub dist_spp: u32,
     /// Workers for the distributed benchmark.
     #[arg(long, default_value_t = 8)]
     pub workers: u32,

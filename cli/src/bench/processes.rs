@@ -29,7 +29,8 @@ pub fn bench_processes(a: &BenchArgs) -> Result<()> {
     store.put(MANIFEST, &json)?;
     apply_overrides(&mut m, &Default::default());
     println!(
-        "bmw-m6 at 480x270, 8 spp, depth 5: {} treelets of at most {}, {} shards",
+        "bmw-m6 at 480x270, {} spp, depth 5: {} treelets of at most {}, {} shards",
+        a.dist_spp,
         m.treelets.len(),
         crate::size::show_size(a.treelet_bytes_dist),
         a.redis_shards
@@ -72,8 +73,9 @@ fn run_all(
         let rays = (run.closest_rays + run.shadow_rays) as f64;
         let base = single[&cores];
         println!(
-            "{n} processes: {:.1} B per ray transfer, {:.3} transfers per path, {} bags, Redis {:.1} MB/s ({:.1} MB in {:.2}s)",
+            "{n} processes: {:.1} B per ray transfer, {:.1} wire bytes per path (every bag), {:.3} transfers per path, {} bags, Redis {:.1} MB/s ({:.1} MB in {:.2}s)",
             run.ray_bag_bytes as f64 / run.ray_transfers.max(1) as f64,
+            run.bytes_compressed as f64 / run.paths.max(1) as f64,
             run.ray_transfers as f64 / run.paths.max(1) as f64,
             run.bags,
             out.redis_bytes as f64 / out.seconds.max(1e-9) / 1e6,

@@ -221,7 +221,7 @@ fn render(
     if !args.quiet {
         eprintln!("allocation: {}", r.allocation.summary());
         eprintln!(
-            "rendered in {:.2}s: {:.2} Mrays/s, {:.3} Mrays per CPU-second of all processes ({:.1} CPU-s: orchestrator {:.1}, workers {:.1} (max/mean {:.2}), redis {:.1}), {per_transfer:.1} B per ray transfer, redis {:.1} MB/s -> {} (+ {})",
+            "rendered in {:.2}s: {:.2} Mrays/s, {:.3} Mrays per CPU-second of all processes ({:.1} CPU-s: orchestrator {:.1}, workers {:.1} (max/mean {:.2}), redis {:.1}), {per_transfer:.1} B per ray transfer, {:.1} wire B per path, redis {:.1} MB/s -> {} (+ {})",
             out.seconds,
             rays as f64 / run.seconds.max(1e-9) / 1e6,
             rays as f64 / out.cpu.total.max(1e-9) / 1e6,
@@ -230,6 +230,7 @@ fn render(
             out.cpu.workers.iter().sum::<f64>(),
             rayfarm_render::distributed::allocate::spread(&out.cpu.workers),
             out.cpu.redis.iter().sum::<f64>(),
+            run.bytes_compressed as f64 / run.paths.max(1) as f64,
             out.redis_bytes as f64 / out.seconds.max(1e-9) / 1e6,
             exr_path.display(),
             png_path.display()

@@ -218,11 +218,12 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
     if !args.quiet {
         eprintln!("allocation: {}", out.allocation.summary());
         eprintln!(
-            "rendered in {render_seconds:.2}s: {:.2} Mrays/s, worker CPU max/mean {:.2}, {} ray transfers ({:.2} per path, {per_transfer:.1} B each), {} bags -> {} (+ {})",
+            "rendered in {render_seconds:.2}s: {:.2} Mrays/s, worker CPU max/mean {:.2}, {} ray transfers ({:.2} per path, {per_transfer:.1} B each), {:.1} wire B per path, {} bags -> {} (+ {})",
             rays as f64 / r.seconds / 1e6,
             r.worker_cpu_spread,
             r.ray_transfers,
             r.ray_transfers as f64 / r.paths.max(1) as f64,
+            r.bytes_compressed as f64 / r.paths.max(1) as f64,
             r.bags,
             exr_path.display(),
             png_path.display()

@@ -11,7 +11,7 @@ use super::service::Service;
 /// First bytes of a bag.
 pub const BAG_MAGIC: [u8; 5] = *b"RFBAG";
 /// Bag format version.
-pub const BAG_VERSION: u8 = 1;
+pub const BAG_VERSION: u8 = 2;
 /// Header size.
 pub const HEADER: usize = 40;
 

@@ -1,14 +1,17 @@
 //! The records that move between services, and their compact, versioned wire form.
 //!
-//! Integers are LEB128 varints (ids are small and, sorted, delta-friendly), floats are
-//! raw little-endian f32 (rays are continued bit-exactly, so nothing is quantised), and
-//! fields that a record's flags say are implied (a fresh camera path's throughput, an
-//! infinite `tmax`, an empty hit) are not written at all.
+//! Each field goes to its column of the payload ([`super::wire`]). Integers are LEB128
+//! varints (ids are small and, sorted, delta-friendly), floats are raw little-endian
+//! f32 (rays are continued bit-exactly), directions are octahedral codes when the path
+//! tracer spawned them on its grid (always, but for shadow rays), and fields that a
+//! record's flags say are implied (a fresh camera path's throughput, an infinite
+//! `tmax`, an empty hit) are not written at all.
 
 use crate::integrator::PathState;
 use crate::world::PrimHit;
 use glam::{UVec2, Vec2, Vec3};
 
+use super::wire::Col;
 pub use super::wire::{CodecError, Reader, Writer};
 
 /// A non-negative distance rounded down to its top 16 bits (bfloat16).
@@ -55,6 +58,10 @@ pub struct HitRef {
 pub struct RayMsg {
     /// Shadow ray (any hit) rather than a path segment.
     pub shadow: bool,
+    /// The path's camera ray: origin and direction are those of
+    /// [`crate::integrator::camera_path`] for its pixel and sample, so the wire carries
+    /// neither (they decode as NaN; the receiving worker makes them again).
+    pub camera: bool,
     /// Origin.
     pub o: Vec3,
     /// Direction (shadow rays: to the light point, not normalised).
@@ -176,6 +183,8 @@ const F_HIT: u8 = 4;
 const F_DONE: u8 = 8;
 const F_FRESH: u8 = 16;
 const F_TMAX: u8 = 32;
+const F_DIR_CODED: u8 = 64;
+const F_CAMERA: u8 = 128;
 
 /// Whether a path state is a camera path's initial state (nothing else to write).
 fn fresh(p: &PathState, o: Vec3) -> bool {
@@ -220,17 +229,17 @@ const P_PREV_AT_ORIGIN: u8 = 4;
 const P_ETA_ONE: u8 = 8;
 
 fn put_path(w: &mut Writer, p: &PathState, width: u32, form: PathForm, o: Vec3) {
-    w.var((p.pixel.y as u64) * width as u64 + p.pixel.x as u64);
+    w.pixel((p.pixel.y as u64) * width as u64 + p.pixel.x as u64);
     if form == PathForm::Pixel {
         return;
     }
-    w.var(p.sample as u64);
-    w.var(p.dim as u64);
+    w.var(Col::Sample, p.sample as u64);
+    w.var(Col::Sample, p.dim as u64);
     // The filter weight is implied by (pixel, sample): the receiver recomputes it.
     if form == PathForm::Full {
-        w.v3(p.beta);
-        w.var(p.depth as u64);
-        w.var(p.skips as u64);
+        w.v3(Col::Beta, p.beta);
+        w.var(Col::Depth, p.depth as u64);
+        w.var(Col::Depth, p.skips as u64);
         let mut f = 0u8;
         if p.any_non_specular {
             f |= P_NON_SPECULAR;
@@ -244,14 +253,14 @@ fn put_path(w: &mut Writer, p: &PathState, width: u32, form: PathForm, o: Vec3) 
         if p.eta_scale == 1.0 {
             f |= P_ETA_ONE;
         }
-        w.u8(f);
+        w.u8(Col::Flags, f);
         if p.eta_scale != 1.0 {
-            w.f32(p.eta_scale);
+            w.f32(Col::Scalar, p.eta_scale);
         }
         if p.prev_p != o {
-            w.v3(p.prev_p);
+            w.v3(Col::Pos, p.prev_p);
         }
-        w.f32(p.prev_pdf);
+        w.f32(Col::Scalar, p.prev_pdf);
     }
 }
 
@@ -274,7 +283,7 @@ pub fn shadow_path(pixel: UVec2, o: Vec3) -> PathState {
 }
 
 fn get_path(r: &mut Reader, width: u32, form: PathForm, o: Vec3) -> Result<PathState, CodecError> {
-    let pix = r.var()?;
+    let pix = r.pixel()?;
     let width = width.max(1) as u64;
     let pixel = UVec2::new(
         (pix % width) as u32,
@@ -297,23 +306,23 @@ fn get_path(r: &mut Reader, width: u32, form: PathForm, o: Vec3) -> Result<PathS
     if form == PathForm::Pixel {
         return Ok(p);
     }
-    p.sample = r.var32()?;
-    p.dim = r.var32()?;
+    p.sample = r.var32(Col::Sample)?;
+    p.dim = r.var32(Col::Sample)?;
     p.weight = f32::NAN;
     if form == PathForm::Full {
-        p.beta = r.v3()?;
-        p.depth = r.var32()?;
-        p.skips = r.var32()?;
-        let f = r.u8()?;
+        p.beta = r.v3(Col::Beta)?;
+        p.depth = r.var32(Col::Depth)?;
+        p.skips = r.var32(Col::Depth)?;
+        let f = r.u8(Col::Flags)?;
         p.any_non_specular = f & P_NON_SPECULAR != 0;
         p.prev_specular = f & P_PREV_SPECULAR != 0;
         if f & P_ETA_ONE == 0 {
-            p.eta_scale = r.f32()?;
+            p.eta_scale = r.f32(Col::Scalar)?;
         }
         if f & P_PREV_AT_ORIGIN == 0 {
-            p.prev_p = r.v3()?;
+            p.prev_p = r.v3(Col::Pos)?;
         }
-        p.prev_pdf = r.f32()?;
+        p.prev_pdf = r.f32(Col::Scalar)?;
     }
     Ok(p)
 }
@@ -322,22 +331,22 @@ fn put_geom(w: &mut Writer, g: &crate::geometry::SurfaceGeom) {
     for v in [
         g.p, g.n, g.dpdu, g.dpdv, g.ns, g.dpdus, g.dpdvs, g.dndus, g.dndvs,
     ] {
-        w.v3(v);
+        w.v3(Col::Geom, v);
     }
-    w.f32(g.uv.x);
-    w.f32(g.uv.y);
-    w.f32(g.err_scale);
-    w.var(g.face_index as u32 as u64);
+    w.f32(Col::Geom, g.uv.x);
+    w.f32(Col::Geom, g.uv.y);
+    w.f32(Col::Geom, g.err_scale);
+    w.var(Col::Ids, g.face_index as u32 as u64);
 }
 
 fn get_geom(r: &mut Reader) -> Result<crate::geometry::SurfaceGeom, CodecError> {
     let mut v = [Vec3::ZERO; 9];
     for x in v.iter_mut() {
-        *x = r.v3()?;
+        *x = r.v3(Col::Geom)?;
     }
-    let uv = Vec2::new(r.f32()?, r.f32()?);
-    let err_scale = r.f32()?;
-    let face_index = r.var32()? as i32;
+    let uv = Vec2::new(r.f32(Col::Geom)?, r.f32(Col::Geom)?);
+    let err_scale = r.f32(Col::Geom)?;
+    let face_index = r.var32(Col::Ids)? as i32;
     Ok(crate::geometry::SurfaceGeom {
         p: v[0],
         n: v[1],
@@ -353,6 +362,36 @@ fn get_geom(r: &mut Reader) -> Result<crate::geometry::SurfaceGeom, CodecError> 
         face_index,
     })
 }
+
+/// Write a direction: its octahedral code when it is exactly on the grid (every ray the
+/// path tracer spawns is, see [`crate::direction`]), else three floats; the flag in
+/// `f` says which.
+fn put_dir(w: &mut Writer, d: Vec3) -> bool {
+    match crate::direction::exact_code(d) {
+        Some(c) => {
+            w.u16(Col::Dir, c as u16);
+            w.u16(Col::Dir, (c >> 16) as u16);
+            true
+        }
+        None => {
+            w.v3(Col::DirRaw, d);
+            false
+        }
+    }
+}
+
+fn get_dir(r: &mut Reader, coded: bool) -> Result<Vec3, CodecError> {
+    if coded {
+        let lo = r.u16(Col::Dir)? as u32;
+        let hi = r.u16(Col::Dir)? as u32;
+        Ok(crate::direction::decode(lo | (hi << 16)))
+    } else {
+        r.v3(Col::DirRaw)
+    }
+}
+
+/// Hit and miss records' flag: the direction travels as an octahedral code.
+const H_DIR_CODED: u8 = 1;
 
 impl Record {
     /// Append the wire form. `width` is the film width (pixels travel as indices).
@@ -379,37 +418,44 @@ impl Record {
                 if r.tmax.is_finite() {
                     f |= F_TMAX;
                 }
-                w.u8(T_RAY);
-                w.u8(f);
-                w.v3(r.o);
-                w.v3(r.d);
+                w.u8(Col::Tag, T_RAY);
+                // A camera ray's path is fresh: pixel and sample make it again.
+                if r.camera && !full && !r.shadow {
+                    f |= F_CAMERA;
+                } else {
+                    w.v3(Col::Pos, r.o);
+                    if put_dir(w, r.d) {
+                        f |= F_DIR_CODED;
+                    }
+                }
+                w.u8(Col::Flags, f);
                 if r.tmax.is_finite() {
-                    w.f32(r.tmax);
+                    w.f32(Col::Dist, r.tmax);
                 }
                 put_path(w, &r.path, width, PathForm::of(r.shadow, full), r.o);
                 if r.shadow {
-                    w.v3(r.l);
+                    w.v3(Col::Rgb, r.l);
                 }
                 if let Some(h) = &r.hit {
-                    w.f32(h.t);
-                    w.var(h.inst as u64);
-                    w.var(h.treelet as u64);
+                    w.f32(Col::Dist, h.t);
+                    w.var(Col::Ids, h.inst as u64);
+                    w.var(Col::Ids, h.treelet as u64);
                     match h.prim {
                         PrimHit::Tri { prim, .. } => {
                             // Barycentrics are recomputed where the hit is shaded.
-                            w.u8(0);
-                            w.var(prim as u64);
+                            w.u8(Col::Flags, 0);
+                            w.var(Col::Prim, prim as u64);
                         }
                         PrimHit::Quadric { idx, p } => {
-                            w.u8(1);
-                            w.var(idx as u64);
-                            w.v3(p);
+                            w.u8(Col::Flags, 1);
+                            w.var(Col::Prim, idx as u64);
+                            w.v3(Col::Pos, p);
                         }
                         PrimHit::Patch { idx, u, v } => {
-                            w.u8(2);
-                            w.var(idx as u64);
-                            w.f32(u);
-                            w.f32(v);
+                            w.u8(Col::Flags, 2);
+                            w.var(Col::Prim, idx as u64);
+                            w.f32(Col::Scalar, u);
+                            w.f32(Col::Scalar, v);
                         }
                     }
                 }
@@ -421,53 +467,55 @@ impl Record {
                     .map(|e| (e.inst, e.node.wrapping_add(1), t16(e.t)))
                     .collect();
                 es.sort_unstable();
-                w.var(es.len() as u64);
+                w.var(Col::Entry, es.len() as u64);
                 let (mut pi, mut pn) = (0u32, 0u32);
                 for (inst, node, t) in es {
                     // Node delta with, in its low bit, whether an instance delta follows.
                     if inst != pi {
                         pn = 0;
-                        w.var((((node - pn) as u64) << 1) | 1);
-                        w.var((inst - pi) as u64);
+                        w.var(Col::Entry, (((node - pn) as u64) << 1) | 1);
+                        w.var(Col::Entry, (inst - pi) as u64);
                     } else {
-                        w.var(((node - pn) as u64) << 1);
+                        w.var(Col::Entry, ((node - pn) as u64) << 1);
                     }
-                    w.buf.extend_from_slice(&t.to_le_bytes());
+                    w.u16(Col::EntryT, t);
                     (pi, pn) = (inst, node);
                 }
             }
             Record::Hit(h) => {
-                w.u8(T_HIT);
+                w.u8(Col::Tag, T_HIT);
                 put_geom(w, &h.geom);
-                w.var(h.material as u64);
-                w.var(h.light.map(|l| l as u64 + 1).unwrap_or(0));
-                w.v3(h.o);
-                w.v3(h.d);
+                w.var(Col::Ids, h.material as u64);
+                w.var(Col::Ids, h.light.map(|l| l as u64 + 1).unwrap_or(0));
+                w.v3(Col::Pos, h.o);
+                let coded = put_dir(w, h.d);
+                w.u8(Col::Flags, if coded { H_DIR_CODED } else { 0 });
                 put_path(w, &h.path, width, PathForm::Full, h.o);
             }
             Record::Miss(m) => {
-                w.u8(T_MISS);
-                w.v3(m.d);
+                w.u8(Col::Tag, T_MISS);
+                let coded = put_dir(w, m.d);
+                w.u8(Col::Flags, if coded { H_DIR_CODED } else { 0 });
                 put_path(w, &m.path, width, PathForm::Full, Vec3::ZERO);
             }
             Record::Sample(s) => {
-                w.u8(T_SAMPLE);
-                w.var(s.pixel as u64);
-                w.v3(s.rgb);
+                w.u8(Col::Tag, T_SAMPLE);
+                w.pixel(s.pixel as u64);
+                w.v3(Col::Rgb, s.rgb);
             }
             Record::Weights(t) => {
-                w.u8(T_WEIGHTS);
+                w.u8(Col::Tag, T_WEIGHTS);
                 for v in [t.x0, t.y0, t.w, t.h, t.samples] {
-                    w.var(v as u64);
+                    w.var(Col::Ids, v as u64);
                 }
                 for &x in &t.weights {
-                    w.f64(x);
+                    w.f64(Col::Wide, x);
                 }
             }
             Record::Camera(c) => {
-                w.u8(T_CAMERA);
+                w.u8(Col::Tag, T_CAMERA);
                 for v in [c.x0, c.y0, c.w, c.h, c.s0, c.s1] {
-                    w.var(v as u64);
+                    w.var(Col::Ids, v as u64);
                 }
             }
         }
@@ -475,38 +523,45 @@ impl Record {
 
     /// Read one record.
     pub fn decode(r: &mut Reader, width: u32) -> Result<Record, CodecError> {
-        match r.u8()? {
+        match r.u8(Col::Tag)? {
             T_RAY => {
-                let f = r.u8()?;
-                let o = r.v3()?;
-                let d = r.v3()?;
+                // Columns are read independently: the flags before the origin and
+                // direction they describe.
+                let f = r.u8(Col::Flags)?;
+                let camera = f & F_CAMERA != 0;
+                let (o, d) = if camera {
+                    (Vec3::NAN, Vec3::NAN)
+                } else {
+                    let o = r.v3(Col::Pos)?;
+                    (o, get_dir(r, f & F_DIR_CODED != 0)?)
+                };
                 let tmax = if f & F_TMAX != 0 {
-                    r.f32()?
+                    r.f32(Col::Dist)?
                 } else {
                     f32::INFINITY
                 };
                 let shadow = f & F_SHADOW != 0;
                 let full = !shadow && f & F_FRESH == 0;
                 let path = get_path(r, width, PathForm::of(shadow, full), o)?;
-                let l = if shadow { r.v3()? } else { Vec3::ZERO };
+                let l = if shadow { r.v3(Col::Rgb)? } else { Vec3::ZERO };
                 let hit = if f & F_HIT != 0 {
-                    let t = r.f32()?;
-                    let inst = r.var32()?;
-                    let treelet = r.var32()?;
-                    let prim = match r.u8()? {
+                    let t = r.f32(Col::Dist)?;
+                    let inst = r.var32(Col::Ids)?;
+                    let treelet = r.var32(Col::Ids)?;
+                    let prim = match r.u8(Col::Flags)? {
                         0 => PrimHit::Tri {
-                            prim: r.var32()?,
+                            prim: r.var32(Col::Prim)?,
                             b1: f32::NAN,
                             b2: f32::NAN,
                         },
                         1 => PrimHit::Quadric {
-                            idx: r.var32()?,
-                            p: r.v3()?,
+                            idx: r.var32(Col::Prim)?,
+                            p: r.v3(Col::Pos)?,
                         },
                         2 => PrimHit::Patch {
-                            idx: r.var32()?,
-                            u: r.f32()?,
-                            v: r.f32()?,
+                            idx: r.var32(Col::Prim)?,
+                            u: r.f32(Col::Scalar)?,
+                            v: r.f32(Col::Scalar)?,
                         },
                         k => return Err(CodecError(format!("unknown hit kind {k}"))),
                     };
@@ -519,15 +574,15 @@ impl Record {
                 } else {
                     None
                 };
-                let n = r.var()?;
+                let n = r.var(Col::Entry)?;
                 if n > 1 << 20 {
                     return Err(CodecError(format!("{n} traversal entries")));
                 }
                 let mut entries = Vec::with_capacity(n as usize);
                 let (mut pi, mut pn) = (0u32, 0u32);
                 for _ in 0..n {
-                    let v = r.var()?;
-                    let di = if v & 1 != 0 { r.var32()? } else { 0 };
+                    let v = r.var(Col::Entry)?;
+                    let di = if v & 1 != 0 { r.var32(Col::Entry)? } else { 0 };
                     let inst = pi
                         .checked_add(di)
                         .ok_or_else(|| CodecError("entry instance overflows".into()))?;
@@ -538,7 +593,7 @@ impl Record {
                         .ok()
                         .and_then(|dn| pn.checked_add(dn))
                         .ok_or_else(|| CodecError("entry node overflows".into()))?;
-                    let t = r.u16()?;
+                    let t = r.u16(Col::EntryT)?;
                     entries.push(Entry {
                         inst,
                         node: node.wrapping_sub(1),
@@ -548,6 +603,7 @@ impl Record {
                 }
                 Ok(Record::Ray(Box::new(RayMsg {
                     shadow,
+                    camera,
                     o,
                     d,
                     tmax,
@@ -561,13 +617,14 @@ impl Record {
             }
             T_HIT => {
                 let geom = get_geom(r)?;
-                let material = r.var32()?;
-                let light = match r.var32()? {
+                let material = r.var32(Col::Ids)?;
+                let light = match r.var32(Col::Ids)? {
                     0 => None,
                     l => Some(l - 1),
                 };
-                let o = r.v3()?;
-                let d = r.v3()?;
+                let o = r.v3(Col::Pos)?;
+                let hf = r.u8(Col::Flags)?;
+                let d = get_dir(r, hf & H_DIR_CODED != 0)?;
                 let path = get_path(r, width, PathForm::Full, o)?;
                 Ok(Record::Hit(Box::new(HitMsg {
                     geom,
@@ -579,24 +636,29 @@ impl Record {
                 })))
             }
             T_MISS => {
-                let d = r.v3()?;
+                let hf = r.u8(Col::Flags)?;
+                let d = get_dir(r, hf & H_DIR_CODED != 0)?;
                 let path = get_path(r, width, PathForm::Full, Vec3::ZERO)?;
                 Ok(Record::Miss(Box::new(MissMsg { d, path })))
             }
             T_SAMPLE => Ok(Record::Sample(SampleMsg {
-                pixel: r.var32()?,
-                rgb: r.v3()?,
+                pixel: u32::try_from(r.pixel()?)
+                    .map_err(|_| CodecError("sample pixel out of range".into()))?,
+                rgb: r.v3(Col::Rgb)?,
             })),
             T_WEIGHTS => {
-                let (x0, y0, w, h) = (r.var32()?, r.var32()?, r.var32()?, r.var32()?);
-                let samples = r.var32()?;
+                let mut b = [0u32; 5];
+                for v in b.iter_mut() {
+                    *v = r.var32(Col::Ids)?;
+                }
+                let [x0, y0, w, h, samples] = b;
                 let n = w as u64 * h as u64;
                 if n > 1 << 24 {
                     return Err(CodecError(format!("weight tile of {w}x{h}")));
                 }
                 let mut weights = Vec::with_capacity(n as usize);
                 for _ in 0..n {
-                    weights.push(r.f64()?);
+                    weights.push(r.f64(Col::Wide)?);
                 }
                 Ok(Record::Weights(WeightTile {
                     x0,
@@ -607,14 +669,21 @@ impl Record {
                     weights,
                 }))
             }
-            T_CAMERA => Ok(Record::Camera(CameraTask {
-                x0: r.var32()?,
-                y0: r.var32()?,
-                w: r.var32()?,
-                h: r.var32()?,
-                s0: r.var32()?,
-                s1: r.var32()?,
-            })),
+            T_CAMERA => {
+                let mut b = [0u32; 6];
+                for v in b.iter_mut() {
+                    *v = r.var32(Col::Ids)?;
+                }
+                let [x0, y0, w, h, s0, s1] = b;
+                Ok(Record::Camera(CameraTask {
+                    x0,
+                    y0,
+                    w,
+                    h,
+                    s0,
+                    s1,
+                }))
+            }
             t => Err(CodecError(format!("unknown record type {t}"))),
         }
     }

@@ -93,6 +93,18 @@ pub struct BagOutcome {
     pub paths_finished: u64,
 }
 
+/// Where a ray a worker starts comes from: camera rays travel without origin and
+/// direction (the receiver makes them again from pixel and sample).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum RayKind {
+    /// A path's first ray.
+    Camera,
+    /// A path's next segment.
+    Bounce,
+    /// Next-event estimation.
+    Shadow,
+}
+
 /// A worker and everything it holds.
 pub struct Worker {
     /// Worker id.
@@ -224,6 +236,7 @@ impl Worker {
         let mut records = records;
         for r in &mut records {
             match r {
+                Record::Ray(ray) if ray.camera => self.restore_camera_ray(ray)?,
                 Record::Ray(ray) if !ray.shadow => self.restore_weight(&mut ray.path)?,
                 Record::Hit(h) => self.restore_weight(&mut h.path)?,
                 _ => {}
@@ -253,6 +266,28 @@ impl Worker {
     }
 
     /// Recompute a received path's filter weight (implied by its pixel and sample).
+    /// A camera ray arrives as its pixel and sample: make it again (bit-exactly).
+    fn restore_camera_ray(&self, ray: &mut RayMsg) -> Result<(), DistError> {
+        let sh = self.shading.as_ref().ok_or_else(|| {
+            DistError::Record("a camera ray arrived at a worker that cannot shade".into())
+        })?;
+        let (r, st) = camera_path(
+            &sh.camera,
+            &sh.film.filter,
+            &sh.settings,
+            ray.path.pixel,
+            ray.path.sample,
+        );
+        if st.dim != ray.path.dim {
+            return Err(DistError::Record(format!(
+                "camera ray of pixel {} sample {} at dimension {}, its camera path is at {}",
+                ray.path.pixel, ray.path.sample, ray.path.dim, st.dim
+            )));
+        }
+        (ray.o, ray.d, ray.path) = (r.o, r.d, st);
+        Ok(())
+    }
+
     fn restore_weight(&self, p: &mut PathState) -> Result<(), DistError> {
         let sh = self.shading.as_ref().ok_or_else(|| {
             DistError::Record("a path arrived at a worker that cannot shade".into())
@@ -385,7 +420,15 @@ impl Worker {
                     weights[(y * t.w + x) as usize] += path.weight as f64;
                     self.outcome.paths_generated += 1;
                     self.stats.paths_generated += 1;
-                    self.start_ray(ray.o, ray.d, f32::INFINITY, path, Vec3::ZERO, false, out)?;
+                    self.start_ray(
+                        ray.o,
+                        ray.d,
+                        f32::INFINITY,
+                        path,
+                        Vec3::ZERO,
+                        RayKind::Camera,
+                        out,
+                    )?;
                 }
             }
         }
@@ -412,9 +455,10 @@ impl Worker {
         tmax: f32,
         path: PathState,
         l: Vec3,
-        shadow: bool,
+        kind: RayKind,
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<(), DistError> {
+        let shadow = kind == RayKind::Shadow;
         if shadow {
             self.stats.shadow_rays += 1;
         } else {
@@ -422,6 +466,7 @@ impl Worker {
         }
         let msg = RayMsg {
             shadow,
+            camera: kind == RayKind::Camera,
             o,
             d,
             tmax,
@@ -580,10 +625,26 @@ impl Worker {
         if let Some(sr) = o.shadow {
             // A shadow ray carries its pixel and its radiance, already weighted.
             let sp = shadow_path(path.pixel, sr.o);
-            self.start_ray(sr.o, sr.d, sr.tmax, sp, sr.l * path.weight, true, out)?;
+            self.start_ray(
+                sr.o,
+                sr.d,
+                sr.tmax,
+                sp,
+                sr.l * path.weight,
+                RayKind::Shadow,
+                out,
+            )?;
         }
         match o.next {
-            Some((r, st)) => self.start_ray(r.o, r.d, f32::INFINITY, st, Vec3::ZERO, false, out),
+            Some((r, st)) => self.start_ray(
+                r.o,
+                r.d,
+                f32::INFINITY,
+                st,
+                Vec3::ZERO,
+                RayKind::Bounce,
+                out,
+            ),
             None => {
                 self.end_path();
                 Ok(())

@@ -59,6 +59,7 @@ fn records_round_trip_exactly() {
     let recs = vec![
         Record::Ray(Box::new(RayMsg {
             shadow: false,
+            camera: false,
             o: Vec3::new(0.1, 0.2, 0.3),
             d: Vec3::new(0.0, 0.6, 0.8),
             tmax: f32::INFINITY,
@@ -71,6 +72,7 @@ fn records_round_trip_exactly() {
         })),
         Record::Ray(Box::new(RayMsg {
             shadow: false,
+            camera: false,
             o: Vec3::new(-1.0, 2.0, 3.0),
             d: Vec3::new(0.6, 0.0, -0.8),
             tmax: f32::INFINITY,
@@ -103,6 +105,7 @@ fn records_round_trip_exactly() {
         })),
         Record::Ray(Box::new(RayMsg {
             shadow: true,
+            camera: false,
             o: Vec3::ONE,
             d: Vec3::new(2.0, 0.0, 0.0),
             tmax: 0.9999,
@@ -157,6 +160,7 @@ fn records_round_trip_exactly() {
 fn truncated_and_garbage_records_are_errors() {
     let rec = Record::Ray(Box::new(RayMsg {
         shadow: false,
+        camera: false,
         o: Vec3::ONE,
         d: Vec3::X,
         tmax: 5.0,
@@ -178,5 +182,69 @@ fn truncated_and_garbage_records_are_errors() {
         let r = Reader::open(&bytes[..n]).and_then(|mut r| Record::decode(&mut r, 64));
         assert!(r.is_err(), "cut at {n}");
     }
-    assert!(Record::decode(&mut Reader::open(&[200, 1, 2]).unwrap(), 64).is_err());
+    assert!(
+        Reader::open(&[200, 1, 2])
+            .and_then(|mut r| Record::decode(&mut r, 64))
+            .is_err()
+    );
+}
+
+fn ray_with(d: Vec3, camera: bool, p: PathState) -> Record {
+    Record::Ray(Box::new(RayMsg {
+        shadow: false,
+        camera,
+        o: Vec3::new(0.5, -1.5, 2.25),
+        d,
+        tmax: f32::INFINITY,
+        path: p,
+        l: Vec3::ZERO,
+        started: true,
+        done: false,
+        hit: None,
+        entries: vec![],
+    }))
+}
+
+#[test]
+fn snapped_directions_travel_as_codes_and_decode_bit_exactly() {
+    let off = Vec3::new(0.3, -0.4, 0.5).normalize();
+    let on = crate::direction::snap(off);
+    let (back_on, n_on) = round(&ray_with(on, false, path()));
+    let (back_off, n_off) = round(&ray_with(off, false, path()));
+    assert_eq!(back_on, ray_with(on, false, path()));
+    assert_eq!(back_off, ray_with(off, false, path()));
+    // Two u16 instead of three f32.
+    assert_eq!(n_off - n_on, 8);
+}
+
+#[test]
+fn camera_rays_travel_as_pixel_and_sample() {
+    let mut fresh = path();
+    fresh.beta = Vec3::ONE;
+    fresh.depth = 0;
+    fresh.skips = 0;
+    fresh.eta_scale = 1.0;
+    fresh.any_non_specular = false;
+    fresh.prev_specular = true;
+    fresh.prev_pdf = 0.0;
+    fresh.prev_p = Vec3::new(0.5, -1.5, 2.25);
+    let d = crate::direction::snap(Vec3::new(0.0, 0.6, 0.8));
+    let (back, n) = round(&ray_with(d, true, fresh));
+    let (_, n_plain) = round(&ray_with(d, false, fresh));
+    assert_eq!(n_plain - n, 12 + 4, "no origin and no direction code");
+    let Record::Ray(b) = back else {
+        panic!("not a ray")
+    };
+    assert!(b.camera && b.o.is_nan() && b.d.is_nan());
+    assert_eq!(
+        (b.path.pixel, b.path.sample, b.path.dim),
+        (fresh.pixel, 12, 9)
+    );
+    // A path that has bounced is never sent as a camera ray, whatever the flag says.
+    let (back, _) = round(&ray_with(d, true, path()));
+    let Record::Ray(b) = back else {
+        panic!("not a ray")
+    };
+    assert!(!b.camera);
+    assert_eq!(b.o, Vec3::new(0.5, -1.5, 2.25));
 }
