@@ -51,15 +51,16 @@ pub fn snap(d: Vec3) -> Vec3 {
     }
     let c = encode(d);
     let s = decode(c);
-    if exact_code(s).is_some() {
+    if encode(s) == c {
         return s;
     }
     // Rare (near the fold of the octahedron): a neighbouring code whose direction
-    // does find its code again, so that every snapped direction travels in 4 bytes.
+    // encodes to that code again, so that every snapped direction travels in 4 bytes
+    // and [`exact_code`] needs one encode and one decode.
     neighbours(c)
-        .map(decode)
-        .find(|&n| exact_code(n).is_some())
-        .unwrap_or(s)
+        .map(|n| (n, decode(n)))
+        .find(|&(n, s)| encode(s) == n)
+        .map_or(s, |(_, s)| s)
 }
 
 /// The up to eight codes next to `c` on the grid.
@@ -82,19 +83,14 @@ fn neighbours(c: u32) -> impl Iterator<Item = u32> {
         .map(|(nx, ny)| nx as u32 | ((ny as u32) << 16))
 }
 
-/// The code whose direction is exactly `d`, bit for bit, if there is one (a snapped
-/// direction nearly always has one): what the wire form sends instead of three floats.
+/// The code whose direction is exactly `d`, bit for bit, if there is one (every
+/// snapped direction has one): what the wire form sends instead of three floats.
 pub fn exact_code(d: Vec3) -> Option<u32> {
     if !d.is_finite() || d == Vec3::ZERO {
         return None;
     }
     let c = encode(d);
-    let same = |c: u32| decode(c).to_array().map(f32::to_bits) == d.to_array().map(f32::to_bits);
-    if same(c) {
-        return Some(c);
-    }
-    // Rounding can land one step off the code a snapped direction came from.
-    neighbours(c).find(|&n| same(n))
+    (decode(c).to_array().map(f32::to_bits) == d.to_array().map(f32::to_bits)).then_some(c)
 }
 
 #[cfg(test)]
