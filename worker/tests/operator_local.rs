@@ -22,7 +22,9 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
     );
     assert!(services > WORKERS as usize, "{services} services");
     let rj: RenderJob = serde_saphyr::from_str(&yaml).unwrap();
-    let logs = tmpdir("rj-logs");
+    // A log folder that does not exist yet is made (before, the workers failed to start
+    // and the job waited out its registration timeout).
+    let logs = tmpdir("rj-logs").join("nested");
     let rt = tokio::runtime::Runtime::new().unwrap();
     let (st, events) = rt
         .block_on(rayfarm_operator::platform::local::run_local(

@@ -284,6 +284,16 @@ pub async fn run_local(
     worker_command: Vec<OsString>,
     log_dir: Option<PathBuf>,
 ) -> Result<(RenderJobStatus, Vec<String>), PlatformError> {
+    // The workers' log files go there: a folder that cannot be made fails now, not as
+    // workers that never start.
+    if let Some(d) = &log_dir {
+        std::fs::create_dir_all(d).map_err(|e| {
+            PlatformError::Local(format!(
+                "cannot create the log directory {}: {e}",
+                d.display()
+            ))
+        })?;
+    }
     if rj.metadata.uid.is_none() {
         rj.metadata.uid = Some(format!("local-{:x}", rand::random::<u64>()));
     }
