@@ -9,11 +9,6 @@ mod size;
 
 use clap::{Parser, Subcommand};
 
-/// mimalloc rather than the system allocator: distributed workers allocate and free a
-/// boxed record per ray step, and glibc's malloc spent 5–9 % of a worker's CPU on it.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 /// rayfarm: a path tracer for pbrt-v4 scenes, from one machine to a cluster.
 #[derive(Parser)]
 #[command(name = "rayfarm", version, about)]
