@@ -71,9 +71,8 @@ impl Col {
             Col::Dir | Col::EntryT => 2,
             Col::Pos | Col::DirRaw | Col::Dist | Col::Scalar | Col::Rgb | Col::Geom => 4,
             Col::Wide => 8,
-            // Throughputs are often exact ratios whose bytes repeat as they are;
-            // shuffled they compressed worse.
-            Col::Beta => 1,
+            // Varints, flags, and throughputs: these are often exact ratios whose
+            // bytes repeat as they are; shuffled they compressed worse.
             _ => 1,
         }
     }

@@ -18,6 +18,22 @@ fn path() -> PathState {
     }
 }
 
+/// [`path`] as a camera path's initial state at origin `o` (nothing but its identity
+/// travels).
+fn fresh_path(o: Vec3) -> PathState {
+    PathState {
+        beta: Vec3::ONE,
+        depth: 0,
+        skips: 0,
+        eta_scale: 1.0,
+        any_non_specular: false,
+        prev_specular: true,
+        prev_pdf: 0.0,
+        prev_p: o,
+        ..path()
+    }
+}
+
 fn round(rec: &Record) -> (Record, usize) {
     let mut w = Writer::default();
     rec.encode(&mut w, 640);
@@ -47,15 +63,7 @@ fn round(rec: &Record) -> (Record, usize) {
 
 #[test]
 fn records_round_trip_exactly() {
-    let mut camera = path();
-    camera.beta = Vec3::ONE;
-    camera.depth = 0;
-    camera.skips = 0;
-    camera.eta_scale = 1.0;
-    camera.any_non_specular = false;
-    camera.prev_specular = true;
-    camera.prev_pdf = 0.0;
-    camera.prev_p = Vec3::new(0.1, 0.2, 0.3);
+    let camera = fresh_path(Vec3::new(0.1, 0.2, 0.3));
     let recs = vec![
         Record::Ray(Box::new(RayMsg {
             shadow: false,
@@ -219,15 +227,7 @@ fn snapped_directions_travel_as_codes_and_decode_bit_exactly() {
 
 #[test]
 fn camera_rays_travel_as_pixel_and_sample() {
-    let mut fresh = path();
-    fresh.beta = Vec3::ONE;
-    fresh.depth = 0;
-    fresh.skips = 0;
-    fresh.eta_scale = 1.0;
-    fresh.any_non_specular = false;
-    fresh.prev_specular = true;
-    fresh.prev_pdf = 0.0;
-    fresh.prev_p = Vec3::new(0.5, -1.5, 2.25);
+    let fresh = fresh_path(Vec3::new(0.5, -1.5, 2.25));
     let d = crate::direction::snap(Vec3::new(0.0, 0.6, 0.8));
     let (back, n) = round(&ray_with(d, true, fresh));
     let (_, n_plain) = round(&ray_with(d, false, fresh));
