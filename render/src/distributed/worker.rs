@@ -265,7 +265,6 @@ impl Worker {
         Ok(self.outcome)
     }
 
-    /// Recompute a received path's filter weight (implied by its pixel and sample).
     /// A camera ray arrives as its pixel and sample: make it again (bit-exactly).
     fn restore_camera_ray(&self, ray: &mut RayMsg) -> Result<(), DistError> {
         let sh = self.shading.as_ref().ok_or_else(|| {
@@ -288,6 +287,7 @@ impl Worker {
         Ok(())
     }
 
+    /// Recompute a received path's filter weight (implied by its pixel and sample).
     fn restore_weight(&self, p: &mut PathState) -> Result<(), DistError> {
         let sh = self.shading.as_ref().ok_or_else(|| {
             DistError::Record("a path arrived at a worker that cannot shade".into())
