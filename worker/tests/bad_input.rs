@@ -20,11 +20,20 @@ fn worker(args: &[&str], token: &str) -> (bool, String) {
 
 #[test]
 fn an_unreachable_orchestrator_is_named_and_the_worker_gives_up() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    // A port bound but never listened on: connecting is refused, and while `_held` lives
+    // no server of the other tests (binding port 0) can be given it. A listener bound and
+    // dropped here once let another test's gRPC server take the port (an HTTP 404, not
+    // "unreachable").
+    let _held = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    _held
+        .bind(
+            &"127.0.0.1:0"
+                .parse::<std::net::SocketAddr>()
+                .unwrap()
+                .into(),
+        )
+        .unwrap();
+    let port = _held.local_addr().unwrap().as_socket().unwrap().port();
     let url = format!("http://127.0.0.1:{port}");
     let t = Instant::now();
     let (ok, err) = worker(&["--orchestrator", &url, "--connect-timeout", "1"], "t");
