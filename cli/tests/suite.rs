@@ -49,8 +49,11 @@ fn the_suite_writes_its_results_and_plots() {
         assert!(run["load_seconds"].as_f64().unwrap() > 0.0, "{run}");
         assert!(run["trace_seconds"].as_f64().unwrap() > 0.0, "{run}");
         assert!(run["efficiency"].as_f64().unwrap() > 0.0, "{run}");
-        assert!(
+        // A worker holding every treelet a path needs sends no ray (the root treelet
+        // is on every worker): bytes per transfer are there exactly when transfers are.
+        assert_eq!(
             run["bytes_per_ray_transfer"].as_f64().unwrap() > 0.0,
+            run["transfers_per_path"].as_f64().unwrap() > 0.0,
             "{run}"
         );
         if run["mode"] == "processes" {

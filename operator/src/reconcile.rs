@@ -571,6 +571,7 @@ async fn start<P: Platform, O: Orchestrators>(
         in_hand: 256,
         stall_after: Duration::from_secs(600),
         adopt: false,
+        replicate_root: true,
     };
     let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
     let mut run = Running {

@@ -328,6 +328,7 @@ impl Cluster {
             in_hand: 256,
             stall_after: opts.stall_after,
             adopt: true,
+            replicate_root: true,
         };
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let (handle, shards) = rt.block_on(async {

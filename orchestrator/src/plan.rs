@@ -47,6 +47,10 @@ pub struct JobPlan {
     /// Give the services of a dead worker to live ones (local mode); on Kubernetes the
     /// Deployment restarts the worker instead.
     pub adopt: bool,
+    /// Every worker also holds the root treelet where the budget allows, so that rays
+    /// start where they are made
+    /// ([`rayfarm_render::distributed::allocate::allocate_with_everywhere`]).
+    pub replicate_root: bool,
 }
 
 /// What one phase (profiling or final) produced.

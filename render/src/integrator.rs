@@ -61,7 +61,7 @@ pub fn spawn_origin(g: &SurfaceGeom, w: Vec3) -> Vec3 {
 
 /// Everything a path carries from one vertex to the next: the state a ray needs to be
 /// continued anywhere (the distributed renderer ships it with the ray).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PathState {
     /// Pixel (full-resolution raster coordinates).
     pub pixel: UVec2,

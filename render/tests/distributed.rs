@@ -200,13 +200,23 @@ fn profiling_gives_the_dominant_root_treelet_more_workers() {
     let scene = common::scene_from_str(&s);
     let (m, blobs) = prepare_mem(&scene, 256 * 1024);
     assert!(m.treelets.len() >= 3, "{} treelets", m.treelets.len());
-    let out = dist(
-        &m,
-        &blobs,
-        &opts(m.treelets.len() as u32 + 8),
-        &MemQueue::default(),
-    )
-    .unwrap();
+    let n = m.treelets.len() as u32 + 8;
+    // By default the root treelet is on every worker (rays start where they are made).
+    let every = dist(&m, &blobs, &opts(n), &MemQueue::default()).unwrap();
+    assert_eq!(
+        every.allocation.hosts(Service::Trace(m.root_treelet)).len(),
+        n as usize,
+        "{}",
+        every.allocation.summary()
+    );
+    let (single, _) = render_scene(&scene, 1);
+    assert_close(&every.image, &single);
+    // Without that, the profiled work alone gives the root more workers than any other.
+    let plain = DistOptions {
+        replicate_root: false,
+        ..opts(n)
+    };
+    let out = dist(&m, &blobs, &plain, &MemQueue::default()).unwrap();
     let per: HashMap<Service, u32> = out.allocation.per_service.iter().copied().collect();
     let root = per[&Service::Trace(m.root_treelet)];
     for (s, &n) in &per {
@@ -219,7 +229,6 @@ fn profiling_gives_the_dominant_root_treelet_more_workers() {
             );
         }
     }
-    let (single, _) = render_scene(&scene, 1);
     assert_close(&out.image, &single);
 }
 

@@ -75,6 +75,7 @@ fn a_shut_down_orchestrator_releases_its_port_for_the_next_job() {
         stall_after: Duration::from_secs(60),
         worker_memory: None,
         adopt: true,
+        replicate_root: true,
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
     let any: SocketAddr = "127.0.0.1:0".parse().unwrap();

@@ -15,7 +15,7 @@
 use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Progress};
 use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, Job, Stop, assignment};
 use rayfarm_render::distributed::allocate::{
-    Allocation, Fit, ServiceLoad, Sharing, allocate_within, keep_resident,
+    Allocation, Fit, ServiceLoad, Sharing, allocate_with_everywhere, allocate_within, keep_resident,
 };
 use rayfarm_render::distributed::job::{
     RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides, services_of,

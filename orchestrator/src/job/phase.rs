@@ -43,7 +43,14 @@ impl State {
         } else {
             Sharing::Balanced
         };
-        let alloc = allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref(), sharing);
+        // Workers given their services here also hold the root treelet where the budget
+        // allows, so that rays start where they are made.
+        let root = Service::Trace(self.plan.manifest.root_treelet);
+        let alloc = if fixed || !self.plan.replicate_root {
+            allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref(), sharing)
+        } else {
+            allocate_with_everywhere(loads, &services, n, &self.plan.cost, fit.as_ref(), root)
+        };
         let alloc = match alloc {
             Ok(a) => a,
             Err(e) => return self.fail(format!("allocation: {e}")),

@@ -96,6 +96,7 @@ fn plan(treelets: usize, workers: u32) -> JobPlan {
         stall_after: Duration::from_secs(60),
         worker_memory: None,
         adopt: true,
+        replicate_root: false,
     }
 }
 
@@ -708,6 +709,33 @@ fn an_undisturbed_job_profiles_renders_and_counts_every_sample_once() {
     // A worker showing up now is told the job is over.
     let late = sim.join();
     assert_eq!(sim.w(late).log, vec![Msg::Stop("the job is over".into())]);
+}
+
+#[test]
+fn with_the_root_replicated_every_worker_holds_it_and_the_job_completes() {
+    let mut p = plan(3, 2);
+    p.profile = Some(ProfilePass::new(24, 2));
+    p.replicate_root = true;
+    let mut sim = Sim::new(p);
+    let ids = [sim.join(), sim.join()];
+    sim.run_until(|s| s.phase() == "rendering");
+    let a = sim.s.allocation().expect("the render allocation");
+    assert_eq!(a.hosts(Service::Trace(0)).len(), 2, "{}", a.summary());
+    for id in ids {
+        assert!(
+            sim.services_of(id).contains(&"trace[0]".to_string()),
+            "worker {id}: {:?}",
+            sim.services_of(id)
+        );
+    }
+    // The other services are shared out, none lost.
+    for s in [Service::Trace(1), Service::Trace(2), Service::Accum] {
+        assert!(!a.hosts(s).is_empty(), "{s} in {}", a.summary());
+    }
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.render.deaths, 0);
+    assert_eq!(r.render.run.film_samples, PATHS);
 }
 
 #[test]

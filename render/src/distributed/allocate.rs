@@ -253,6 +253,106 @@ pub fn allocate_within(
     fit: Option<&Fit<'_>>,
     sharing: Sharing,
 ) -> Result<Allocation, AllocError> {
+    allocate_impl(loads, services, n_workers, m, fit, sharing, None)
+}
+
+/// As [`allocate_within`] with [`Sharing::Balanced`], with service `everywhere` (the
+/// root treelet, where every ray starts) on every worker when the budget allows, the
+/// other services balanced around it.
+///
+/// The work model cannot see why: a ray spawned on a worker that does not hold the root
+/// treelet is sent away before it is traced, and one spawned where the root is traces
+/// on, often into treelets of the same worker. On the 0.5 GB terrain with 2 workers this
+/// cut ray transfers per path from 2.6 to 0.6 and the render's CPU by a fifth. The
+/// root's work is split evenly over the workers (camera rays and new rays start where
+/// they are made); if no packing fits the budget with a root on every worker, the
+/// allocation is [`allocate_within`]'s.
+pub fn allocate_with_everywhere(
+    loads: &[ServiceLoad],
+    services: &[Service],
+    n_workers: u32,
+    m: &CostModel,
+    fit: Option<&Fit<'_>>,
+    everywhere: Service,
+) -> Result<Allocation, AllocError> {
+    allocate_impl(
+        loads,
+        services,
+        n_workers,
+        m,
+        fit,
+        Sharing::Balanced,
+        Some(everywhere),
+    )
+}
+
+/// Packings of `svcs` with `svcs[e]` on every one of `n` workers and the others packed
+/// around it as [`allocate_within`] packs (its candidates, the least busy busiest
+/// worker winning); `None` if none fits.
+fn everywhere_packing(
+    svcs: &[Service],
+    w: &[f64],
+    n: usize,
+    fit: Option<&Fit<'_>>,
+    e: usize,
+) -> Option<Vec<Vec<Service>>> {
+    let root = svcs[e];
+    let rest: Vec<Service> = svcs.iter().copied().filter(|&s| s != root).collect();
+    let w_rest: Vec<f64> = (0..svcs.len()).filter(|&i| i != e).map(|i| w[i]).collect();
+    let with_root = |ss: &[Service]| {
+        let mut v = ss.to_vec();
+        v.push(root);
+        v
+    };
+    let bytes_with_root = |ss: &[Service]| fit.map_or(0, |f| (f.bytes)(&with_root(ss)));
+    let fit_rest = fit.map(|f| Fit {
+        bytes: &bytes_with_root,
+        budget: f.budget,
+    });
+    if fit.is_some_and(|f| (f.bytes)(&[root]) > f.budget) {
+        return None;
+    }
+    let mut candidates: Vec<Vec<Vec<Service>>> = if rest.is_empty() {
+        vec![vec![Vec::new(); n]]
+    } else {
+        packed(&rest, &w_rest, n, fit_rest.as_ref())
+    };
+    if !rest.is_empty() && n >= rest.len() {
+        let counts = proportional(&w_rest, n - rest.len());
+        let mut workers = Vec::with_capacity(n);
+        for (s, &c) in rest.iter().zip(&counts) {
+            workers.extend((0..=c).map(|_| vec![*s]));
+        }
+        if fit_rest
+            .as_ref()
+            .is_none_or(|f| workers.iter().all(|ws| (f.bytes)(ws) <= f.budget))
+        {
+            candidates.push(workers);
+        }
+    }
+    candidates
+        .into_iter()
+        .map(|mut ws| {
+            for k in &mut ws {
+                k.push(root);
+                k.sort();
+            }
+            ws
+        })
+        .map(|ws| (bottleneck(svcs, w, &ws), ws))
+        .reduce(|best, c| if c.0 < best.0 * (1.0 - 1e-9) { c } else { best })
+        .map(|(_, ws)| ws)
+}
+
+fn allocate_impl(
+    loads: &[ServiceLoad],
+    services: &[Service],
+    n_workers: u32,
+    m: &CostModel,
+    fit: Option<&Fit<'_>>,
+    sharing: Sharing,
+    everywhere: Option<Service>,
+) -> Result<Allocation, AllocError> {
     if n_workers == 0 {
         return Err(AllocError::NoWorkers);
     }
@@ -286,7 +386,14 @@ pub fn allocate_within(
     }
     let n = n_workers as usize;
     let mut candidates: Vec<Vec<Vec<Service>>> = Vec::new();
-    if n >= svcs.len() {
+    let spread = everywhere
+        .and_then(|s| svcs.binary_search(&s).ok())
+        .filter(|_| n >= 2 && svcs.len() >= 2)
+        .and_then(|e| everywhere_packing(&svcs, &w, n, fit, e));
+    let spread_found = spread.is_some();
+    if let Some(ws) = spread {
+        candidates.push(ws);
+    } else if n >= svcs.len() {
         let counts = proportional(&w, n - svcs.len());
         let mut workers = Vec::with_capacity(n);
         for (s, &c) in svcs.iter().zip(&counts) {
@@ -294,7 +401,7 @@ pub fn allocate_within(
         }
         candidates.push(workers);
     }
-    if n < svcs.len() || sharing == Sharing::Balanced {
+    if !spread_found && (n < svcs.len() || sharing == Sharing::Balanced) {
         candidates.extend(packed(&svcs, &w, n, fit));
     }
     let workers = match candidates
@@ -688,6 +795,65 @@ mod tests {
             a.summary()
                 .ends_with("on 2 workers: trace[0]+shade | trace[1]+trace[2]+accum")
         );
+    }
+
+    #[test]
+    fn the_root_goes_on_every_worker_and_the_rest_balances_around_it() {
+        // The terrain's profile at 2 workers: the root is the hottest treelet.
+        let svcs = [Trace(0), Trace(1), Trace(2), Trace(3), Accum];
+        let loads = [
+            load(Trace(0), 6.0, 0),
+            load(Trace(1), 4.0, 0),
+            load(Trace(2), 2.0, 0),
+            load(Trace(3), 2.0, 0),
+            load(Accum, 0.2, 0),
+        ];
+        let a = allocate_with_everywhere(&loads, &svcs, 2, &M, None, Trace(0)).unwrap();
+        assert_eq!(a.hosts(Trace(0)), vec![0, 1], "{}", a.summary());
+        for s in &svcs[1..] {
+            assert_eq!(a.hosts(*s).len(), 1, "{s} in {}", a.summary());
+        }
+        // Each worker: half the root (3) and about half the rest (4 | 4.2).
+        let loads_w = a.worker_loads();
+        assert!(
+            loads_w.iter().all(|&l| (6.9..=7.3).contains(&l)),
+            "{loads_w:?}"
+        );
+        // One worker: everything; more workers than services: the root everywhere
+        // still, the heavy rest replicated.
+        let one = allocate_with_everywhere(&loads, &svcs, 1, &M, None, Trace(0)).unwrap();
+        assert_eq!(one.workers, vec![svcs.to_vec()]);
+        let many = allocate_with_everywhere(&loads, &svcs, 8, &M, None, Trace(0)).unwrap();
+        assert_eq!(many.hosts(Trace(0)).len(), 8, "{}", many.summary());
+        assert!(svcs.iter().all(|s| !many.hosts(*s).is_empty()));
+    }
+
+    #[test]
+    fn without_room_for_the_root_everywhere_the_plain_packing_is_kept() {
+        let svcs = [Trace(0), Trace(1), Trace(2), Accum];
+        let loads = [
+            load(Trace(0), 3.0, 0),
+            load(Trace(1), 3.0, 0),
+            load(Trace(2), 3.0, 0),
+        ];
+        // 100 bytes per treelet; a worker holds two treelets at most.
+        let bytes = |ss: &[Service]| 100 * ss.iter().filter(|s| **s != Accum).count() as u64;
+        let tight = Fit {
+            bytes: &bytes,
+            budget: 200,
+        };
+        let a = allocate_with_everywhere(&loads, &svcs, 2, &M, Some(&tight), Trace(0)).unwrap();
+        let plain = allocate_within(&loads, &svcs, 2, &M, Some(&tight), Sharing::Balanced).unwrap();
+        assert_eq!(a.workers, plain.workers);
+        assert!(a.workers.iter().all(|w| bytes(w) <= 200));
+        // With room for it, the root joins every worker within the budget.
+        let roomy = Fit {
+            bytes: &bytes,
+            budget: 300,
+        };
+        let b = allocate_with_everywhere(&loads, &svcs, 2, &M, Some(&roomy), Trace(0)).unwrap();
+        assert_eq!(b.hosts(Trace(0)), vec![0, 1], "{}", b.summary());
+        assert!(b.workers.iter().all(|w| bytes(w) <= 300));
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! record count, uncompressed and compressed lengths, bag id, xxh3-64 of the compressed
 //! header fields and the payload), then the payload.
 
-use super::records::{CodecError, Reader, Record, Writer};
+use super::records::{CodecError, Reader, Record, Spares, Writer};
 use super::service::Service;
 
 /// First bytes of a bag.
@@ -171,6 +171,16 @@ impl BagBuilder {
 
 /// Check and decode bag `id`: header, lengths, checksum, decompression and every record.
 pub fn open_bag(bytes: &[u8], id: u64, width: u32) -> Result<(Service, Vec<Record>), BagError> {
+    open_bag_reusing(bytes, id, width, &mut Spares::default())
+}
+
+/// [`open_bag`], its ray records written over `spares` (a worker's retired records).
+pub fn open_bag_reusing(
+    bytes: &[u8],
+    id: u64,
+    width: u32,
+    spares: &mut Spares,
+) -> Result<(Service, Vec<Record>), BagError> {
     let err = |msg: String| BagError { id, msg };
     if bytes.len() < HEADER {
         return Err(err(format!(
@@ -227,7 +237,7 @@ pub fn open_bag(bytes: &[u8], id: u64, width: u32) -> Result<(Service, Vec<Recor
     let mut out = Vec::with_capacity(count as usize);
     for i in 0..count {
         out.push(
-            Record::decode(&mut r, width)
+            Record::decode_reusing(&mut r, width, spares)
                 .map_err(|CodecError(m)| err(format!("record {i}: {m}")))?,
         );
     }

@@ -2,7 +2,9 @@
 //! [`RayQueue`], and one [`BagScheduler`] behind a mutex schedules them. The same worker
 //! and orchestrator code runs in the process and Kubernetes modes.
 
-use super::allocate::{Allocation, CostModel, Fit, ServiceLoad, Sharing, allocate_within};
+use super::allocate::{
+    Allocation, CostModel, Fit, ServiceLoad, Sharing, allocate_with_everywhere, allocate_within,
+};
 use super::bag::{Codec, SealedBag};
 use super::job::{
     ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides,
@@ -43,8 +45,9 @@ pub struct DistOptions {
     /// Workers processing bags at the same time (0: one per core). Threads beyond the
     /// cores only time-slice and evict each other's treelets from the caches.
     pub concurrency: usize,
-    /// Every worker also hosts the root treelet (the top of the scene's BVH), so rays
-    /// spawned anywhere start tracing where they are.
+    /// Every worker also hosts the root treelet (the top of the scene's BVH) when the
+    /// memory budget allows, so rays spawned anywhere start tracing where they are
+    /// ([`allocate_with_everywhere`]); on by default.
     pub replicate_root: bool,
     /// Memory budget of one worker in bytes (`--worker-memory`): the allocation keeps
     /// every worker's scene data within it and a worker refuses more.
@@ -63,7 +66,7 @@ impl Default for DistOptions {
             inbox_depth: 2,
             cost: CostModel::default(),
             concurrency: 0,
-            replicate_root: false,
+            replicate_root: true,
             worker_memory: None,
         }
     }
@@ -122,25 +125,25 @@ pub fn render_embedded(
         None
     };
     let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
-    let mut allocation = allocate_within(
-        loads,
-        &services,
-        opts.workers,
-        &opts.cost,
-        fit.as_ref(),
-        Sharing::Balanced,
-    )?;
-    if opts.replicate_root {
-        let root = Service::Trace(m.root_treelet);
-        for w in &mut allocation.workers {
-            let mut with = w.clone();
-            with.push(root);
-            if !w.contains(&root) && fit.as_ref().is_none_or(|f| bytes(&with) <= f.budget) {
-                w.push(root);
-                w.sort();
-            }
-        }
-    }
+    let allocation = if opts.replicate_root {
+        allocate_with_everywhere(
+            loads,
+            &services,
+            opts.workers,
+            &opts.cost,
+            fit.as_ref(),
+            Service::Trace(m.root_treelet),
+        )?
+    } else {
+        allocate_within(
+            loads,
+            &services,
+            opts.workers,
+            &opts.cost,
+            fit.as_ref(),
+            Sharing::Balanced,
+        )?
+    };
     let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, (queue, &kept))?;
     let size = m.film.bounds.size();
     let image = Image {

@@ -22,13 +22,20 @@ fn t16(t: f32) -> u16 {
     (t.to_bits() >> 16) as u16
 }
 
+/// The order of entries on the wire: instance, node (the analytic-only `NO_NODE`
+/// first) and rounded distance.
+fn entry_key(e: &Entry) -> (u32, u32, u16) {
+    (e.inst, e.node.wrapping_add(1), t16(e.t))
+}
+
 /// The distance a [`t16`] stands for: never above the original.
 fn f16_down(b: u16) -> f32 {
     f32::from_bits((b as u32) << 16)
 }
 
 /// A node still to visit: instance, node of the instance's BVH (`u32::MAX`: only its
-/// analytic shapes), and the distance at which the ray enters it.
+/// analytic shapes), the distance at which the ray enters it, and the treelet that owns
+/// the node.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Entry {
     /// Instance.
@@ -37,7 +44,14 @@ pub struct Entry {
     pub node: u32,
     /// Entry distance.
     pub t: f32,
+    /// The treelet owning the node, looked up once where the entry is made (or
+    /// received: the wire does not carry it, [`UNKNOWN_TREELET`] until the receiving
+    /// worker fills it in from its scene index), not at every step of the traversal.
+    pub treelet: u32,
 }
+
+/// [`Entry::treelet`] of an entry just decoded.
+pub const UNKNOWN_TREELET: u32 = u32::MAX;
 
 /// The closest hit found so far, and the treelet that holds its geometry.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -80,6 +94,15 @@ pub struct RayMsg {
     pub hit: Option<HitRef>,
     /// Nodes still to visit.
     pub entries: Vec<Entry>,
+}
+
+impl RayMsg {
+    /// Put the entries in the order the wire writes them (instance, node, distance), so
+    /// that encoding needs no sorted copy. Traversal does not depend on their order
+    /// beyond what a received ray has anyway: a decoded ray's entries are in this order.
+    pub fn sort_entries(&mut self) {
+        self.entries.sort_unstable_by_key(entry_key);
+    }
 }
 
 /// A finished path hit to be shaded by the Shade service (its material's textures are
@@ -151,6 +174,48 @@ pub struct CameraTask {
     pub s0: u32,
     /// One past the last sample.
     pub s1: u32,
+}
+
+/// Ray records no longer needed, kept for the next ray: a worker makes and retires
+/// millions of rays a second, and without this each hop cost a `malloc` and a `free`
+/// of the record and of its entries (a tenth of a worker's CPU on the terrain).
+#[derive(Default)]
+pub struct Spares {
+    // Boxes, not records: a `Record::Ray` holds a box, so a spare is reused whole.
+    #[allow(clippy::vec_box)]
+    rays: Vec<Box<RayMsg>>,
+}
+
+impl Spares {
+    /// Most records kept: a bag's worth, so that a burst does not pin memory.
+    const MAX: usize = 1 << 14;
+
+    /// A record to overwrite (its entries empty, their capacity kept).
+    pub fn ray(&mut self) -> Box<RayMsg> {
+        self.rays.pop().unwrap_or_else(|| {
+            Box::new(RayMsg {
+                shadow: false,
+                camera: false,
+                o: Vec3::ZERO,
+                d: Vec3::ZERO,
+                tmax: 0.0,
+                path: PathState::default(),
+                l: Vec3::ZERO,
+                started: false,
+                done: false,
+                hit: None,
+                entries: Vec::new(),
+            })
+        })
+    }
+
+    /// Retire a record.
+    pub fn keep(&mut self, mut r: Box<RayMsg>) {
+        if self.rays.len() < Self::MAX {
+            r.entries.clear();
+            self.rays.push(r);
+        }
+    }
 }
 
 /// Any record.
@@ -461,15 +526,21 @@ impl Record {
                 }
                 // Entries sorted by (instance, node), delta-coded, with their distances
                 // rounded down to 16 bits (they only order and prune the work).
-                let mut es: Vec<(u32, u32, u16)> = r
-                    .entries
-                    .iter()
-                    .map(|e| (e.inst, e.node.wrapping_add(1), t16(e.t)))
-                    .collect();
-                es.sort_unstable();
+                // Workers sort them in place before a ray leaves ([`RayMsg::sort_entries`]);
+                // other callers pay for a sorted copy.
+                let key = entry_key;
+                let copy: Vec<Entry>;
+                let es = if r.entries.is_sorted_by_key(key) {
+                    &r.entries[..]
+                } else {
+                    let mut c = r.entries.clone();
+                    c.sort_unstable_by_key(key);
+                    copy = c;
+                    &copy[..]
+                };
                 w.var(Col::Entry, es.len() as u64);
                 let (mut pi, mut pn) = (0u32, 0u32);
-                for (inst, node, t) in es {
+                for (inst, node, t) in es.iter().map(key) {
                     // Node delta with, in its low bit, whether an instance delta follows.
                     if inst != pi {
                         pn = 0;
@@ -523,6 +594,15 @@ impl Record {
 
     /// Read one record.
     pub fn decode(r: &mut Reader, width: u32) -> Result<Record, CodecError> {
+        Record::decode_reusing(r, width, &mut Spares::default())
+    }
+
+    /// Read one record, overwriting a spare ray record rather than allocating one.
+    pub fn decode_reusing(
+        r: &mut Reader,
+        width: u32,
+        spares: &mut Spares,
+    ) -> Result<Record, CodecError> {
         match r.u8(Col::Tag)? {
             T_RAY => {
                 // Columns are read independently: the flags before the origin and
@@ -578,7 +658,9 @@ impl Record {
                 if n > 1 << 20 {
                     return Err(CodecError(format!("{n} traversal entries")));
                 }
-                let mut entries = Vec::with_capacity(n as usize);
+                let mut msg = spares.ray();
+                let mut entries = std::mem::take(&mut msg.entries);
+                entries.reserve(n as usize);
                 let (mut pi, mut pn) = (0u32, 0u32);
                 for _ in 0..n {
                     let v = r.var(Col::Entry)?;
@@ -598,10 +680,11 @@ impl Record {
                         inst,
                         node: node.wrapping_sub(1),
                         t: f16_down(t),
+                        treelet: UNKNOWN_TREELET,
                     });
                     (pi, pn) = (inst, node);
                 }
-                Ok(Record::Ray(Box::new(RayMsg {
+                *msg = RayMsg {
                     shadow,
                     camera,
                     o,
@@ -613,7 +696,8 @@ impl Record {
                     done: f & F_DONE != 0,
                     hit,
                     entries,
-                })))
+                };
+                Ok(Record::Ray(msg))
             }
             T_HIT => {
                 let geom = get_geom(r)?;

@@ -4,7 +4,7 @@
 //! advances a ray as far as the treelet allows.
 
 use super::DistError;
-use super::records::{Entry, HitRef, RayMsg};
+use super::records::{Entry, HitRef, RayMsg, UNKNOWN_TREELET};
 use crate::accel::{OwnedPart, Ray as TriRay, TriBvh};
 use crate::geometry::Bounds;
 use crate::prepared::load::TreeletView;
@@ -120,15 +120,29 @@ impl SceneIndex {
         (e.node >= lo && e.node < hi).then_some(t)
     }
 
-    /// The owner of the nearest of `entries` (where a ray goes next).
-    pub fn owner_of_nearest(&self, entries: &[Entry]) -> Option<u32> {
+    /// Fill in the owning treelet of entries received over the wire; an entry of a
+    /// node no treelet owns is a corrupt record.
+    pub fn assign_owners(&self, entries: &mut [Entry]) -> Result<(), DistError> {
+        for e in entries {
+            e.treelet = self.owner(e).ok_or_else(|| {
+                DistError::Record(format!(
+                    "traversal entry of node {} of instance {} has no treelet",
+                    e.node, e.inst
+                ))
+            })?;
+        }
+        Ok(())
+    }
+
+    /// The treelet of the nearest of `entries` (where a ray goes next).
+    pub fn owner_of_nearest(entries: &[Entry]) -> Option<u32> {
         let mut best: Option<&Entry> = None;
         for e in entries {
             if best.is_none_or(|b| e.t < b.t) {
                 best = Some(e);
             }
         }
-        best.and_then(|e| self.owner(e))
+        best.map(|e| e.treelet)
     }
 
     /// The top-level entries of a ray: each instance whose box it enters, at its BLAS's
@@ -146,6 +160,7 @@ impl SceneIndex {
                 inst: 0,
                 node: root(0),
                 t: 0.0,
+                treelet: self.blas_root[self.instances[0].blas as usize],
             });
             return;
         }
@@ -161,6 +176,7 @@ impl SceneIndex {
                 inst: i as u32,
                 node: root(i),
                 t,
+                treelet: self.blas_root[self.instances[i].blas as usize],
             });
             None
         });
@@ -413,7 +429,7 @@ impl LocalTreelet {
         } = scratch;
         local.clear();
         ray.entries.retain(|e| {
-            if idx.owner(e) == Some(self.id) {
+            if e.treelet == self.id {
                 local.push(*e);
                 false
             } else {
@@ -439,8 +455,18 @@ impl LocalTreelet {
             if self.visit(idx, ray, e, remote, found)? {
                 return Ok(Next::Occluded);
             }
-            for f in found.drain(..) {
-                if idx.owner(&f) == Some(self.id) {
+            for mut f in found.drain(..) {
+                // Most children outside the visited part are in another part of this
+                // treelet: a look at its few parts spares a search of the scene's
+                // ownership runs (a cache miss per entry on a big scene).
+                f.treelet = if self.holds(idx, &f) {
+                    self.id
+                } else {
+                    idx.owner(&f).ok_or_else(|| {
+                        DistError::Record("a traversal entry has no treelet".into())
+                    })?
+                };
+                if f.treelet == self.id {
                     local.push(f);
                 } else {
                     ray.entries.push(f);
@@ -453,11 +479,28 @@ impl LocalTreelet {
             let t = h.t;
             ray.entries.retain(|e| e.t <= t);
         }
-        match idx.owner_of_nearest(&ray.entries) {
-            None if ray.entries.is_empty() => Ok(Next::Done),
-            None => Err(DistError::Record("a traversal entry has no treelet".into())),
+        match SceneIndex::owner_of_nearest(&ray.entries) {
+            None => Ok(Next::Done),
             Some(t) => Ok(Next::Treelet(t)),
         }
+    }
+
+    /// Whether entry `e`'s node is in one of this treelet's parts.
+    fn holds(&self, idx: &SceneIndex, e: &Entry) -> bool {
+        if e.node == NO_NODE || e.node == 0 {
+            return false; // owned by the BLAS's root treelet: the scene index knows it
+        }
+        let Some(lb) = idx
+            .instances
+            .get(e.inst as usize)
+            .and_then(|i| self.blases.get(i.blas as usize))
+            .and_then(|b| b.as_ref())
+        else {
+            return false;
+        };
+        let i = lb.parts.partition_point(|p| p.node_base() <= e.node);
+        i.checked_sub(1)
+            .is_some_and(|i| lb.parts[i].part().contains(e.node))
     }
 
     /// Visit one entry; true if a shadow ray is occluded.
@@ -575,6 +618,7 @@ impl LocalTreelet {
                 inst: e.inst,
                 node,
                 t,
+                treelet: UNKNOWN_TREELET,
             });
         }
         Ok(false)

@@ -3,8 +3,10 @@
 //! processed on the spot (no bag, no transfer).
 
 use super::DistError;
-use super::bag::{BagBuilder, Codec, SealedBag, open_bag};
-use super::records::{CameraTask, HitMsg, RayMsg, Record, SampleMsg, WeightTile, shadow_path};
+use super::bag::{BagBuilder, Codec, SealedBag, open_bag_reusing};
+use super::records::{
+    CameraTask, HitMsg, RayMsg, Record, SampleMsg, Spares, WeightTile, shadow_path,
+};
 use super::service::Service;
 use super::shading::ShadingData;
 use super::treelet::{LocalTreelet, Next, SceneIndex, Scratch};
@@ -133,6 +135,8 @@ pub struct Worker {
     next_bag: u64,
     stack: Vec<Record>,
     scratch: Scratch,
+    /// Retired ray records, reused for new and received rays.
+    spares: Spares,
     outcome: BagOutcome,
     /// Bytes of geometry and images held.
     pub resident_bytes: u64,
@@ -225,7 +229,7 @@ impl Worker {
         bytes: &[u8],
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<BagOutcome, DistError> {
-        let (dest, records) = open_bag(bytes, id, self.width)?;
+        let (dest, records) = open_bag_reusing(bytes, id, self.width, &mut self.spares)?;
         if !self.hosts(dest) {
             return Err(DistError::Bag(super::bag::BagError {
                 id,
@@ -236,8 +240,14 @@ impl Worker {
         let mut records = records;
         for r in &mut records {
             match r {
-                Record::Ray(ray) if ray.camera => self.restore_camera_ray(ray)?,
-                Record::Ray(ray) if !ray.shadow => self.restore_weight(&mut ray.path)?,
+                Record::Ray(ray) => {
+                    self.idx.assign_owners(&mut ray.entries)?;
+                    if ray.camera {
+                        self.restore_camera_ray(ray)?;
+                    } else if !ray.shadow {
+                        self.restore_weight(&mut ray.path)?;
+                    }
+                }
                 Record::Hit(h) => self.restore_weight(&mut h.path)?,
                 _ => {}
             }
@@ -344,10 +354,14 @@ impl Worker {
             self.misrouted += 1;
             return;
         };
+        let mut r = r;
+        if let Record::Ray(ray) = &mut r {
+            ray.sort_entries();
+        }
         let b = self.builders[slot].get_or_insert_with(|| BagBuilder::new(dest, width));
         let before = b.len();
         b.push(&r);
-        if let Record::Ray(ray) = &r {
+        if let Record::Ray(ray) = r {
             let k = if ray.done {
                 2
             } else if ray.started {
@@ -357,6 +371,7 @@ impl Worker {
             };
             self.stats.rays_out_kind[k] += 1;
             self.stats.ray_bytes_kind[k] += (b.len() - before) as u64;
+            self.spares.keep(ray);
         }
         if b.len() >= self.bag_bytes {
             self.seal(slot, out);
@@ -367,7 +382,7 @@ impl Worker {
         self.stats.records += 1;
         match r {
             Record::Camera(t) => self.camera(t, out),
-            Record::Ray(ray) => self.trace(*ray, out),
+            Record::Ray(ray) => self.trace(ray, out),
             Record::Hit(h) => {
                 if !self.hosts(Service::Shade) {
                     return Err(DistError::Record(format!(
@@ -464,7 +479,9 @@ impl Worker {
         } else {
             self.stats.closest_rays += 1;
         }
-        let msg = RayMsg {
+        let mut msg = self.spares.ray();
+        let entries = std::mem::take(&mut msg.entries);
+        *msg = RayMsg {
             shadow,
             camera: kind == RayKind::Camera,
             o,
@@ -475,20 +492,24 @@ impl Worker {
             started: false,
             done: false,
             hit: None,
-            entries: Vec::new(),
+            entries,
         };
         let root = self.idx.root_treelet;
         if self.local(root).is_some() {
             self.trace(msg, out)
         } else {
-            self.emit(Service::Trace(root), Record::Ray(Box::new(msg)), out);
+            self.emit(Service::Trace(root), Record::Ray(msg), out);
             Ok(())
         }
     }
 
     /// Advance a ray through the treelets held here; forward it when it needs one held
     /// elsewhere; finish it when traversal is done.
-    fn trace(&mut self, mut ray: RayMsg, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+    fn trace(
+        &mut self,
+        mut ray: Box<RayMsg>,
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<(), DistError> {
         // Borrowed, not cloned: an Arc clone per ray is an atomic on a cache line every
         // worker thread shares (3 % of the CPU of an 8-worker render on 2 cores).
         let idx = &*self.idx;
@@ -503,7 +524,7 @@ impl Worker {
                 ray.started = true;
                 idx.root_treelet
             } else {
-                match idx.owner_of_nearest(&ray.entries) {
+                match SceneIndex::owner_of_nearest(&ray.entries) {
                     Some(t) => t,
                     None => {
                         return self.finish(ray, out);
@@ -511,7 +532,7 @@ impl Worker {
                 }
             };
             let Some(tl) = self.treelets.get(at as usize).and_then(|t| t.as_ref()) else {
-                self.emit(Service::Trace(at), Record::Ray(Box::new(ray)), out);
+                self.emit(Service::Trace(at), Record::Ray(ray), out);
                 return Ok(());
             };
             if ray.done {
@@ -519,16 +540,24 @@ impl Worker {
             }
             self.stats.treelet_visits += 1;
             match tl.advance(idx, &mut ray, &mut self.scratch)? {
-                Next::Occluded => return Ok(()),
+                Next::Occluded => {
+                    self.spares.keep(ray);
+                    return Ok(());
+                }
                 Next::Treelet(_) => continue,
                 Next::Done => return self.finish(ray, out),
             }
         }
     }
 
-    fn finish(&mut self, mut ray: RayMsg, out: &mut dyn FnMut(SealedBag)) -> Result<(), DistError> {
+    fn finish(
+        &mut self,
+        mut ray: Box<RayMsg>,
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<(), DistError> {
         if ray.shadow {
             self.contribute(&ray.path, ray.l, out);
+            self.spares.keep(ray);
             return Ok(());
         }
         match ray.hit {
@@ -540,6 +569,7 @@ impl Worker {
                 let l = on_miss(&sh.shading(), &ray.path, ray.d);
                 self.contribute(&ray.path, l, out);
                 self.end_path();
+                self.spares.keep(ray);
                 Ok(())
             }
             Some(h) => {
@@ -548,7 +578,7 @@ impl Worker {
                 if self.local(h.treelet).is_some() {
                     self.shade_hit(h.treelet, ray, out)
                 } else {
-                    self.emit(Service::Trace(h.treelet), Record::Ray(Box::new(ray)), out);
+                    self.emit(Service::Trace(h.treelet), Record::Ray(ray), out);
                     Ok(())
                 }
             }
@@ -565,7 +595,7 @@ impl Worker {
     fn shade_hit(
         &mut self,
         at: u32,
-        ray: RayMsg,
+        ray: Box<RayMsg>,
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<(), DistError> {
         let h = ray
@@ -583,8 +613,10 @@ impl Worker {
             .as_ref()
             .is_some_and(|sh| sh.resident(material));
         let r = Ray { o: ray.o, d: ray.d };
+        let path = ray.path;
+        self.spares.keep(ray);
         if resident {
-            self.shade(&ray.path, &r, geom, material, light, out)
+            self.shade(&path, &r, geom, material, light, out)
         } else {
             self.emit(
                 Service::Shade,
@@ -592,9 +624,9 @@ impl Worker {
                     geom,
                     material,
                     light,
-                    o: ray.o,
-                    d: ray.d,
-                    path: ray.path,
+                    o: r.o,
+                    d: r.d,
+                    path,
                 })),
                 out,
             );

@@ -103,11 +103,13 @@ fn records_round_trip_exactly() {
                     inst: 0,
                     node: 77,
                     t: 1.0,
+                    treelet: UNKNOWN_TREELET,
                 },
                 Entry {
                     inst: 2,
                     node: u32::MAX,
                     t: 0.5,
+                    treelet: UNKNOWN_TREELET,
                 },
             ],
         })),
@@ -181,6 +183,7 @@ fn truncated_and_garbage_records_are_errors() {
             inst: 1,
             node: 2,
             t: 3.0,
+            treelet: UNKNOWN_TREELET,
         }],
     }));
     let mut w = Writer::default();

@@ -264,6 +264,7 @@ impl Worker {
             durable_accum: false,
             stack: Vec::new(),
             scratch: Scratch::default(),
+            spares: Default::default(),
             outcome: BagOutcome::default(),
             resident_bytes,
             stats: WorkerStats::default(),
