@@ -428,6 +428,16 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
         return failed(&job, ctx, &mut st, &run, &err).await;
     }
     if pr.phase == "succeeded" {
+        if run.allocation.is_none() && run.rt.allocation().is_some() {
+            // A render that ended between two polls still passes through Rendering (its
+            // allocation recorded, its Event sent) before Succeeded.
+            let rendering = Progress {
+                phase: "rendering".into(),
+                ..pr.clone()
+            };
+            running(rj, &job, ctx, &mut st, run, &rendering).await?;
+            return Ok(Next::Requeue(Duration::ZERO));
+        }
         return succeeded(rj, &job, ctx, &mut st, run).await;
     }
     running(rj, &job, ctx, &mut st, run, &pr).await

@@ -614,6 +614,33 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
 }
 
 #[tokio::test]
+async fn a_render_that_ends_between_two_polls_still_reports_rendering_first() {
+    let e = env();
+    let rj = start(&e).await;
+    // The orchestrator went from profiling to succeeded before the operator looked.
+    *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
+    *e.script.allocation.lock().unwrap() = Some(allocation());
+    assert_eq!(
+        reconcile(&rj, &e.ctx).await.unwrap(),
+        Next::Requeue(std::time::Duration::ZERO)
+    );
+    let log = take_log(&e);
+    let st = &log
+        .iter()
+        .find(|r| r.method == "PATCH" && r.path.ends_with("/status"))
+        .expect("a status patch")
+        .body["status"];
+    assert_eq!(st["phase"], "Rendering");
+    assert_eq!(st["allocation"]["perService"]["trace[0]"], 3);
+    let reasons: Vec<&Value> = log
+        .iter()
+        .filter(|r| r.path.ends_with("/events"))
+        .map(|r| &r.body["reason"])
+        .collect();
+    assert_eq!(reasons, vec!["Rendering"], "{log:?}");
+}
+
+#[tokio::test]
 async fn a_worker_pod_failure_is_reported_and_the_job_continues() {
     let e = env();
     let rj = start(&e).await;

@@ -68,6 +68,16 @@ impl SceneIndex {
                 }
                 next = hi;
             }
+            // A treelet's pieces of one BLAS are numbered one after the other: one run
+            // per treelet, not per piece (the terrain's 26,000 runs per BLAS made every
+            // lookup a binary search through cache misses; now a dozen).
+            runs.dedup_by(|later, run| {
+                let merge = later.2 == run.2 && later.0 == run.1;
+                if merge {
+                    run.1 = later.1;
+                }
+                merge
+            });
             if next != m.blases[b].nodes {
                 return Err(DistError::Manifest(format!(
                     "BLAS {b}: treelets hold {next} of {} nodes",
@@ -217,6 +227,89 @@ pub enum Next {
     Done,
     /// A shadow ray found an occluder.
     Occluded,
+}
+
+/// Advance `ray` through every entry held by the worker's resident treelets
+/// (`treelets[t]`), nearest first across all of them, adding the children that lie in
+/// other treelets to its entries, and say where it goes next.
+///
+/// Across all resident treelets, not one at a time: a BLAS cut over several treelets
+/// held by one worker is then traversed in the order the single process traverses it,
+/// and a near subtree in the next treelet is not left waiting while a far one here is
+/// searched (on the 0.5 GB terrain with one worker holding all 12 treelets, treelet by
+/// treelet traced 40 % more BVH nodes than the single process).
+pub fn advance(
+    treelets: &[Option<LocalTreelet>],
+    idx: &SceneIndex,
+    ray: &mut RayMsg,
+    scratch: &mut Scratch,
+) -> Result<Next, DistError> {
+    let resident = |t: u32| treelets.get(t as usize).and_then(|t| t.as_ref());
+    // The entries held here are taken out once; children found here that live elsewhere
+    // go back to the ray, those that live here join the local list.
+    let Scratch {
+        local,
+        found,
+        remote,
+    } = scratch;
+    local.clear();
+    ray.entries.retain(|e| {
+        if resident(e.treelet).is_some() {
+            local.push(*e);
+            false
+        } else {
+            true
+        }
+    });
+    while !local.is_empty() {
+        let mut i = 0;
+        for (k, e) in local.iter().enumerate() {
+            if e.t < local[i].t {
+                i = k;
+            }
+        }
+        let e = local.swap_remove(i);
+        // Entries beyond the best hit cannot hold a closer one.
+        if !ray.shadow
+            && let Some(h) = &ray.hit
+            && e.t > h.t
+        {
+            continue;
+        }
+        let Some(tl) = resident(e.treelet) else {
+            continue; // taken only if resident
+        };
+        found.clear();
+        if tl.visit(idx, ray, e, remote, found)? {
+            return Ok(Next::Occluded);
+        }
+        for mut f in found.drain(..) {
+            // Most children outside the visited part are in another part of the same
+            // treelet: a look at its few parts spares a search of the scene's
+            // ownership runs.
+            f.treelet = if tl.holds(idx, &f) {
+                tl.id
+            } else {
+                idx.owner(&f)
+                    .ok_or_else(|| DistError::Record("a traversal entry has no treelet".into()))?
+            };
+            if resident(f.treelet).is_some() {
+                local.push(f);
+            } else {
+                ray.entries.push(f);
+            }
+        }
+    }
+    if !ray.shadow
+        && let Some(h) = &ray.hit
+    {
+        let t = h.t;
+        ray.entries.retain(|e| e.t <= t);
+    }
+    match SceneIndex::owner_of_nearest(&ray.entries) {
+        None => Ok(Next::Done),
+        Some(t) => Ok(Next::Treelet(t)),
+    }
 }
 
 fn opt(v: u32) -> Option<u32> {
@@ -410,79 +503,6 @@ impl LocalTreelet {
             attrs,
             light,
         })
-    }
-
-    /// Advance `ray` through every entry this treelet owns (nearest first), adding the
-    /// children that lie in other treelets to its entries, and say where it goes next.
-    pub fn advance(
-        &self,
-        idx: &SceneIndex,
-        ray: &mut RayMsg,
-        scratch: &mut Scratch,
-    ) -> Result<Next, DistError> {
-        // The entries this treelet owns are taken out once; children found here that
-        // live elsewhere go back to the ray, those that live here join the local list.
-        let Scratch {
-            local,
-            found,
-            remote,
-        } = scratch;
-        local.clear();
-        ray.entries.retain(|e| {
-            if e.treelet == self.id {
-                local.push(*e);
-                false
-            } else {
-                true
-            }
-        });
-        while !local.is_empty() {
-            let mut i = 0;
-            for (k, e) in local.iter().enumerate() {
-                if e.t < local[i].t {
-                    i = k;
-                }
-            }
-            let e = local.swap_remove(i);
-            // Entries beyond the best hit cannot hold a closer one.
-            if !ray.shadow
-                && let Some(h) = &ray.hit
-                && e.t > h.t
-            {
-                continue;
-            }
-            found.clear();
-            if self.visit(idx, ray, e, remote, found)? {
-                return Ok(Next::Occluded);
-            }
-            for mut f in found.drain(..) {
-                // Most children outside the visited part are in another part of this
-                // treelet: a look at its few parts spares a search of the scene's
-                // ownership runs (a cache miss per entry on a big scene).
-                f.treelet = if self.holds(idx, &f) {
-                    self.id
-                } else {
-                    idx.owner(&f).ok_or_else(|| {
-                        DistError::Record("a traversal entry has no treelet".into())
-                    })?
-                };
-                if f.treelet == self.id {
-                    local.push(f);
-                } else {
-                    ray.entries.push(f);
-                }
-            }
-        }
-        if !ray.shadow
-            && let Some(h) = &ray.hit
-        {
-            let t = h.t;
-            ray.entries.retain(|e| e.t <= t);
-        }
-        match SceneIndex::owner_of_nearest(&ray.entries) {
-            None => Ok(Next::Done),
-            Some(t) => Ok(Next::Treelet(t)),
-        }
     }
 
     /// Whether entry `e`'s node is in one of this treelet's parts.

@@ -9,7 +9,7 @@ use super::records::{
 };
 use super::service::Service;
 use super::shading::ShadingData;
-use super::treelet::{LocalTreelet, Next, SceneIndex, Scratch};
+use super::treelet::{LocalTreelet, Next, SceneIndex, Scratch, advance};
 
 mod load;
 pub use load::Kept;
@@ -494,13 +494,7 @@ impl Worker {
             hit: None,
             entries,
         };
-        let root = self.idx.root_treelet;
-        if self.local(root).is_some() {
-            self.trace(msg, out)
-        } else {
-            self.emit(Service::Trace(root), Record::Ray(msg), out);
-            Ok(())
-        }
+        self.trace(msg, out)
     }
 
     /// Advance a ray through the treelets held here; forward it when it needs one held
@@ -520,9 +514,11 @@ impl Worker {
                     None => return Err(DistError::Record("finished ray without a hit".into())),
                 }
             } else if !ray.started {
+                // Every worker has the top level: a ray starts where it is made and goes
+                // straight to the treelet of the nearest instance it enters.
                 idx.start(ray.o, ray.d, ray.tmax, &mut ray.entries);
                 ray.started = true;
-                idx.root_treelet
+                continue;
             } else {
                 match SceneIndex::owner_of_nearest(&ray.entries) {
                     Some(t) => t,
@@ -531,15 +527,15 @@ impl Worker {
                     }
                 }
             };
-            let Some(tl) = self.treelets.get(at as usize).and_then(|t| t.as_ref()) else {
+            if self.local(at).is_none() {
                 self.emit(Service::Trace(at), Record::Ray(ray), out);
                 return Ok(());
-            };
+            }
             if ray.done {
                 return self.shade_hit(at, ray, out);
             }
             self.stats.treelet_visits += 1;
-            match tl.advance(idx, &mut ray, &mut self.scratch)? {
+            match advance(&self.treelets, idx, &mut ray, &mut self.scratch)? {
                 Next::Occluded => {
                     self.spares.keep(ray);
                     return Ok(());
