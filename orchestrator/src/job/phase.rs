@@ -139,17 +139,29 @@ impl State {
         self.pump();
     }
 
-    /// Send every worker the bags it may hold.
+    /// Send every worker the bags it may hold, one bag per worker in turn: a worker
+    /// taking all it may hold at once would leave the others only their few
+    /// pre-assigned bags (the 240 camera bags of a render all went to the first of two
+    /// workers, which then worked while the other waited for its output).
     pub fn pump(&mut self) {
         let Some(p) = self.phase.as_mut() else { return };
         let limit = self.plan.in_hand.max(1);
-        for (&id, c) in &self.conns {
-            let (Some(core), Some(tx)) = (c.core, c.tx.as_ref()) else {
-                continue;
-            };
-            while p.orch.worker(core).is_some_and(|w| w.in_hand < limit) {
+        let mut open: Vec<(u32, u32)> = self
+            .conns
+            .iter()
+            .filter(|(_, c)| c.tx.is_some())
+            .filter_map(|(&id, c)| c.core.map(|core| (id, core)))
+            .collect();
+        while !open.is_empty() {
+            open.retain(|&(id, core)| {
+                let Some(tx) = self.conns.get(&id).and_then(|c| c.tx.as_ref()) else {
+                    return false;
+                };
+                if p.orch.worker(core).is_none_or(|w| w.in_hand >= limit) {
+                    return false;
+                }
                 let Ok(Some(b)) = p.orch.take(core) else {
-                    break;
+                    return false;
                 };
                 let bag = Bag {
                     id: b.id,
@@ -157,17 +169,12 @@ impl State {
                     bytes: b.bytes,
                     inline: p.inline.get(&b.id).cloned().unwrap_or_default(),
                 };
-                if tx
-                    .send(Ok(Assignment {
-                        kind: Some(assignment::Kind::Bag(bag)),
-                    }))
-                    .is_err()
-                {
-                    // The reaper will find the closed stream.
-                    let _ = id;
-                    break;
-                }
-            }
+                // A closed stream: the reaper will find it.
+                tx.send(Ok(Assignment {
+                    kind: Some(assignment::Kind::Bag(bag)),
+                }))
+                .is_ok()
+            });
         }
         let mut by_service: BTreeMap<String, i64> = BTreeMap::new();
         for s in services_of(&self.plan.manifest) {

@@ -739,6 +739,31 @@ fn with_the_root_replicated_every_worker_holds_it_and_the_job_completes() {
 }
 
 #[test]
+fn camera_bags_are_dealt_to_every_root_host_in_turn() {
+    // No profiling: the render phase starts with the camera bags of all tiles queued;
+    // a film of 10×6 tiles has more than the workers' inboxes hold.
+    let mut p = plan(1, 2);
+    p.replicate_root = true;
+    p.manifest.film.bounds.max = glam::UVec2::new(160, 96);
+    let tiles = 10 * 6;
+    let mut sim = Sim::new(p);
+    let ids = [sim.join(), sim.join()];
+    assert_eq!(sim.phase(), "rendering");
+    let got: Vec<usize> = ids
+        .iter()
+        .map(|&id| {
+            sim.received(id)
+                .iter()
+                .filter(|&&b| b & CAMERA != 0)
+                .count()
+        })
+        .collect();
+    assert_eq!(got.iter().sum::<usize>(), tiles, "{got:?}");
+    // Dealt one by one, not all to whoever was served first.
+    assert!(got[0].abs_diff(got[1]) <= 1, "{got:?}");
+}
+
+#[test]
 fn progress_counts_finished_paths_of_accepted_acks() {
     let mut sim = Sim::new(plan(2, 3));
     let (t0, t1, _a) = (sim.join(), sim.join(), sim.join());
