@@ -263,8 +263,8 @@ pub fn allocate_within(
 /// The work model cannot see why: a ray spawned on a worker that does not hold the root
 /// treelet is sent away before it is traced, and one spawned where the root is traces
 /// on, often into treelets of the same worker. On the 0.5 GB terrain with 2 workers this
-/// cut ray transfers per path from 2.6 to 0.6 and the render's CPU by a fifth. The
-/// root's work is split evenly over the workers (camera rays and new rays start where
+/// (with rays started where they are made) cut ray transfers per path from 2.6 to
+/// 1.2–1.4. The root's work is split evenly over the workers (camera rays and new rays start where
 /// they are made); if no packing fits the budget with a root on every worker, the
 /// allocation is [`allocate_within`]'s.
 pub fn allocate_with_everywhere(
@@ -284,6 +284,17 @@ pub fn allocate_with_everywhere(
         Sharing::Balanced,
         Some(everywhere),
     )
+}
+
+/// One service per worker on `n ≥ svcs.len()` workers: each service one worker, the
+/// others shared out in proportion to `w` (largest remainder).
+fn one_per_worker_split(svcs: &[Service], w: &[f64], n: usize) -> Vec<Vec<Service>> {
+    let counts = proportional(w, n - svcs.len());
+    let mut workers = Vec::with_capacity(n);
+    for (s, &c) in svcs.iter().zip(&counts) {
+        workers.extend((0..=c).map(|_| vec![*s]));
+    }
+    workers
 }
 
 /// Packings of `svcs` with `svcs[e]` on every one of `n` workers and the others packed
@@ -318,11 +329,7 @@ fn everywhere_packing(
         packed(&rest, &w_rest, n, fit_rest.as_ref())
     };
     if !rest.is_empty() && n >= rest.len() {
-        let counts = proportional(&w_rest, n - rest.len());
-        let mut workers = Vec::with_capacity(n);
-        for (s, &c) in rest.iter().zip(&counts) {
-            workers.extend((0..=c).map(|_| vec![*s]));
-        }
+        let workers = one_per_worker_split(&rest, &w_rest, n);
         if fit_rest
             .as_ref()
             .is_none_or(|f| workers.iter().all(|ws| (f.bytes)(ws) <= f.budget))
@@ -394,12 +401,7 @@ fn allocate_impl(
     if let Some(ws) = spread {
         candidates.push(ws);
     } else if n >= svcs.len() {
-        let counts = proportional(&w, n - svcs.len());
-        let mut workers = Vec::with_capacity(n);
-        for (s, &c) in svcs.iter().zip(&counts) {
-            workers.extend((0..=c).map(|_| vec![*s]));
-        }
-        candidates.push(workers);
+        candidates.push(one_per_worker_split(&svcs, &w, n));
     }
     if !spread_found && (n < svcs.len() || sharing == Sharing::Balanced) {
         candidates.extend(packed(&svcs, &w, n, fit));

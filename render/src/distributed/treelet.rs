@@ -261,14 +261,11 @@ pub fn advance(
             true
         }
     });
-    while !local.is_empty() {
-        let mut i = 0;
-        for (k, e) in local.iter().enumerate() {
-            if e.t < local[i].t {
-                i = k;
-            }
-        }
-        let e = local.swap_remove(i);
+    // Farthest first, so that the nearest is popped from the end; children found on the
+    // way are inserted in order (a ray entering many instances used to pay a scan of
+    // all of them per entry).
+    local.sort_unstable_by(|a, b| b.t.total_cmp(&a.t));
+    while let Some(e) = local.pop() {
         // Entries beyond the best hit cannot hold a closer one.
         if !ray.shadow
             && let Some(h) = &ray.hit
@@ -294,7 +291,8 @@ pub fn advance(
                     .ok_or_else(|| DistError::Record("a traversal entry has no treelet".into()))?
             };
             if resident(f.treelet).is_some() {
-                local.push(f);
+                let at = local.partition_point(|x| x.t > f.t);
+                local.insert(at, f);
             } else {
                 ray.entries.push(f);
             }
