@@ -210,7 +210,7 @@ pub struct LocalTreelet {
     pub bytes: u64,
 }
 
-/// Reusable buffers of [`LocalTreelet::advance`] (no allocation per ray).
+/// Reusable buffers of [`advance`] (no allocation per ray).
 #[derive(Default)]
 pub struct Scratch {
     local: Vec<Entry>,
