@@ -320,9 +320,6 @@ fn everywhere_packing(
         bytes: &bytes_with_root,
         budget: f.budget,
     });
-    if fit.is_some_and(|f| (f.bytes)(&[root]) > f.budget) {
-        return None;
-    }
     let mut candidates: Vec<Vec<Vec<Service>>> = if rest.is_empty() {
         vec![vec![Vec::new(); n]]
     } else {

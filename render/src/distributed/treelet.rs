@@ -236,8 +236,9 @@ pub enum Next {
 /// Across all resident treelets, not one at a time: a BLAS cut over several treelets
 /// held by one worker is then traversed in the order the single process traverses it,
 /// and a near subtree in the next treelet is not left waiting while a far one here is
-/// searched (on the 0.5 GB terrain with one worker holding all 12 treelets, treelet by
-/// treelet traced 40 % more BVH nodes than the single process).
+/// searched. (On the 0.5 GB terrain with one worker holding all 12 treelets, BVH
+/// traversal took 43 % more CPU than in the single process treelet by treelet, 26 %
+/// more this way: the rest is the cut into parts, docs/benchmarks.md.)
 pub fn advance(
     treelets: &[Option<LocalTreelet>],
     idx: &SceneIndex,
@@ -281,15 +282,10 @@ pub fn advance(
             return Ok(Next::Occluded);
         }
         for mut f in found.drain(..) {
-            // Most children outside the visited part are in another part of the same
-            // treelet: a look at its few parts spares a search of the scene's
-            // ownership runs.
-            f.treelet = if tl.holds(idx, &f) {
-                tl.id
-            } else {
-                idx.owner(&f)
-                    .ok_or_else(|| DistError::Record("a traversal entry has no treelet".into()))?
-            };
+            // A search of a dozen ownership runs per BLAS (merged per treelet).
+            f.treelet = idx
+                .owner(&f)
+                .ok_or_else(|| DistError::Record("a traversal entry has no treelet".into()))?;
             if resident(f.treelet).is_some() {
                 let at = local.partition_point(|x| x.t > f.t);
                 local.insert(at, f);
@@ -501,24 +497,6 @@ impl LocalTreelet {
             attrs,
             light,
         })
-    }
-
-    /// Whether entry `e`'s node is in one of this treelet's parts.
-    fn holds(&self, idx: &SceneIndex, e: &Entry) -> bool {
-        if e.node == NO_NODE || e.node == 0 {
-            return false; // owned by the BLAS's root treelet: the scene index knows it
-        }
-        let Some(lb) = idx
-            .instances
-            .get(e.inst as usize)
-            .and_then(|i| self.blases.get(i.blas as usize))
-            .and_then(|b| b.as_ref())
-        else {
-            return false;
-        };
-        let i = lb.parts.partition_point(|p| p.node_base() <= e.node);
-        i.checked_sub(1)
-            .is_some_and(|i| lb.parts[i].part().contains(e.node))
     }
 
     /// Visit one entry; true if a shadow ray is occluded.
