@@ -115,18 +115,38 @@ fn distributed_equals_single_process_on_the_gallery() {
     check_run(&out, &m);
     assert_eq!(out.run.workers.len(), 8);
     assert!(out.run.ray_transfers > 0, "no ray crossed a treelet");
-    // No reload at the profiling→render switch: every treelet the profiling workers held
-    // went to a render worker hosting it (a replica beyond the first is loaded).
-    let kept: u32 = out.run.workers.iter().map(|w| w.kept_treelets).sum();
-    let distinct: std::collections::BTreeSet<u32> = out
-        .run
-        .workers
-        .iter()
-        .flat_map(|w| w.treelets.iter().copied())
-        .collect();
-    assert_eq!(kept as usize, distinct.len(), "{:?}", out.run.workers);
+    // No reload at the profiling→render switch: every treelet a render worker hosts was
+    // held by a profiling worker (each service had one), and each render worker took it
+    // from there, replicas included (they share one copy in this process).
     for w in &out.run.workers {
-        assert!(w.kept_treelets as usize <= w.treelets.len());
+        assert_eq!(
+            w.kept_treelets as usize,
+            w.treelets.len(),
+            "worker {} loaded treelets again: {:?}",
+            w.id,
+            out.run.workers
+        );
+    }
+    // Profiling measured the rays each treelet sent to the others (what keeps treelets
+    // that trade rays on one worker), and only between treelets.
+    let (_, loads) = out.profile.as_ref().expect("profiled");
+    let sent: u64 = loads
+        .iter()
+        .flat_map(|l| l.rays_to.iter().map(|(_, n)| *n))
+        .sum();
+    let transfers: u64 = out.profile.as_ref().map_or(0, |(run, _)| run.ray_transfers);
+    assert!(sent > 0, "no traffic measured");
+    assert!(
+        sent <= transfers,
+        "{sent} rays to treelets of {transfers} transfers"
+    );
+    for l in loads {
+        assert!(
+            l.rays_to
+                .iter()
+                .all(|(to, _)| matches!(to, Service::Trace(_)))
+        );
+        assert!(l.rays_to.iter().all(|(to, _)| *to != l.service));
     }
     // Profiling: every service has a worker; the busiest has the most.
     let per: HashMap<Service, u32> = out.allocation.per_service.iter().copied().collect();
@@ -152,6 +172,72 @@ fn distributed_equals_single_process_on_the_gallery() {
     .unwrap();
     assert_close(&out3.image, &single);
     check_run(&out3, &m);
+}
+
+#[test]
+fn a_worker_traverses_the_treelets_it_holds_as_one_bvh() {
+    // One worker holding every treelet: a BLAS cut over treelets is traversed as one
+    // BVH, so no traversal hands a subtree back to be started again, and the image is
+    // the single process's. With eight workers, subtrees in other workers' treelets are
+    // handed back (the count is what the single worker saves).
+    let ov = Overrides {
+        spp: Some(2),
+        resolution: Some(glam::UVec2::new(48, 30)),
+        max_depth: Some(4),
+        seed: None,
+    };
+    let scene = scene_from_file(&gallery(), &ov);
+    let (single, _) = render_scene(&scene, 2);
+    let (m, blobs) = prepare_mem(&scene, 1 << 20);
+    let cut_blases = (0..m.blases.len() as u32)
+        .filter(|&b| {
+            m.treelets
+                .iter()
+                .filter(|t| t.parts.iter().any(|p| p.blas == b && p.nodes > 0))
+                .count()
+                > 1
+        })
+        .count();
+    assert!(cut_blases > 0, "no BLAS is cut over treelets");
+    let deferred = |out: &DistOutput| -> u64 {
+        out.run
+            .workers
+            .iter()
+            .map(|w| w.stats.entries_deferred)
+            .sum()
+    };
+    let one = dist(
+        &m,
+        &blobs,
+        &DistOptions {
+            profile: false,
+            ..opts(1)
+        },
+        &MemQueue::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_close(&one.image, &single);
+    check_run(&one, &m);
+    assert_eq!(
+        deferred(&one),
+        0,
+        "a worker holding everything deferred subtrees"
+    );
+    let eight = dist(
+        &m,
+        &blobs,
+        &DistOptions {
+            profile: false,
+            ..opts(8)
+        },
+        &MemQueue::default(),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_close(&eight.image, &single);
+    assert!(
+        deferred(&eight) > 0,
+        "eight workers: no subtree crossed a worker"
+    );
 }
 
 #[test]

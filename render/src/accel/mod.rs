@@ -315,9 +315,10 @@ impl TriBvh {
 }
 
 /// One treelet's run of a BVH's nodes (global indices `node_base..`) with their triangle
-/// blocks: traversed on its own, handing children that lie outside to the caller (they
-/// live in other treelets). Used by the distributed renderer; the arithmetic is the
-/// whole-BVH traversal's, so hits are bit-identical.
+/// blocks: traversed with the other parts held beside it ([`PartSet`]), handing children
+/// that lie in none of them to the caller (they live in other treelets). Used by the
+/// distributed renderer; the arithmetic is the whole-BVH traversal's, so hits are
+/// bit-identical.
 #[derive(Clone, Copy, Debug)]
 pub struct BvhPart<'a> {
     nodes: &'a [BvhNode],
@@ -385,6 +386,11 @@ impl<'a> BvhPart<'a> {
         n >= self.node_base && ((n - self.node_base) as usize) < self.nodes.len()
     }
 
+    /// One past the last global node index of this part.
+    pub fn end(&self) -> u32 {
+        self.node_base + self.nodes.len() as u32
+    }
+
     fn region(&self) -> traverse::Region {
         traverse::Region {
             nodes: self.nodes.as_ptr(),
@@ -397,12 +403,12 @@ impl<'a> BvhPart<'a> {
         }
     }
 
-    fn run<Q: Query>(
+    fn run<Q: Query, R: traverse::Remote>(
         &self,
         ray: &Ray,
         q: &mut Q,
         start: traverse::Start,
-        remote: &mut Vec<(u32, f32)>,
+        remote: &mut R,
     ) -> Option<RawHit> {
         if !self.contains(start.node) {
             return None;
@@ -449,54 +455,125 @@ impl<'a> BvhPart<'a> {
             },
         }
     }
+}
 
-    /// Closest hit below the subtree of `node` that beats `best` (equal `t`: smaller
-    /// prim); children outside the part are appended to `remote` as (node, entry t).
-    pub fn closest(
-        &self,
-        ray: &Ray,
-        node: u32,
-        best: Option<Best>,
-        remote: &mut Vec<(u32, f32)>,
-    ) -> Option<TriHit> {
-        let s = Self::start(ray, node, best);
-        self.run(ray, &mut Plain::<false>, s, remote)
-            .map(|h| self.finish(h, ray))
-    }
+/// The parts of one BVH held together (a worker's resident treelets): a traversal
+/// started in one continues into the others as the whole-BVH traversal would, handing
+/// back only children that no part here holds. (Part by part, each child in another
+/// part became a new traversal from a deferred entry, losing the front-to-back pruning
+/// of one: 21 % more traversal work on a terrain cut into 36 treelets.)
+pub trait PartSet {
+    /// The part holding global node `node`, if it is here.
+    fn part(&self, node: u32) -> Option<BvhPart<'_>>;
+}
 
-    /// As [`BvhPart::closest`], for candidates `accept(prim, u, v)` confirms.
-    pub fn closest_filtered(
-        &self,
-        ray: &Ray,
-        node: u32,
-        best: Option<Best>,
-        remote: &mut Vec<(u32, f32)>,
-        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
-    ) -> Option<TriHit> {
-        let s = Self::start(ray, node, best);
-        self.run(ray, &mut Filtered::<false> { f: accept }, s, remote)
-            .map(|h| self.finish(h, ray))
-    }
+/// A [`PartSet`] traversal's link to the kernel: children in other parts of the set are
+/// entered, the rest handed to `remote`.
+struct Across<'a, S: ?Sized> {
+    set: &'a S,
+    remote: &'a mut Vec<(u32, f32)>,
+}
 
-    /// Whether anything below `node` in this part blocks the ray; children outside are
-    /// appended to `remote` (only meaningful when this returns false).
-    pub fn occluded(&self, ray: &Ray, node: u32, remote: &mut Vec<(u32, f32)>) -> bool {
-        let s = Self::start(ray, node, None);
-        self.run(ray, &mut Plain::<true>, s, remote).is_some()
+impl<S: PartSet + ?Sized> traverse::Remote for Across<'_, S> {
+    const PARTIAL: bool = true;
+    const MULTI: bool = true;
+    #[inline(always)]
+    fn push(&mut self, node: u32, t: f32) {
+        self.remote.push((node, t));
     }
+    #[inline(always)]
+    fn region(&mut self, node: u32) -> Option<traverse::Region> {
+        self.set.part(node).map(|p| p.region())
+    }
+}
 
-    /// As [`BvhPart::occluded`], for candidates `accept` confirms.
-    pub fn occluded_filtered(
-        &self,
-        ray: &Ray,
-        node: u32,
-        remote: &mut Vec<(u32, f32)>,
-        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
-    ) -> bool {
-        let s = Self::start(ray, node, None);
-        self.run(ray, &mut Filtered::<true> { f: accept }, s, remote)
-            .is_some()
-    }
+/// A hit found in a [`PartSet`]: the triangle and the first node of the part holding
+/// it (which says whose primitive it is).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SetHit {
+    /// The hit.
+    pub hit: TriHit,
+    /// First node (global index) of the part that holds the hit triangle.
+    pub part: u32,
+}
+
+/// Traversals over every part of a [`PartSet`], from the subtree of one node.
+pub fn set_closest<S: PartSet + ?Sized>(
+    set: &S,
+    ray: &Ray,
+    node: u32,
+    best: Option<Best>,
+    remote: &mut Vec<(u32, f32)>,
+) -> Option<SetHit> {
+    set_run(set, ray, node, best, remote, &mut Plain::<false>)
+}
+
+/// As [`set_closest`], for candidates `accept(prim, u, v)` confirms.
+pub fn set_closest_filtered<S: PartSet + ?Sized>(
+    set: &S,
+    ray: &Ray,
+    node: u32,
+    best: Option<Best>,
+    remote: &mut Vec<(u32, f32)>,
+    accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+) -> Option<SetHit> {
+    set_run(
+        set,
+        ray,
+        node,
+        best,
+        remote,
+        &mut Filtered::<false> { f: accept },
+    )
+}
+
+/// Whether anything below `node` in the set blocks the ray; children outside it are
+/// appended to `remote` (only meaningful when this returns false).
+pub fn set_occluded<S: PartSet + ?Sized>(
+    set: &S,
+    ray: &Ray,
+    node: u32,
+    remote: &mut Vec<(u32, f32)>,
+) -> bool {
+    set_run(set, ray, node, None, remote, &mut Plain::<true>).is_some()
+}
+
+/// As [`set_occluded`], for candidates `accept` confirms.
+pub fn set_occluded_filtered<S: PartSet + ?Sized>(
+    set: &S,
+    ray: &Ray,
+    node: u32,
+    remote: &mut Vec<(u32, f32)>,
+    accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+) -> bool {
+    set_run(
+        set,
+        ray,
+        node,
+        None,
+        remote,
+        &mut Filtered::<true> { f: accept },
+    )
+    .is_some()
+}
+
+fn set_run<S: PartSet + ?Sized, Q: Query>(
+    set: &S,
+    ray: &Ray,
+    node: u32,
+    best: Option<Best>,
+    remote: &mut Vec<(u32, f32)>,
+    q: &mut Q,
+) -> Option<SetHit> {
+    let first = set.part(node)?;
+    let start = BvhPart::start(ray, node, best);
+    let h = first.run(ray, q, start, &mut Across { set, remote })?;
+    // The kernel found the hit in a part of the set, so the set still holds it.
+    let p = set.part(h.region)?;
+    Some(SetHit {
+        hit: p.finish(h, ray),
+        part: h.region,
+    })
 }
 
 /// A validated [`BvhPart`] that owns its nodes and blocks: what a worker keeps resident

@@ -244,6 +244,8 @@ pub(super) struct RawHit {
     pub t: f32,
     pub block: u32,
     pub lane: u32,
+    /// First node (global index) of the region holding the block.
+    pub region: u32,
 }
 
 /// Fixed stack size used without heap allocation; deeper trees use a `Vec`.
@@ -293,8 +295,17 @@ pub(super) struct Start {
 pub(super) trait Remote {
     /// Whether children are checked against the region at all.
     const PARTIAL: bool;
+    /// Whether other regions of the same BVH may be traversed too (see
+    /// [`Remote::region`]).
+    const MULTI: bool = false;
     /// Child node `node` (global index) is to be visited elsewhere, entered at `t`.
     fn push(&mut self, node: u32, t: f32);
+    /// The other region holding global node `node`, if this traversal may enter it
+    /// (only asked when `MULTI`).
+    #[inline(always)]
+    fn region(&mut self, _node: u32) -> Option<Region> {
+        None
+    }
 }
 
 /// A whole BVH: every child is local.
@@ -464,11 +475,17 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
     remote: &mut R,
 ) -> Option<RawHit> {
     let rk = unsafe { K::setup(r) };
-    let nodes = g.nodes.wrapping_sub(g.lo as usize);
+    // The current region (only ever changed when `R::MULTI`): biased pointers and the
+    // node references it holds.
+    let mut nodes = g.nodes.wrapping_sub(g.lo as usize);
     // Node at reference `r` (= index * NODE_UNITS); only dereferenced in range.
-    let at = |r: u32| (nodes as *const u64).wrapping_add(r as usize) as *const BvhNode;
-    let blocks = g.blocks.wrapping_sub(g.block_base as usize);
-    let (lo_ref, hi_ref) = (g.lo * NODE_UNITS, g.hi * NODE_UNITS);
+    #[inline(always)]
+    fn at(nodes: *const BvhNode, r: u32) -> *const BvhNode {
+        (nodes as *const u64).wrapping_add(r as usize) as *const BvhNode
+    }
+    let mut blocks = g.blocks.wrapping_sub(g.block_base as usize);
+    let (mut lo_ref, mut hi_ref) = (g.lo * NODE_UNITS, g.hi * NODE_UNITS);
+    let mut region = g.lo;
     let mut sp = 0usize;
     // `t <= best_t` is the candidate test, so start just below tmax (exclusive bound).
     // Ties on equal t go to the smaller prim id; real prims are < u32::MAX.
@@ -487,8 +504,31 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
         tri_mask: 0,
     };
     loop {
-        // SAFETY: node indices were validated by finish_storage.
-        let node = unsafe { &*at(cur) };
+        if R::MULTI && (cur < lo_ref || cur >= hi_ref) {
+            // A child kept because another resident region holds it: enter that region.
+            match remote.region(cur / NODE_UNITS) {
+                Some(g2) => {
+                    nodes = g2.nodes.wrapping_sub(g2.lo as usize);
+                    blocks = g2.blocks.wrapping_sub(g2.block_base as usize);
+                    (lo_ref, hi_ref) = (g2.lo * NODE_UNITS, g2.hi * NODE_UNITS);
+                    region = g2.lo;
+                }
+                None => {
+                    // Not resident after all: visited elsewhere, conservatively from 0.
+                    remote.push(cur / NODE_UNITS, 0.0);
+                    match unsafe { pop(st, &mut sp, best_key) } {
+                        Some(n) => {
+                            cur = n;
+                            continue;
+                        }
+                        None => return best,
+                    }
+                }
+            }
+        }
+        // SAFETY: node indices were validated by finish_storage (or the part's `new`),
+        // and `cur` lies in the current region.
+        let node = unsafe { &*at(nodes, cur) };
         if Q::ANY_HIT {
             unsafe { K::node::<true>(node, &rk, best_t, &mut h) };
         } else {
@@ -503,7 +543,9 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
             for i in 0..nk {
                 let e = h.kids[i];
                 let nref = e as u32;
-                if nref < lo_ref || nref >= hi_ref {
+                if (nref < lo_ref || nref >= hi_ref)
+                    && !(R::MULTI && remote.region(nref / NODE_UNITS).is_some())
+                {
                     let t = if Q::ANY_HIT {
                         0.0
                     } else {
@@ -536,12 +578,13 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
         // next node's load overlaps them.
         let mut next_e = 0;
         if nk != 0 {
+            // (A child in another region gives a stray address: prefetches never fault.)
             for &k in &h.kids[..4] {
-                K::prefetch(at(k as u32) as *const u8);
+                K::prefetch(at(nodes, k as u32) as *const u8);
             }
             if nk > 4 {
                 for &k in &h.kids[4..] {
-                    K::prefetch(at(k as u32) as *const u8);
+                    K::prefetch(at(nodes, k as u32) as *const u8);
                 }
             }
             next_e = unsafe { order::<Q>(&mut h.kids, nk, st, &mut sp) };
@@ -564,6 +607,7 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
                                 t: tt[lane as usize],
                                 block: bi,
                                 lane,
+                                region,
                             });
                         }
                         if !Q::FILTERED {
@@ -576,7 +620,12 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
                                     best_t = t;
                                     best_key = cull_key(t);
                                     best_prim = p;
-                                    best = Some(RawHit { t, block: bi, lane });
+                                    best = Some(RawHit {
+                                        t,
+                                        block: bi,
+                                        lane,
+                                        region,
+                                    });
                                 }
                             }
                         } else {
@@ -611,6 +660,7 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
                                         t: pt,
                                         block: bi,
                                         lane: pick,
+                                        region,
                                     };
                                     if Q::ANY_HIT {
                                         return Some(hit);
@@ -636,16 +686,26 @@ unsafe fn traverse_with<K: Kernel, Q: Query, R: Remote>(
         };
         cur = match next {
             Some(n) => n,
-            None => loop {
-                if sp == 0 {
-                    return best;
-                }
-                sp -= 1;
-                let e = unsafe { st.add(sp).read() };
-                if (e >> 32) as u32 <= best_key {
-                    break e as u32;
-                }
+            None => match unsafe { pop(st, &mut sp, best_key) } {
+                Some(n) => n,
+                None => return best,
             },
         };
     }
+}
+
+/// The next stacked node whose entry key is within `best_key`, if any.
+///
+/// # Safety
+/// `st[..sp]` must be initialised.
+#[inline(always)]
+unsafe fn pop(st: *mut u64, sp: &mut usize, best_key: u32) -> Option<u32> {
+    while *sp != 0 {
+        *sp -= 1;
+        let e = unsafe { st.add(*sp).read() };
+        if (e >> 32) as u32 <= best_key {
+            return Some(e as u32);
+        }
+    }
+    None
 }

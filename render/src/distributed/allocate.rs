@@ -27,6 +27,11 @@ pub struct ServiceLoad {
     pub compute_seconds: f64,
     /// Total bytes it received.
     pub bytes: u64,
+    /// Rays it sent to each other service (measured where it had a worker of its own,
+    /// as in profiling): what keeps talkative treelets on one worker
+    /// ([`allocate_with_everywhere`]).
+    #[serde(serialize_with = "ser_pairs", skip_serializing_if = "Vec::is_empty")]
+    pub rays_to: Vec<(Service, u64)>,
 }
 
 /// Machine parameters that turn measured bytes into time.
@@ -267,6 +272,13 @@ pub fn allocate_within(
 /// 1.2–1.4. The root's work is split evenly over the workers (camera rays and new rays start where
 /// they are made); if no packing fits the budget with a root on every worker, the
 /// allocation is [`allocate_within`]'s.
+///
+/// Then the services that send each other rays ([`ServiceLoad::rays_to`]) are brought
+/// together: services move or swap between workers while that lowers the rays crossing
+/// between workers and no worker gets more than [`TOGETHER_SLACK`] more work than the
+/// balanced packing's busiest. (On the 0.5 GB terrain with 2 workers the balanced
+/// packing put one of the eight treelets holding pieces of the terrain tiles on the
+/// other worker than the seven others: 1.25 ray transfers per path.)
 pub fn allocate_with_everywhere(
     loads: &[ServiceLoad],
     services: &[Service],
@@ -284,6 +296,133 @@ pub fn allocate_with_everywhere(
         Sharing::Balanced,
         Some(everywhere),
     )
+}
+
+/// How much more work the busiest worker may get than in the balanced packing (a
+/// fraction) when services that send each other rays are brought together: a ray
+/// transfer costs more than the imbalance it avoids.
+pub const TOGETHER_SLACK: f64 = 0.10;
+
+/// Rays between services `i` and `j` (indices of `svcs`), both directions, as an
+/// adjacency list per service.
+fn traffic(loads: &[ServiceLoad], svcs: &[Service]) -> Vec<Vec<(usize, f64)>> {
+    let mut pairs: std::collections::BTreeMap<(usize, usize), f64> = Default::default();
+    for l in loads {
+        let Ok(i) = svcs.binary_search(&l.service) else {
+            continue;
+        };
+        for (to, n) in &l.rays_to {
+            if let Ok(j) = svcs.binary_search(to)
+                && i != j
+            {
+                *pairs.entry((i.min(j), i.max(j))).or_default() += *n as f64;
+            }
+        }
+    }
+    let mut adj = vec![Vec::new(); svcs.len()];
+    for ((i, j), n) in pairs {
+        adj[i].push((j, n));
+        adj[j].push((i, n));
+    }
+    adj
+}
+
+/// Move or swap services hosted once between workers while that lowers the rays that
+/// cross between workers (`adj`) and keeps every worker's work within `limit` and its
+/// data within `fit`.
+fn bring_together(
+    ws: &mut [Vec<Service>],
+    svcs: &[Service],
+    w: &[f64],
+    adj: &[Vec<(usize, f64)>],
+    limit: f64,
+    fit: Option<&Fit<'_>>,
+) {
+    let n = ws.len();
+    let idx = |s: &Service| svcs.binary_search(s).ok();
+    let hosts_of = |ws: &[Vec<Service>]| -> Vec<Vec<usize>> {
+        let mut h = vec![Vec::new(); svcs.len()];
+        for (k, ss) in ws.iter().enumerate() {
+            for i in ss.iter().filter_map(idx) {
+                h[i].push(k);
+            }
+        }
+        h
+    };
+    let mut hosts = hosts_of(ws);
+    let share = |i: usize, hosts: &[Vec<usize>]| w[i] / hosts[i].len().max(1) as f64;
+    let mut totals: Vec<f64> = (0..n)
+        .map(|k| ws[k].iter().filter_map(idx).map(|i| share(i, &hosts)).sum())
+        .collect();
+    // Rays of `i` that stay on worker `k` (its neighbours hosted there).
+    let near = |i: usize, k: usize, hosts: &[Vec<usize>]| -> f64 {
+        adj[i]
+            .iter()
+            .filter(|(j, _)| hosts[*j].contains(&k))
+            .map(|(_, x)| x)
+            .sum()
+    };
+    let between = |i: usize, j: usize| -> f64 {
+        adj[i]
+            .iter()
+            .find(|(x, _)| *x == j)
+            .map_or(0.0, |(_, x)| *x)
+    };
+    let fits = |ss: &[Service]| fit.is_none_or(|f| (f.bytes)(ss) <= f.budget);
+    let single: Vec<usize> = (0..svcs.len())
+        .filter(|&i| hosts[i].len() == 1 && !adj[i].is_empty())
+        .collect();
+    for _ in 0..4 * svcs.len().max(8) {
+        // (gain, i, from, to, swapped with)
+        let mut best: Option<(f64, usize, usize, usize, Option<usize>)> = None;
+        let mut consider = |c: (f64, usize, usize, usize, Option<usize>)| {
+            if c.0 > 1e-9 && best.is_none_or(|b| c.0 > b.0) {
+                best = Some(c);
+            }
+        };
+        for &i in &single {
+            let a = hosts[i][0];
+            for k in (0..n).filter(|&k| k != a) {
+                let g = near(i, k, &hosts) - near(i, a, &hosts);
+                if totals[k] + w[i] <= limit {
+                    consider((g, i, a, k, None));
+                }
+                if single.len() > 256 {
+                    continue; // swaps only where their square stays small
+                }
+                for &j in single.iter().filter(|&&j| hosts[j][0] == k) {
+                    let gs = g + near(j, a, &hosts) - near(j, k, &hosts) - 2.0 * between(i, j);
+                    if totals[k] + w[i] - w[j] <= limit && totals[a] - w[i] + w[j] <= limit {
+                        consider((gs, i, a, k, Some(j)));
+                    }
+                }
+            }
+        }
+        let Some((_, i, a, k, j)) = best else {
+            break;
+        };
+        let mut wa: Vec<Service> = ws[a].iter().copied().filter(|s| *s != svcs[i]).collect();
+        let mut wk = ws[k].clone();
+        wk.push(svcs[i]);
+        if let Some(j) = j {
+            wk.retain(|s| *s != svcs[j]);
+            wa.push(svcs[j]);
+        }
+        if !fits(&wa) || !fits(&wk) {
+            break;
+        }
+        wa.sort();
+        wk.sort();
+        ws[a] = wa;
+        ws[k] = wk;
+        hosts = hosts_of(ws);
+        totals[a] -= w[i];
+        totals[k] += w[i];
+        if let Some(j) = j {
+            totals[a] += w[j];
+            totals[k] -= w[j];
+        }
+    }
 }
 
 /// One service per worker on `n ≥ svcs.len()` workers: each service one worker, the
@@ -306,6 +445,7 @@ fn everywhere_packing(
     n: usize,
     fit: Option<&Fit<'_>>,
     e: usize,
+    adj: &[Vec<(usize, f64)>],
 ) -> Option<Vec<Vec<Service>>> {
     let root = svcs[e];
     let rest: Vec<Service> = svcs.iter().copied().filter(|&s| s != root).collect();
@@ -345,7 +485,10 @@ fn everywhere_packing(
         })
         .map(|ws| (bottleneck(svcs, w, &ws), ws))
         .reduce(|best, c| if c.0 < best.0 * (1.0 - 1e-9) { c } else { best })
-        .map(|(_, ws)| ws)
+        .map(|(b, mut ws)| {
+            bring_together(&mut ws, svcs, w, adj, b * (1.0 + TOGETHER_SLACK), fit);
+            ws
+        })
 }
 
 fn allocate_impl(
@@ -393,7 +536,7 @@ fn allocate_impl(
     let spread = everywhere
         .and_then(|s| svcs.binary_search(&s).ok())
         .filter(|_| n >= 2 && svcs.len() >= 2)
-        .and_then(|e| everywhere_packing(&svcs, &w, n, fit, e));
+        .and_then(|e| everywhere_packing(&svcs, &w, n, fit, e, &traffic(loads, &svcs)));
     let spread_found = spread.is_some();
     if let Some(ws) = spread {
         candidates.push(ws);
@@ -695,6 +838,7 @@ mod tests {
 
     fn load(s: Service, compute: f64, bytes: u64) -> ServiceLoad {
         ServiceLoad {
+            rays_to: Vec::new(),
             service: s,
             requests: 10,
             compute_seconds: compute,
@@ -727,6 +871,7 @@ mod tests {
         assert!((work(&l, &M) - 4.0).abs() < 1e-12); // 5e9 B / 1.25e9 B/s
         assert_eq!(work(&load(Shade, 7.0, 1000), &M), 7.0);
         let zero = ServiceLoad {
+            rays_to: Vec::new(),
             requests: 0,
             ..load(Shade, 3.0, 1 << 40)
         };
@@ -825,6 +970,61 @@ mod tests {
         let many = allocate_with_everywhere(&loads, &svcs, 8, &M, None, Trace(0)).unwrap();
         assert_eq!(many.hosts(Trace(0)).len(), 8, "{}", many.summary());
         assert!(svcs.iter().all(|s| !many.hosts(*s).is_empty()));
+    }
+
+    #[test]
+    fn treelets_that_trade_rays_are_brought_together_within_the_slack() {
+        // The 0.5 GB terrain's profile at 2 workers: the root everywhere, three big
+        // treelets and eight holding pieces of the terrain tiles, which send each other
+        // most of their rays. The balanced packing puts one of the eight on the other
+        // worker than the seven others.
+        let mut svcs: Vec<Service> = (0..12).map(Trace).collect();
+        svcs.push(Accum);
+        let w = [
+            136.5, 11.5, 50.4, 8.7, 10.1, 12.8, 13.2, 13.2, 15.4, 14.3, 15.0, 9.6, 10.0,
+        ];
+        let tiles: Vec<Service> = (4..12).map(Trace).collect();
+        let mut loads: Vec<ServiceLoad> = svcs.iter().zip(w).map(|(s, x)| load(*s, x, 0)).collect();
+        let plain = allocate_with_everywhere(&loads, &svcs, 2, &M, None, Trace(0)).unwrap();
+        let split = |a: &Allocation| {
+            let on: std::collections::BTreeSet<Vec<u32>> =
+                tiles.iter().map(|t| a.hosts(*t)).collect();
+            on.len() > 1
+        };
+        assert!(split(&plain), "the premise: {}", plain.summary());
+        for l in &mut loads {
+            if tiles.contains(&l.service) {
+                l.rays_to = tiles
+                    .iter()
+                    .filter(|t| **t != l.service)
+                    .map(|t| (*t, 1000))
+                    .collect();
+                l.rays_to.push((Trace(0), 500));
+                l.rays_to.push((Trace(1), 10));
+            }
+        }
+        let together = allocate_with_everywhere(&loads, &svcs, 2, &M, None, Trace(0)).unwrap();
+        assert!(!split(&together), "{}", together.summary());
+        assert_eq!(together.hosts(Trace(0)), vec![0, 1]);
+        let max = |xs: Vec<f64>| xs.into_iter().fold(0.0, f64::max);
+        let (bp, bt) = (max(plain.worker_loads()), max(together.worker_loads()));
+        assert!(bt <= bp * (1.0 + TOGETHER_SLACK), "{bt} against {bp}");
+        // Tiles carrying most of the work cannot all share a worker within the slack:
+        // the balance holds.
+        for l in &mut loads {
+            if tiles.contains(&l.service) {
+                l.compute_seconds = 60.0;
+            }
+        }
+        let heavy = allocate_with_everywhere(&loads, &svcs, 2, &M, None, Trace(0)).unwrap();
+        assert!(split(&heavy), "{}", heavy.summary());
+        let mut quiet = loads.clone();
+        for l in &mut quiet {
+            l.rays_to.clear();
+        }
+        let balanced = allocate_with_everywhere(&quiet, &svcs, 2, &M, None, Trace(0)).unwrap();
+        let (bb, bh) = (max(balanced.worker_loads()), max(heavy.worker_loads()));
+        assert!(bh <= bb * (1.0 + TOGETHER_SLACK), "{bh} against {bb}");
     }
 
     #[test]

@@ -225,13 +225,27 @@ pub fn profile_overrides(m: &Manifest, p: &ProfilePass) -> Overrides {
 pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
     let mut out = Vec::new();
     for w in &run.workers {
+        // The rays a worker sent are its service's when it hosts one (as in profiling).
+        let alone = w.stats.work.len() == 1;
         for (name, work) in &w.stats.work {
             if let Some(s) = Service::parse(name) {
+                let rays_to = if alone {
+                    w.stats
+                        .rays_to
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, n)| **n > 0)
+                        .map(|(t, n)| (Service::Trace(t as u32), *n))
+                        .collect()
+                } else {
+                    Vec::new()
+                };
                 out.push(ServiceLoad {
                     service: s,
                     requests: work.requests,
                     compute_seconds: work.compute_seconds,
                     bytes: work.bytes,
+                    rays_to,
                 });
             }
         }

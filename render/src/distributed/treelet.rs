@@ -155,9 +155,19 @@ impl SceneIndex {
         best.map(|e| e.treelet)
     }
 
-    /// The top-level entries of a ray: each instance whose box it enters, at its BLAS's
-    /// root. A single instance is entered directly, as the single-process world does.
-    pub fn start(&self, o: Vec3, d: Vec3, tmax: f32, out: &mut Vec<Entry>) {
+    /// Walk the top level along a ray: `f` gets each instance whose box the ray enters,
+    /// as an entry at its BLAS's root (at distance 0: see
+    /// [`SceneIndex::entry_distance`]), nearest first as the top level finds them, and
+    /// returns the distance beyond which the walk may stop (the best hit so far), if
+    /// any. A single instance is entered directly, as the single-process world does.
+    pub fn walk_top(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        tmax: f32,
+        any: bool,
+        f: &mut dyn FnMut(Entry) -> Option<f32>,
+    ) {
         let root = |inst: usize| {
             if self.has_tris[self.instances[inst].blas as usize] {
                 0
@@ -166,7 +176,7 @@ impl SceneIndex {
             }
         };
         if self.instances.len() == 1 {
-            out.push(Entry {
+            f(Entry {
                 inst: 0,
                 node: root(0),
                 t: 0.0,
@@ -174,22 +184,25 @@ impl SceneIndex {
             });
             return;
         }
-        let inv = d.recip();
-        self.tlas.visit(o, d, tmax, false, &mut |i, _| {
-            // The entry distance orders the work; a box the top level accepted but the
-            // slab test rejects (rounding) is entered at 0, never dropped.
-            let t = self.instances[i]
-                .bounds()
-                .intersect(o, inv, tmax)
-                .map_or(0.0, |(t0, _)| t0);
-            out.push(Entry {
+        self.tlas.visit(o, d, tmax, any, &mut |i, _| {
+            f(Entry {
                 inst: i as u32,
                 node: root(i),
-                t,
+                t: 0.0,
                 treelet: self.blas_root[self.instances[i].blas as usize],
-            });
-            None
+            })
         });
+    }
+
+    /// The distance at which the ray enters instance `inst`'s box (what orders an entry
+    /// handed to another treelet; [`SceneIndex::walk_top`] leaves it 0, as an instance
+    /// traversed at once does not need it). A box the top level accepted but the slab
+    /// test rejects (rounding) is entered at 0, never dropped.
+    pub fn entry_distance(&self, inst: u32, o: Vec3, d: Vec3, tmax: f32) -> f32 {
+        self.instances
+            .get(inst as usize)
+            .and_then(|i| i.bounds().intersect(o, d.recip(), tmax))
+            .map_or(0.0, |(t0, _)| t0)
     }
 }
 
@@ -210,12 +223,152 @@ pub struct LocalTreelet {
     pub bytes: u64,
 }
 
+/// The treelets a worker holds resident, indexed by treelet id, with where each one's
+/// parts of each BLAS lie, so that a traversal crosses from one resident treelet's part
+/// of a BLAS into another's without leaving the kernel ([`crate::accel::PartSet`]).
+#[derive(Default)]
+pub struct Resident {
+    treelets: Vec<Option<std::sync::Arc<LocalTreelet>>>,
+    /// Per BLAS, sorted `(first node, end, treelet, part index)` of the resident parts.
+    runs: Vec<Vec<(u32, u32, u32, u32)>>,
+    /// Per BLAS, whether a resident share of it has alpha-masked triangles.
+    alpha: Vec<bool>,
+}
+
+impl Resident {
+    /// Index `treelets` (slot `t` holds treelet `t` or nothing) of a scene of `blases`
+    /// BLASes.
+    pub fn new(treelets: Vec<Option<std::sync::Arc<LocalTreelet>>>, blases: usize) -> Resident {
+        let mut r = Resident {
+            treelets,
+            runs: vec![Vec::new(); blases],
+            alpha: vec![false; blases],
+        };
+        r.index();
+        r
+    }
+
+    fn index(&mut self) {
+        for runs in &mut self.runs {
+            runs.clear();
+        }
+        self.alpha.fill(false);
+        for tl in self.treelets.iter().flatten() {
+            let tl: &LocalTreelet = tl;
+            for (b, lb) in tl.blases.iter().enumerate() {
+                let (Some(lb), Some(runs)) = (lb, self.runs.get_mut(b)) else {
+                    continue;
+                };
+                self.alpha[b] |= lb.shapes.has_alpha();
+                for (k, p) in lb.parts.iter().enumerate() {
+                    let part = p.part();
+                    runs.push((p.node_base(), part.end(), tl.id, k as u32));
+                }
+            }
+        }
+        for runs in &mut self.runs {
+            runs.sort_unstable();
+        }
+    }
+
+    /// Slots (the scene's treelet count).
+    pub fn len(&self) -> usize {
+        self.treelets.len()
+    }
+
+    /// Whether the scene has no treelets.
+    pub fn is_empty(&self) -> bool {
+        self.treelets.is_empty()
+    }
+
+    /// Treelet `t`, if resident.
+    #[inline]
+    pub fn get(&self, t: u32) -> Option<&LocalTreelet> {
+        self.treelets.get(t as usize).and_then(|t| t.as_deref())
+    }
+
+    /// Give up treelet `t`.
+    pub fn take(&mut self, t: u32) -> Option<std::sync::Arc<LocalTreelet>> {
+        let lt = self.treelets.get_mut(t as usize).and_then(Option::take);
+        if lt.is_some() {
+            self.index();
+        }
+        lt
+    }
+
+    /// The resident treelets.
+    pub fn iter(&self) -> impl Iterator<Item = &LocalTreelet> {
+        self.treelets.iter().flatten().map(|t| &**t)
+    }
+
+    /// The resident parts of BLAS `blas`.
+    fn blas(&self, blas: u32) -> BlasParts<'_> {
+        BlasParts {
+            runs: self.runs.get(blas as usize).map_or(&[], |r| &r[..]),
+            res: self,
+            blas: blas as usize,
+            alpha: self.alpha.get(blas as usize).copied().unwrap_or(false),
+        }
+    }
+}
+
+/// One BLAS's resident parts, across treelets.
+struct BlasParts<'a> {
+    runs: &'a [(u32, u32, u32, u32)],
+    res: &'a Resident,
+    blas: usize,
+    alpha: bool,
+}
+
+impl BlasParts<'_> {
+    /// The run holding node `node`.
+    #[inline]
+    fn run(&self, node: u32) -> Option<(u32, u32, u32, u32)> {
+        let i = self.runs.partition_point(|r| r.0 <= node).checked_sub(1)?;
+        let r = self.runs[i];
+        (node < r.1).then_some(r)
+    }
+
+    /// The resident treelet whose part starts at node `first`.
+    fn treelet_of_part(&self, first: u32) -> Option<&LocalTreelet> {
+        self.run(first).and_then(|r| self.res.get(r.2))
+    }
+
+    /// The resident share of this BLAS that holds triangle `prim`, with the triangle.
+    fn prim_holder(&self, prim: u32) -> Option<&Blas> {
+        self.runs.iter().find_map(|r| {
+            let lb = self.res.get(r.2)?.blases.get(self.blas)?.as_ref()?;
+            lb.shapes.prim_map().locate(prim).map(|_| &lb.shapes)
+        })
+    }
+}
+
+impl crate::accel::PartSet for BlasParts<'_> {
+    #[inline]
+    fn part(&self, node: u32) -> Option<crate::accel::BvhPart<'_>> {
+        let (_, _, t, k) = self.run(node)?;
+        let lb = self.res.get(t)?.blases.get(self.blas)?.as_ref()?;
+        lb.parts.get(k as usize).map(|p| p.part())
+    }
+}
+
 /// Reusable buffers of [`advance`] (no allocation per ray).
 #[derive(Default)]
 pub struct Scratch {
     local: Vec<Entry>,
     found: Vec<Entry>,
     remote: Vec<(u32, f32)>,
+    /// Subtree entries handed back by traversals so far (see [`Scratch::deferred`]).
+    deferred: u64,
+}
+
+impl Scratch {
+    /// Subtree entries the traversals handed back to their rays so far: children in
+    /// treelets not resident with the one traversed (none when a worker holds every
+    /// treelet of a BLAS: it is traversed as one).
+    pub fn deferred(&self) -> u64 {
+        self.deferred
+    }
 }
 
 /// Where a ray goes after a treelet has advanced it.
@@ -236,26 +389,20 @@ pub enum Next {
 /// Across all resident treelets, not one at a time: a BLAS cut over several treelets
 /// held by one worker is then traversed in the order the single process traverses it,
 /// and a near subtree in the next treelet is not left waiting while a far one here is
-/// searched. (On the 0.5 GB terrain with one worker holding all 12 treelets, BVH
-/// traversal took 43 % more CPU than in the single process treelet by treelet, 26 %
-/// more this way: the rest is the cut into parts, docs/benchmarks.md.)
+/// searched; within a BLAS, the kernel crosses from one resident treelet's part into
+/// the next itself ([`crate::accel::PartSet`]).
 pub fn advance(
-    treelets: &[Option<LocalTreelet>],
+    treelets: &Resident,
     idx: &SceneIndex,
     ray: &mut RayMsg,
     scratch: &mut Scratch,
 ) -> Result<Next, DistError> {
-    let resident = |t: u32| treelets.get(t as usize).and_then(|t| t.as_ref());
     // The entries held here are taken out once; children found here that live elsewhere
     // go back to the ray, those that live here join the local list.
-    let Scratch {
-        local,
-        found,
-        remote,
-    } = scratch;
-    local.clear();
+    scratch.local.clear();
+    let local = &mut scratch.local;
     ray.entries.retain(|e| {
-        if resident(e.treelet).is_some() {
+        if treelets.get(e.treelet).is_some() {
             local.push(*e);
             false
         } else {
@@ -266,6 +413,67 @@ pub fn advance(
     // way are inserted in order (a ray entering many instances used to pay a scan of
     // all of them per entry).
     local.sort_unstable_by(|a, b| b.t.total_cmp(&a.t));
+    if drain(treelets, idx, ray, scratch)? {
+        return Ok(Next::Occluded);
+    }
+    Ok(next(ray))
+}
+
+/// Start `ray` where it was made: walk the top level (every worker has it) nearest
+/// first, traversing at once each instance whose BLAS root is resident and handing the
+/// others to the ray as entries, and say where it goes next.
+///
+/// At once, not collected first: the best hit found so far prunes the rest of the top
+/// level, as in the single process. (Collecting every instance along the ray first was
+/// 10 % of a worker's CPU on the 2M-triangle terrain with its 2,200 rocks, most of them
+/// behind the first hit.)
+pub fn begin(
+    treelets: &Resident,
+    idx: &SceneIndex,
+    ray: &mut RayMsg,
+    scratch: &mut Scratch,
+) -> Result<Next, DistError> {
+    let (o, d, tmax) = (ray.o, ray.d, ray.tmax);
+    let mut result: Result<bool, DistError> = Ok(false);
+    idx.walk_top(o, d, tmax, ray.shadow, &mut |mut e| {
+        if treelets.get(e.treelet).is_none() {
+            e.t = idx.entry_distance(e.inst, o, d, tmax);
+            ray.entries.push(e);
+            return None;
+        }
+        scratch.local.clear();
+        scratch.local.push(e);
+        match drain(treelets, idx, ray, scratch) {
+            // The best hit prunes the rest of the walk (ties resolve by instance).
+            Ok(false) if ray.shadow => None,
+            Ok(false) => ray.hit.map(|h| h.t.next_up()),
+            // Occluded or failed: stop the walk.
+            r => {
+                result = r;
+                Some(0.0)
+            }
+        }
+    });
+    if result? {
+        return Ok(Next::Occluded);
+    }
+    Ok(next(ray))
+}
+
+/// Traverse the local entries in `scratch.local` (farthest first) and the resident
+/// children they lead to, nearest first; true if a shadow ray is occluded.
+fn drain(
+    treelets: &Resident,
+    idx: &SceneIndex,
+    ray: &mut RayMsg,
+    scratch: &mut Scratch,
+) -> Result<bool, DistError> {
+    let Scratch {
+        local,
+        found,
+        remote,
+        deferred,
+    } = scratch;
     while let Some(e) = local.pop() {
         // Entries beyond the best hit cannot hold a closer one.
         if !ray.shadow
@@ -274,19 +482,20 @@ pub fn advance(
         {
             continue;
         }
-        let Some(tl) = resident(e.treelet) else {
+        let Some(tl) = treelets.get(e.treelet) else {
             continue; // taken only if resident
         };
         found.clear();
-        if tl.visit(idx, ray, e, remote, found)? {
-            return Ok(Next::Occluded);
+        if tl.visit(treelets, idx, ray, e, remote, found)? {
+            return Ok(true);
         }
+        *deferred += found.len() as u64;
         for mut f in found.drain(..) {
             // A search of a dozen ownership runs per BLAS (merged per treelet).
             f.treelet = idx
                 .owner(&f)
                 .ok_or_else(|| DistError::Record("a traversal entry has no treelet".into()))?;
-            if resident(f.treelet).is_some() {
+            if treelets.get(f.treelet).is_some() {
                 let at = local.partition_point(|x| x.t > f.t);
                 local.insert(at, f);
             } else {
@@ -294,6 +503,12 @@ pub fn advance(
             }
         }
     }
+    Ok(false)
+}
+
+/// Where a ray goes once nothing resident is left to traverse: entries beyond its hit
+/// dropped, the treelet of the nearest remaining one, or done.
+fn next(ray: &mut RayMsg) -> Next {
     if !ray.shadow
         && let Some(h) = &ray.hit
     {
@@ -301,8 +516,8 @@ pub fn advance(
         ray.entries.retain(|e| e.t <= t);
     }
     match SceneIndex::owner_of_nearest(&ray.entries) {
-        None => Ok(Next::Done),
-        Some(t) => Ok(Next::Treelet(t)),
+        None => Next::Done,
+        Some(t) => Next::Treelet(t),
     }
 }
 
@@ -499,15 +714,20 @@ impl LocalTreelet {
         })
     }
 
-    /// Visit one entry; true if a shadow ray is occluded.
+    /// Visit one entry, through every resident part of its BLAS; true if a shadow ray
+    /// is occluded.
     fn visit(
         &self,
+        res: &Resident,
         idx: &SceneIndex,
         ray: &mut RayMsg,
         e: Entry,
         remote: &mut Vec<(u32, f32)>,
         found: &mut Vec<Entry>,
     ) -> Result<bool, DistError> {
+        use crate::accel::{
+            set_closest, set_closest_filtered, set_occluded, set_occluded_filtered,
+        };
         let inst = idx.instances.get(e.inst as usize).ok_or_else(|| {
             DistError::Record(format!("instance {} of {}", e.inst, idx.instances.len()))
         })?;
@@ -522,18 +742,20 @@ impl LocalTreelet {
                 ))
             })?;
         let (o, d) = inst.to_object(ray.o, ray.d);
+        // The analytic shapes are this treelet's (the BLAS's root treelet); the
+        // triangles are those of every resident part.
         let blas = &lb.shapes;
-        let alpha = blas.has_alpha();
-        remote.clear();
-        let part = if e.node == NO_NODE {
-            None
-        } else {
-            let i = lb.parts.partition_point(|p| p.node_base() <= e.node);
-            i.checked_sub(1)
-                .map(|i| &lb.parts[i])
-                .filter(|p| p.part().contains(e.node))
+        let parts = res.blas(inst.blas);
+        let alpha = parts.alpha;
+        // An alpha test asks the share of the BLAS that holds the candidate.
+        let mut keeps = |q: u32, u: f32, v: f32| {
+            parts
+                .prim_holder(q)
+                .is_none_or(|b| b.tri_alpha_keeps(q, u, v, o, d))
         };
-        if e.node != NO_NODE && part.is_none() {
+        remote.clear();
+        let tris = e.node != NO_NODE;
+        if tris && parts.run(e.node).is_none_or(|r| r.2 != self.id) {
             return Err(DistError::Record(format!(
                 "node {} of BLAS {} is not in treelet {}",
                 e.node, inst.blas, self.id
@@ -547,14 +769,11 @@ impl LocalTreelet {
                 tmin: 0.0,
                 tmax: ray.tmax,
             };
-            if let Some(p) = part {
-                let p = p.part();
+            if tris {
                 let hit = if alpha {
-                    p.occluded_filtered(&tr, e.node, remote, &mut |q, u, v| {
-                        blas.tri_alpha_keeps(q, u, v, o, d)
-                    })
+                    set_occluded_filtered(&parts, &tr, e.node, remote, &mut keeps)
                 } else {
-                    p.occluded(&tr, e.node, remote)
+                    set_occluded(&parts, &tr, e.node, remote)
                 };
                 if hit {
                     return Ok(true);
@@ -571,7 +790,7 @@ impl LocalTreelet {
                     ray.tmax,
                 )
             };
-            if let Some(p) = part {
+            if tris {
                 let b = bound(ray);
                 let tr = TriRay {
                     origin: o,
@@ -579,24 +798,31 @@ impl LocalTreelet {
                     tmin: 0.0,
                     tmax: b.limit(),
                 };
-                let p = p.part();
                 let th = if alpha {
-                    p.closest_filtered(&tr, e.node, Some(b.tri_best()), remote, &mut |q, u, v| {
-                        blas.tri_alpha_keeps(q, u, v, o, d)
-                    })
+                    set_closest_filtered(
+                        &parts,
+                        &tr,
+                        e.node,
+                        Some(b.tri_best()),
+                        remote,
+                        &mut keeps,
+                    )
                 } else {
-                    p.closest(&tr, e.node, Some(b.tri_best()), remote)
+                    set_closest(&parts, &tr, e.node, Some(b.tri_best()), remote)
                 };
-                if let Some(h) = th {
+                if let Some(sh) = th {
+                    let holder = parts.treelet_of_part(sh.part).ok_or_else(|| {
+                        DistError::Record("a hit in a part no treelet holds".into())
+                    })?;
                     ray.hit = Some(HitRef {
-                        t: h.t,
+                        t: sh.hit.t,
                         inst: e.inst,
                         prim: PrimHit::Tri {
-                            prim: h.prim,
-                            b1: h.u,
-                            b2: h.v,
+                            prim: sh.hit.prim,
+                            b1: sh.hit.u,
+                            b2: sh.hit.v,
                         },
-                        treelet: self.id,
+                        treelet: holder.id,
                     });
                 }
             }

@@ -9,7 +9,7 @@ use super::records::{
 };
 use super::service::Service;
 use super::shading::ShadingData;
-use super::treelet::{LocalTreelet, Next, SceneIndex, Scratch, advance};
+use super::treelet::{LocalTreelet, Next, Resident, SceneIndex, Scratch, advance, begin};
 
 mod load;
 pub use load::Kept;
@@ -52,6 +52,10 @@ pub struct WorkerStats {
     pub shadow_rays: u64,
     /// Treelet visits (one per treelet a ray advanced through).
     pub treelet_visits: u64,
+    /// Subtree entries a traversal handed back to its ray (children in treelets not
+    /// resident here): each is a traversal started again later, here or elsewhere.
+    #[serde(default)]
+    pub entries_deferred: u64,
     /// Camera paths generated.
     pub paths_generated: u64,
     /// Paths that ended.
@@ -74,6 +78,11 @@ pub struct WorkerStats {
     pub ray_bag_bytes_out: u64,
     /// Uncompressed bytes of ray bags sent.
     pub ray_bag_raw_bytes_out: u64,
+    /// Ray records sent in bags per destination treelet (index: treelet id): in
+    /// profiling, where each worker hosts one treelet, the traffic between treelets that
+    /// the allocation keeps on one worker where it can.
+    #[serde(default)]
+    pub rays_to: Vec<u64>,
     /// Rays sent by kind: new (not yet started), mid-traversal, finished (to be shaded).
     pub rays_out_kind: [u64; 3],
     /// Uncompressed bytes of those rays by kind.
@@ -113,7 +122,7 @@ pub struct Worker {
     pub id: u32,
     services: BTreeSet<Service>,
     idx: Arc<SceneIndex>,
-    treelets: Vec<Option<LocalTreelet>>,
+    treelets: Resident,
     /// The blob names of the resident treelets that hold all their data (no alpha mask,
     /// no image copy): a later phase may take them as they are ([`Kept`]).
     plain: BTreeMap<u32, String>,
@@ -189,7 +198,7 @@ impl Worker {
     /// (the worker is done: it holds no treelet after).
     pub fn leave_treelets(&mut self, kept: &Kept) {
         for (t, name) in std::mem::take(&mut self.plain) {
-            if let Some(lt) = self.treelets.get_mut(t as usize).and_then(Option::take) {
+            if let Some(lt) = self.treelets.take(t) {
                 self.resident_bytes = self.resident_bytes.saturating_sub(lt.bytes);
                 kept.put(name, lt);
             }
@@ -198,7 +207,7 @@ impl Worker {
 
     #[inline]
     fn local(&self, t: u32) -> Option<&LocalTreelet> {
-        self.treelets.get(t as usize).and_then(|t| t.as_ref())
+        self.treelets.get(t)
     }
 
     /// The services hosted.
@@ -208,7 +217,7 @@ impl Worker {
 
     /// The treelets held resident.
     pub fn treelet_ids(&self) -> Vec<u32> {
-        self.treelets.iter().flatten().map(|t| t.id).collect()
+        self.treelets.iter().map(|t| t.id).collect()
     }
 
     /// The film (Accum workers).
@@ -362,6 +371,13 @@ impl Worker {
         let before = b.len();
         b.push(&r);
         if let Record::Ray(ray) = r {
+            if let Service::Trace(t) = dest {
+                let t = t as usize;
+                if self.stats.rays_to.len() <= t {
+                    self.stats.rays_to.resize(t + 1, 0);
+                }
+                self.stats.rays_to[t] += 1;
+            }
             let k = if ray.done {
                 2
             } else if ray.started {
@@ -508,34 +524,42 @@ impl Worker {
         // worker thread shares (3 % of the CPU of an 8-worker render on 2 cores).
         let idx = &*self.idx;
         loop {
-            let at = if ray.done {
-                match &ray.hit {
-                    Some(h) => h.treelet,
-                    None => return Err(DistError::Record("finished ray without a hit".into())),
-                }
-            } else if !ray.started {
-                // Every worker has the top level: a ray starts where it is made and goes
-                // straight to the treelet of the nearest instance it enters.
-                idx.start(ray.o, ray.d, ray.tmax, &mut ray.entries);
-                ray.started = true;
-                continue;
-            } else {
-                match SceneIndex::owner_of_nearest(&ray.entries) {
-                    Some(t) => t,
-                    None => {
-                        return self.finish(ray, out);
+            // Every worker has the top level: a ray starts where it is made, through the
+            // instances held here, and goes on to the treelet of the nearest instance it
+            // enters that is not.
+            let fresh = !ray.done && !ray.started;
+            if !fresh {
+                let at = if ray.done {
+                    match &ray.hit {
+                        Some(h) => h.treelet,
+                        None => {
+                            return Err(DistError::Record("finished ray without a hit".into()));
+                        }
                     }
+                } else {
+                    match SceneIndex::owner_of_nearest(&ray.entries) {
+                        Some(t) => t,
+                        None => return self.finish(ray, out),
+                    }
+                };
+                if self.local(at).is_none() {
+                    self.emit(Service::Trace(at), Record::Ray(ray), out);
+                    return Ok(());
                 }
-            };
-            if self.local(at).is_none() {
-                self.emit(Service::Trace(at), Record::Ray(ray), out);
-                return Ok(());
+                if ray.done {
+                    return self.shade_hit(at, ray, out);
+                }
             }
-            if ray.done {
-                return self.shade_hit(at, ray, out);
-            }
+            ray.started = true;
             self.stats.treelet_visits += 1;
-            match advance(&self.treelets, idx, &mut ray, &mut self.scratch)? {
+            let before = self.scratch.deferred();
+            let next = if fresh {
+                begin(&self.treelets, idx, &mut ray, &mut self.scratch)
+            } else {
+                advance(&self.treelets, idx, &mut ray, &mut self.scratch)
+            };
+            self.stats.entries_deferred += self.scratch.deferred() - before;
+            match next? {
                 Next::Occluded => {
                     self.spares.keep(ray);
                     return Ok(());

@@ -5,7 +5,7 @@ use super::{BagOutcome, Worker, WorkerStats};
 use crate::distributed::bag::Codec;
 use crate::distributed::service::Service;
 use crate::distributed::shading::{ShadingData, light_images};
-use crate::distributed::treelet::{LocalTreelet, SceneIndex, Scratch};
+use crate::distributed::treelet::{LocalTreelet, Resident, SceneIndex, Scratch};
 use crate::distributed::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::imageio::Image;
@@ -23,26 +23,26 @@ use std::sync::{Arc, Mutex};
 /// blob name, so a treelet is only ever taken by a worker of the scene it was cut from.
 /// Only self-contained treelets are kept (no alpha mask, no image copy: their loading
 /// also gathers images).
+///
+/// A kept treelet is shared, not handed over: the workers of one process that host the
+/// same treelet (the root treelet, on every embedded worker) hold one copy of its
+/// read-only geometry between them, where each used to load its own at the switch
+/// (0.04–1.4 s per worker on the 0.5 GB terrain).
 #[derive(Default)]
-pub struct Kept(Mutex<HashMap<String, Vec<LocalTreelet>>>);
+pub struct Kept(Mutex<HashMap<String, Arc<LocalTreelet>>>);
 
 impl Kept {
-    /// Keep `t`, loaded from blob `name`.
-    pub fn put(&self, name: String, t: LocalTreelet) {
+    /// Keep `t`, loaded from blob `name` (a treelet already kept under that name stays).
+    pub fn put(&self, name: String, t: Arc<LocalTreelet>) {
         if let Ok(mut m) = self.0.lock() {
-            m.entry(name).or_default().push(t);
+            m.entry(name).or_insert(t);
         }
     }
 
-    /// Take a treelet loaded from blob `name`, if one is kept.
-    pub fn take(&self, name: &str) -> Option<LocalTreelet> {
-        let mut m = self.0.lock().ok()?;
-        let v = m.get_mut(name)?;
-        let t = v.pop();
-        if v.is_empty() {
-            m.remove(name);
-        }
-        t
+    /// A treelet loaded from blob `name`, if one is kept (shared with whoever else
+    /// takes it).
+    pub fn take(&self, name: &str) -> Option<Arc<LocalTreelet>> {
+        self.0.lock().ok()?.get(name).cloned()
     }
 
     /// Drop every kept treelet whose blob is not in `wanted` (before loading a phase that
@@ -57,7 +57,7 @@ impl Kept {
     pub fn bytes(&self) -> u64 {
         self.0
             .lock()
-            .map(|m| m.values().flatten().map(|t| t.bytes).sum())
+            .map(|m| m.values().map(|t| t.bytes).sum())
             .unwrap_or(0)
     }
 }
@@ -86,7 +86,7 @@ impl Worker {
         // never holds more than one blob besides its resident data (what lets a memory
         // budget hold). Only a treelet with alpha-masked geometry waits for the images.
         let mut wanted: BTreeSet<u32> = BTreeSet::new();
-        let mut loaded: Vec<LocalTreelet> = Vec::new();
+        let mut loaded: Vec<Arc<LocalTreelet>> = Vec::new();
         let mut deferred: Vec<TreeletView> = Vec::new();
         let mut copied: Vec<(String, Vec<ImageRec>, Vec<f32>)> = Vec::new();
         let mut plain: BTreeMap<u32, String> = BTreeMap::new();
@@ -143,7 +143,11 @@ impl Worker {
                     plain.insert(t, spec.blob.clone());
                 }
                 if alphas.is_empty() {
-                    loaded.push(LocalTreelet::load(&v, m, &mut Resolver::new(m, &[]))?);
+                    loaded.push(Arc::new(LocalTreelet::load(
+                        &v,
+                        m,
+                        &mut Resolver::new(m, &[]),
+                    )?));
                 } else {
                     deferred.push(v);
                 }
@@ -220,10 +224,11 @@ impl Worker {
         {
             let mut res = Resolver::new(m, &images);
             for v in deferred {
-                loaded.push(LocalTreelet::load(&v, m, &mut res)?);
+                loaded.push(Arc::new(LocalTreelet::load(&v, m, &mut res)?));
             }
         }
-        let mut treelets: Vec<Option<LocalTreelet>> = (0..m.treelets.len()).map(|_| None).collect();
+        let mut treelets: Vec<Option<Arc<LocalTreelet>>> =
+            (0..m.treelets.len()).map(|_| None).collect();
         for t in loaded {
             resident_bytes += t.bytes;
             let id = t.id as usize;
@@ -244,7 +249,7 @@ impl Worker {
             hosted,
             services,
             idx,
-            treelets,
+            treelets: Resident::new(treelets, m.blases.len()),
             plain,
             kept_treelets,
             shading,
