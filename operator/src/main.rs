@@ -69,6 +69,11 @@ enum Command {
         /// Directory for worker logs (default: inherited stderr).
         #[arg(long)]
         log_dir: Option<PathBuf>,
+        /// Where a running job keeps its token and shards, so that this command started
+        /// again after being killed continues the job (default: `$XDG_STATE_HOME/rayfarm`,
+        /// else `~/.local/state/rayfarm`).
+        #[arg(long, env = "RAYFARM_STATE_DIR")]
+        state_dir: Option<PathBuf>,
     },
     /// Delete every RenderJob (of `--namespaces`, default all) and wait until each is gone:
     /// the chart's pre-delete hook runs it while the operator still runs, so that
@@ -135,6 +140,7 @@ async fn run(cli: Cli) -> Result<()> {
             job,
             worker,
             log_dir,
+            state_dir,
         } => {
             let text = std::fs::read_to_string(&job)
                 .with_context(|| format!("reading {}", job.display()))?;
@@ -144,9 +150,27 @@ async fn run(cli: Cli) -> Result<()> {
                 Some(w) => w,
                 None => std::env::current_exe()?.with_file_name("rayfarm-worker"),
             };
+            let state_dir = state_dir
+                .or_else(|| {
+                    std::env::var_os("XDG_STATE_HOME").map(|d| PathBuf::from(d).join("rayfarm"))
+                })
+                .or_else(|| {
+                    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state/rayfarm"))
+                })
+                .context("no --state-dir, and neither XDG_STATE_HOME nor HOME is set")?;
+            let file = state_dir.join(format!(
+                "{}-{}.json",
+                rj.metadata.namespace.as_deref().unwrap_or("local"),
+                rj.metadata.name.as_deref().unwrap_or("job")
+            ));
+            let platform = rayfarm_operator::platform::local::LocalPlatform::new(
+                vec![worker.into()],
+                log_dir.clone(),
+            )
+            .with_state_file(file.clone())
+            .with_context(|| format!("the job's state file {}", file.display()))?;
             let (st, _) =
-                rayfarm_operator::platform::local::run_local(rj, vec![worker.into()], log_dir)
-                    .await?;
+                rayfarm_operator::platform::local::run_local_with(rj, platform, log_dir).await?;
             match st.phase.as_deref() {
                 Some("Succeeded") => {
                     println!("{}", st.output_url.unwrap_or_default());

@@ -520,8 +520,11 @@ async fn start<P: Platform, O: Orchestrators>(
     let p = &ctx.platform;
     let spec = &rj.spec;
     let phase = st.phase.clone().unwrap_or_default();
-    if st.phase.is_none() || phase == "Suspended" || phase == "Profiling" || phase == "Rendering" {
-        // A job without a runtime (new, resumed, or the operator restarted) starts over.
+    // A job running without a runtime here: the operator restarted (or another
+    // replica led before). Its shards, token and workers are still there, and its
+    // orchestrator continues the render from the journal on the shards.
+    let restarted = phase == "Profiling" || phase == "Rendering";
+    if st.phase.is_none() || phase == "Suspended" {
         st.start_time.get_or_insert_with(now);
         st.allocation = None;
         set_phase(p, job, st, "Pending", "creating the ray-queue shards").await?;
@@ -582,8 +585,11 @@ async fn start<P: Platform, O: Orchestrators>(
         stall_after: Duration::from_secs(600),
         adopt: false,
         replicate_root: true,
+        durable: true,
     };
     let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
+    // Continued from a journal, the render phase has its allocation already.
+    let resumed = rt.allocation().map(|a| allocation_status(&a));
     let mut run = Running {
         rt: Arc::from(rt),
         port,
@@ -592,7 +598,7 @@ async fn start<P: Platform, O: Orchestrators>(
             replicas: spec.workers,
         },
         applied: false,
-        allocation: None,
+        allocation: resumed.clone(),
         last: (Instant::now(), 0),
         rate: 0.0,
         output: None,
@@ -603,6 +609,29 @@ async fn start<P: Platform, O: Orchestrators>(
     // reconcile, with this orchestrator.
     ctx.put_job(&job.uid, run.clone());
     apply_pool(rj, job, ctx, &mut run).await?;
+    if restarted {
+        let msg = match &resumed {
+            Some(a) => format!(
+                "the operator restarted: the render continues from the job's journal on its shards ({})",
+                a.summary
+            ),
+            None => "the operator restarted before the render phase was journaled: profiling again"
+                .into(),
+        };
+        ctx.platform.event(job, false, "Resumed", &msg).await;
+    }
+    if let Some(a) = resumed {
+        st.allocation = Some(a);
+        set_phase(
+            p,
+            job,
+            st,
+            "Rendering",
+            "rendering (continued after a restart)",
+        )
+        .await?;
+        return Ok(Next::Requeue(ctx.config.poll));
+    }
     set_phase(
         p,
         job,
@@ -843,14 +872,7 @@ async fn running<P: Platform, O: Orchestrators>(
         && let Some(a) = run.rt.allocation()
     {
         // Profiling → Rendering: the same workers, their services per the allocation.
-        run.allocation = Some(AllocationStatus {
-            summary: a.summary(),
-            per_service: a
-                .per_service
-                .iter()
-                .map(|(s, n)| (s.to_string(), *n))
-                .collect(),
-        });
+        run.allocation = Some(allocation_status(&a));
         ctx.put_job(&job.uid, run.clone());
     }
     if !run.applied || ctx.platform.pool_missing(job, &run.pool) {
@@ -893,6 +915,18 @@ async fn running<P: Platform, O: Orchestrators>(
         ctx.platform.patch_status(job, st).await?;
     }
     Ok(Next::Requeue(ctx.config.poll))
+}
+
+/// An allocation as the status shows it.
+fn allocation_status(a: &rayfarm_render::distributed::allocate::Allocation) -> AllocationStatus {
+    AllocationStatus {
+        summary: a.summary(),
+        per_service: a
+            .per_service
+            .iter()
+            .map(|(s, n)| (s.to_string(), *n))
+            .collect(),
+    }
 }
 
 /// The storage credentials Secret of `spec`.

@@ -90,9 +90,11 @@ impl Default for LocalOptions {
     }
 }
 
-/// A `redis-server` child on a loopback port, killed on drop.
+/// A `redis-server` on a loopback port, killed on drop: a child of this process, or one
+/// adopted from a process that died (`rayfarm-operator local` started again).
 pub struct RedisServer {
-    child: Child,
+    child: Option<Child>,
+    pid: u32,
     /// Its URL (with the password).
     pub url: String,
     /// Its port.
@@ -137,7 +139,8 @@ impl RedisServer {
                 }
                 if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
                     return Ok(RedisServer {
-                        child,
+                        pid: child.id(),
+                        child: Some(child),
                         url: format!("redis://:{password}@127.0.0.1:{port}/"),
                         port,
                     });
@@ -153,16 +156,62 @@ impl RedisServer {
         Err(LocalError::Redis(last))
     }
 
-    /// The child's pid.
+    /// Adopt the `redis-server` `pid` listening on loopback `port` with `password` (left
+    /// by a process that died): `None` unless that pid is a live `redis-server` and the
+    /// port answers.
+    pub fn adopt(pid: u32, port: u16, password: &str) -> Option<RedisServer> {
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        let exe = cmd.split(|&b| b == 0).next().unwrap_or_default();
+        if !String::from_utf8_lossy(exe).contains("redis-server") || !alive(pid) {
+            return None;
+        }
+        std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+        Some(RedisServer {
+            child: None,
+            pid,
+            url: format!("redis://:{password}@127.0.0.1:{port}/"),
+            port,
+        })
+    }
+
+    /// Its pid.
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.pid
+    }
+}
+
+/// Whether `pid` runs (exists and is no zombie).
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command's closing parenthesis.
+        Ok(st) => st
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X"),
+        Err(_) => false,
+    }
+}
+
+/// SIGKILL `pid`, which is not a child of this process, and wait (up to 5 s) until it
+/// no longer runs.
+pub fn kill_adopted(pid: u32) {
+    // SAFETY: kill(2) with a plain pid and signal.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let start = Instant::now();
+    while alive(pid) && start.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(10));
     }
 }
 
 impl Drop for RedisServer {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        match self.child.as_mut() {
+            Some(c) => {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+            None => kill_adopted(self.pid),
+        }
     }
 }
 
@@ -329,6 +378,7 @@ impl Cluster {
             stall_after: opts.stall_after,
             adopt: true,
             replicate_root: true,
+            durable: false,
         };
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let (handle, shards) = rt.block_on(async {

@@ -2,6 +2,7 @@
 //! watchdog that declares silent workers dead, checks the shards and fails a stalled job.
 
 use crate::job::{Stage, State};
+use crate::journal::{self, Writer};
 pub use crate::plan::Departure;
 use crate::plan::{JobPlan, JobResult, Progress};
 use rayfarm_proto::TOKEN_HEADER;
@@ -37,6 +38,7 @@ struct Svc {
     state: Arc<Mutex<State>>,
     changed: Arc<Notify>,
     shards: Shards,
+    journal: Option<Arc<Writer>>,
 }
 
 fn lock(s: &Mutex<State>) -> Result<std::sync::MutexGuard<'_, State>, Status> {
@@ -95,7 +97,17 @@ impl Api for Svc {
     async fn ack(&self, r: Request<AckRequest>) -> Result<Response<AckReply>, Status> {
         let r = r.into_inner();
         let (worker, bags, produced) = (r.worker_id, r.bags.len(), r.produced.len());
-        let accepted = self.with(|s| s.ack(r))?;
+        let (accepted, durable_at) = self.with(|s| {
+            let a = s.ack(r);
+            (a, s.durable_at.take())
+        })?;
+        // Answered once the journal holds it: the worker deletes the bags it consumed.
+        if let (true, Some(seq), Some(j)) = (accepted, durable_at, &self.journal)
+            && let Err(e) = j.written(seq).await
+        {
+            self.with(|s| s.fail(e.clone()))?;
+            return Err(Status::unavailable(e));
+        }
         tracing::debug!(worker, bags, produced, accepted, "ack");
         Ok(Response::new(AckReply { accepted }))
     }
@@ -170,6 +182,9 @@ pub enum OrchestratorError {
     /// The ray-queue shards could not be reached.
     #[error("connecting to the ray-queue shards: {0}")]
     Shards(#[from] rayfarm_proto::shards::ShardError),
+    /// The job's journal on the shards could not be read.
+    #[error(transparent)]
+    Journal(#[from] crate::journal::JournalError),
     /// The gRPC port could not be bound (another job, or a leftover server, holds it).
     #[error("binding the orchestrator to {addr}: {source}")]
     Bind {
@@ -223,12 +238,24 @@ pub async fn start_with_metrics(
     };
     let shards = Shards::connect(&plan.shards, Duration::from_secs(5)).await?;
     let token = plan.token.clone();
-    let state = Arc::new(Mutex::new(State::new(plan, metrics)));
+    let durable = plan.durable;
+    let fingerprint = journal::fingerprint(&plan.manifest);
+    let mut state = State::new(plan, metrics);
+    let journal = if durable {
+        let (resume, epoch) = journal::load(&shards, fingerprint).await?;
+        let (writer, outbox) = Writer::spawn(shards.clone());
+        state.set_journal(outbox, epoch, resume);
+        Some(Arc::new(writer))
+    } else {
+        None
+    };
+    let state = Arc::new(Mutex::new(state));
     let changed = Arc::new(Notify::new());
     let svc = Svc {
         state: state.clone(),
         changed: changed.clone(),
         shards: shards.clone(),
+        journal: journal.clone(),
     };
     let check = move |r: Request<()>| -> Result<Request<()>, Status> {
         match r.metadata().get(TOKEN_HEADER).and_then(|v| v.to_str().ok()) {
@@ -270,13 +297,13 @@ pub async fn start_with_metrics(
         addr: bound,
         metrics_addr,
     };
-    tokio::spawn(watchdog(h.clone(), shards));
+    tokio::spawn(watchdog(h.clone(), shards, journal));
     Ok(h)
 }
 
 /// Declare silent workers dead, fail the job when a shard stops answering or nothing
 /// moves for too long.
-async fn watchdog(h: Handle, shards: Shards) {
+async fn watchdog(h: Handle, shards: Shards, journal: Option<Arc<Writer>>) {
     let mut last_ping = Instant::now();
     loop {
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -306,6 +333,9 @@ async fn watchdog(h: Handle, shards: Shards) {
                 .collect();
             for (id, why) in dead {
                 s.remove(id, &format!("{DECLARED_DEAD}{why}"), false);
+            }
+            if let Some(e) = journal.as_ref().and_then(|j| j.failure()) {
+                s.fail(e);
             }
             let stall = s.plan.stall_after;
             if s.last_progress.elapsed() > stall {

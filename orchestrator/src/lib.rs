@@ -8,6 +8,7 @@
 pub mod cluster;
 pub mod grpc;
 pub mod job;
+pub mod journal;
 pub mod plan;
 
 pub use grpc::{Handle, OrchestratorError, start};

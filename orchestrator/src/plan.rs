@@ -51,6 +51,10 @@ pub struct JobPlan {
     /// start where they are made
     /// ([`rayfarm_render::distributed::allocate::allocate_with_everywhere`]).
     pub replicate_root: bool,
+    /// Keep the render phase's state on the shards ([`crate::journal`]) so that an
+    /// orchestrator started again on the same shards continues it (the operator's jobs;
+    /// a `--processes` render's shards end with it).
+    pub durable: bool,
 }
 
 /// What one phase (profiling or final) produced.

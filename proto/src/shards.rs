@@ -256,6 +256,43 @@ impl Shards {
             })
     }
 
+    /// Run `pipe` on shard `shard` (as one `MULTI`/`EXEC` when it was built atomic):
+    /// the orchestrator's journal writes go through here, in order, on one connection.
+    pub async fn run_pipe(&self, shard: usize, pipe: &redis::Pipeline) -> Result<(), ShardError> {
+        let mut c = self.conn(shard)?;
+        self.timed(shard, pipe.query_async::<()>(&mut c)).await
+    }
+
+    /// Every element of the list `key` on shard `shard`, read in chunks.
+    pub async fn read_list(&self, shard: usize, key: &str) -> Result<Vec<Vec<u8>>, ShardError> {
+        const CHUNK: isize = 4096;
+        let mut c = self.conn(shard)?;
+        let mut out = Vec::new();
+        loop {
+            let start = out.len() as isize;
+            let part: Vec<Vec<u8>> = self
+                .timed(shard, c.lrange(key, start, start + CHUNK - 1))
+                .await?;
+            let n = part.len();
+            out.extend(part);
+            if (n as isize) < CHUNK {
+                return Ok(out);
+            }
+        }
+    }
+
+    /// Increment the counter `key` on shard `shard`; its new value.
+    pub async fn incr(&self, shard: usize, key: &str) -> Result<u64, ShardError> {
+        let mut c = self.conn(shard)?;
+        self.timed(shard, c.incr(key, 1u64)).await
+    }
+
+    /// Delete `keys` on shard `shard`.
+    pub async fn delete_keys(&self, shard: usize, keys: &[&str]) -> Result<(), ShardError> {
+        let mut c = self.conn(shard)?;
+        self.timed(shard, c.del::<_, ()>(keys)).await
+    }
+
     /// Check that every shard answers and is still the server it was at the first
     /// check (same `run_id`): names the first that does not answer, or that restarted
     /// (the connection reconnects by itself, so a restarted shard would otherwise look

@@ -76,6 +76,10 @@ type Client = OrchestratorClient<InterceptedService<Channel, Auth>>;
 const CALL_TIMEOUT: Duration = Duration::from_secs(30);
 /// Bags processed together (one acknowledgement).
 const BATCH_BAGS: usize = 256;
+/// Camera bags processed together: each starts a tile's paths at every sample (16×16
+/// pixels × spp), so this bounds the work of one batch — what a crash of this worker
+/// or of the orchestrator costs — and hands the tiles out in small steps.
+const BATCH_CAMERA: usize = 4;
 /// Payload bytes processed together.
 const BATCH_BYTES: u64 = 16 << 20;
 /// A batch smaller than this waits up to [`LINGER`] for more bags.
@@ -83,12 +87,26 @@ const LINGER_BYTES: u64 = 256 << 10;
 /// How long a small batch waits.
 const LINGER: Duration = Duration::from_millis(3);
 
+/// The orchestrator went away (its process ended, its connection broke, it stopped
+/// answering): the worker registers again with the one that takes its place.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct LostOrchestrator(String);
+
 async fn call<T>(
     what: &str,
     f: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
 ) -> Result<T> {
     match tokio::time::timeout(CALL_TIMEOUT, f).await {
         Ok(Ok(r)) => Ok(r.into_inner()),
+        Ok(Err(s))
+            if matches!(
+                s.code(),
+                tonic::Code::Unavailable | tonic::Code::Cancelled | tonic::Code::Unknown
+            ) =>
+        {
+            Err(LostOrchestrator(format!("{what}: {} ({:?})", s.message(), s.code())).into())
+        }
         Ok(Err(s)) if s.code() == tonic::Code::Unauthenticated => {
             bail!(
                 "{what}: the orchestrator refused this worker: {}",
@@ -96,7 +114,10 @@ async fn call<T>(
             )
         }
         Ok(Err(s)) => bail!("{what}: {} ({:?})", s.message(), s.code()),
-        Err(_) => bail!("{what}: no answer from the orchestrator within {CALL_TIMEOUT:?}"),
+        Err(_) => Err(LostOrchestrator(format!(
+            "{what}: no answer from the orchestrator within {CALL_TIMEOUT:?}"
+        ))
+        .into()),
     }
 }
 
@@ -133,6 +154,31 @@ async fn connect(cfg: &Config) -> Result<Client> {
         cfg.orchestrator,
         cfg.connect_timeout
     )
+}
+
+/// Why a session's background task ended it.
+enum Gone {
+    /// The orchestrator no longer knows this worker: it must exit.
+    Dead(String),
+    /// The orchestrator went away.
+    Lost(String),
+}
+
+/// Tasks aborted when the session that started them ends.
+struct Tasks(Vec<tokio::task::JoinHandle<()>>);
+
+impl Tasks {
+    fn push(&mut self, t: tokio::task::JoinHandle<()>) {
+        self.0.push(t);
+    }
+}
+
+impl Drop for Tasks {
+    fn drop(&mut self) {
+        for t in &self.0 {
+            t.abort();
+        }
+    }
 }
 
 /// The counters a heartbeat carries, updated after every batch.
@@ -180,8 +226,46 @@ pub async fn run(cfg: Config) -> Result<()> {
     result
 }
 
-/// Register, then serve the job's phases until it ends or this worker must stop.
+/// How a session with one orchestrator ended, when not with an error.
+enum Ended {
+    /// Stopped, or left on SIGTERM: the worker's work is over.
+    Done,
+    /// The orchestrator went away; the phase the worker was in (its treelets are kept
+    /// for the next session).
+    Lost(String, Option<Phase>),
+}
+
+/// Serve the job, one session per orchestrator: when the orchestrator goes away (the
+/// operator restarted, its pod was rescheduled), register again with the one that
+/// takes over — it continues the job from its journal — keeping the loaded treelets.
 async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) -> Result<()> {
+    let mut left = None;
+    loop {
+        match session(&cfg, metrics_addr, scope, left.take()).await? {
+            Ended::Done => return Ok(()),
+            Ended::Lost(why, phase) => {
+                tracing::warn!("{why}: registering again (for {:?})", cfg.connect_timeout);
+                // Nothing of the old session's phase is trusted (the new orchestrator
+                // may redo bags whose acknowledgement the old one never recorded), only
+                // its treelets: it is another job to `start_phase`.
+                left = phase.map(|mut p| {
+                    p.job.job_id = 0;
+                    p
+                });
+            }
+        }
+    }
+}
+
+/// Register, then serve the job's phases until it ends, this worker must stop, or the
+/// orchestrator goes away.
+async fn session(
+    cfg: &Config,
+    metrics_addr: std::net::SocketAddr,
+    scope: &Scope,
+    left: Option<Phase>,
+) -> Result<Ended> {
+    let cfg = cfg.clone();
     let mut client = connect(&cfg).await?;
     let reg = call(
         "register",
@@ -209,14 +293,16 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
     // Heartbeats run beside the work (loading a large treelet takes a while).
     let counters = Arc::new(Counters::default());
     let dead = Arc::new(AtomicBool::new(false));
-    let (fatal_tx, mut fatal_rx) = mpsc::unbounded_channel::<String>();
+    let (fatal_tx, mut fatal_rx) = mpsc::unbounded_channel::<Gone>();
+    // The session's tasks end with it.
+    let mut tasks = Tasks(Vec::new());
     {
         let mut c = client.clone();
         let counters = counters.clone();
         let dead = dead.clone();
         let period = Duration::from_millis(reg.heartbeat_ms.max(50) as u64);
         let fatal = fatal_tx.clone();
-        tokio::spawn(async move {
+        tasks.push(tokio::spawn(async move {
             let mut failing_since: Option<Instant> = None;
             loop {
                 tokio::time::sleep(period).await;
@@ -235,24 +321,24 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
                     Ok(Ok(r)) if r.get_ref().known => failing_since = None,
                     Ok(Ok(_)) => {
                         dead.store(true, Ordering::SeqCst);
-                        let _ = fatal.send(format!(
+                        let _ = fatal.send(Gone::Dead(format!(
                             "worker {id}: the orchestrator declared this worker dead"
-                        ));
+                        )));
                         return;
                     }
                     _ => {
                         let since = *failing_since.get_or_insert_with(Instant::now);
                         if since.elapsed() > period * 40 {
-                            let _ = fatal.send(format!(
+                            let _ = fatal.send(Gone::Lost(format!(
                                 "worker {id}: lost the orchestrator (no heartbeat answered for {:?})",
                                 since.elapsed()
-                            ));
+                            )));
                             return;
                         }
                     }
                 }
             }
-        });
+        }));
     }
 
     // The assignment stream, read into a channel so batches can be gathered.
@@ -267,7 +353,7 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
     let (tx, mut rx) = mpsc::unbounded_channel::<Assignment>();
     {
         let fatal = fatal_tx.clone();
-        tokio::spawn(async move {
+        tasks.push(tokio::spawn(async move {
             loop {
                 match stream.message().await {
                     Ok(Some(a)) => {
@@ -276,57 +362,77 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
                         }
                     }
                     Ok(None) => {
-                        let _ = fatal.send(format!(
+                        let _ = fatal.send(Gone::Lost(format!(
                             "worker {id}: the orchestrator closed the assignment stream"
-                        ));
+                        )));
                         return;
                     }
                     Err(e) => {
-                        let _ =
-                            fatal.send(format!("worker {id}: assignment stream: {}", e.message()));
+                        let _ = fatal.send(Gone::Lost(format!(
+                            "worker {id}: assignment stream: {}",
+                            e.message()
+                        )));
                         return;
                     }
                 }
             }
-        });
+        }));
     }
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("installing the SIGTERM handler")?;
 
-    // A registering worker gets its services with the first reconfiguration.
+    // A registering worker gets its services with the first reconfiguration (keeping
+    // the treelets of the session before, if any, that it still needs).
     let mut phase = if job.job_id == 0 {
-        None
+        left
     } else {
-        Some(start_phase(&cfg, id, job, None, &counters).await?)
+        Some(start_phase(&cfg, id, job, left, &counters).await?)
     };
     let mut pending: Option<Assignment> = None;
+    // An error of a call that means the orchestrator went away ends the session.
+    macro_rules! lost {
+        ($e:expr) => {
+            match $e {
+                Ok(v) => v,
+                Err(e) if e.downcast_ref::<LostOrchestrator>().is_some() => {
+                    return Ok(Ended::Lost(format!("worker {id}: {e}"), phase));
+                }
+                Err(e) => return Err(e),
+            }
+        };
+    }
     loop {
         let next = match pending.take() {
             Some(a) => a,
             None => tokio::select! {
                 a = rx.recv() => match a {
                     Some(a) => a,
-                    None => bail!("worker {id}: the assignment stream ended"),
+                    None => return Ok(Ended::Lost(format!("worker {id}: the assignment stream ended"), phase)),
                 },
-                msg = fatal_rx.recv() => bail!("{}", msg.unwrap_or_else(|| "worker stopped".into())),
+                msg = fatal_rx.recv() => match msg {
+                    Some(Gone::Lost(why)) => return Ok(Ended::Lost(why, phase)),
+                    Some(Gone::Dead(why)) => bail!("{why}"),
+                    None => bail!("worker {id}: stopped"),
+                },
                 _ = sigterm.recv() => {
                     tracing::info!(worker = id, "SIGTERM: handing back and leaving");
                     if let Some(p) = phase.as_mut() {
                         commit(&mut client, id, p, "drain").await?;
                     }
                     call("leave", client.leave(LeaveRequest { worker_id: id, reason: "SIGTERM".into() })).await?;
-                    return Ok(());
+                    return Ok(Ended::Done);
                 }
             },
         };
         match next.kind {
             Some(assignment::Kind::Bag(first)) => {
                 let Some(p) = phase.as_mut() else { continue };
+                let mut cameras = usize::from(!first.inline.is_empty());
                 let mut batch = vec![first];
                 let mut bytes = batch[0].bytes;
                 // A small batch waits a moment for more: fewer, larger output bags.
                 let linger_until = tokio::time::Instant::now() + LINGER;
-                while batch.len() < BATCH_BAGS && bytes < BATCH_BYTES {
+                while batch.len() < BATCH_BAGS && bytes < BATCH_BYTES && cameras < BATCH_CAMERA {
                     let next = match rx.try_recv() {
                         Ok(a) => Some(a),
                         Err(_) if bytes < LINGER_BYTES => {
@@ -342,6 +448,7 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
                             kind: Some(assignment::Kind::Bag(b)),
                         }) => {
                             bytes += b.bytes;
+                            cameras += usize::from(!b.inline.is_empty());
                             batch.push(b);
                         }
                         Some(other) => {
@@ -351,7 +458,8 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
                         None => break,
                     }
                 }
-                process_batch(&mut client, id, p, batch, scope, &counters).await?;
+                let r = process_batch(&mut client, id, p, batch, scope, &counters).await;
+                lost!(r);
                 if dead.load(Ordering::SeqCst) {
                     bail!("worker {id}: declared dead by the orchestrator");
                 }
@@ -361,12 +469,13 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
             }
             Some(assignment::Kind::CommitFilm(_)) => {
                 if let Some(p) = phase.as_mut() {
-                    commit(&mut client, id, p, "commit").await?;
+                    let r = commit(&mut client, id, p, "commit").await;
+                    lost!(r);
                 }
             }
             Some(assignment::Kind::Stop(s)) => {
                 tracing::info!(worker = id, reason = %s.reason, "stopping");
-                return Ok(());
+                return Ok(Ended::Done);
             }
             None => {}
         }

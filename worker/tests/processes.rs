@@ -76,6 +76,7 @@ fn a_shut_down_orchestrator_releases_its_port_for_the_next_job() {
         worker_memory: None,
         adopt: true,
         replicate_root: true,
+        durable: false,
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
     let any: SocketAddr = "127.0.0.1:0".parse().unwrap();

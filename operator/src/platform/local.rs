@@ -2,11 +2,19 @@
 //! RenderJob on this machine. Shards are `redis-server` children, the worker pool is a
 //! set of worker processes restarted when they die (as a Deployment would), the status
 //! lives in memory, events go to stderr.
+//!
+//! With a state file ([`LocalPlatform::with_state_file`]) the job outlives this
+//! process: the file holds the job's token and its shards' pids and ports, so the same
+//! command started again (after a SIGKILL, an OOM kill) adopts the shards — and the
+//! journal on them, from which the orchestrator continues the render — and stops what
+//! the dead run left (its workers). The file goes when the job ends.
 
 use super::{JobRef, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::{Ctx, InProcess, Next, OperatorConfig, reconcile};
 use rayfarm_orchestrator::cluster::{LocalError, RedisServer, reap_pid, spawn_worker_process};
+use rayfarm_orchestrator::cluster::{alive, kill_adopted};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -20,8 +28,25 @@ struct Pools {
     next: u32,
 }
 
+/// What a running job keeps on disk (see the module's doc).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Saved {
+    /// The RenderJob's uid in this run.
+    pub uid: String,
+    /// The job token (the shards' password).
+    pub token: String,
+    /// The shards: pid and port of each `redis-server`.
+    pub shards: Vec<(u32, u16)>,
+    /// Pids of the worker processes.
+    pub workers: Vec<u32>,
+    /// The RenderJob's status as last patched.
+    pub status: Option<RenderJobStatus>,
+}
+
 /// This machine as a [`Platform`].
 pub struct LocalPlatform {
+    state_file: Option<PathBuf>,
+    saved: Mutex<Saved>,
     worker_command: Vec<OsString>,
     log_dir: Option<PathBuf>,
     token: Mutex<Option<String>>,
@@ -41,6 +66,8 @@ impl LocalPlatform {
     /// A platform starting workers with `worker_command` (logs in `log_dir`).
     pub fn new(worker_command: Vec<OsString>, log_dir: Option<PathBuf>) -> LocalPlatform {
         LocalPlatform {
+            state_file: None,
+            saved: Mutex::new(Saved::default()),
             worker_command,
             log_dir,
             token: Mutex::new(None),
@@ -53,6 +80,77 @@ impl LocalPlatform {
             status: Mutex::new(RenderJobStatus::default()),
             failures: Mutex::new(Vec::new()),
             events: Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Keep the job's runtime in `path` (and adopt what a previous run left there):
+    /// the workers of a dead run are stopped now; its token and shards are taken over
+    /// when the reconciler asks for them.
+    pub fn with_state_file(mut self, path: PathBuf) -> Result<LocalPlatform, PlatformError> {
+        let saved = match std::fs::read(&path) {
+            Ok(b) => serde_json::from_slice::<Saved>(&b).map_err(|e| {
+                PlatformError::Local(format!(
+                    "{}: {e} (delete it to start the job afresh)",
+                    path.display()
+                ))
+            })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Saved::default(),
+            Err(e) => {
+                return Err(PlatformError::Local(format!("{}: {e}", path.display())));
+            }
+        };
+        let exe = self
+            .worker_command
+            .first()
+            .and_then(|c| std::path::Path::new(c).file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        for &pid in &saved.workers {
+            let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            if alive(pid) && !exe.is_empty() && String::from_utf8_lossy(&cmd).contains(&exe) {
+                tracing::info!(pid, "stopping a worker of the previous run");
+                kill_adopted(pid);
+            }
+        }
+        self.status = Mutex::new(saved.status.clone().unwrap_or_default());
+        self.saved = Mutex::new(Saved {
+            workers: Vec::new(),
+            ..saved
+        });
+        self.state_file = Some(path);
+        self.save();
+        Ok(self)
+    }
+
+    /// The saved runtime (the uid a previous run gave the job, its token and shards).
+    pub fn saved(&self) -> Saved {
+        self.saved.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// Change the saved runtime and write it (atomically: a kill mid-write leaves the
+    /// previous file).
+    fn update(&self, f: impl FnOnce(&mut Saved)) {
+        if let Ok(mut s) = self.saved.lock() {
+            f(&mut s);
+        }
+        self.save();
+    }
+
+    fn save(&self) {
+        let Some(path) = &self.state_file else { return };
+        let Ok(s) = self.saved.lock().map(|s| s.clone()) else {
+            return;
+        };
+        let tmp = path.with_extension("tmp");
+        let write = || -> std::io::Result<()> {
+            if let Some(d) = path.parent() {
+                std::fs::create_dir_all(d)?;
+            }
+            std::fs::write(&tmp, serde_json::to_vec_pretty(&s).unwrap_or_default())?;
+            std::fs::rename(&tmp, path)
+        };
+        if let Err(e) = write() {
+            tracing::warn!(file = %path.display(), error = %e, "cannot save the job's state");
         }
     }
 
@@ -78,6 +176,8 @@ impl LocalPlatform {
         )
         .map_err(lerr)?;
         p.procs.insert(pid, name);
+        let pids: Vec<u32> = p.procs.keys().copied().collect();
+        self.update(|s| s.workers = pids);
         Ok(())
     }
 
@@ -132,6 +232,15 @@ impl LocalPlatform {
         if let Ok(mut r) = self.redis.lock() {
             r.clear();
         }
+        // Shards of a previous run that were never adopted (it ended before this one
+        // needed them).
+        for (pid, port) in self.saved().shards {
+            drop(RedisServer::adopt(pid, port, ""));
+        }
+        // The job is over here: nothing is left to adopt.
+        if let Some(path) = &self.state_file {
+            let _ = std::fs::remove_file(path);
+        }
     }
 }
 
@@ -142,14 +251,22 @@ impl Platform for LocalPlatform {
             .token
             .lock()
             .map_err(|_| PlatformError::Local("lock".into()))?;
-        Ok(t.get_or_insert_with(|| {
-            format!(
-                "{:016x}{:016x}",
-                rand::random::<u64>(),
-                rand::random::<u64>()
-            )
-        })
-        .clone())
+        let saved = self.saved().token;
+        let token = t
+            .get_or_insert_with(|| {
+                if !saved.is_empty() {
+                    return saved;
+                }
+                format!(
+                    "{:016x}{:016x}",
+                    rand::random::<u64>(),
+                    rand::random::<u64>()
+                )
+            })
+            .clone();
+        let tk = token.clone();
+        self.update(|s| s.token = tk);
+        Ok(token)
     }
 
     async fn ensure_shards(
@@ -163,9 +280,34 @@ impl Platform for LocalPlatform {
             .redis
             .lock()
             .map_err(|_| PlatformError::Local("lock".into()))?;
+        let left = self.saved().shards;
+        if r.is_empty() && !left.is_empty() {
+            // A previous run's shards: adopted whole, or not at all (a journal and bags
+            // spread over shards of which one is gone cannot be continued).
+            let adopted: Vec<RedisServer> = left
+                .iter()
+                .filter_map(|&(pid, port)| RedisServer::adopt(pid, port, password))
+                .collect();
+            if adopted.len() == left.len() {
+                tracing::info!(
+                    shards = adopted.len(),
+                    "adopted the ray-queue shards of the previous run"
+                );
+                r.extend(adopted);
+            } else {
+                tracing::warn!(
+                    "{} of the previous run's {} shards are gone: the job starts over",
+                    left.len() - adopted.len(),
+                    left.len()
+                );
+                drop(adopted);
+            }
+        }
         while r.len() < n as usize {
             r.push(RedisServer::start(password).map_err(lerr)?);
         }
+        let shards: Vec<(u32, u16)> = r.iter().map(|s| (s.pid(), s.port)).collect();
+        self.update(|s| s.shards = shards);
         Ok(Some(r.iter().map(|s| s.url.clone()).collect()))
     }
 
@@ -243,6 +385,10 @@ impl Platform for LocalPlatform {
         if let Ok(mut s) = self.status.lock() {
             *s = status.clone();
         }
+        if self.state_file.is_some() {
+            let st = status.clone();
+            self.update(|s| s.status = Some(st));
+        }
         Ok(())
     }
 
@@ -280,8 +426,23 @@ impl Drop for LocalPlatform {
 
 /// Run `rj` to completion on this machine with the reconciler; returns its final status.
 pub async fn run_local(
-    mut rj: RenderJob,
+    rj: RenderJob,
     worker_command: Vec<OsString>,
+    log_dir: Option<PathBuf>,
+) -> Result<(RenderJobStatus, Vec<String>), PlatformError> {
+    run_local_with(
+        rj,
+        LocalPlatform::new(worker_command, log_dir.clone()),
+        log_dir,
+    )
+    .await
+}
+
+/// As [`run_local`] on `platform` (one with a state file continues the job a killed run
+/// left: see the module's doc).
+pub async fn run_local_with(
+    mut rj: RenderJob,
+    platform: LocalPlatform,
     log_dir: Option<PathBuf>,
 ) -> Result<(RenderJobStatus, Vec<String>), PlatformError> {
     // The workers' log files go there: a folder that cannot be made fails now, not as
@@ -294,13 +455,20 @@ pub async fn run_local(
             ))
         })?;
     }
+    let saved = platform.saved();
     if rj.metadata.uid.is_none() {
-        rj.metadata.uid = Some(format!("local-{:x}", rand::random::<u64>()));
+        rj.metadata.uid = Some(if saved.uid.is_empty() {
+            format!("local-{:x}", rand::random::<u64>())
+        } else {
+            saved.uid.clone()
+        });
     }
+    let uid = rj.metadata.uid.clone().unwrap_or_default();
+    platform.update(|s| s.uid = uid);
     rj.metadata.namespace.get_or_insert_with(|| "local".into());
     rj.metadata.generation.get_or_insert(1);
     let ctx = Ctx::new(
-        LocalPlatform::new(worker_command, log_dir),
+        platform,
         InProcess {
             host: std::net::IpAddr::from([127, 0, 0, 1]),
             metrics: None,
@@ -310,6 +478,8 @@ pub async fn run_local(
             grpc_port_base: 0,
             dead_after: Duration::from_secs(3),
             poll: Duration::from_millis(200),
+            // The status is a file here: progress every second costs nothing.
+            status_every: Duration::from_secs(1),
             ..Default::default()
         },
     );

@@ -28,6 +28,15 @@ impl State {
             self.check();
             return true;
         }
+        // What the journal must hold of it: everything but a batch of sample bags
+        // (they stay in the system whatever Accum did with them).
+        let journaled = p.kind == Kind::Render
+            && (!r.produced.is_empty()
+                || r.paths_generated > 0
+                || r.paths_finished > 0
+                || r.bags
+                    .iter()
+                    .any(|b| p.metas.get(b).is_none_or(|m| m.dest != Service::Accum)));
         for w in &r.produced {
             let Some(dest) = Service::parse(&w.service) else {
                 let _ = p.orch.fail(
@@ -58,9 +67,26 @@ impl State {
         }
         p.orch.paths_generated(r.paths_generated);
         p.orch.paths_finished(r.paths_finished);
+        p.paths_generated += r.paths_generated;
         p.paths_done += r.paths_finished;
+        self.durable_at = None;
+        if journaled && let Some(j) = self.journal.as_mut() {
+            self.durable_at = Some(j.send(Record::Ack(AckRequest {
+                worker_id: r.worker_id,
+                job_id: r.job_id,
+                bags: r.bags.clone(),
+                produced: r.produced.clone(),
+                paths_generated: r.paths_generated,
+                paths_finished: r.paths_finished,
+                error: String::new(),
+            })));
+            p.since_snapshot += 1;
+        }
         if p.orch.worker(core).is_some_and(|w| w.in_hand == 0) {
             let _ = p.orch.idle(core);
+        }
+        if p.since_snapshot >= SNAPSHOT_EVERY.max(p.metas.len() / 4) {
+            self.snapshot();
         }
         self.metrics.paths_completed().inc_by(r.paths_finished);
         self.metrics.bags_processed().inc_by(r.bags.len() as u64);

@@ -12,6 +12,7 @@
 //! watchdog), `ledger` (acknowledgements), `faults` (deaths, departures, adoption,
 //! failure) and `film` (commits). `tests` drives it with simulated workers.
 
+use crate::journal::{self, EPOCH_SHIFT, Record, Resume};
 use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Progress};
 use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, Job, Stop, assignment};
 use rayfarm_render::distributed::allocate::{
@@ -77,6 +78,7 @@ struct Phase {
     /// Metadata of bags in the system (sample bags stay after their acknowledgement).
     metas: HashMap<u64, BagMeta>,
     paths_total: u64,
+    paths_generated: u64,
     paths_done: u64,
     committing: bool,
     /// Bags to queue again once their service has a host.
@@ -87,6 +89,8 @@ struct Phase {
     departed: Vec<WorkerReport>,
     start: Instant,
     deaths: u32,
+    /// Acknowledgements journaled since the last snapshot.
+    since_snapshot: usize,
 }
 
 /// Where the job is.
@@ -125,7 +129,17 @@ pub struct State {
     /// Last time a bag was acknowledged (or the job started).
     pub last_progress: Instant,
     deaths: u32,
+    /// Where the render phase's durable state goes (none: it is not kept).
+    journal: Option<journal::Outbox>,
+    /// The render phase a journal left, to continue when the workers are here.
+    resume: Option<Resume>,
+    /// The journal record the last accepted acknowledgement must wait for before it is
+    /// answered (taken by the gRPC handler).
+    pub durable_at: Option<u64>,
 }
+
+/// Acknowledgements between two snapshots of the render phase, at least.
+const SNAPSHOT_EVERY: usize = 512;
 
 fn job_id() -> u64 {
     rand::random::<u64>() | 1
@@ -149,7 +163,35 @@ impl State {
             departures: Vec::new(),
             last_progress: Instant::now(),
             deaths: 0,
+            journal: None,
+            resume: None,
+            durable_at: None,
         }
+    }
+
+    /// Keep the render phase's state durable through `outbox`; worker ids of this
+    /// orchestrator start at `epoch << EPOCH_SHIFT`; `resume` is what a journal left:
+    /// the render phase continues from it (its allocation, its bags) instead of
+    /// profiling again.
+    pub fn set_journal(&mut self, outbox: journal::Outbox, epoch: u64, resume: Option<Resume>) {
+        self.journal = Some(outbox);
+        // Bag ids hold 23 bits of the worker id: epochs wrap after 511 restarts.
+        self.next_id = ((((epoch - 1) % 511) + 1) << EPOCH_SHIFT) as u32;
+        if let Some(r) = &resume {
+            let workers = r.workers();
+            self.allocation = Some(allocation_of(workers));
+            let (_, done) = r.paths();
+            self.event(format!(
+                "continuing the render phase from its journal: {} bags in the system, {done} paths done",
+                r.bags().len()
+            ));
+        }
+        self.resume = resume;
+    }
+
+    /// Whether the job continues a render phase from a journal (no profiling).
+    pub fn resuming(&self) -> bool {
+        self.resume.is_some()
     }
 
     fn event(&mut self, e: String) {
@@ -221,6 +263,21 @@ impl State {
     /// check a committed film's coverage.
     pub fn accumulated(&self, id: u32) -> usize {
         self.conns.get(&id).map_or(0, |c| c.accum.len())
+    }
+}
+
+/// An allocation as a journal recorded it: its workers (no measured work).
+fn allocation_of(workers: Vec<Vec<Service>>) -> Allocation {
+    let mut per: BTreeMap<Service, u32> = BTreeMap::new();
+    for w in &workers {
+        for s in w {
+            *per.entry(*s).or_default() += 1;
+        }
+    }
+    Allocation {
+        workers,
+        per_service: per.into_iter().collect(),
+        work: Vec::new(),
     }
 }
 

@@ -46,7 +46,15 @@ impl State {
         // Workers given their services here also hold the root treelet where the budget
         // allows, so that rays start where they are made.
         let root = Service::Trace(self.plan.manifest.root_treelet);
-        let alloc = if fixed || !self.plan.replicate_root {
+        // A render phase continued from its journal keeps its allocation (its bags are
+        // on the shards for those services).
+        let resume = match kind {
+            Kind::Render => self.resume.take(),
+            Kind::Profile => None,
+        };
+        let alloc = if let Some(r) = &resume {
+            Ok(allocation_of(r.workers()))
+        } else if fixed || !self.plan.replicate_root {
             allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref(), sharing)
         } else {
             allocate_with_everywhere(loads, &services, n, &self.plan.cost, fit.as_ref(), root)
@@ -55,24 +63,52 @@ impl State {
             Ok(a) => a,
             Err(e) => return self.fail(format!("allocation: {e}")),
         };
-        let bags = camera_bags(&manifest);
+        let mut cameras: HashMap<u64, Vec<u8>> = camera_bags(&manifest)
+            .into_iter()
+            .map(|b| (b.id, b.bytes))
+            .collect();
+        let (bags, paths) = match &resume {
+            None => {
+                let mut bags: Vec<BagMeta> =
+                    camera_bags(&manifest).iter().map(BagMeta::from).collect();
+                bags.sort_by_key(|b| b.id);
+                (bags, (0, 0))
+            }
+            Some(r) => {
+                let mut bags = Vec::new();
+                for w in r.bags() {
+                    match Service::parse(&w.service) {
+                        Some(dest) => bags.push(rayfarm_proto::convert::bag_meta(&w, dest)),
+                        None => {
+                            return self.fail(format!(
+                                "the job's journal names an unknown service '{}'",
+                                w.service
+                            ));
+                        }
+                    }
+                }
+                (bags, r.paths())
+            }
+        };
         let paths_total = manifest.film.bounds.area() * manifest.settings.spp as u64;
         self.phase = Some(Phase {
             kind,
-            job_id: job_id(),
+            job_id: resume.as_ref().map_or_else(job_id, |r| r.snapshot.job_id),
             manifest,
             orch: BagScheduler::new(4),
             core_to_reg: HashMap::new(),
             inline: HashMap::new(),
             metas: HashMap::new(),
             paths_total,
-            paths_done: 0,
+            paths_generated: paths.0,
+            paths_done: paths.1,
             committing: false,
             pending: Vec::new(),
             retired: Vec::new(),
             departed: Vec::new(),
             start: Instant::now(),
             deaths: 0,
+            since_snapshot: 0,
         });
         self.metrics.paths_total().set(paths_total as i64);
         self.stage = Stage::Running;
@@ -128,15 +164,55 @@ impl State {
             self.allocation = Some(alloc);
         }
         let p = self.phase.as_mut().expect("phase just set");
-        for b in bags {
-            let m = BagMeta::from(&b);
-            p.inline.insert(b.id, b.bytes);
+        p.orch.paths_generated(paths.0);
+        p.orch.paths_finished(paths.1);
+        for m in bags {
+            if let Some(bytes) = cameras.remove(&m.id) {
+                p.inline.insert(m.id, bytes);
+            }
             p.metas.insert(m.id, m.clone());
             if let Err(e) = p.orch.submit(None, m) {
                 return self.fail(format!("camera work: {e}"));
             }
         }
+        if kind == Kind::Render {
+            self.snapshot();
+        }
         self.pump();
+    }
+
+    /// Journal the render phase's whole state (it replaces the journal): at its start,
+    /// and then every [`SNAPSHOT_EVERY`] acknowledgements or a quarter of the bags in
+    /// the system, whichever is more, so that replaying stays proportional to the state.
+    pub(super) fn snapshot(&mut self) {
+        let (Some(p), Some(j)) = (self.phase.as_mut(), self.journal.as_mut()) else {
+            return;
+        };
+        let mut bags: Vec<rayfarm_proto::v1::BagMeta> = p
+            .metas
+            .values()
+            .map(rayfarm_proto::v1::BagMeta::from)
+            .collect();
+        bags.sort_by_key(|b| b.id);
+        let workers = self
+            .allocation
+            .as_ref()
+            .map(|a| {
+                a.workers
+                    .iter()
+                    .map(|w| names(w).replace(", ", "+"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        p.since_snapshot = 0;
+        j.send(Record::Snapshot(rayfarm_proto::v1::JournalSnapshot {
+            job_id: p.job_id,
+            fingerprint: crate::journal::fingerprint(&self.plan.manifest),
+            workers,
+            bags,
+            paths_generated: p.paths_generated,
+            paths_finished: p.paths_done,
+        }));
     }
 
     /// Send every worker the bags it may hold, one bag per worker in turn: a worker
@@ -258,6 +334,15 @@ impl State {
             }
             Kind::Render => {
                 let size = p.manifest.film.bounds.size();
+                // Every sample counted once: a film that says otherwise is never output.
+                let spp = p.manifest.settings.spp;
+                if let Some(i) = counts.iter().position(|&n| n != spp) {
+                    let (x, y) = (i as u32 % size.x.max(1), i as u32 / size.x.max(1));
+                    return self.fail(format!(
+                        "pixel ({x}, {y}) of the film counted {} samples, not {spp}: samples were lost or counted twice",
+                        counts[i]
+                    ));
+                }
                 let image = Image {
                     width: size.x,
                     height: size.y,

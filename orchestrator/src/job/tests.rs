@@ -9,6 +9,7 @@
 //! state machine never reads a treelet, only how many there are).
 
 use super::*;
+use crate::journal::{Record as Entry, Resume};
 use rayfarm_proto::v1::BagMeta as WireMeta;
 use rayfarm_render::distributed::allocate::CostModel;
 use rayfarm_render::distributed::bag::open_bag;
@@ -97,6 +98,7 @@ fn plan(treelets: usize, workers: u32) -> JobPlan {
         worker_memory: None,
         adopt: true,
         replicate_root: false,
+        durable: false,
     }
 }
 
@@ -1473,4 +1475,153 @@ fn an_accum_death_during_profiling_replays_before_the_switch() {
     let r = sim.finish();
     assert_film(&r);
     assert_eq!(r.profile.as_ref().map(|p| p.0.deaths), Some(1));
+}
+
+// ---- The journal: an orchestrator started again continues the render phase ----
+
+/// A job keeping its journal; the records it wrote, in order, are read from the channel.
+fn journaled(
+    plan: JobPlan,
+    epoch: u64,
+    resume: Option<Resume>,
+) -> (Sim, UnboundedReceiver<(u64, Entry)>) {
+    let mut sim = Sim::new(plan);
+    let (outbox, rx) = crate::journal::Outbox::channel();
+    sim.s.set_journal(outbox, epoch, resume);
+    (sim, rx)
+}
+
+fn drain(rx: &mut UnboundedReceiver<(u64, Entry)>, into: &mut Vec<Entry>) {
+    while let Ok((seq, r)) = rx.try_recv() {
+        assert_eq!(
+            seq as usize,
+            into.len() + 1,
+            "records are numbered in order"
+        );
+        into.push(r);
+    }
+}
+
+/// A second orchestrator resumes from the first `cut` records of the first one's journal
+/// (a prefix: what the shard held when the first one died), with new workers and the
+/// bags still on the shards; its result.
+fn resume_from(first: &Sim, records: &[Entry], plan: JobPlan) -> (Sim, JobResult) {
+    let resume = Resume::replay(records).expect("a snapshot first");
+    let (mut sim, _rx) = journaled(plan, 2, Some(resume));
+    // The shards still hold every payload; new bag ids start after the old ones (the
+    // epoch's worker ids do that for real workers).
+    sim.payloads = first.payloads.clone();
+    sim.next_bag = first.next_bag;
+    assert!(sim.s.resuming());
+    let ids = [sim.join(), sim.join(), sim.join()];
+    assert!(ids.iter().all(|&id| id > 1 << EPOCH_SHIFT), "{ids:?}");
+    assert_eq!(sim.phase(), "rendering", "no profiling again");
+    let r = sim.finish();
+    (sim, r)
+}
+
+#[test]
+fn an_orchestrator_started_again_continues_the_render_from_any_prefix_of_its_journal() {
+    let mut p = plan(2, 3);
+    p.profile = Some(ProfilePass::new(24, 2));
+    let (mut a, mut rx) = journaled(p.clone(), 1, None);
+    for _ in 0..3 {
+        a.join();
+    }
+    a.run_until(|s| s.phase() == "rendering");
+    let mut records = Vec::new();
+    drain(&mut rx, &mut records);
+    assert!(
+        matches!(records.as_slice(), [Entry::Snapshot(_)]),
+        "profiling is not journaled; the render phase starts with a snapshot: {records:?}"
+    );
+    let render_job = a.s.job_id();
+    // Part of the render: bags acknowledged (some sample bags accumulated), a snapshot
+    // in the middle, more acknowledgements, bags left in hand.
+    for i in 0..6 {
+        if i == 3 {
+            a.s.snapshot();
+        }
+        if !a.step() {
+            break;
+        }
+    }
+    drain(&mut rx, &mut records);
+    assert!(a.phase() == "rendering", "the job is not over yet");
+    assert!(a.wk.values().any(|w| !w.hand.is_empty()), "bags in flight");
+    let acks = records
+        .iter()
+        .filter(|r| matches!(r, Entry::Ack(_)))
+        .count();
+    assert!(acks >= 3, "{acks} acknowledgements journaled");
+    let snapshots = records.len() - acks;
+    assert_eq!(snapshots, 2, "the first and the one taken in the middle");
+    let alloc = a.s.allocation().expect("allocation").workers;
+    // Every prefix that holds the first snapshot resumes to the same film, every
+    // sample counted once.
+    for cut in 1..=records.len() {
+        let (b, r) = resume_from(&a, &records[..cut], p.clone());
+        assert_film(&r);
+        assert_eq!(b.s.job_id(), 0, "the phase ended");
+        assert!(r.profile.is_none(), "cut {cut}: no profiling phase");
+        assert_eq!(
+            r.allocation.workers, alloc,
+            "cut {cut}: the journaled allocation"
+        );
+        assert!(
+            b.wk.values()
+                .all(|w| w.log.iter().all(
+                    |m| !matches!(m, Msg::Reconfigure { job_id, .. } if *job_id != render_job)
+                )),
+            "cut {cut}: the resumed phase keeps the job id its bags are stored under"
+        );
+    }
+}
+
+#[test]
+fn a_journal_resumes_as_written_and_sample_bags_stay_in_it() {
+    let (mut a, mut rx) = journaled(plan(1, 2), 1, None);
+    a.join();
+    a.join();
+    let mut records = Vec::new();
+    // Run the whole render; the last state of the journal has every camera and ray
+    // bag consumed and every sample bag still there.
+    a.run_until(|s| s.s.progress().paths_done == PATHS);
+    drain(&mut rx, &mut records);
+    let r = Resume::replay(&records).expect("journal");
+    let bags = r.bags();
+    assert!(!bags.is_empty());
+    assert!(bags.iter().all(|b| b.service == "accum"), "{bags:?}");
+    assert_eq!(bags.len(), 2 * TILES, "two sample bags per tile");
+    assert_eq!(r.paths(), (PATHS, PATHS));
+    // A snapshot taken now says the same.
+    a.s.snapshot();
+    drain(&mut rx, &mut records);
+    let s = Resume::replay(&records).expect("journal");
+    assert!(s.acks.is_empty());
+    assert_eq!(s.bags(), bags);
+    assert_eq!(s.paths(), r.paths());
+    // Rebuilding the film from those sample bags alone gives the whole image.
+    let (_, done) = resume_from(&a, &records, plan(1, 2));
+    assert_film(&done);
+}
+
+#[test]
+fn a_film_counting_a_sample_twice_fails_the_job_instead_of_being_output() {
+    let mut sim = Sim::new(plan(1, 2));
+    let (_, a) = (sim.join(), sim.join());
+    sim.run_until(|s| s.w(a).commits > 0 || s.wk.values().any(|w| w.commits > 0));
+    for w in sim.wk.values_mut() {
+        if let Some((_, counts)) = w.film.as_mut() {
+            counts[5] += 1;
+        }
+    }
+    sim.run();
+    match &sim.s.stage {
+        Stage::Failed(m) => assert!(
+            m.contains("pixel (5, 0)") && m.contains(&format!("{} samples, not {SPP}", SPP + 1)),
+            "{m}"
+        ),
+        st => panic!("{st:?}"),
+    }
 }

@@ -58,7 +58,8 @@ impl State {
                     ready.len() >= self.plan.workers as usize
                 };
                 if start {
-                    self.start_phase(if self.plan.profile.is_some() {
+                    // A render phase continued from its journal is not profiled again.
+                    self.start_phase(if self.plan.profile.is_some() && self.resume.is_none() {
                         Kind::Profile
                     } else {
                         Kind::Render
