@@ -232,7 +232,7 @@ enum Ended {
     Done,
     /// The orchestrator went away; the phase the worker was in (its treelets are kept
     /// for the next session).
-    Lost(String, Option<Phase>),
+    Lost(String, Option<Box<Phase>>),
 }
 
 /// Serve the job, one session per orchestrator: when the orchestrator goes away (the
@@ -250,7 +250,7 @@ async fn work(cfg: Config, metrics_addr: std::net::SocketAddr, scope: &Scope) ->
                 // its treelets: it is another job to `start_phase`.
                 left = phase.map(|mut p| {
                     p.job.job_id = 0;
-                    p
+                    *p
                 });
             }
         }
@@ -395,7 +395,10 @@ async fn session(
             match $e {
                 Ok(v) => v,
                 Err(e) if e.downcast_ref::<LostOrchestrator>().is_some() => {
-                    return Ok(Ended::Lost(format!("worker {id}: {e}"), phase));
+                    return Ok(Ended::Lost(
+                        format!("worker {id}: {e}"),
+                        phase.map(Box::new),
+                    ));
                 }
                 Err(e) => return Err(e),
             }
@@ -407,10 +410,10 @@ async fn session(
             None => tokio::select! {
                 a = rx.recv() => match a {
                     Some(a) => a,
-                    None => return Ok(Ended::Lost(format!("worker {id}: the assignment stream ended"), phase)),
+                    None => return Ok(Ended::Lost(format!("worker {id}: the assignment stream ended"), phase.map(Box::new))),
                 },
                 msg = fatal_rx.recv() => match msg {
-                    Some(Gone::Lost(why)) => return Ok(Ended::Lost(why, phase)),
+                    Some(Gone::Lost(why)) => return Ok(Ended::Lost(why, phase.map(Box::new))),
                     Some(Gone::Dead(why)) => bail!("{why}"),
                     None => bail!("worker {id}: stopped"),
                 },
