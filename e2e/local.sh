@@ -17,6 +17,12 @@
 #      chart's PodMonitor and ServiceMonitor relabelling: every dashboard query returns
 #      series during job 1, and the paths/s and bytes/s panels agree with the job's own
 #      totals (its Rendered Event) within 10 %.
+#   8. the operator pod force-deleted mid-render: the new pod takes the leader Lease and
+#      continues the render from its journal (a Resumed Event), same image;
+#   9. `helm upgrade` to a new operator image (a re-tag of the same build) mid-render:
+#      the rolling update hands over, same image;
+#  10. two operator replicas (`replicas: 2`): the leader pod force-deleted mid-render,
+#      the standby takes over without restarting the job, same image.
 # Also: the peak memory of every pod against its limit (e2e/out/local/memory.md).
 #
 # Usage: bash e2e/local.sh [--keep] [--only 1,3,...]
@@ -392,6 +398,89 @@ if want 6; then
         sleep 1
     done
     echo "   nothing of shardkill left running"
+fi
+
+# ---- 8, 9, 10: the operator replaced mid-render ---------------------------------------
+# The leading operator pod (the one labelled rayfarm.dev/leader=true).
+leader_pod() {
+    k get pods -l app.kubernetes.io/component=operator,rayfarm.dev/leader=true \
+        -o jsonpath='{.items[0].metadata.name}' 2>/dev/null || true
+}
+# wait_leader OLD TIMEOUT: until a pod other than OLD leads; prints how long it took.
+wait_leader() {
+    local old=$1 t0=$SECONDS now
+    while :; do
+        now=$(leader_pod)
+        [ -n "$now" ] && [ "$now" != "$old" ] && { echo "$now $((SECONDS - t0))"; return 0; }
+        [ $((SECONDS - t0)) -lt "$2" ] || die "no operator pod took the lead within $2 s of $old (pods: $(k get pods -l app.kubernetes.io/component=operator --no-headers 2>&1 | tr '\n' ';'))"
+        sleep 1
+    done
+}
+# resumed NAME PCT_BEFORE: the job continued (Resumed Event) rather than starting over:
+# once it had shown PCT_BEFORE %, `kubectl get rj` never showed it much below again.
+resumed() {
+    local name=$1 before=$2 ev low
+    ev=$(events_of "$ns" "$name" | grep '^Resumed: ' | head -1 || true)
+    [[ $ev == *"continues from the job's journal"* ]] ||
+        die "renderjob $name: no Resumed event continuing from the journal: $(events_of "$ns" "$name" | tr '\n' ';')"
+    echo "   event: $ev"
+    low=$(awk -v b="$before" '$3 == "Rendering" && $4 ~ /%$/ { p = $4 + 0; if (p >= b) f = 1; if (f && (m == "" || p < m)) m = p }
+        END { print (m == "" ? -1 : m) }' "$out/$name.watch")
+    [ "$low" -ge $((before - 5)) ] ||
+        die "renderjob $name: progress fell to $low % after the handover (it was $before %): the job started over ($out/$name.watch)"
+    echo "   progress after the handover never below $low % (it was $before % when the operator went)"
+}
+if want 8; then
+    step "check 8: the operator pod deleted with --grace-period=0 --force mid-render"
+    apply_job "$ns" opkill
+    wait_job "$ns" opkill "rendering 25" 300
+    old=$(leader_pod); [ -n "$old" ] || die "no operator pod is labelled as the leader"
+    pct=$(jp "$ns" opkill '{.status.progress.percent}')
+    k delete pod "$old" --grace-period=0 --force 2>&1 | grep -v '^Warning' || true
+    read -r new took < <(wait_leader "$old" 120)
+    echo "   deleted $old at $pct; $new leads $took s later"
+    wait_job "$ns" opkill succeeded 900
+    resumed opkill "${pct%\%}"
+    check_image "$ns" opkill
+fi
+if want 9; then
+    step "check 9: helm upgrade to a new operator image mid-render"
+    . e2e/out/images/images.env
+    new_image="${RAYFARM_IMAGE_OPERATOR%:*}:upgrade-$(date +%s)"
+    ctr --address "${RAYFARM_E2E_NODE_ROOT:-/var/lib/rayfarm-e2e}/containerd/containerd.sock" -n k8s.io \
+        images tag --force "$RAYFARM_IMAGE_OPERATOR" "$new_image" >/dev/null
+    apply_job "$ns" upgrade
+    wait_job "$ns" upgrade "rendering 25" 300
+    old=$(leader_pod)
+    pct=$(jp "$ns" upgrade '{.status.progress.percent}')
+    helm -n "$ns" upgrade rayfarm charts/rayfarm --reuse-values \
+        --set-string image.operator.tag="${new_image##*:}" --wait --timeout 5m >/dev/null
+    read -r new took < <(wait_leader "$old" 120)
+    [ "$(k get pod "$new" -o jsonpath='{.spec.containers[0].image}')" = "$new_image" ] ||
+        die "the leader $new does not run $new_image"
+    echo "   helm upgrade at $pct: $new ($new_image) leads, $took s after the upgrade returned"
+    wait_job "$ns" upgrade succeeded 900
+    resumed upgrade "${pct%\%}"
+    check_image "$ns" upgrade
+fi
+if want 10; then
+    step "check 10: two operator replicas; the leader force-deleted mid-render"
+    helm -n "$ns" upgrade rayfarm charts/rayfarm --reuse-values --set replicas=2 --wait --timeout 5m >/dev/null
+    k rollout status deployment/rayfarm --timeout 180s >/dev/null
+    apply_job "$ns" standby
+    wait_job "$ns" standby "rendering 25" 300
+    old=$(leader_pod); [ -n "$old" ] || die "no operator pod is labelled as the leader"
+    standby=$(k get pods -l app.kubernetes.io/component=operator -o jsonpath='{range .items[*]}{.metadata.name}{"\n"}{end}' | grep -v "^$old$" | head -1)
+    [ -n "$standby" ] || die "no second operator replica"
+    pct=$(jp "$ns" standby '{.status.progress.percent}')
+    k delete pod "$old" --grace-period=0 --force 2>&1 | grep -v '^Warning' || true
+    read -r new took < <(wait_leader "$old" 60)
+    [ "$new" = "$standby" ] || echo "   (the Deployment's replacement $new won the Lease, not the standby $standby)"
+    echo "   deleted the leader $old at $pct; $new leads $took s later"
+    wait_job "$ns" standby succeeded 900
+    resumed standby "${pct%\%}"
+    check_image "$ns" standby
+    helm -n "$ns" upgrade rayfarm charts/rayfarm --reuse-values --set replicas=1 --wait --timeout 5m >/dev/null
 fi
 
 kill "$sampler" 2>/dev/null; sampler=""

@@ -94,6 +94,11 @@ resources:
   limits:
     memory: 3Gi
 
+# -- Operator replicas. They elect a leader over a Lease (one reconciles and serves the
+# jobs' orchestrators); with 2, the other takes over within seconds of the leader's death
+# and each running render continues from its journal on the job's shards.
+replicas: 1
+
 # The operator's ServiceAccount.
 serviceAccount:
   # -- Create a ServiceAccount for the operator.

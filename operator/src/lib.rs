@@ -5,6 +5,7 @@
 //! operator's process. This is the only crate that knows Kubernetes.
 
 pub mod crd;
+pub mod leader;
 pub mod platform;
 pub mod reconcile;
 

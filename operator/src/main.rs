@@ -57,6 +57,10 @@ enum Command {
         /// Default Redis image.
         #[arg(long, env = "RAYFARM_REDIS_IMAGE", default_value = "redis:7-alpine")]
         redis_image: String,
+        /// Elect a leader among the operator's replicas over this Lease (in
+        /// `RAYFARM_NAMESPACE`; this replica is `POD_NAME`): only the leader reconciles.
+        #[arg(long, env = "RAYFARM_LEADER_LEASE")]
+        leader_lease: Option<String>,
     },
     /// Run one RenderJob (YAML) on this machine: Redis shards and worker processes.
     Local {
@@ -201,10 +205,12 @@ async fn run(cli: Cli) -> Result<()> {
             watch_namespaces,
             worker_image,
             redis_image,
+            leader_lease,
         } => {
             let client = Client::try_default()
                 .await
                 .context("connecting to the Kubernetes API")?;
+            let home = std::env::var("RAYFARM_NAMESPACE").ok();
             // The orchestrators of all jobs count into the operator's /metrics.
             let metrics = Arc::new(rayfarm_telemetry::metrics::Metrics::new());
             let bound =
@@ -222,6 +228,22 @@ async fn run(cli: Cli) -> Result<()> {
                     other => other,
                 }
                 .with_context(|| format!("serving /metrics on {metrics_addr}"))?;
+            // With several replicas, wait for the Lease before reconciling anything.
+            let elector = match &leader_lease {
+                Some(lease) => {
+                    let ns = home.clone().context(
+                        "--leader-lease needs RAYFARM_NAMESPACE (the operator's namespace)",
+                    )?;
+                    let pod = std::env::var("POD_NAME")
+                        .or_else(|_| std::env::var("HOSTNAME"))
+                        .context("--leader-lease needs POD_NAME (this replica's pod)")?;
+                    let e =
+                        rayfarm_operator::leader::Elector::new(client.clone(), &ns, lease, &pod);
+                    e.acquire().await?;
+                    Some(e)
+                }
+                None => None,
+            };
             let scopes = scopes(&watch_namespaces);
             let watches: Vec<Watches> = scopes.iter().map(|ns| Watches::new(&client, ns)).collect();
             let caches = Caches {
@@ -230,7 +252,8 @@ async fn run(cli: Cli) -> Result<()> {
             };
             let ctx = Arc::new(Ctx::new(
                 Kube::new(client.clone(), "rayfarm-operator")
-                    .with_home(std::env::var("RAYFARM_NAMESPACE").ok())
+                    .with_home(home.clone())
+                    .with_leader(elector.is_some())
                     .with_images(ImagePolicy::from_env())
                     .with_caches(caches),
                 InProcess {
@@ -251,7 +274,25 @@ async fn run(cli: Cli) -> Result<()> {
             ));
             tracing::info!(namespaces = ?scopes, "watching RenderJobs");
             let controllers = watches.into_iter().map(|w| w.run(ctx.clone()));
-            futures::future::join_all(controllers).await;
+            let controllers = futures::future::join_all(controllers);
+            match &elector {
+                None => {
+                    controllers.await;
+                }
+                Some(e) => {
+                    tokio::select! {
+                        // SIGTERM (a rollout, a drain): step down so that another
+                        // replica takes over at once.
+                        _ = controllers => e.release().await,
+                        why = e.keep() => {
+                            // Another replica may lead now: stop everything at once
+                            // (the jobs continue from their journals there).
+                            tracing::error!("{why}: no longer leading, exiting");
+                            std::process::exit(1);
+                        }
+                    }
+                }
+            }
             tracing::info!(running = ctx.running_jobs(), "stopped");
             Ok(())
         }

@@ -117,6 +117,8 @@ pub struct Ctx<P: Platform, O: Orchestrators> {
     /// RenderJob whose status patch the watch has not delivered yet must not start it
     /// again.
     ended: Mutex<std::collections::HashSet<String>>,
+    /// The status this process patched last, by uid.
+    written: Mutex<HashMap<String, RenderJobStatus>>,
 }
 
 impl<P: Platform, O: Orchestrators> Ctx<P, O> {
@@ -128,6 +130,7 @@ impl<P: Platform, O: Orchestrators> Ctx<P, O> {
             config,
             jobs: Mutex::new(HashMap::new()),
             ended: Mutex::new(std::collections::HashSet::new()),
+            written: Mutex::new(HashMap::new()),
         }
     }
 
@@ -169,6 +172,9 @@ impl<P: Platform, O: Orchestrators> Ctx<P, O> {
 
     fn forget(&self, uid: &str) {
         self.drop_job(uid);
+        if let Ok(mut w) = self.written.lock() {
+            w.remove(uid);
+        }
         if let Ok(mut e) = self.ended.lock() {
             e.remove(uid);
         }
@@ -357,8 +363,8 @@ fn manifest_for(
     Ok(m)
 }
 
-async fn set_phase<P: Platform>(
-    p: &P,
+async fn set_phase<P: Platform, O: Orchestrators>(
+    ctx: &Ctx<P, O>,
     job: &JobRef,
     st: &mut RenderJobStatus,
     phase: &str,
@@ -386,9 +392,32 @@ async fn set_phase<P: Platform>(
     if phase == "Succeeded" || phase == "Failed" {
         st.completion_time.get_or_insert_with(now);
     }
-    p.patch_status(job, st).await?;
+    write_status(ctx, job, st).await?;
     if changed {
-        p.event(job, phase == "Failed", phase, message).await;
+        ctx.platform
+            .event(job, phase == "Failed", phase, message)
+            .await;
+    }
+    Ok(())
+}
+
+/// Patch the job's status unless it is the one this process wrote last (a long render
+/// polls its orchestrator every second: an unchanged status costs no API call).
+async fn write_status<P: Platform, O: Orchestrators>(
+    ctx: &Ctx<P, O>,
+    job: &JobRef,
+    st: &RenderJobStatus,
+) -> Result<(), PlatformError> {
+    let same = ctx
+        .written
+        .lock()
+        .is_ok_and(|w| w.get(&job.uid) == Some(st));
+    if same {
+        return Ok(());
+    }
+    ctx.platform.patch_status(job, st).await?;
+    if let Ok(mut w) = ctx.written.lock() {
+        w.insert(job.uid.clone(), st.clone());
     }
     Ok(())
 }
@@ -483,7 +512,7 @@ async fn invalid<P: Platform, O: Orchestrators>(
     msg: &str,
 ) -> Result<Next, ReconcileError> {
     set_condition(st, "Failed", true, "InvalidSpec", msg, job.generation);
-    set_phase(&ctx.platform, job, st, "Failed", msg).await?;
+    set_phase(ctx, job, st, "Failed", msg).await?;
     Ok(Next::AwaitChange)
 }
 
@@ -498,14 +527,7 @@ async fn suspended<P: Platform, O: Orchestrators>(
     }
     ctx.platform.cleanup(job).await?;
     st.progress = None;
-    set_phase(
-        &ctx.platform,
-        job,
-        st,
-        "Suspended",
-        "suspended: no workers run",
-    )
-    .await?;
+    set_phase(ctx, job, st, "Suspended", "suspended: no workers run").await?;
     ctx.drop_job(&job.uid);
     Ok(Next::AwaitChange)
 }
@@ -527,7 +549,7 @@ async fn start<P: Platform, O: Orchestrators>(
     if st.phase.is_none() || phase == "Suspended" {
         st.start_time.get_or_insert_with(now);
         st.allocation = None;
-        set_phase(p, job, st, "Pending", "creating the ray-queue shards").await?;
+        set_phase(ctx, job, st, "Pending", "creating the ray-queue shards").await?;
     }
     let token = p.ensure_token(job).await?;
     let redis_image = spec
@@ -590,6 +612,8 @@ async fn start<P: Platform, O: Orchestrators>(
     let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
     // Continued from a journal, the render phase has its allocation already.
     let resumed = rt.allocation().map(|a| allocation_status(&a));
+    // Paths/s counts from what the journal had done, not from zero.
+    let done0 = rt.progress().paths_done;
     let mut run = Running {
         rt: Arc::from(rt),
         port,
@@ -599,7 +623,7 @@ async fn start<P: Platform, O: Orchestrators>(
         },
         applied: false,
         allocation: resumed.clone(),
-        last: (Instant::now(), 0),
+        last: (Instant::now(), done0),
         rate: 0.0,
         output: None,
         output_failures: 0,
@@ -623,7 +647,7 @@ async fn start<P: Platform, O: Orchestrators>(
     if let Some(a) = resumed {
         st.allocation = Some(a);
         set_phase(
-            p,
+            ctx,
             job,
             st,
             "Rendering",
@@ -633,7 +657,7 @@ async fn start<P: Platform, O: Orchestrators>(
         return Ok(Next::Requeue(ctx.config.poll));
     }
     set_phase(
-        p,
+        ctx,
         job,
         st,
         "Profiling",
@@ -674,14 +698,7 @@ async fn scene_failed<P: Platform, O: Orchestrators>(
     st: &mut RenderJobStatus,
     e: &str,
 ) -> Result<Next, ReconcileError> {
-    set_phase(
-        &ctx.platform,
-        job,
-        st,
-        "Failed",
-        &format!("spec.scene: {e}"),
-    )
-    .await?;
+    set_phase(ctx, job, st, "Failed", &format!("spec.scene: {e}")).await?;
     ctx.platform.cleanup(job).await?;
     ctx.end_job(&job.uid);
     Ok(Next::AwaitChange)
@@ -746,7 +763,7 @@ async fn failed<P: Platform, O: Orchestrators>(
 ) -> Result<Next, ReconcileError> {
     run.rt.stop("failed");
     ctx.platform.cleanup(job).await?;
-    set_phase(&ctx.platform, job, st, "Failed", err).await?;
+    set_phase(ctx, job, st, "Failed", err).await?;
     ctx.end_job(&job.uid);
     Ok(Next::AwaitChange)
 }
@@ -792,7 +809,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
                 paths_per_second: run.rate.round(),
             });
             p.cleanup(job).await?;
-            set_phase(p, job, st, "Succeeded", &format!("wrote {url}")).await?;
+            set_phase(ctx, job, st, "Succeeded", &format!("wrote {url}")).await?;
         }
         Err(e) if run.output_failures + 1 < ctx.config.output_attempts => {
             run.output_failures += 1;
@@ -811,7 +828,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
         }
         Err(e) => {
             p.cleanup(job).await?;
-            set_phase(p, job, st, "Failed", &format!("spec.output: {e}")).await?;
+            set_phase(ctx, job, st, "Failed", &format!("spec.output: {e}")).await?;
         }
     }
     ctx.end_job(&job.uid);
@@ -910,9 +927,9 @@ async fn running<P: Platform, O: Orchestrators>(
             Some(a) => format!("rendering on {}", a.summary),
             None => format!("profiling on {} workers", run.pool.replicas),
         };
-        set_phase(&ctx.platform, job, st, phase, &msg).await?;
+        set_phase(ctx, job, st, phase, &msg).await?;
     } else {
-        ctx.platform.patch_status(job, st).await?;
+        write_status(ctx, job, st).await?;
     }
     Ok(Next::Requeue(ctx.config.poll))
 }

@@ -39,6 +39,10 @@ struct World {
     ready: bool,
     /// Requests ("METHOD path") answered once with a 500, as an API server under load.
     fail_once: Vec<String>,
+    /// The request with this index (counted from 0) is answered with this status code.
+    fail_nth: Option<(usize, u16)>,
+    /// Requests answered so far.
+    served: usize,
 }
 
 fn object_path(path: &str) -> String {
@@ -64,7 +68,22 @@ async fn serve(
         });
         let key = object_path(&path);
         let call = format!("{method} {path}");
+        let nth = world.served;
+        world.served += 1;
         let (status, out) = match method.as_str() {
+            _ if world.fail_nth.is_some_and(|(n, _)| n == nth) => {
+                let code = world.fail_nth.map_or(500, |f| f.1);
+                let reason = match code {
+                    409 => "Conflict",
+                    429 => "TooManyRequests",
+                    504 => "Timeout",
+                    _ => "InternalError",
+                };
+                (
+                    StatusCode::from_u16(code).unwrap(),
+                    json!({"kind": "Status", "apiVersion": "v1", "status": "Failure", "reason": reason, "code": code, "message": format!("injected {code} for request {nth} ({call})")}),
+                )
+            }
             _ if world.fail_once.contains(&call) => {
                 world.fail_once.retain(|c| *c != call);
                 (
@@ -1155,4 +1174,101 @@ fn names_that_would_make_derived_names_invalid_are_refused() {
     );
     let (field, _) = rayfarm_operator::reconcile::validate(&e_job).unwrap_err();
     assert_eq!(field, "metadata.name");
+}
+
+/// Drive a job from creation to Succeeded as the controller would (each reconcile sees
+/// the status the API server holds; an error is retried): its orchestrator moves from
+/// profiling to rendering to done. Returns the reconcile errors seen.
+async fn journey(e: &Env) -> usize {
+    let rj = job(e, json!({}));
+    let mut errors = 0;
+    for step in 0..60 {
+        let phase = status_of(e)["phase"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string();
+        match phase.as_str() {
+            "Profiling" => {
+                *e.script.progress.lock().unwrap() = Some(progress("rendering", 400));
+                *e.script.allocation.lock().unwrap() = Some(allocation());
+            }
+            "Rendering" if e.script.result.lock().unwrap().is_none() && step < 40 => {
+                *e.script.result.lock().unwrap() = Some(result(e));
+                *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
+            }
+            _ => {}
+        }
+        match reconcile(&with_status(e, rj.clone()), &e.ctx).await {
+            Ok(Next::AwaitChange) => return errors,
+            Ok(Next::Requeue(_)) => {}
+            Err(_) => errors += 1,
+        }
+    }
+    panic!("the job did not finish: {}", status_of(e));
+}
+
+#[tokio::test]
+async fn a_transient_api_error_at_any_call_of_a_job_loses_nothing() {
+    // The calls of an undisturbed job.
+    let e = env();
+    assert_eq!(journey(&e).await, 0);
+    let calls = e.world.lock().unwrap().served;
+    assert!(calls > 10, "{calls} calls");
+    // Each call in turn fails once, with each transient error an API server gives.
+    for n in 0..calls {
+        for code in [409u16, 429, 500, 504] {
+            let e = env();
+            e.world.lock().unwrap().fail_nth = Some((n, code));
+            let errors = journey(&e).await;
+            let why = format!("call {n} failing with {code}");
+            assert!(errors <= 1, "{why}: {errors} reconcile errors");
+            assert_eq!(
+                status_of(&e)["phase"],
+                "Succeeded",
+                "{why}: {}",
+                status_of(&e)
+            );
+            assert_eq!(
+                e.script.plans.lock().unwrap().len(),
+                1,
+                "{why}: the job was started again"
+            );
+            assert!(
+                e.script.stopped.lock().unwrap().is_empty(),
+                "{why}: the job was stopped"
+            );
+            let exr = rayfarm_render::imageio::read_image(
+                &e.out.join("gallery.exr"),
+                rayfarm_render::imageio::ColorEncoding::Linear,
+            )
+            .unwrap_or_else(|err| panic!("{why}: no output: {err}"));
+            assert_eq!(exr.pixels, vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125], "{why}");
+        }
+    }
+}
+
+#[tokio::test]
+async fn an_unchanged_status_is_not_patched_again() {
+    let e = env();
+    let rj = start(&e).await;
+    let rj = to_rendering(&e, rj).await;
+    *e.script.progress.lock().unwrap() = Some(progress("rendering", 500));
+    reconcile(&with_status(&e, rj.clone()), &e.ctx)
+        .await
+        .unwrap();
+    assert!(calls(&take_log(&e)).contains(&format!("PATCH {RJ}/status")));
+    // The next poll records that nothing moved (0 paths/s)...
+    reconcile(&with_status(&e, rj.clone()), &e.ctx)
+        .await
+        .unwrap();
+    assert_eq!(status_of(&e)["progress"]["pathsPerSecond"], 0.0);
+    take_log(&e);
+    // ...and from then on an unchanged status costs no write.
+    for _ in 0..3 {
+        reconcile(&with_status(&e, rj.clone()), &e.ctx)
+            .await
+            .unwrap();
+    }
+    let log = calls(&take_log(&e));
+    assert!(!log.contains(&format!("PATCH {RJ}/status")), "{log:?}");
 }

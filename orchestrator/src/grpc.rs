@@ -243,7 +243,7 @@ pub async fn start_with_metrics(
     let mut state = State::new(plan, metrics);
     let journal = if durable {
         let (resume, epoch) = journal::load(&shards, fingerprint).await?;
-        let (writer, outbox) = Writer::spawn(shards.clone());
+        let (writer, outbox) = Writer::spawn(shards.clone(), epoch);
         state.set_journal(outbox, epoch, resume);
         Some(Arc::new(writer))
     } else {

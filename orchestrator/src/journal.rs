@@ -204,6 +204,27 @@ impl Outbox {
     }
 }
 
+/// Applies a batch of records if the journal's epoch is still the writer's: ARGV[1] the
+/// epoch, then pairs of `S` (snapshot: replaces the journal) or `A` (acknowledgement).
+const WRITE_SCRIPT: &str = r"
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then
+  return redis.error_reply('FENCED a newer orchestrator owns this journal')
+end
+for i = 2, #ARGV, 2 do
+  if ARGV[i] == 'S' then
+    redis.call('SET', KEYS[2], ARGV[i + 1])
+    redis.call('DEL', KEYS[3])
+  else
+    redis.call('RPUSH', KEYS[3], ARGV[i + 1])
+  end
+end
+return 1
+";
+
+fn fenced(e: &ShardError) -> bool {
+    e.to_string().contains("FENCED")
+}
+
 /// How far the writer got: the last record written, or why it stopped.
 pub type Flushed = Result<u64, String>;
 
@@ -213,8 +234,11 @@ pub struct Writer {
 }
 
 impl Writer {
-    /// Start writing to `shards`; the outbox the state sends into.
-    pub fn spawn(shards: Shards) -> (Writer, Outbox) {
+    /// Start writing to `shards` as the orchestrator of `epoch`; the outbox the state
+    /// sends into. Writes are fenced: once a later orchestrator opened its epoch on the
+    /// same shards (an operator replica that took over while this one still ran),
+    /// nothing more is written here and the job fails in this process.
+    pub fn spawn(shards: Shards, epoch: u64) -> (Writer, Outbox) {
         let (outbox, mut rx) = Outbox::channel();
         let (done, flushed) = watch::channel(Ok(0));
         tokio::spawn(async move {
@@ -226,29 +250,35 @@ impl Writer {
                     batch.push(r);
                 }
                 let last = batch.last().map_or(0, |r| r.0);
-                let mut pipe = redis::pipe();
-                pipe.atomic();
+                let mut cmd = redis::cmd("EVAL");
+                cmd.arg(WRITE_SCRIPT)
+                    .arg(3)
+                    .arg(EPOCH_KEY)
+                    .arg(SNAPSHOT_KEY)
+                    .arg(ACKS_KEY)
+                    .arg(epoch);
                 for (_, r) in &batch {
                     match r {
-                        Record::Snapshot(s) => {
-                            pipe.set(SNAPSHOT_KEY, s.encode_to_vec()).ignore();
-                            pipe.del(ACKS_KEY).ignore();
-                        }
-                        Record::Ack(a) => {
-                            pipe.rpush(ACKS_KEY, a.encode_to_vec()).ignore();
-                        }
-                    }
+                        Record::Snapshot(s) => cmd.arg("S").arg(s.encode_to_vec()),
+                        Record::Ack(a) => cmd.arg("A").arg(a.encode_to_vec()),
+                    };
                 }
                 // The connection retries by itself; a write that still fails fails the
                 // job (nothing after it could be made durable).
-                let mut result = shards.run_pipe(SHARD, &pipe).await;
-                if result.is_err() {
+                let mut result = shards.query::<i64>(SHARD, &cmd).await;
+                if matches!(&result, Err(e) if !fenced(e)) {
                     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
-                    result = shards.run_pipe(SHARD, &pipe).await;
+                    result = shards.query::<i64>(SHARD, &cmd).await;
                 }
                 match result {
-                    Ok(()) => {
+                    Ok(_) => {
                         let _ = done.send(Ok(last));
+                    }
+                    Err(e) if fenced(&e) => {
+                        let _ = done.send(Err(
+                            "another orchestrator took over this job (a newer epoch on its shards): this one stops".into(),
+                        ));
+                        return;
                     }
                     Err(e) => {
                         let _ = done.send(Err(format!("writing the job's journal: {e}")));

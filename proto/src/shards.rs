@@ -256,11 +256,15 @@ impl Shards {
             })
     }
 
-    /// Run `pipe` on shard `shard` (as one `MULTI`/`EXEC` when it was built atomic):
-    /// the orchestrator's journal writes go through here, in order, on one connection.
-    pub async fn run_pipe(&self, shard: usize, pipe: &redis::Pipeline) -> Result<(), ShardError> {
+    /// Run `cmd` on shard `shard` (the orchestrator's journal writes, a script that
+    /// checks the writer's epoch and applies a batch of records atomically).
+    pub async fn query<T: redis::FromRedisValue>(
+        &self,
+        shard: usize,
+        cmd: &redis::Cmd,
+    ) -> Result<T, ShardError> {
         let mut c = self.conn(shard)?;
-        self.timed(shard, pipe.query_async::<()>(&mut c)).await
+        self.timed(shard, cmd.query_async::<T>(&mut c)).await
     }
 
     /// Every element of the list `key` on shard `shard`, read in chunks.

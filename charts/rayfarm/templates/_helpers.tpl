@@ -130,10 +130,15 @@ The operator's RBAC rules, shared by the ClusterRole and the per-namespace Roles
 - apiGroups: [""]
   resources: ["secrets"]
   verbs: ["get", "create", "patch", "delete"]
-# Worker pods, watched to notice failures (crash loops, OOM kills, unschedulable pods).
+# Worker pods, watched to notice failures (crash loops, OOM kills, unschedulable pods);
+# the leading operator replica labels its own pod (the orchestrator Services select it).
 - apiGroups: [""]
   resources: ["pods"]
-  verbs: ["list", "watch"]
+  verbs: ["list", "watch", "patch"]
+# The Lease the operator's replicas elect their leader over.
+- apiGroups: ["coordination.k8s.io"]
+  resources: ["leases"]
+  verbs: ["get", "create", "update"]
 # The NetworkPolicy that limits each job's Redis shards to the job's pods.
 - apiGroups: ["networking.k8s.io"]
   resources: ["networkpolicies"]

@@ -1,7 +1,10 @@
 {{- /*
 The operator: the RenderJob controller, and the orchestrator (gRPC) of every running
-job. One replica: it keeps each job's bag scheduler in memory, and Recreate makes sure
-two controllers never reconcile the same RenderJobs during an upgrade.
+job. Its replicas elect a leader over a Lease: only the leader reconciles and serves
+orchestrators (the orchestrator Services select the pod it labels); another takes over
+within seconds when it dies, or at once when it steps down on SIGTERM, and continues
+every render from the journal on the job's shards. A rolling upgrade starts the new pod
+before the old one stops, so the handover is that step-down.
 */ -}}
 apiVersion: apps/v1
 kind: Deployment
@@ -11,9 +14,12 @@ metadata:
   labels:
     {{- include "rayfarm.labels" . | nindent 4 }}
 spec:
-  replicas: 1
+  replicas: {{ .Values.replicas }}
   strategy:
-    type: Recreate
+    type: RollingUpdate
+    rollingUpdate:
+      maxSurge: 1
+      maxUnavailable: 0
   selector:
     matchLabels:
       {{- include "rayfarm.selectorLabels" . | nindent 6 }}
@@ -72,6 +78,9 @@ spec:
               valueFrom:
                 fieldRef:
                   fieldPath: metadata.name
+            # The Lease the replicas elect their leader over (in the operator's namespace).
+            - name: RAYFARM_LEADER_LEASE
+              value: {{ include "rayfarm.fullname" . }}
             # Log filter and format of the tracing subscriber (rayfarm-telemetry).
             - name: RUST_LOG
               value: {{ .Values.logLevel | quote }}

@@ -63,8 +63,14 @@ pub const API_VERBS: &[(&str, &str, &[&str])] = &[
     ),
     ("", "services", &["create", "patch", "delete"]),
     ("", "secrets", &["get", "create", "patch", "delete"]),
-    // Worker pods, watched for failures.
-    ("", "pods", &["list", "watch"]),
+    // Worker pods, watched for failures; the leading replica labels its own pod.
+    ("", "pods", &["list", "watch", "patch"]),
+    // The leader Lease of the operator's replicas (operator::leader).
+    (
+        "coordination.k8s.io",
+        "leases",
+        &["get", "create", "update"],
+    ),
     // The shards' NetworkPolicy.
     (
         "networking.k8s.io",
@@ -151,6 +157,8 @@ pub struct Kube {
     home: Option<String>,
     images: ImagePolicy,
     caches: Option<Caches>,
+    /// Replicas elect a leader: orchestrator Services select the leading pod.
+    leader: bool,
 }
 
 impl Kube {
@@ -170,6 +178,7 @@ impl Kube {
             home: None,
             images: ImagePolicy::default(),
             caches: None,
+            leader: false,
         }
     }
 
@@ -182,6 +191,12 @@ impl Kube {
     /// Read Deployments and worker pods from the controller's watches.
     pub fn with_caches(mut self, caches: Caches) -> Kube {
         self.caches = Some(caches);
+        self
+    }
+
+    /// Orchestrator Services select only the leading replica (leader election is on).
+    pub fn with_leader(mut self, leader: bool) -> Kube {
+        self.leader = leader;
         self
     }
 
@@ -341,7 +356,9 @@ pub fn shard_network_policy(job: &JobRef, home: Option<&str>) -> Value {
 }
 
 /// The Service workers reach the job's orchestrator through (it runs in the operator pod).
-pub fn orchestrator_service(job: &JobRef, port: u16, home: Option<&str>) -> Value {
+/// With `leader`, only the operator pod labelled [`crate::leader::LEADER_LABEL`] (the
+/// replica holding the Lease) is selected.
+pub fn orchestrator_service(job: &JobRef, port: u16, home: Option<&str>, leader: bool) -> Value {
     let (ns, name) = orchestrator_place(job, home);
     let metadata = if ns == job.namespace {
         meta(job, &name, "orchestrator")
@@ -351,12 +368,16 @@ pub fn orchestrator_service(job: &JobRef, port: u16, home: Option<&str>) -> Valu
         l[JOB_NAMESPACE_LABEL] = json!(job.namespace);
         json!({ "name": name, "namespace": ns, "labels": l })
     };
+    let mut selector = json!({ "app.kubernetes.io/part-of": "rayfarm", "app.kubernetes.io/component": "operator" });
+    if leader {
+        selector[crate::leader::LEADER_LABEL] = json!("true");
+    }
     json!({
         "apiVersion": "v1",
         "kind": "Service",
         "metadata": metadata,
         "spec": {
-            "selector": { "app.kubernetes.io/part-of": "rayfarm", "app.kubernetes.io/component": "operator" },
+            "selector": selector,
             "ports": [{ "name": "grpc", "port": port, "targetPort": port }],
         },
     })
@@ -564,7 +585,7 @@ impl Platform for Kube {
         apply(
             &self.api::<Service>(&ns),
             &name,
-            &orchestrator_service(job, port, home),
+            &orchestrator_service(job, port, home, self.leader),
         )
         .await?;
         Ok(format!("http://{name}.{ns}.svc:{port}"))

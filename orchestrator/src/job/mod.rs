@@ -213,6 +213,12 @@ impl State {
     /// The job's progress.
     pub fn progress(&self) -> Progress {
         let (phase, done, total) = match (&self.stage, &self.phase) {
+            // A render continued from its journal shows how far it had got.
+            (Stage::Waiting, _) if self.resume.is_some() => (
+                "waiting",
+                self.resume.as_ref().map_or(0, |r| r.paths().1),
+                self.plan.manifest.film.bounds.area() * self.plan.manifest.settings.spp as u64,
+            ),
             (Stage::Waiting, _) => ("waiting", 0, 0),
             (Stage::Running, Some(p)) => (
                 if p.kind == Kind::Profile {
