@@ -81,21 +81,7 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
     assert_eq!(worker_logs, WORKERS as usize);
     let url = st.output_url.unwrap();
     assert!(url.ends_with("gallery.exr"), "{url}");
-    let img = rayfarm_render::imageio::read_image(
-        &out.join("gallery.exr"),
-        rayfarm_render::imageio::ColorEncoding::Linear,
-    )
-    .unwrap();
-    let rgb: Vec<f32> = img
-        .pixels
-        .chunks(img.channels as usize)
-        .flat_map(|c| c[..3].to_vec())
-        .collect();
-    let got = rayfarm_render::render::Image {
-        width: img.width,
-        height: img.height,
-        rgb,
-    };
+    let got = read_rgb(&out.join("gallery.exr"));
     assert_close(&got, &p.single);
     std::fs::remove_dir_all(&p.dir).ok();
     std::fs::remove_dir_all(&out).ok();

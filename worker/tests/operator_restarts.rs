@@ -138,31 +138,14 @@ fn the_operator_killed_three_times_mid_render_continues_to_the_same_image() {
             i + 2
         );
         eprintln!(
-            "run {}: killed at {was} paths shown, resumed at {at} ({} paths of in-flight batches redone at most)",
+            "run {}: killed when its status showed {was} paths; run {} resumed from {at} journaled",
             i + 1,
-            was.saturating_sub(at)
+            i + 2
         );
     }
     assert!(resumed.windows(2).all(|w| w[0] < w[1]), "{resumed:?}");
     // The image, every sample counted once (a film counting otherwise fails the job).
-    let img = rayfarm_render::imageio::read_image(
-        &out.join("gallery.exr"),
-        rayfarm_render::imageio::ColorEncoding::Linear,
-    )
-    .unwrap();
-    let rgb: Vec<f32> = img
-        .pixels
-        .chunks(img.channels as usize)
-        .flat_map(|c| c[..3].to_vec())
-        .collect();
-    assert_close(
-        &rayfarm_render::render::Image {
-            width: img.width,
-            height: img.height,
-            rgb,
-        },
-        &p.single,
-    );
+    assert_close(&read_rgb(&out.join("gallery.exr")), &p.single);
     // Nothing of a killed run runs: its workers were stopped, its shards adopted and
     // stopped with the job; the state file is gone.
     let s = saved(&state);

@@ -123,6 +123,23 @@ pub fn cluster(p: &Prepared, opts: LocalOptions) -> Cluster {
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// The RGB of an EXR the operator wrote.
+pub fn read_rgb(path: &std::path::Path) -> Image {
+    let img =
+        rayfarm_render::imageio::read_image(path, rayfarm_render::imageio::ColorEncoding::Linear)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let rgb: Vec<f32> = img
+        .pixels
+        .chunks(img.channels as usize)
+        .flat_map(|c| c[..3].to_vec())
+        .collect();
+    Image {
+        width: img.width,
+        height: img.height,
+        rgb,
+    }
+}
+
 /// Per-pixel equality within the distributed bound.
 pub fn assert_close(a: &Image, b: &Image) {
     assert_eq!((a.width, a.height), (b.width, b.height));
