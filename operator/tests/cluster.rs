@@ -253,6 +253,7 @@ fn all_options(s: &str, dashboards_ns: &str, watch_ns: &str) -> Value {
         "rbac": { "create": true },
         "metrics": { "port": 9191 },
         "grpcPortBase": 50100,
+        "replicas": 2,
         "serviceMonitor": {
             "enabled": true,
             "interval": "30s",

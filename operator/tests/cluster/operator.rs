@@ -369,7 +369,11 @@ impl<'a> World<'a> {
     /// orchestrator Service in the operator's).
     fn wait_nothing_left(&self, ns: &str, job: &str, why: &str) {
         let what = format!("nothing labelled {JOB_LABEL}={job} left in {ns} ({why})");
-        wait_until(&what, SECS30, || {
+        // The token Secret goes by garbage collection, and a garbage collector that
+        // started just before the RenderJob CRD was installed learns of RenderJobs only
+        // at its next discovery resync (30 s): a CI run on a fresh control plane waited
+        // out 30 s with the Secret still there (2026-12-22).
+        wait_until(&what, Duration::from_secs(75), || {
             let mut left = self.c.names(JOB_KINDS, ns, &format!("{JOB_LABEL}={job}"))?;
             let elsewhere = format!("{JOB_LABEL}={job},rayfarm.dev/job-namespace={ns}");
             left.extend(self.c.names("services", &self.home, &elsewhere)?);
