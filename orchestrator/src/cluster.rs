@@ -137,7 +137,14 @@ impl RedisServer {
                     last = format!("redis-server on port {port} exited: {st}");
                     break;
                 }
-                if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                if let Ok(conn) = std::net::TcpStream::connect(("127.0.0.1", port)) {
+                    // Another test's (or job's) server may have taken the port between
+                    // our probe and this one's bind: this one then exits, and the
+                    // connection reached the other. Only our child's pid will do.
+                    if !serves_as(conn, password, child.id()) {
+                        last = format!("port {port} is taken by another redis-server");
+                        break;
+                    }
                     return Ok(RedisServer {
                         pid: child.id(),
                         child: Some(child),
@@ -178,6 +185,42 @@ impl RedisServer {
     pub fn pid(&self) -> u32 {
         self.pid
     }
+}
+
+/// Whether the Redis server on `conn` accepts `password` and is process `pid`.
+fn serves_as(mut conn: std::net::TcpStream, password: &str, pid: u32) -> bool {
+    use std::io::{Read, Write};
+    let cmd = |args: &[&str]| {
+        let mut out = format!("*{}\r\n", args.len());
+        for a in args {
+            out.push_str(&format!("${}\r\n{a}\r\n", a.len()));
+        }
+        out
+    };
+    let req = cmd(&["AUTH", password]) + &cmd(&["INFO", "server"]);
+    if conn.set_read_timeout(Some(Duration::from_secs(2))).is_err()
+        || conn.write_all(req.as_bytes()).is_err()
+    {
+        return false;
+    }
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    while let Ok(n) = conn.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+        got.extend_from_slice(&buf[..n]);
+        let text = String::from_utf8_lossy(&got);
+        if text.starts_with('-') {
+            return false; // the password is refused: another job's server
+        }
+        if let Some((_, rest)) = text.split_once("process_id:")
+            && let Some((id, _)) = rest.split_once("\r\n")
+        {
+            return id.trim() == pid.to_string();
+        }
+    }
+    false
 }
 
 /// Whether `pid` runs (exists and is no zombie).
