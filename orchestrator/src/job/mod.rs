@@ -133,6 +133,8 @@ pub struct State {
     journal: Option<journal::Outbox>,
     /// The render phase a journal left, to continue when the workers are here.
     resume: Option<Resume>,
+    /// What the render manifest is ([`journal::fingerprint`]), computed once.
+    fingerprint: u64,
     /// The journal record the last accepted acknowledgement must wait for before it is
     /// answered (taken by the gRPC handler).
     pub durable_at: Option<u64>,
@@ -165,6 +167,7 @@ impl State {
             deaths: 0,
             journal: None,
             resume: None,
+            fingerprint: 0,
             durable_at: None,
         }
     }
@@ -175,6 +178,7 @@ impl State {
     /// profiling again.
     pub fn set_journal(&mut self, outbox: journal::Outbox, epoch: u64, resume: Option<Resume>) {
         self.journal = Some(outbox);
+        self.fingerprint = journal::fingerprint(&self.plan.manifest);
         // Bag ids hold 23 bits of the worker id: epochs wrap after 511 restarts.
         self.next_id = ((((epoch - 1) % 511) + 1) << EPOCH_SHIFT) as u32;
         if let Some(r) = &resume {

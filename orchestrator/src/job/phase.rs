@@ -63,17 +63,9 @@ impl State {
             Ok(a) => a,
             Err(e) => return self.fail(format!("allocation: {e}")),
         };
-        let mut cameras: HashMap<u64, Vec<u8>> = camera_bags(&manifest)
-            .into_iter()
-            .map(|b| (b.id, b.bytes))
-            .collect();
+        let cams = camera_bags(&manifest);
         let (bags, paths) = match &resume {
-            None => {
-                let mut bags: Vec<BagMeta> =
-                    camera_bags(&manifest).iter().map(BagMeta::from).collect();
-                bags.sort_by_key(|b| b.id);
-                (bags, (0, 0))
-            }
+            None => (cams.iter().map(BagMeta::from).collect::<Vec<_>>(), (0, 0)),
             Some(r) => {
                 let mut bags = Vec::new();
                 for w in r.bags() {
@@ -90,6 +82,9 @@ impl State {
                 (bags, r.paths())
             }
         };
+        // Camera bags travel inline: their bytes are made here, never stored.
+        let mut cameras: HashMap<u64, Vec<u8>> =
+            cams.into_iter().map(|b| (b.id, b.bytes)).collect();
         let paths_total = manifest.film.bounds.area() * manifest.settings.spp as u64;
         self.phase = Some(Phase {
             kind,
@@ -200,14 +195,17 @@ impl State {
             .map(|a| {
                 a.workers
                     .iter()
-                    .map(|w| names(w).replace(", ", "+"))
+                    .map(|w| {
+                        let names: Vec<String> = w.iter().map(Service::to_string).collect();
+                        names.join("+")
+                    })
                     .collect()
             })
             .unwrap_or_default();
         p.since_snapshot = 0;
         j.send(Record::Snapshot(rayfarm_proto::v1::JournalSnapshot {
             job_id: p.job_id,
-            fingerprint: crate::journal::fingerprint(&self.plan.manifest),
+            fingerprint: self.fingerprint,
             workers,
             bags,
             paths_generated: p.paths_generated,
