@@ -82,11 +82,15 @@ logFormat: text
 
 # -- Resources of the operator container. The rendering happens in the worker pods
 # (sized by each RenderJob's workerResources); the operator holds bag metadata and, when
-# a job finishes, its film: about 106 bytes per pixel while the EXR and PNG are encoded
-# and written (the film as read from Redis and decoded, the image, the two files), so
-# 0.9 GB for a 4K (3840x2160) film, on top of ~100 MB. The 3Gi limit holds two 4K jobs
-# finishing at once; raise it by 1 GiB per further 4K job that may finish concurrently
-# (or per 8 Mpixel of larger films).
+# a job finishes, its image: the Accum workers' films are read from the Redis shards one
+# row band (at most 64 MiB) at a time, so it holds the resolved image, each pixel's
+# sample count and the encoded EXR and PNG, about 29 bytes per pixel on top of ~250 MB.
+# Peak of one job through `rayfarm-operator local` (bench/film-memory.sh, 1 spp):
+#   1920x1080 (2.1 Mpixel)    280 MiB
+#   3840x2160 (8.3 Mpixel)    420 MiB
+#   7680x4320 (33.2 Mpixel)   1.1 GiB
+# The 3Gi limit holds an 8K job and two 4K jobs finishing at once; add 1 GiB per further
+# 8K job (33 Mpixel) that may finish at the same time.
 resources:
   requests:
     cpu: 100m

@@ -175,6 +175,12 @@ async fn run(cli: Cli) -> Result<()> {
             .with_context(|| format!("the job's state file {}", file.display()))?;
             let (st, _) =
                 rayfarm_operator::platform::local::run_local_with(rj, platform, log_dir).await?;
+            // What the operator needs: size its memory limit from it (the chart's values
+            // give it per film resolution).
+            tracing::info!(
+                peak_rss_mib = rayfarm_telemetry::cpu::peak_rss_bytes() >> 20,
+                "the job ended"
+            );
             match st.phase.as_deref() {
                 Some("Succeeded") => {
                     println!("{}", st.output_url.unwrap_or_default());

@@ -6,7 +6,7 @@ use crate::crd::{
     AllocationStatus, Condition, JobProgress, RenderJob, RenderJobSpec, RenderJobStatus,
 };
 use crate::platform::{
-    JobRef, JobRuntime, Orchestrators, Platform, PlatformError, Pool, WorkerSetup,
+    JobRef, JobRuntime, Orchestrators, OutputFiles, Platform, PlatformError, Pool, WorkerSetup,
 };
 use rayfarm_orchestrator::plan::{JobPlan, JobResult, Progress};
 use rayfarm_render::distributed::allocate::CostModel;
@@ -76,8 +76,6 @@ pub enum ReconcileError {
 }
 
 /// Named files of a job's output (`<name>.exr`, `<name>.png`).
-type OutputFiles = Vec<(String, Vec<u8>)>;
-
 /// A job whose orchestrator runs in this process. It stays in [`Ctx`]'s map until the
 /// job is over *and* its end is recorded: a failed API call mid-render leaves it there,
 /// and the next reconcile carries on from where it stood.
@@ -796,7 +794,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
         }
     };
     match p
-        .write_output(job, &rj.spec.output, secret(&rj.spec), files.to_vec())
+        .write_output(job, &rj.spec.output, secret(&rj.spec), files)
         .await
     {
         Ok(url) => {

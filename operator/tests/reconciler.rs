@@ -573,7 +573,6 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     };
     *e.script.result.lock().unwrap() = Some(JobResult {
         image: img,
-        film: rayfarm_render::film::PixelBuffer::new(glam::UVec2::new(2, 1)),
         sample_counts: vec![1, 1],
         allocation: allocation(),
         profile: Some((phase(600, 0.5, 1000, 1100, 900, 300), Vec::new())),
@@ -961,7 +960,6 @@ fn result(e: &Env) -> JobResult {
     let run = RunStats::from_reports(&m, 1.0, Vec::new(), BagScheduler::new(1).stats());
     JobResult {
         image: img,
-        film: rayfarm_render::film::PixelBuffer::new(glam::UVec2::new(2, 1)),
         sample_counts: vec![1, 1],
         allocation: allocation(),
         profile: None,

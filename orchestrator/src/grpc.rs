@@ -1,7 +1,8 @@
 //! The orchestrator's gRPC server (`rayfarm.v1.Orchestrator`) over [`State`], and the
 //! watchdog that declares silent workers dead, checks the shards and fails a stalled job.
 
-use crate::job::{Stage, State};
+use crate::assemble::Assembly;
+use crate::job::{FilmRef, Stage, State};
 use crate::journal::{self, Writer};
 pub use crate::plan::Departure;
 use crate::plan::{JobPlan, JobResult, Progress};
@@ -10,7 +11,6 @@ use rayfarm_proto::shards::Shards;
 use rayfarm_proto::v1::orchestrator_server::{Orchestrator as Api, OrchestratorServer};
 use rayfarm_proto::v1::*;
 use rayfarm_render::distributed::allocate::Allocation;
-use rayfarm_render::distributed::film_bytes::decode_film;
 use rayfarm_render::distributed::job::WorkerReport;
 use rayfarm_render::distributed::service::Service;
 use rayfarm_telemetry::metrics::Metrics;
@@ -37,7 +37,6 @@ pub struct Handle {
 struct Svc {
     state: Arc<Mutex<State>>,
     changed: Arc<Notify>,
-    shards: Shards,
     journal: Option<Arc<Writer>>,
 }
 
@@ -131,29 +130,33 @@ impl Api for Svc {
         let r = r.into_inner();
         let report: WorkerReport = serde_json::from_str(&r.report_json)
             .map_err(|e| Status::invalid_argument(format!("report_json: {e}")))?;
-        let film = if r.film_key.is_empty() {
-            None
+        // The bands stay on the shards: they are read once, band by band, when the image
+        // is assembled.
+        let film = if !r.film_parts.is_empty() {
+            Some(FilmRef {
+                parts: r.film_parts,
+                bags: r.film_bags.len(),
+            })
+        } else if !r.film_key.is_empty() {
+            // A worker of the version before row bands: its whole film is one band.
+            let height = self.with(|s| s.plan.manifest.film.bounds.size().y)?;
+            Some(FilmRef {
+                parts: vec![FilmPart {
+                    shard: r.film_shard,
+                    key: r.film_key.clone(),
+                    hash: r.film_hash,
+                    y0: 0,
+                    rows: height,
+                }],
+                bags: r.film_bags.len(),
+            })
         } else {
-            // Read outside the lock: films can be large.
-            let bytes = self
-                .shards
-                .get_raw(r.film_shard as usize, &r.film_key)
-                .await
-                .map_err(|e| Status::unavailable(e.to_string()))?
-                .ok_or_else(|| {
-                    Status::not_found(format!("film {} is not on its shard", r.film_key))
-                })?;
-            if xxhash_rust::xxh3::xxh3_64(&bytes) != r.film_hash {
-                return Err(Status::data_loss(format!("film {} is damaged", r.film_key)));
-            }
-            let (f, n) = decode_film(&bytes)
-                .map_err(|e| Status::data_loss(format!("film {}: {e}", r.film_key)))?;
-            Some((f, n, r.film_bags.len()))
+            None
         };
         tracing::debug!(
             worker = r.worker_id,
             job = r.job_id,
-            film = !r.film_key.is_empty(),
+            film = film.as_ref().map_or(0, |f| f.parts.len()),
             "report"
         );
         self.with(|s| s.report(r.worker_id, r.job_id, report, film))?;
@@ -254,7 +257,6 @@ pub async fn start_with_metrics(
     let svc = Svc {
         state: state.clone(),
         changed: changed.clone(),
-        shards: shards.clone(),
         journal: journal.clone(),
     };
     let check = move |r: Request<()>| -> Result<Request<()>, Status> {
@@ -317,6 +319,9 @@ async fn watchdog(h: Handle, shards: Shards, journal: Option<Arc<Writer>>) {
                 h.changed.notify_waiters();
                 return;
             }
+            if let Some(a) = s.take_assembly() {
+                tokio::spawn(assemble(h.clone(), shards.clone(), a));
+            }
             let dead_after = s.plan.dead_after;
             let dead: Vec<(u32, String)> = s
                 .conns
@@ -338,7 +343,7 @@ async fn watchdog(h: Handle, shards: Shards, journal: Option<Arc<Writer>>) {
                 s.fail(e);
             }
             let stall = s.plan.stall_after;
-            if s.last_progress.elapsed() > stall {
+            if s.last_progress.elapsed() > stall && !s.assembling() {
                 let msg = match s.stage {
                     Stage::Waiting => format!(
                         "only {} of {} workers registered within {stall:?}",
@@ -360,6 +365,29 @@ async fn watchdog(h: Handle, shards: Shards, journal: Option<Arc<Writer>>) {
             }
         }
     }
+}
+
+/// Read the finished render's films into the image (outside the lock: this reads every
+/// band from the shards), then end the job with it; the parts are deleted once read.
+async fn assemble(h: Handle, shards: Shards, a: Assembly) {
+    let t = Instant::now();
+    let r = a.run(&shards).await;
+    if r.is_ok() {
+        tracing::info!(
+            films = a.films.len(),
+            seconds = t.elapsed().as_secs_f64(),
+            "film assembled"
+        );
+        for (shard, key) in a.keys() {
+            if let Err(e) = shards.delete_keys(shard as usize, &[key]).await {
+                tracing::warn!(key, "deleting an assembled film part: {e}");
+            }
+        }
+    }
+    if let Ok(mut s) = h.state.lock() {
+        s.assembled(r);
+    }
+    h.changed.notify_waiters();
 }
 
 /// How the event of a worker's death reads (`worker 3 (NAME, pid P) declared dead: ...`).

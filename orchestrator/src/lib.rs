@@ -5,6 +5,7 @@
 //! `rayfarm render --processes N`. The Kubernetes operator runs the same server, one per
 //! RenderJob; this crate knows nothing of Kubernetes.
 
+pub mod assemble;
 pub mod cluster;
 pub mod grpc;
 pub mod job;

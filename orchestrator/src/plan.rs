@@ -2,7 +2,6 @@
 
 use rayfarm_render::distributed::allocate::{Allocation, CostModel, ServiceLoad};
 use rayfarm_render::distributed::job::RunStats;
-use rayfarm_render::film::PixelBuffer;
 use rayfarm_render::prepared::Manifest;
 use rayfarm_render::render::Image;
 use std::time::Duration;
@@ -70,9 +69,7 @@ pub struct PhaseResult {
 pub struct JobResult {
     /// The image.
     pub image: Image,
-    /// The film sums.
-    pub film: PixelBuffer,
-    /// Samples counted per pixel.
+    /// Samples counted per pixel (each is spp: the job fails otherwise).
     pub sample_counts: Vec<u32>,
     /// The allocation of the final phase.
     pub allocation: Allocation,

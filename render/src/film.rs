@@ -267,15 +267,22 @@ impl PixelBuffer {
     pub fn resolve(&self, imaging_ratio: f32) -> Vec<f32> {
         let mut out = Vec::with_capacity(self.sums.len() * 3);
         for s in &self.sums {
-            let k = if s[3] != 0.0 {
-                imaging_ratio as f64 / s[3]
-            } else {
-                0.0
-            };
-            out.extend_from_slice(&[(s[0] * k) as f32, (s[1] * k) as f32, (s[2] * k) as f32]);
+            out.extend_from_slice(&resolve_pixel(s, imaging_ratio));
         }
         out
     }
+}
+
+/// One pixel's value from its sums (Σ w·L, Σ w), scaled by `imaging_ratio`: what
+/// [`PixelBuffer::resolve`] does per pixel, for assembling a film band by band.
+#[inline]
+pub fn resolve_pixel(s: &[f64; 4], imaging_ratio: f32) -> [f32; 3] {
+    let k = if s[3] != 0.0 {
+        imaging_ratio as f64 / s[3]
+    } else {
+        0.0
+    };
+    [(s[0] * k) as f32, (s[1] * k) as f32, (s[2] * k) as f32]
 }
 
 #[cfg(test)]

@@ -13,11 +13,11 @@ use rayfarm_proto::TOKEN_HEADER;
 use rayfarm_proto::shards::{Shards, shard_of};
 use rayfarm_proto::v1::orchestrator_client::OrchestratorClient;
 use rayfarm_proto::v1::{
-    AckRequest, Assignment, AssignmentsRequest, Bag, BagMeta, HeartbeatRequest, Job, LeaveRequest,
-    RegisterRequest, ReportRequest, WorkerCounters, assignment,
+    AckRequest, Assignment, AssignmentsRequest, Bag, BagMeta, FilmPart, HeartbeatRequest, Job,
+    LeaveRequest, RegisterRequest, ReportRequest, WorkerCounters, assignment,
 };
 use rayfarm_render::distributed::bag::SealedBag;
-use rayfarm_render::distributed::film_bytes::encode_film;
+use rayfarm_render::distributed::film_bytes::{band_rows, bands, encode_band};
 use rayfarm_render::distributed::job::WorkerReport;
 use rayfarm_render::distributed::service::Service;
 use rayfarm_render::distributed::worker::{Kept, Worker, thread_cpu_seconds};
@@ -758,20 +758,27 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
         ..Default::default()
     };
     if let Some(film) = w.film() {
-        let bytes = encode_film(film, w.sample_counts());
-        let key = format!(
-            "rf:{:016x}:film:{id}:{}",
-            p.job.job_id,
-            p.accumulated_order.len()
-        );
-        let shard = shard_of(id as u64, p.shards.len());
-        p.shards
-            .put_raw(shard, &key, &bytes)
-            .await
-            .with_context(|| format!("committing the film ({why})"))?;
-        req.film_key = key;
-        req.film_shard = shard as u32;
-        req.film_hash = xxh3_64(&bytes);
+        // Row bands, spread over the shards: no value is large, and the assembler reads
+        // one band at a time.
+        let counts = w.sample_counts();
+        let commit = p.accumulated_order.len();
+        let rows = band_rows(film.size.x);
+        for (i, band) in bands(film.size.y, rows).enumerate() {
+            let bytes = encode_band(film, counts, band.clone());
+            let key = format!("rf:{:016x}:film:{id}:{commit}:{i}", p.job.job_id);
+            let shard = shard_of(id as u64 + i as u64, p.shards.len());
+            p.shards
+                .put_raw(shard, &key, &bytes)
+                .await
+                .with_context(|| format!("committing the film's rows {band:?} ({why})"))?;
+            req.film_parts.push(FilmPart {
+                shard: shard as u32,
+                key,
+                hash: xxh3_64(&bytes),
+                y0: band.start,
+                rows: band.end - band.start,
+            });
+        }
         req.film_bags = p.accumulated_order.clone();
     }
     call("report", client.report(req)).await?;

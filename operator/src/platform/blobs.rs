@@ -2,9 +2,10 @@
 //! every platform (they differ only in where the S3 settings come from). Store calls
 //! block, so they run on tokio's blocking pool.
 
-use super::PlatformError;
+use super::{OutputFiles, PlatformError};
 use rayfarm_render::prepared::MANIFEST;
 use rayfarm_store::{BlobStore, StoreError};
+use std::sync::Arc;
 
 /// Opens the store at a URL (a platform's choice of S3 settings applied).
 pub type Opener = dyn Fn(&str) -> Result<Box<dyn BlobStore>, StoreError> + Send + Sync;
@@ -32,7 +33,7 @@ pub async fn read_manifest(
 /// Store `files` under the output URL; returns the URL of the first (the EXR).
 pub async fn write_output(
     output: &str,
-    files: Vec<(String, Vec<u8>)>,
+    files: Arc<OutputFiles>,
     open: Box<Opener>,
 ) -> Result<String, PlatformError> {
     let base = output.trim_end_matches('/').to_string();
@@ -40,7 +41,7 @@ pub async fn write_output(
     let b2 = base.clone();
     tokio::task::spawn_blocking(move || {
         let store = open(&b2)?;
-        for (name, data) in &files {
+        for (name, data) in files.iter() {
             store.put(name, data)?;
         }
         Ok::<_, StoreError>(())

@@ -2,7 +2,7 @@
 //! StatefulSet and headless Service, the orchestrator Service, one worker Deployment per
 //! service), applied with server-side apply, plus status, finalizer and events.
 
-use super::{JobRef, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
+use super::{JobRef, OutputFiles, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::FINALIZER;
 use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
@@ -13,7 +13,7 @@ use kube::runtime::events::{Event, EventType, Recorder, Reporter};
 use kube::{Client, Resource, ResourceExt};
 use serde_json::{Value, json};
 use std::collections::{BTreeMap, HashMap};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 /// Every (API group, resource, verbs) this platform and the controller call, for the
 /// chart's ClusterRole to grant (`operator/tests/chart.rs` checks that it does). Keep it
@@ -674,7 +674,7 @@ impl Platform for Kube {
         job: &JobRef,
         output: &str,
         secret: Option<&str>,
-        files: Vec<(String, Vec<u8>)>,
+        files: Arc<OutputFiles>,
     ) -> Result<String, PlatformError> {
         let cfg = self.s3_config(&job.namespace, secret).await?;
         super::blobs::write_output(

@@ -9,7 +9,7 @@
 //! journal on them, from which the orchestrator continues the render — and stops what
 //! the dead run left (its workers). The file goes when the job ends.
 
-use super::{JobRef, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
+use super::{JobRef, OutputFiles, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::{Ctx, InProcess, Next, OperatorConfig, reconcile};
 use rayfarm_orchestrator::cluster::{LocalError, RedisServer, reap_pid, spawn_worker_process};
@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::ffi::OsString;
 use std::path::PathBuf;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 struct Pools {
@@ -367,7 +367,7 @@ impl Platform for LocalPlatform {
         _job: &JobRef,
         output: &str,
         _secret: Option<&str>,
-        files: Vec<(String, Vec<u8>)>,
+        files: Arc<OutputFiles>,
     ) -> Result<String, PlatformError> {
         super::blobs::write_output(output, files, Box::new(rayfarm_store::open_store)).await
     }

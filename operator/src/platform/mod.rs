@@ -9,6 +9,10 @@ pub mod local;
 use crate::crd::{RenderJob, RenderJobStatus};
 use rayfarm_orchestrator::plan::{JobPlan, JobResult, Progress};
 use rayfarm_render::distributed::allocate::Allocation;
+use std::sync::Arc;
+
+/// A finished job's encoded output files (name, bytes): the EXR and the PNG.
+pub type OutputFiles = Vec<(String, Vec<u8>)>;
 
 /// Why a platform call failed.
 #[derive(Debug, thiserror::Error)]
@@ -121,13 +125,14 @@ pub trait Platform: Send + Sync + 'static {
         scene: &str,
         secret: Option<&str>,
     ) -> Result<(String, Vec<u8>), PlatformError>;
-    /// Write the output files under `output`; returns the EXR's URL.
+    /// Write the output files under `output`; returns the EXR's URL. The files are
+    /// shared, not copied: an 8K EXR is ~0.4 GB, kept until it is written.
     async fn write_output(
         &self,
         job: &JobRef,
         output: &str,
         secret: Option<&str>,
-        files: Vec<(String, Vec<u8>)>,
+        files: Arc<OutputFiles>,
     ) -> Result<String, PlatformError>;
     /// Whether the pool has workers but no Deployment (deleted by hand), from what the
     /// platform already watches: no API call. `false` when it cannot tell.

@@ -35,7 +35,7 @@ impl State {
             p.departed.push(r);
         }
         match c.film {
-            Some((f, n, bags)) if clean && bags == c.accum.len() => p.retired.push((f, n)),
+            Some(f) if clean && f.bags == c.accum.len() => p.retired.push(f.parts),
             _ => {
                 if !c.accum.is_empty() {
                     let n = c.accum.len();

@@ -1,17 +1,20 @@
-//! Film commits: a worker's report and film at the end of a phase, checked against the
-//! sample bags it must cover.
+//! Film commits: a worker's report and where its film's bands are, checked against the
+//! sample bags it must cover; and the end of the job, once the films became the image.
 
 use super::*;
 
+/// A committed film: its row bands on the shards and how many sample bags it holds.
+#[derive(Clone, Debug)]
+pub struct FilmRef {
+    /// Its parts.
+    pub parts: Vec<FilmPart>,
+    /// Sample bags it covers.
+    pub bags: usize,
+}
+
 impl State {
     /// A worker's phase report (and film).
-    pub fn report(
-        &mut self,
-        id: u32,
-        job_id: u64,
-        report: WorkerReport,
-        film: Option<(PixelBuffer, Vec<u32>, usize)>,
-    ) {
+    pub fn report(&mut self, id: u32, job_id: u64, report: WorkerReport, film: Option<FilmRef>) {
         let Some(c) = self.conns.get_mut(&id) else {
             return;
         };
@@ -24,5 +27,49 @@ impl State {
         }
         c.reported = true;
         self.check();
+    }
+
+    /// The films to assemble once the render phase is over (taken once, by whoever reads
+    /// the parts: the server's watchdog, or the tests).
+    pub fn take_assembly(&mut self) -> Option<Assembly> {
+        self.finishing.as_mut().and_then(|f| f.assembly.take())
+    }
+
+    /// Whether the films of the finished render are being assembled.
+    pub fn assembling(&self) -> bool {
+        self.finishing.is_some()
+    }
+
+    /// The assembly's outcome: the job succeeds with the image, or fails saying why.
+    pub fn assembled(&mut self, r: Result<Assembled, AssembleError>) {
+        let Some(Finishing { render, .. }) = self.finishing.take() else {
+            return;
+        };
+        if self.stage != Stage::Running {
+            return;
+        }
+        match r {
+            Ok(a) => {
+                self.event(format!(
+                    "image assembled ({}x{})",
+                    a.image.width, a.image.height
+                ));
+                self.result = Some(JobResult {
+                    image: a.image,
+                    sample_counts: a.sample_counts,
+                    allocation: self.allocation.clone().unwrap_or_else(|| Allocation {
+                        workers: Vec::new(),
+                        per_service: Vec::new(),
+                        work: Vec::new(),
+                    }),
+                    profile: self.profile.take(),
+                    render,
+                    events: self.events.clone(),
+                });
+                self.stage = Stage::Succeeded;
+                self.stop_all("the job succeeded");
+            }
+            Err(e) => self.fail(e.to_string()),
+        }
     }
 }

@@ -12,9 +12,11 @@
 //! watchdog), `ledger` (acknowledgements), `faults` (deaths, departures, adoption,
 //! failure) and `film` (commits). `tests` drives it with simulated workers.
 
+use crate::assemble::{AssembleError, Assembled, Assembly};
 use crate::journal::{self, EPOCH_SHIFT, Record, Resume};
 use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Progress};
-use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, Job, Stop, assignment};
+pub use film::FilmRef;
+use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, FilmPart, Job, Stop, assignment};
 use rayfarm_render::distributed::allocate::{
     Allocation, Fit, ServiceLoad, Sharing, allocate_with_everywhere, allocate_within, keep_resident,
 };
@@ -24,9 +26,7 @@ use rayfarm_render::distributed::job::{
 use rayfarm_render::distributed::memory::{data_budget, load_peak_bytes};
 use rayfarm_render::distributed::scheduler::{BagMeta, BagScheduler, JobStatus};
 use rayfarm_render::distributed::service::Service;
-use rayfarm_render::film::PixelBuffer;
 use rayfarm_render::prepared::Manifest;
-use rayfarm_render::render::Image;
 use rayfarm_telemetry::metrics::Scope;
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::time::Instant;
@@ -56,8 +56,8 @@ pub struct Conn {
     services: Vec<Service>,
     /// Sample bags it accumulated this phase.
     accum: Vec<BagMeta>,
-    /// Its latest committed film: (sums, counts, bags covered).
-    film: Option<(PixelBuffer, Vec<u32>, usize)>,
+    /// Its latest committed film.
+    film: Option<FilmRef>,
     report: Option<WorkerReport>,
     reported: bool,
 }
@@ -84,13 +84,22 @@ struct Phase {
     /// Bags to queue again once their service has a host.
     pending: Vec<BagMeta>,
     /// Films of Accum workers that left cleanly.
-    retired: Vec<(PixelBuffer, Vec<u32>)>,
+    retired: Vec<Vec<FilmPart>>,
     /// Reports of workers that left or died before the phase ended.
     departed: Vec<WorkerReport>,
     start: Instant,
     deaths: u32,
     /// Acknowledgements journaled since the last snapshot.
     since_snapshot: usize,
+}
+
+/// A render phase over, its films being assembled: what the result will hold besides
+/// the image, and the assembly until the server takes it.
+struct Finishing {
+    render: PhaseResult,
+    assembly: Option<Assembly>,
+    /// The phase's paths (all done).
+    paths: u64,
 }
 
 /// Where the job is.
@@ -122,6 +131,8 @@ pub struct State {
     allocation: Option<Allocation>,
     profile: Option<(PhaseResult, Vec<ServiceLoad>)>,
     result: Option<JobResult>,
+    /// The render phase is over and its films are being assembled.
+    finishing: Option<Finishing>,
     /// What happened.
     pub events: Vec<String>,
     /// The workers removed so far, in order.
@@ -161,6 +172,7 @@ impl State {
             allocation: None,
             profile: None,
             result: None,
+            finishing: None,
             events: Vec::new(),
             departures: Vec::new(),
             last_progress: Instant::now(),
@@ -233,6 +245,10 @@ impl State {
                 p.paths_done,
                 p.paths_total,
             ),
+            // Assembling the image.
+            (Stage::Running, None) if let Some(f) = &self.finishing => {
+                ("rendering", f.paths, f.paths)
+            }
             (Stage::Running, None) => ("rendering", 0, 0),
             (Stage::Succeeded, _) => ("succeeded", 1, 1),
             (Stage::Failed(_), _) => ("failed", 0, 0),

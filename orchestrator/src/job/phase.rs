@@ -283,7 +283,7 @@ impl State {
                 let all = self.conns.values().filter(|c| c.core.is_some()).all(|c| {
                     c.reported
                         && (c.accum.is_empty()
-                            || c.film.as_ref().is_some_and(|f| f.2 == c.accum.len()))
+                            || c.film.as_ref().is_some_and(|f| f.bags == c.accum.len()))
                 });
                 if all {
                     self.end_phase();
@@ -295,17 +295,7 @@ impl State {
     pub(super) fn end_phase(&mut self) {
         let Some(p) = self.phase.take() else { return };
         let mut reports = p.departed;
-        let mut film = PixelBuffer::new(p.manifest.film.bounds.size());
-        let mut counts = vec![0u32; p.manifest.film.bounds.area() as usize];
-        let mut merge = |f: &PixelBuffer, n: &[u32]| {
-            film.merge(f);
-            for (c, x) in counts.iter_mut().zip(n) {
-                *c += x;
-            }
-        };
-        for (f, n) in &p.retired {
-            merge(f, n);
-        }
+        let mut films = p.retired;
         for c in self.conns.values_mut() {
             if c.core.is_none() {
                 continue;
@@ -313,8 +303,8 @@ impl State {
             if let Some(r) = c.report.take() {
                 reports.push(r);
             }
-            if let Some((f, n, _)) = c.film.take() {
-                merge(&f, &n);
+            if let Some(f) = c.film.take() {
+                films.push(f.parts);
             }
         }
         let seconds = p.start.elapsed().as_secs_f64();
@@ -325,6 +315,7 @@ impl State {
         };
         match p.kind {
             Kind::Profile => {
+                // Its films are not read: profiling measures loads, its image is not output.
                 let loads = loads_of(&result.run);
                 self.event(format!("profiling done in {seconds:.2}s"));
                 self.profile = Some((result, loads));
@@ -332,36 +323,20 @@ impl State {
             }
             Kind::Render => {
                 let size = p.manifest.film.bounds.size();
-                // Every sample counted once: a film that says otherwise is never output.
-                let spp = p.manifest.settings.spp;
-                if let Some(i) = counts.iter().position(|&n| n != spp) {
-                    let (x, y) = (i as u32 % size.x.max(1), i as u32 / size.x.max(1));
-                    return self.fail(format!(
-                        "pixel ({x}, {y}) of the film counted {} samples, not {spp}: samples were lost or counted twice",
-                        counts[i]
-                    ));
-                }
-                let image = Image {
-                    width: size.x,
-                    height: size.y,
-                    rgb: film.resolve(p.manifest.film.imaging_ratio),
-                };
                 self.event(format!("render done in {seconds:.2}s"));
-                self.result = Some(JobResult {
-                    image,
-                    film,
-                    sample_counts: counts,
-                    allocation: self.allocation.clone().unwrap_or_else(|| Allocation {
-                        workers: Vec::new(),
-                        per_service: Vec::new(),
-                        work: Vec::new(),
-                    }),
-                    profile: self.profile.take(),
+                // Every sample counted once is checked as the films are read: a film that
+                // says otherwise is never output.
+                let assembly = Assembly {
+                    size: (size.x, size.y),
+                    spp: p.manifest.settings.spp,
+                    imaging_ratio: p.manifest.film.imaging_ratio,
+                    films,
+                };
+                self.finishing = Some(Finishing {
                     render: result,
-                    events: self.events.clone(),
+                    assembly: Some(assembly),
+                    paths: p.paths_total,
                 });
-                self.stage = Stage::Succeeded;
-                self.stop_all("the job succeeded");
             }
         }
     }

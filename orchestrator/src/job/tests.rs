@@ -13,9 +13,11 @@ use crate::journal::{Record as Entry, Resume};
 use rayfarm_proto::v1::BagMeta as WireMeta;
 use rayfarm_render::distributed::allocate::CostModel;
 use rayfarm_render::distributed::bag::open_bag;
+use rayfarm_render::distributed::film_bytes::{bands, encode_band};
 use rayfarm_render::distributed::job::ProfilePass;
 use rayfarm_render::distributed::records::Record;
 use rayfarm_render::distributed::worker::{ServiceWork, WorkerStats};
+use rayfarm_render::film::PixelBuffer;
 use rayfarm_telemetry::metrics::Metrics;
 use std::collections::BTreeSet;
 use std::sync::{Arc, OnceLock};
@@ -172,7 +174,15 @@ struct Sim {
     payloads: HashMap<u64, Payload>,
     next_bag: u64,
     registered: u32,
+    /// The shards' film parts.
+    parts: Parts,
+    commits: u32,
 }
+
+use crate::assemble::tests::Parts;
+
+/// Rows per film band in the tests: the 24 rows make five bands, the last a short one.
+const BAND_ROWS: u32 = 5;
 
 impl Sim {
     fn new(plan: JobPlan) -> Sim {
@@ -183,6 +193,8 @@ impl Sim {
             payloads: HashMap::new(),
             next_bag: 1,
             registered: 0,
+            parts: Parts::default(),
+            commits: 0,
         }
     }
 
@@ -495,15 +507,50 @@ impl Sim {
         let report = self.report_of(id);
         let w = self.wk.get_mut(&id).expect("worker");
         w.commits = w.commits.saturating_sub(1);
-        let film = w.film.clone().map(|(f, n)| (f, n, w.accumulated.len()));
+        let bags = w.accumulated.len();
         let job_id = w.job.as_ref().map_or(0, |j| j.job_id);
+        let film = self.film_ref(id, bags);
         self.s.report(id, job_id, report, film);
+        self.assemble();
+    }
+
+    /// The worker's film as a commit covering `bags` sample bags: its bands written to the
+    /// shards, as the worker writes them.
+    fn film_ref(&mut self, id: u32, bags: usize) -> Option<FilmRef> {
+        let (film, counts) = self.wk[&id].film.clone()?;
+        self.commits += 1;
+        let mut parts = Vec::new();
+        for (i, rows) in bands(film.size.y, BAND_ROWS).enumerate() {
+            let bytes = encode_band(&film, &counts, rows.clone());
+            let part = FilmPart {
+                shard: i as u32 % 2,
+                key: format!("film:{id}:{}:{i}", self.commits),
+                hash: xxhash_rust::xxh3::xxh3_64(&bytes),
+                y0: rows.start,
+                rows: rows.end - rows.start,
+            };
+            self.parts.0.insert((part.shard, part.key.clone()), bytes);
+            parts.push(part);
+        }
+        Some(FilmRef { parts, bags })
+    }
+
+    /// What the server's watchdog does: read a finished render's films into the image.
+    fn assemble(&mut self) {
+        if let Some(a) = self.s.take_assembly() {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .build()
+                .expect("runtime");
+            let r = rt.block_on(a.run(&self.parts));
+            self.s.assembled(r);
+        }
     }
 
     /// Declared dead by the watchdog.
     fn kill(&mut self, id: u32) {
         self.wk.get_mut(&id).expect("worker").gone = true;
         self.s.remove(id, "declared dead: test", false);
+        self.assemble();
     }
 
     /// SIGTERM: commit, then leave.
@@ -511,6 +558,7 @@ impl Sim {
         self.commit(id);
         self.wk.get_mut(&id).expect("worker").gone = true;
         self.s.remove(id, "left (SIGTERM)", true);
+        self.assemble();
     }
 
     /// One worker does one thing (acknowledges its hand, or commits); false if none can.
@@ -589,10 +637,6 @@ fn assert_film(r: &JobResult) {
     assert_eq!(r.sample_counts.len(), (W * H) as usize);
     for (i, &c) in r.sample_counts.iter().enumerate() {
         assert_eq!(c, SPP, "pixel {i} counted {c} samples");
-    }
-    for (i, s) in r.film.sums.iter().enumerate() {
-        assert_eq!(s[3], SPP as f64, "pixel {i}'s weight");
-        assert_eq!(s[0], (SPP as f32 * value(i)) as f64, "pixel {i}'s sum");
     }
     assert_eq!((r.image.width, r.image.height), (W, H));
     let ratio = manifest(1).film.imaging_ratio;
@@ -1254,11 +1298,11 @@ fn the_phase_ends_only_when_every_film_covers_its_samples() {
     // A film covering fewer bags than Accum acknowledged, and a report of another job,
     // do not end the phase.
     let report = sim.report_of(a);
-    let (f, n) = sim.w(a).film.clone().expect("film");
-    sim.s
-        .report(a, job, report.clone(), Some((f.clone(), n.clone(), TILES)));
+    let f = sim.film_ref(a, TILES);
+    sim.s.report(a, job, report.clone(), f);
     assert_eq!(sim.phase(), "rendering");
-    sim.s.report(a, job ^ 2, report, Some((f, n, 2 * TILES)));
+    let f = sim.film_ref(a, 2 * TILES);
+    sim.s.report(a, job ^ 2, report, f);
     assert_eq!(sim.phase(), "rendering");
     sim.commit(a);
     assert_eq!(sim.phase(), "succeeded");
