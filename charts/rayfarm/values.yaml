@@ -90,7 +90,9 @@ logFormat: text
 #   3840x2160 (8.3 Mpixel)    420 MiB
 #   7680x4320 (33.2 Mpixel)   1.1 GiB
 # The 3Gi limit holds an 8K job and two 4K jobs finishing at once; add 1 GiB per further
-# 8K job (33 Mpixel) that may finish at the same time.
+# 8K job (33 Mpixel) that may finish at the same time. The operator reads its limit
+# (RAYFARM_MEMORY_LIMIT, from the container's) and refuses a RenderJob whose image could
+# not be assembled within it (32 bytes per pixel and 256 MiB), naming the figures.
 resources:
   requests:
     cpu: 100m

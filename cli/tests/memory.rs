@@ -5,6 +5,7 @@
 mod common;
 
 use common::{assert_same_image, gallery, json, ok, rayfarm, tmpdir};
+use std::path::PathBuf;
 
 #[test]
 fn embedded_workers_stay_within_their_memory_and_render_the_same_image() {
@@ -73,4 +74,37 @@ fn embedded_workers_stay_within_their_memory_and_render_the_same_image() {
     let out = rayfarm(&["render", scene.as_str(), "--worker-memory", "1GiB"], &d);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--worker-memory"));
+}
+
+#[test]
+fn a_film_that_cannot_fit_in_memory_is_refused_before_it_is_allocated() {
+    let d = tmpdir("too-big");
+    let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples/cornell-glass/scene.pbrt")
+        .display()
+        .to_string();
+    // 60000x60000 is 3.6 Gpixel: ~134 GiB in one process, more than this machine has.
+    for mode in [&[][..], &["--workers", "2"], &["--processes", "2"]] {
+        let mut args = vec![
+            "render",
+            scene.as_str(),
+            "-o",
+            "big.exr",
+            "--resolution",
+            "60000x60000",
+            "--quiet",
+        ];
+        args.extend_from_slice(mode);
+        let out = rayfarm(&args, &d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{mode:?}: {err}");
+        assert!(
+            err.contains("a 60000x60000 film needs about")
+                && err.contains("the memory available on this machine is")
+                && err.contains("lower --resolution"),
+            "{mode:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(!d.join("big.exr").exists());
+    }
 }

@@ -61,6 +61,11 @@ enum Command {
         /// `RAYFARM_NAMESPACE`; this replica is `POD_NAME`): only the leader reconciles.
         #[arg(long, env = "RAYFARM_LEADER_LEASE")]
         leader_lease: Option<String>,
+        /// The operator's memory limit (bytes, or a quantity such as 3Gi; the chart sets
+        /// it from the container's limit): jobs whose image cannot be assembled within it
+        /// are refused.
+        #[arg(long, env = "RAYFARM_MEMORY_LIMIT")]
+        memory_limit: Option<String>,
     },
     /// Run one RenderJob (YAML) on this machine: Redis shards and worker processes.
     Local {
@@ -212,7 +217,18 @@ async fn run(cli: Cli) -> Result<()> {
             worker_image,
             redis_image,
             leader_lease,
+            memory_limit,
         } => {
+            let memory_limit = match memory_limit.as_deref() {
+                Some(q) => Some(rayfarm_operator::reconcile::parse_quantity(q).with_context(
+                    || {
+                        format!(
+                            "--memory-limit (RAYFARM_MEMORY_LIMIT) '{q}' is not a memory quantity"
+                        )
+                    },
+                )?),
+                None => None,
+            };
             let client = Client::try_default()
                 .await
                 .context("connecting to the Kubernetes API")?;
@@ -275,6 +291,7 @@ async fn run(cli: Cli) -> Result<()> {
                     grpc_port_base,
                     // The StatefulSet watch wakes a job whose shard got ready.
                     pending_poll: Duration::from_secs(30),
+                    memory_limit,
                     ..Default::default()
                 },
             ));

@@ -41,6 +41,9 @@ pub struct OperatorConfig {
     /// Requeue interval of a job waiting for its shards. On Kubernetes the StatefulSet
     /// watch wakes the job when a shard gets ready, so this is only a safety net.
     pub pending_poll: Duration,
+    /// The operator's own memory limit: a job whose image cannot be assembled within it
+    /// is refused before it starts. `None`: not checked.
+    pub memory_limit: Option<u64>,
 }
 
 impl Default for OperatorConfig {
@@ -54,6 +57,7 @@ impl Default for OperatorConfig {
             status_every: Duration::from_secs(5),
             output_attempts: 5,
             pending_poll: Duration::from_secs(2),
+            memory_limit: None,
         }
     }
 }
@@ -258,6 +262,57 @@ pub fn validate(rj: &RenderJob) -> Result<(), (String, String)> {
             "spec.workerResources.memory",
             format!("'{m}' is not a memory quantity (e.g. 1536Mi, 4Gi)"),
         );
+    }
+    Ok(())
+}
+
+/// A job whose film cannot fit where it is held, refused before anything starts: in the
+/// operator, which assembles the image (`memory_limit`, its own limit), and in an Accum
+/// worker, which holds the film (`spec.workerResources.memory`). The field named is the
+/// one that sets the film's size.
+pub fn fits_limits(
+    spec: &RenderJobSpec,
+    m: &Manifest,
+    memory_limit: Option<u64>,
+) -> Result<(), (String, rayfarm_render::fits::TooBig)> {
+    use rayfarm_render::fits::{ASSEMBLY_PIXEL_BYTES, ORCHESTRATOR_BASE_BYTES, check, gib, pixels};
+    let size = m.film.bounds.size();
+    let field = if spec.resolution.is_some() {
+        "spec.resolution"
+    } else {
+        "spec.scene"
+    };
+    let what = format!("a {}x{} film", size.x, size.y);
+    let err = |e| (field.to_string(), e);
+    if let Some(limit) = memory_limit {
+        check(
+            &what,
+            &format!(
+                "in the operator when its image is assembled ({ASSEMBLY_PIXEL_BYTES} bytes per pixel and {})",
+                gib(ORCHESTRATOR_BASE_BYTES)
+            ),
+            pixels(size.x, size.y) * ASSEMBLY_PIXEL_BYTES + ORCHESTRATOR_BASE_BYTES,
+            limit,
+            "the operator's memory limit (the chart's resources.limits.memory)",
+        )
+        .map_err(err)?;
+    }
+    if let Some(w) = spec
+        .worker_resources
+        .as_ref()
+        .and_then(|r| r.memory.as_ref().map(crate::crd::Quantity::as_str))
+        .and_then(parse_quantity)
+    {
+        use rayfarm_render::distributed::memory::{RESERVE_BYTES, load_peak_bytes};
+        use rayfarm_render::distributed::service::Service;
+        check(
+            &what,
+            "in the Accum worker that holds it (36 bytes per pixel and the worker's reserve)",
+            load_peak_bytes(m, &[Service::Accum]) + RESERVE_BYTES,
+            w,
+            "spec.workerResources.memory",
+        )
+        .map_err(err)?;
     }
     Ok(())
 }
@@ -569,6 +624,12 @@ async fn start<P: Platform, O: Orchestrators>(
         Ok(m) => m,
         Err(e) => return scene_failed(ctx, job, st, &e.to_string()).await,
     };
+    if !restarted && let Err((field, e)) = fits_limits(spec, &m, ctx.config.memory_limit) {
+        set_phase(ctx, job, st, "Failed", &format!("{field}: {e}")).await?;
+        p.cleanup(job).await?;
+        ctx.end_job(&job.uid);
+        return Ok(Next::AwaitChange);
+    }
     let services = services_of(&m);
     // The spec's pass as written (paths of 5 bounces, enough to see where rays go), or
     // 960 pixels wide in the film's aspect at 1 spp.

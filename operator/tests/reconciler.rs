@@ -849,6 +849,93 @@ async fn an_invalid_spec_fails_with_a_condition_naming_the_field() {
     );
 }
 
+/// The Failed condition's message of the job's last status patch in `log`.
+fn failed_message(log: &[Req]) -> String {
+    let st = &log
+        .iter()
+        .rev()
+        .find(|r| r.body["status"]["phase"] == "Failed")
+        .expect("a Failed patch")
+        .body["status"];
+    st["conditions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["type"] == "Failed")
+        .unwrap()["message"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
+#[tokio::test]
+async fn a_film_that_cannot_fit_the_operator_or_an_accum_worker_is_refused_before_it_starts() {
+    let e = env_with(
+        |k| k,
+        OperatorConfig {
+            memory_limit: Some(3 << 30),
+            ..OperatorConfig::default()
+        },
+    );
+    // 60000x60000 assembled in the operator: ~107 GiB against its 3 GiB.
+    let rj = job(&e, json!({"resolution": {"width": 60000, "height": 60000}}));
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let m = failed_message(&take_log(&e));
+    assert!(
+        m.starts_with("spec.resolution: a 60000x60000 film needs about 107.5 GiB in the operator")
+            && m.ends_with(
+                "but the operator's memory limit (the chart's resources.limits.memory) is 3.0 GiB"
+            ),
+        "{m}"
+    );
+    assert!(
+        e.script.plans.lock().unwrap().is_empty(),
+        "nothing was started"
+    );
+
+    // 8K fits the operator's 3 GiB, not an Accum worker of 1 GiB (its film is ~1.1 GiB).
+    let e = env_with(
+        |k| k,
+        OperatorConfig {
+            memory_limit: Some(3 << 30),
+            ..OperatorConfig::default()
+        },
+    );
+    let rj = job(
+        &e,
+        json!({"resolution": {"width": 7680, "height": 4320}, "workerResources": {"memory": "1Gi"}}),
+    );
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let m = failed_message(&take_log(&e));
+    assert!(
+        m.contains("a 7680x4320 film needs about 1.2 GiB in the Accum worker")
+            && m.ends_with("spec.workerResources.memory is 1.0 GiB"),
+        "{m}"
+    );
+    assert!(
+        e.script.plans.lock().unwrap().is_empty(),
+        "nothing was started"
+    );
+
+    // With 2Gi workers it starts.
+    let e = env_with(
+        |k| k,
+        OperatorConfig {
+            memory_limit: Some(3 << 30),
+            ..OperatorConfig::default()
+        },
+    );
+    let rj = job(
+        &e,
+        json!({"resolution": {"width": 7680, "height": 4320}, "workerResources": {"memory": "2Gi"}}),
+    );
+    assert_eq!(
+        reconcile(&rj, &e.ctx).await.unwrap(),
+        Next::Requeue(OperatorConfig::default().poll)
+    );
+    assert_eq!(e.script.plans.lock().unwrap().len(), 1);
+}
+
 #[tokio::test]
 async fn deletion_stops_the_job_cleans_up_and_removes_the_finalizer() {
     let e = env();

@@ -10,6 +10,7 @@ pub mod diag;
 pub mod direction;
 pub mod distributed;
 pub mod film;
+pub mod fits;
 pub mod geometry;
 pub mod imageio;
 pub mod integrator;

@@ -79,19 +79,23 @@ fn render_in_pool(scene: &Scene, progress: &Progress) -> (Image, RenderStats) {
             (lo, hi)
         })
         .collect();
-    let results: Vec<(PixelBuffer, RenderStats)> = tiles
+    // Each tile is resolved as it finishes: only its pixels' values are kept (12 bytes a
+    // pixel, not the 32 of its sums), then copied into the image.
+    let ratio = scene.film.imaging_ratio;
+    let results: Vec<(Vec<f32>, RenderStats)> = tiles
         .par_iter()
-        .map(|&(lo, hi)| render_tile(scene, lo, hi, progress))
+        .map(|&(lo, hi)| {
+            let (buf, st) = render_tile(scene, lo, hi, progress);
+            (buf.resolve(ratio), st)
+        })
         .collect();
-    let mut film = PixelBuffer::new(size);
+    let mut rgb = vec![0.0f32; size.x as usize * size.y as usize * 3];
     let mut stats = RenderStats::default();
-    for ((lo, hi), (buf, st)) in tiles.iter().zip(results) {
-        let w = hi.x - lo.x;
-        for y in 0..(hi.y - lo.y) {
-            for x in 0..w {
-                film.sums[((lo.y + y) * size.x + lo.x + x) as usize] =
-                    buf.sums[(y * w + x) as usize];
-            }
+    for ((lo, hi), (tile, st)) in tiles.iter().zip(results) {
+        let w = (hi.x - lo.x) as usize;
+        for y in 0..(hi.y - lo.y) as usize {
+            let at = ((lo.y as usize + y) * size.x as usize + lo.x as usize) * 3;
+            rgb[at..at + 3 * w].copy_from_slice(&tile[3 * w * y..3 * w * (y + 1)]);
         }
         stats.samples += st.samples;
         stats.paths += st.paths;
@@ -99,7 +103,6 @@ fn render_in_pool(scene: &Scene, progress: &Progress) -> (Image, RenderStats) {
         stats.bad_samples += st.bad_samples;
     }
     stats.seconds = start.elapsed().as_secs_f64();
-    let rgb = film.resolve(scene.film.imaging_ratio);
     (
         Image {
             width: size.x,

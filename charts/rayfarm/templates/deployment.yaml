@@ -81,6 +81,14 @@ spec:
             # The Lease the replicas elect their leader over (in the operator's namespace).
             - name: RAYFARM_LEADER_LEASE
               value: {{ include "rayfarm.fullname" . }}
+            # The operator's memory limit: a RenderJob whose image would not fit in it
+            # when it is assembled is refused up front (without a limit: the node's
+            # allocatable memory).
+            - name: RAYFARM_MEMORY_LIMIT
+              valueFrom:
+                resourceFieldRef:
+                  containerName: operator
+                  resource: limits.memory
             # Log filter and format of the tracing subscriber (rayfarm-telemetry).
             - name: RUST_LOG
               value: {{ .Values.logLevel | quote }}

@@ -15,6 +15,7 @@ use glam::UVec2;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayfarm_render::builder::{Overrides, SceneInfo, load_scene};
 use rayfarm_render::diag::Diagnostics;
+use rayfarm_render::fits::{self, SINGLE_PIXEL_BYTES};
 use rayfarm_render::imageio::{write_exr, write_png_srgb};
 use rayfarm_render::prepared::load_prepared;
 use rayfarm_render::render::{Image, Progress, render};
@@ -206,6 +207,14 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let (scene, info) = if is_prepared(&args.scene) {
         let t = Instant::now();
         let (store, m) = open_prepared(&args.scene)?;
+        // The treelets are copied as they load (about twice their bytes at the peak).
+        let size = args.resolution.unwrap_or(m.film.bounds.size());
+        check_memory(
+            size,
+            SINGLE_PIXEL_BYTES,
+            2 * treelet_bytes(&m),
+            "to load the scene's treelets and render and write the film",
+        )?;
         let mut scene = load_prepared(&m, &|name| store.get(name).map_err(Into::into))?;
         scene.apply_overrides(&ov);
         let info = SceneInfo {
@@ -224,6 +233,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     };
     let (exr_path, png_path) = output_paths(&args, &scene.film.filename);
     let size = scene.film.bounds.size();
+    check_memory(size, SINGLE_PIXEL_BYTES, 0, "to render and write")?;
     if !args.quiet {
         eprintln!(
             "{}: {}x{} px, {} spp, {} triangles, {} lights (parsed in {:.2}s, built in {:.2}s)",
@@ -332,4 +342,35 @@ fn spawn_progress_bar(progress: Arc<Progress>) -> (ProgressBar, BarHandle) {
         }
     });
     (pb, (stop, handle))
+}
+
+/// Refuse a render whose film (at `per_pixel` bytes a pixel, plus `base` bytes of scene or
+/// runtime) cannot fit in the memory this machine, or its cgroup, has left: before it is
+/// allocated, with the figures.
+pub(crate) fn check_memory(size: UVec2, per_pixel: u64, base: u64, how: &str) -> Result<()> {
+    let Some(have) = fits::available_bytes() else {
+        return Ok(());
+    };
+    let need = fits::pixels(size.x, size.y) * per_pixel + base;
+    let how = if base > 0 {
+        format!(
+            "{how} ({per_pixel} bytes per pixel and {})",
+            fits::gib(base)
+        )
+    } else {
+        format!("{how} ({per_pixel} bytes per pixel)")
+    };
+    fits::check(
+        &format!("a {}x{} film", size.x, size.y),
+        &how,
+        need,
+        have,
+        "the memory available on this machine",
+    )
+    .map_err(|e| anyhow::anyhow!("{e}: lower --resolution, or render a crop of the film"))
+}
+
+/// Bytes of a prepared scene's treelets (what its workers hold between them).
+pub(crate) fn treelet_bytes(m: &rayfarm_render::prepared::Manifest) -> u64 {
+    m.treelets.iter().map(|t| t.bytes).sum()
 }

@@ -14,6 +14,7 @@ use rayfarm_render::builder::Overrides;
 use rayfarm_render::distributed::allocate::Allocation;
 use rayfarm_render::distributed::bag::Codec;
 use rayfarm_render::distributed::job::{RunStats, apply_overrides};
+use rayfarm_render::fits::{ACCUM_PIXEL_BYTES, ASSEMBLY_PIXEL_BYTES, ORCHESTRATOR_BASE_BYTES};
 use rayfarm_render::prepared::{MANIFEST, manifest_hash};
 use rayfarm_render::prepared::{Manifest, PrepareOptions, parse_manifest, prepare};
 use rayfarm_store::{BlobStore, LocalStore, open_store};
@@ -167,6 +168,14 @@ fn render(
         ..Default::default()
     };
     let size = m.film.bounds.size();
+    // On this machine: the treelets (each at least once), an Accum worker's film, and
+    // the image this process assembles.
+    super::check_memory(
+        size,
+        ACCUM_PIXEL_BYTES + ASSEMBLY_PIXEL_BYTES,
+        super::treelet_bytes(&m) + ORCHESTRATOR_BASE_BYTES,
+        "in its Accum worker and its assembly, with the scene's treelets",
+    )?;
     if !args.quiet {
         eprintln!(
             "{}x{} px, {} spp, {} worker processes, {} ray-queue shards{}",

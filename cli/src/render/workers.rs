@@ -166,6 +166,13 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
         }
     }
     let prepare_seconds = t_prep.elapsed().as_secs_f64();
+    // The Accum threads' films and the image, with the treelets, in this process.
+    super::check_memory(
+        m.film.bounds.size(),
+        rayfarm_render::fits::ACCUM_PIXEL_BYTES + rayfarm_render::fits::SINGLE_PIXEL_BYTES,
+        super::treelet_bytes(&m),
+        "in its Accum threads and the image, with the scene's treelets",
+    )?;
     let fetch = |name: &str| -> Result<BlobBytes, BlobIoError> {
         match &store {
             Some(s) => s

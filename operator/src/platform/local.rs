@@ -480,6 +480,8 @@ pub async fn run_local_with(
             poll: Duration::from_millis(200),
             // The status is a file here: progress every second costs nothing.
             status_every: Duration::from_secs(1),
+            // This machine's memory left (or its cgroup's) is the operator's limit here.
+            memory_limit: rayfarm_render::fits::available_bytes(),
             ..Default::default()
         },
     );

@@ -14,7 +14,7 @@ use std::collections::BTreeSet;
 pub const RESERVE_BYTES: u64 = 128 << 20;
 
 /// Bytes per film pixel on an Accum worker (the film's sums and the sample count).
-const FILM_PIXEL_BYTES: u64 = 4 * 8 + 4;
+const FILM_PIXEL_BYTES: u64 = crate::fits::ACCUM_PIXEL_BYTES;
 
 /// Scene data (bytes) a worker hosting `services` keeps resident: its treelets, the
 /// images its shading reads (every image for Shade; light images wherever shading
