@@ -1037,12 +1037,6 @@ fn worker_setup(
     }
 }
 
-/// Operator memory per film pixel while a finished job's output is encoded and written:
-/// the film as read from Redis and decoded (32 + 32 bytes), the RGB image (12), and the
-/// EXR and PNG files with the copy handed to the store (2 × 15). The chart's default
-/// memory limit is sized with it (`operator/tests/chart.rs`).
-pub const OUTPUT_BYTES_PER_PIXEL: u64 = 106;
-
 /// Why a finished job's image could not be encoded for its output.
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {

@@ -240,25 +240,32 @@ fn dashboards_query_only_metrics_the_code_exports() {
 }
 
 #[test]
-fn the_operators_default_memory_holds_two_4k_jobs_finishing_at_once() {
-    use rayfarm_operator::reconcile::{OUTPUT_BYTES_PER_PIXEL, parse_quantity};
+fn the_operators_default_memory_holds_an_8k_and_two_4k_jobs_finishing_at_once() {
+    use rayfarm_operator::reconcile::parse_quantity;
+    use rayfarm_render::fits::{ASSEMBLY_PIXEL_BYTES, ORCHESTRATOR_BASE_BYTES};
     let values: Value = serde_saphyr::from_str(
         &std::fs::read_to_string(root().join("charts/rayfarm/values.yaml")).unwrap(),
     )
     .unwrap();
     let limit = values["resources"]["limits"]["memory"].as_str().unwrap();
     let limit = parse_quantity(limit).unwrap();
-    let base = 256 << 20;
-    let film_4k = 3840 * 2160 * OUTPUT_BYTES_PER_PIXEL;
-    assert!(
-        limit >= base + 2 * film_4k,
-        "limit {limit} < {} (two 4K outputs of {film_4k} bytes and {base} for the rest)",
-        base + 2 * film_4k
-    );
+    // What the values' comment promises, at the cost the operator checks jobs against.
+    let need = ORCHESTRATOR_BASE_BYTES + (7680 * 4320 + 2 * 3840 * 2160) * ASSEMBLY_PIXEL_BYTES;
+    assert!(limit >= need, "limit {limit} < {need}");
     // Outputs are encoded in memory: /tmp needs no room for them.
     let d =
         std::fs::read_to_string(root().join("charts/rayfarm/templates/deployment.yaml")).unwrap();
     assert!(d.contains("sizeLimit: 64Mi"), "the /tmp emptyDir is small");
+    // The operator checks jobs against its own limit, which the downward API gives it.
+    let env = d
+        .split("- name: RAYFARM_MEMORY_LIMIT")
+        .nth(1)
+        .expect("RAYFARM_MEMORY_LIMIT");
+    let env: String = env.lines().take(5).collect::<Vec<_>>().join("\n");
+    assert!(
+        env.contains("resourceFieldRef:") && env.contains("resource: limits.memory"),
+        "{env}"
+    );
 }
 
 #[test]

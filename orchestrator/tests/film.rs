@@ -20,7 +20,7 @@ async fn commit(shards: &Shards, worker: u32, film: &PixelBuffer, counts: &[u32]
             "a band of {} bytes",
             bytes.len()
         );
-        let shard = shard_of(worker as u64 + i as u64, shards.len());
+        let shard = (shard_of(worker as u64, shards.len()) + i) % shards.len();
         let key = format!("rf:0000000000000001:film:{worker}:1:{i}");
         shards.put_raw(shard, &key, &bytes).await.unwrap();
         parts.push(FilmPart {

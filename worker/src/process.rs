@@ -766,7 +766,8 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
         for (i, band) in bands(film.size.y, rows).enumerate() {
             let bytes = encode_band(film, counts, band.clone());
             let key = format!("rf:{:016x}:film:{id}:{commit}:{i}", p.job.job_id);
-            let shard = shard_of(id as u64 + i as u64, p.shards.len());
+            // Round robin from the worker's own shard: every shard takes its share.
+            let shard = (shard_of(id as u64, p.shards.len()) + i) % p.shards.len().max(1);
             p.shards
                 .put_raw(shard, &key, &bytes)
                 .await

@@ -221,6 +221,15 @@ impl<'a> World<'a> {
                 (Some(v), _) => v.to_string(),
                 (None, Some("metadata.namespace")) => self.home.clone(),
                 (None, Some("metadata.name")) => POD_NAME.to_string(),
+                // As the kubelet resolves it: the container's limit, in bytes.
+                _ if e["valueFrom"]["resourceFieldRef"]["resource"] == "limits.memory" => {
+                    let q = ctr["resources"]["limits"]["memory"]
+                        .as_str()
+                        .expect("the operator container has a memory limit");
+                    rayfarm_operator::reconcile::parse_quantity(q)
+                        .expect("a memory quantity")
+                        .to_string()
+                }
                 _ => panic!("the test cannot resolve the chart's env {e}"),
             };
             env.push((name, value));
