@@ -1,13 +1,16 @@
 //! `rayfarm prepare` and `rayfarm inspect`: cut a scene into treelet blobs in a local
 //! directory or S3, and show what a prepared scene holds.
 
+use crate::generate::parse_count;
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result};
 use clap::Args;
-use rayfarm_render::builder::{Overrides, load_scene};
+use rayfarm_render::builder::{BuildOptions, Overrides, load_scene_with};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::prepared::{MANIFEST, Manifest, PrepareOptions, parse_manifest, prepare};
+use rayfarm_render::world::split::MAX_BLAS_TRIANGLES;
 use rayfarm_store::{BlobStore, open_store};
+use rayfarm_telemetry::cpu::peak_rss_bytes;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -22,9 +25,42 @@ pub struct PrepareArgs {
     /// Byte budget of one treelet (units: KiB, MiB, GiB, kB, MB, GB).
     #[arg(long, default_value = "1GiB", value_parser = parse_size)]
     pub treelet_bytes: u64,
+    /// Triangles of one BLAS at most: a mesh (or the flat world) with more is split
+    /// spatially into several before its BVH is built, so that building stays within
+    /// memory (a BVH build takes a few hundred bytes a triangle while it runs).
+    #[arg(long, default_value_t = MAX_BLAS_TRIANGLES as u64, value_parser = parse_count)]
+    pub max_blas_triangles: u64,
     /// Do not print the treelet table.
     #[arg(long)]
     pub quiet: bool,
+    /// Print where the time and the memory went: each stage's seconds and the peak
+    /// resident memory (VmHWM) after loading the scene and at the end.
+    #[arg(long)]
+    pub stats: bool,
+    /// Write the same figures as JSON to this file (what the scaling suite reads).
+    #[arg(long)]
+    pub stats_json: Option<PathBuf>,
+}
+
+/// Where `rayfarm prepare`'s time and memory went (`--stats-json`).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct PrepareStats {
+    /// Seconds parsing the scene file.
+    pub parse_seconds: f64,
+    /// Seconds loading meshes and images and building the BVHs.
+    pub build_seconds: f64,
+    /// Seconds cutting, packing and writing the blobs and the manifest.
+    pub cut_seconds: f64,
+    /// Peak resident memory (VmHWM) once the scene was loaded and built.
+    pub loaded_peak_rss_bytes: u64,
+    /// Peak resident memory (VmHWM) of the whole run.
+    pub peak_rss_bytes: u64,
+    /// Bytes of the blobs written (the prepared scene's size).
+    pub blob_bytes: u64,
+    /// Treelets written.
+    pub treelets: usize,
+    /// Triangles of the scene (instanced geometry counted once).
+    pub triangles: u64,
 }
 
 /// Arguments of `rayfarm inspect`.
@@ -38,11 +74,16 @@ pub struct InspectArgs {
 pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     let t0 = Instant::now();
     let mut diag = Diagnostics::default();
-    let loaded = load_scene(&a.scene, &Overrides::default(), &mut diag);
+    let build = BuildOptions {
+        max_blas_triangles: usize::try_from(a.max_blas_triangles).unwrap_or(usize::MAX),
+    };
+    let loaded = load_scene_with(&a.scene, &Overrides::default(), &build, &mut diag);
     for w in diag.warnings() {
         eprintln!("warning: {w}");
     }
     let (scene, info) = loaded.map_err(anyhow::Error::from)?;
+    let loaded_peak = peak_rss_bytes();
+    let t_cut = Instant::now();
     let store = open_store(&a.out).with_context(|| format!("opening {}", a.out))?;
     let mut written = 0u64;
     let manifest = prepare(
@@ -60,6 +101,33 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     store
         .put(MANIFEST, &json)
         .with_context(|| format!("writing {MANIFEST} to {}", store.location()))?;
+    let stats = PrepareStats {
+        parse_seconds: info.parse_seconds,
+        build_seconds: info.build_seconds,
+        cut_seconds: t_cut.elapsed().as_secs_f64(),
+        loaded_peak_rss_bytes: loaded_peak,
+        peak_rss_bytes: peak_rss_bytes(),
+        blob_bytes: written,
+        treelets: manifest.treelets.len(),
+        triangles: info.triangles as u64,
+    };
+    if a.stats {
+        println!(
+            "stats: parse {:.2}s, load and build {:.2}s (peak memory {}), cut and write {:.2}s; \
+             peak memory (VmHWM) {} for {} of blobs ({:.2}x)",
+            stats.parse_seconds,
+            stats.build_seconds,
+            show_size(stats.loaded_peak_rss_bytes),
+            stats.cut_seconds,
+            show_size(stats.peak_rss_bytes),
+            show_size(written),
+            stats.peak_rss_bytes as f64 / written.max(1) as f64
+        );
+    }
+    if let Some(path) = &a.stats_json {
+        std::fs::write(path, serde_json::to_vec_pretty(&stats)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     if !a.quiet {
         print_table(&manifest);
         println!(

@@ -41,7 +41,14 @@ fn the_suite_writes_its_results_and_plots() {
         .find(|p| p.extension().is_some_and(|e| e == "json"))
         .expect("a result file");
     let r = json(file);
-    assert_eq!(r["scenes"].as_array().unwrap().len(), 2);
+    let scenes = r["scenes"].as_array().unwrap();
+    assert_eq!(scenes.len(), 2);
+    for sc in scenes {
+        // `rayfarm prepare` ran as its own process and reported its peak, which holds
+        // at least the scene it wrote.
+        let peak = sc["prepare_peak_rss_bytes"].as_u64().unwrap_or(0);
+        assert!(peak >= sc["bytes"].as_u64().unwrap(), "{sc}");
+    }
     let runs = r["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 2 * 2 * 2);
     for run in runs {
@@ -68,6 +75,7 @@ fn the_suite_writes_its_results_and_plots() {
         "bytes_per_ray",
         "load_time",
         "paths_per_second",
+        "prepare_memory",
     ];
     for n in names {
         let p = plots.join(format!("{n}.png"));

@@ -2,7 +2,7 @@
 
 #![allow(dead_code)]
 
-use rayfarm_render::builder::{Overrides, build_scene, load_scene};
+use rayfarm_render::builder::{BuildOptions, Overrides, build_scene_with, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::parse::parse_str;
 use rayfarm_render::render::{Image, Progress, RenderStats, render};
@@ -28,11 +28,16 @@ pub fn scenes_root() -> Option<PathBuf> {
 
 /// Build a scene from inline text.
 pub fn scene_from_str(text: &str) -> Scene {
+    scene_from_str_with(text, &BuildOptions::default())
+}
+
+/// Build a scene from inline text with explicit build options.
+pub fn scene_from_str_with(text: &str, build: &BuildOptions) -> Scene {
     let mut diag = Diagnostics::default();
     let desc =
         parse_str("test.pbrt", text, Path::new("."), &mut diag).unwrap_or_else(|e| panic!("{e}"));
-    let (scene, _) =
-        build_scene(&desc, &Overrides::default(), &mut diag).unwrap_or_else(|e| panic!("{e}"));
+    let (scene, _) = build_scene_with(&desc, &Overrides::default(), build, &mut diag)
+        .unwrap_or_else(|e| panic!("{e}"));
     for w in diag.warnings() {
         eprintln!("warning: {w}");
     }

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{prepare_mem, render_scene, scene_from_str};
+use common::{prepare_mem, render_scene, scene_from_str, scene_from_str_with};
 use rayfarm_render::prepared::{AlignedBuf, Manifest, load_prepared};
 use rayfarm_render::scene::Scene;
 use std::collections::HashMap;
@@ -132,6 +132,44 @@ fn prepared_render_is_bit_identical() {
             .iter()
             .zip(&direct.rgb)
             .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+}
+
+/// The busy scene's world is cut into pieces of at most 1000 triangles (as a huge mesh
+/// is, at millions): the image is bit for bit the one from one world BLAS, rendered
+/// directly and prepared.
+#[test]
+fn a_world_split_into_pieces_renders_the_same_image() {
+    let text = busy_scene();
+    let whole = scene_from_str(&text);
+    let split = scene_from_str_with(
+        &text,
+        &rayfarm_render::builder::BuildOptions {
+            max_blas_triangles: 1000,
+        },
+    );
+    let pieces = split
+        .world
+        .blases
+        .iter()
+        .filter(|b| b.name.starts_with("world"))
+        .count();
+    assert!(pieces >= 8, "the world is in {pieces} BLASes");
+    assert!(split.world.blases.iter().all(|b| b.triangles() <= 1000));
+    assert_eq!(
+        split.world.unique_triangles(),
+        whole.world.unique_triangles()
+    );
+    let (a, _) = render_scene(&whole, 2);
+    let (b, _) = render_scene(&split, 2);
+    let same = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+    assert!(same(&a.rgb, &b.rgb), "the split world renders differently");
+    let (m, blobs) = prepare_mem(&split, 256 * 1024);
+    assert!(m.blases.len() >= pieces);
+    let (c, _) = render_scene(&load_mem(&m, &blobs).unwrap(), 2);
+    assert!(
+        same(&a.rgb, &c.rgb),
+        "the prepared split world renders differently"
     );
 }
 

@@ -25,7 +25,17 @@ struct AlignUnit([u8; ALIGN]);
 pub struct AlignedBytes {
     ptr: NonNull<u8>,
     len: usize,
+    /// The anonymous mapping holding a buffer of [`MAP_BYTES`] or more (`ptr` points into
+    /// it), unmapped when the buffer is dropped.
+    map: Option<memmap2::MmapMut>,
 }
+
+/// Buffers of at least this many bytes get a memory mapping of their own rather than
+/// heap memory: the allocator keeps freed heap chunks of up to 32 MiB for reuse (its
+/// mmap threshold adapts upward after such frees), so a loader that fetches blob after
+/// blob and drops each once copied would hold every blob it ever fetched, fragmented
+/// among the scene's own allocations, instead of returning it.
+pub const MAP_BYTES: usize = 1 << 20;
 
 // SAFETY: `AlignedBytes` uniquely owns its allocation, like `Vec<u8>`; shared access only
 // hands out `&[u8]`, mutation needs `&mut self`.
@@ -39,6 +49,7 @@ impl AlignedBytes {
         Self {
             ptr: NonNull::<AlignUnit>::dangling().cast::<u8>(),
             len: 0,
+            map: None,
         }
     }
 
@@ -64,10 +75,24 @@ impl AlignedBytes {
         if len == 0 {
             return Some(Self::new());
         }
+        if len >= MAP_BYTES {
+            // Anonymous mappings are zeroed and page-aligned (a multiple of ALIGN).
+            let mut map = memmap2::MmapMut::map_anon(len).ok()?;
+            let ptr = NonNull::new(map.as_mut_ptr())?;
+            return Some(Self {
+                ptr,
+                len,
+                map: Some(map),
+            });
+        }
         let layout = Layout::from_size_align(len, ALIGN).ok()?;
         // SAFETY: `layout` has a non-zero size (checked above).
         let raw = unsafe { alloc::alloc_zeroed(layout) };
-        NonNull::new(raw).map(|ptr| Self { ptr, len })
+        NonNull::new(raw).map(|ptr| Self {
+            ptr,
+            len,
+            map: None,
+        })
     }
 
     /// An aligned copy of `data`, for callers that have bytes in an unaligned buffer.
@@ -103,7 +128,8 @@ impl AlignedBytes {
 
 impl Drop for AlignedBytes {
     fn drop(&mut self) {
-        if self.len != 0 {
+        // A mapped buffer is unmapped when `map` drops, after this.
+        if self.len != 0 && self.map.is_none() {
             // SAFETY: allocated in `try_with_len_zeroed` with exactly this layout (it was
             // valid then, so it is now).
             unsafe {

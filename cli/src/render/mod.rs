@@ -133,6 +133,8 @@ struct Stats {
     msamples_per_second: f64,
     mrays_per_second: f64,
     warnings: usize,
+    /// Peak resident memory of the process (VmHWM).
+    peak_rss_bytes: u64,
 }
 
 /// Write a rendered image as EXR and PNG preview, creating the output folder.
@@ -207,12 +209,15 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let (scene, info) = if is_prepared(&args.scene) {
         let t = Instant::now();
         let (store, m) = open_prepared(&args.scene)?;
-        // The treelets are copied as they load (about twice their bytes at the peak).
+        // The treelets are copied into the scene a window at a time as they load: the
+        // scene once, plus the window.
         let size = args.resolution.unwrap_or(m.film.bounds.size());
+        let largest = m.treelets.iter().map(|t| t.bytes).max().unwrap_or(0);
+        let in_flight = largest.max(rayfarm_render::prepared::LOAD_WINDOW_BYTES);
         check_memory(
             size,
             SINGLE_PIXEL_BYTES,
-            2 * treelet_bytes(&m),
+            treelet_bytes(&m) + in_flight,
             "to load the scene's treelets and render and write the film",
         )?;
         let mut scene = load_prepared(&m, &|name| store.get(name).map_err(Into::into))?;
@@ -303,6 +308,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
             msamples_per_second: st.samples as f64 / st.seconds / 1e6,
             mrays_per_second: rays as f64 / st.seconds / 1e6,
             warnings: diag.warnings().len(),
+            peak_rss_bytes: rayfarm_telemetry::cpu::peak_rss_bytes(),
         };
         let json = serde_json::to_string_pretty(&stats)?;
         std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;

@@ -16,6 +16,7 @@ use crate::light::LightSampler;
 use crate::parse::{Entity, Loc, ParamError, ParseError, SceneDesc, parse_file};
 use crate::scene::{FilmSettings, RenderSettings, Scene};
 use crate::world::World;
+use crate::world::split::{MAX_BLAS_TRIANGLES, split_large};
 use glam::{UVec2, Vec2};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -93,6 +94,22 @@ pub struct Overrides {
     pub seed: Option<u64>,
 }
 
+/// How the scene's acceleration structures are built (the image does not depend on it).
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    /// Triangles of one BLAS at most: a larger mesh or world is split spatially into
+    /// several before its BVH is built ([`split_large`]).
+    pub max_blas_triangles: usize,
+}
+
+impl Default for BuildOptions {
+    fn default() -> Self {
+        BuildOptions {
+            max_blas_triangles: MAX_BLAS_TRIANGLES,
+        }
+    }
+}
+
 /// Figures about the loaded scene.
 #[derive(Clone, Debug, Default)]
 pub struct SceneInfo {
@@ -116,11 +133,21 @@ pub fn load_scene(
     ov: &Overrides,
     diag: &mut Diagnostics,
 ) -> Result<(Scene, SceneInfo), SceneError> {
+    load_scene_with(path, ov, &BuildOptions::default(), diag)
+}
+
+/// [`load_scene`] with explicit build options.
+pub fn load_scene_with(
+    path: &Path,
+    ov: &Overrides,
+    build: &BuildOptions,
+    diag: &mut Diagnostics,
+) -> Result<(Scene, SceneInfo), SceneError> {
     let t0 = std::time::Instant::now();
     let desc = parse_file(path, diag)?;
     let parse_seconds = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
-    let (scene, mut info) = build_scene(&desc, ov, diag)?;
+    let (scene, mut info) = build_scene_with(&desc, ov, build, diag)?;
     info.parse_seconds = parse_seconds;
     info.build_seconds = t1.elapsed().as_secs_f64();
     Ok((scene, info))
@@ -178,6 +205,16 @@ pub fn build_scene(
     ov: &Overrides,
     diag: &mut Diagnostics,
 ) -> Result<(Scene, SceneInfo), SceneError> {
+    build_scene_with(desc, ov, &BuildOptions::default(), diag)
+}
+
+/// [`build_scene`] with explicit build options.
+pub fn build_scene_with(
+    desc: &SceneDesc,
+    ov: &Overrides,
+    build: &BuildOptions,
+    diag: &mut Diagnostics,
+) -> Result<(Scene, SceneInfo), SceneError> {
     let mut ctx = Ctx {
         desc,
         diag,
@@ -192,7 +229,8 @@ pub fn build_scene(
     let materials = materials::build_materials(&mut ctx, &textures)?;
     let mut geo = shapes::build_shapes(&mut ctx, &textures, &materials)?;
     let mut lights = std::mem::take(&mut geo.area_lights);
-    let world = World::build(geo.blases, geo.instances);
+    let (blases, instances) = split_large(geo.blases, geo.instances, build.max_blas_triangles);
+    let world = World::build(blases, instances);
     let (center, radius) = world.bounds.bounding_sphere();
     lights::build_lights(&mut ctx, &mut lights)?;
     let infinite_lights = lights

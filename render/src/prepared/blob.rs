@@ -88,16 +88,17 @@ pub fn content_name(bytes: &[u8]) -> String {
     format!("{:032x}.blob", xxh3_128(bytes))
 }
 
-/// Builds a blob section by section.
-pub struct BlobWriter {
+/// Builds a blob section by section. Sections are borrowed until [`BlobWriter::finish`]
+/// copies them into the blob, so that a treelet's contents are held once beside it.
+pub struct BlobWriter<'a> {
     kind: BlobKind,
     id: u32,
-    sections: Vec<(u32, u32, Vec<u8>, u64)>,
+    sections: Vec<(u32, u32, &'a [u8], u64)>,
 }
 
-impl BlobWriter {
+impl<'a> BlobWriter<'a> {
     /// An empty blob of `kind` with `id`.
-    pub fn new(kind: BlobKind, id: u32) -> BlobWriter {
+    pub fn new(kind: BlobKind, id: u32) -> BlobWriter<'a> {
         BlobWriter {
             kind,
             id,
@@ -106,11 +107,11 @@ impl BlobWriter {
     }
 
     /// Append a section of `Pod` elements.
-    pub fn add<T: Pod>(&mut self, kind: u32, data: &[T]) {
+    pub fn add<T: Pod>(&mut self, kind: u32, data: &'a [T]) {
         self.sections.push((
             kind,
             std::mem::size_of::<T>() as u32,
-            bytemuck::cast_slice(data).to_vec(),
+            bytemuck::cast_slice(data),
             data.len() as u64,
         ));
     }

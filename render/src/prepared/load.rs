@@ -88,19 +88,98 @@ fn opt(v: u32) -> Option<u32> {
     if v == NONE { None } else { Some(v) }
 }
 
+/// A primitive's material, light and alpha texture as the blobs number them, resolved
+/// once every image has arrived.
+#[derive(Clone, Copy)]
+struct RawAttrs {
+    material: u32,
+    light: u32,
+    alpha: u32,
+}
+
 /// What the loader assembles for one BLAS.
 struct BlasParts {
     nodes: Vec<BvhNode>,
     blocks: Vec<TriBlock>,
     filled_nodes: usize,
     filled_blocks: usize,
-    meshes: Vec<MeshPrim>,
+    meshes: Vec<(TriangleMesh, Vec<u32>, RawAttrs)>,
     table: Vec<(u32, u32, u32)>,
-    quadrics: Vec<ShapePrim<crate::geometry::quadric::Quadric>>,
-    patches: Vec<ShapePrim<BilinearPatch>>,
+    quadrics: Vec<(crate::geometry::quadric::Quadric, RawAttrs)>,
+    patches: Vec<(BilinearPatch, RawAttrs)>,
 }
 
-/// Load the scene described by `m`, fetching blobs with `fetch(name)` (in parallel).
+impl BlasParts {
+    /// Copy the parts of this BLAS that `view` holds (part `pi` is `r`).
+    fn take(&mut self, view: &TreeletView, pi: usize, r: &PartRec) {
+        let nodes = view.nodes(r);
+        self.nodes[r.node_begin as usize..r.node_begin as usize + nodes.len()]
+            .copy_from_slice(nodes);
+        self.filled_nodes += nodes.len();
+        let blocks = view.blocks(r);
+        self.blocks[r.block_begin as usize..r.block_begin as usize + blocks.len()]
+            .copy_from_slice(blocks);
+        self.filled_blocks += blocks.len();
+        for f in view.frags(r) {
+            let mesh_id = self.meshes.len() as u32;
+            for (k, &p) in view.frag_prims(f).iter().enumerate() {
+                self.table.push((p, mesh_id, k as u32));
+            }
+            let (mesh, source_tris) = view.frag_mesh(f);
+            let a = RawAttrs {
+                material: f.material,
+                light: f.light,
+                alpha: f.alpha,
+            };
+            self.meshes.push((mesh, source_tris, a));
+        }
+        for q in view.quadrics(pi) {
+            let a = RawAttrs {
+                material: q.material,
+                light: q.light,
+                alpha: q.alpha,
+            };
+            self.quadrics.push((q.shape.clone(), a));
+        }
+        for pr in view.patches(r) {
+            let a = RawAttrs {
+                material: pr.material,
+                light: pr.light,
+                alpha: pr.alpha,
+            };
+            self.patches.push((TreeletView::patch_shape(pr), a));
+        }
+    }
+}
+
+/// Bytes of blobs that [`load_prepared`] holds at once at most (or one blob, if larger):
+/// fetched and checked in parallel, then copied into the scene and dropped.
+pub const LOAD_WINDOW_BYTES: u64 = 64 << 20;
+
+/// Consecutive runs of `items` whose `bytes` add up to at most [`LOAD_WINDOW_BYTES`] (a
+/// larger item alone).
+fn windows<T>(items: &[T], bytes: impl Fn(&T) -> u64) -> Vec<&[T]> {
+    let mut out = Vec::new();
+    let (mut start, mut sum) = (0, 0u64);
+    for (i, it) in items.iter().enumerate() {
+        let b = bytes(it);
+        if i > start && sum + b > LOAD_WINDOW_BYTES {
+            out.push(&items[start..i]);
+            (start, sum) = (i, 0);
+        }
+        sum += b;
+    }
+    if start < items.len() {
+        out.push(&items[start..]);
+    }
+    out
+}
+
+/// Load the scene described by `m`, fetching blobs with `fetch(name)`.
+///
+/// The blobs are fetched and checked a window at a time (at most
+/// [`LOAD_WINDOW_BYTES`], or one larger blob, in parallel), copied into the scene and
+/// dropped: the peak is the scene once plus that window, not the scene twice.
 pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     m: &Manifest,
     fetch: &(dyn Fn(&str) -> Result<B, super::BlobIoError> + Sync),
@@ -113,67 +192,6 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     };
     let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
     let n_materials = m.materials.len() as u32;
-    let treelets: Vec<TreeletView> = m
-        .treelets
-        .par_iter()
-        .map(|t| {
-            let b = fetch_one(&t.blob)?;
-            TreeletView::open(
-                BlobBytes::Owned(Box::new(b)),
-                &t.blob,
-                &blas_sizes,
-                n_materials,
-            )
-        })
-        .collect::<Result<_, _>>()?;
-    let part_bufs: Vec<B> = m
-        .texture_partitions
-        .par_iter()
-        .map(|t| fetch_one(&t.blob))
-        .collect::<Result<_, _>>()?;
-    let partitions: Vec<Blob> = m
-        .texture_partitions
-        .par_iter()
-        .zip(&part_bufs)
-        .map(|(t, b)| Blob::parse(b.as_ref(), &t.blob, BlobKind::TexturePartition))
-        .collect::<Result<_, _>>()?;
-    for (t, b) in m.treelets.iter().zip(&treelets) {
-        if b.id() != t.id {
-            return Err(inconsistent(
-                b.name(),
-                format!("is treelet {}, the manifest lists it as {}", b.id(), t.id),
-            ));
-        }
-    }
-
-    // Images: from copies or partition tiles; every row must arrive.
-    let mut sources: Vec<(&str, &[ImageRec], &[f32])> = Vec::new();
-    for t in &treelets {
-        let (recs, pixels) = t.images();
-        sources.push((t.name(), recs, pixels));
-    }
-    for p in &partitions {
-        sources.push((p.name(), p.section(SEC_IMAGES)?, p.section(SEC_PIXELS)?));
-    }
-    let images = assemble_images(m, &sources, &|_| true)?;
-    let images: Vec<Arc<Image>> = images.into_iter().map(Arc::new).collect();
-
-    let mut resolver = Resolver::new(m, &images);
-    let materials = resolver.materials()?;
-    let lights = resolver.lights()?;
-    let attrs = |material: u32,
-                 light: u32,
-                 alpha: u32,
-                 resolver: &mut Resolver|
-     -> Result<PrimAttrs, LoadError> {
-        Ok(PrimAttrs {
-            material,
-            light: opt(light),
-            alpha: opt(alpha).map(|a| resolver.float(a)).transpose()?,
-        })
-    };
-
-    // BLASes from the treelets' parts.
     let mut parts: Vec<BlasParts> = m
         .blases
         .iter()
@@ -188,45 +206,71 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
             patches: Vec::new(),
         })
         .collect();
-    for view in &treelets {
-        for (pi, r) in view.parts().iter().enumerate() {
-            let bp = &mut parts[r.blas as usize];
-            let nodes = view.nodes(r);
-            bp.nodes[r.node_begin as usize..r.node_begin as usize + nodes.len()]
-                .copy_from_slice(nodes);
-            bp.filled_nodes += nodes.len();
-            let blocks = view.blocks(r);
-            bp.blocks[r.block_begin as usize..r.block_begin as usize + blocks.len()]
-                .copy_from_slice(blocks);
-            bp.filled_blocks += blocks.len();
-            for f in view.frags(r) {
-                let mesh_id = bp.meshes.len() as u32;
-                for (k, &p) in view.frag_prims(f).iter().enumerate() {
-                    bp.table.push((p, mesh_id, k as u32));
-                }
-                let (mesh, source_tris) = view.frag_mesh(f);
-                bp.meshes.push(MeshPrim {
-                    mesh,
-                    attrs: attrs(f.material, f.light, f.alpha, &mut resolver)?,
-                    source_tris: Some(source_tris),
-                });
+    // Images arrive from the treelets they are copied into and from texture partitions;
+    // every row must arrive.
+    let mut images = ImageAssembly::new(m);
+    for chunk in windows(&m.treelets, |t| t.bytes) {
+        let views: Vec<TreeletView> = chunk
+            .par_iter()
+            .map(|t| {
+                let b = fetch_one(&t.blob)?;
+                TreeletView::open(
+                    BlobBytes::Owned(Box::new(b)),
+                    &t.blob,
+                    &blas_sizes,
+                    n_materials,
+                )
+            })
+            .collect::<Result<_, _>>()?;
+        for (t, view) in chunk.iter().zip(&views) {
+            if view.id() != t.id {
+                return Err(inconsistent(
+                    view.name(),
+                    format!(
+                        "is treelet {}, the manifest lists it as {}",
+                        view.id(),
+                        t.id
+                    ),
+                ));
             }
-            for q in view.quadrics(pi) {
-                let a = attrs(q.material, q.light, q.alpha, &mut resolver)?;
-                bp.quadrics.push(ShapePrim {
-                    shape: q.shape.clone(),
-                    attrs: a,
-                });
-            }
-            for pr in view.patches(r) {
-                let a = attrs(pr.material, pr.light, pr.alpha, &mut resolver)?;
-                bp.patches.push(ShapePrim {
-                    shape: TreeletView::patch_shape(pr),
-                    attrs: a,
-                });
+            let (recs, pixels) = view.images();
+            images.add(view.name(), recs, pixels, &|_| true)?;
+            for (pi, r) in view.parts().iter().enumerate() {
+                parts[r.blas as usize].take(view, pi, r);
             }
         }
     }
+    for chunk in windows(&m.texture_partitions, |t| t.bytes) {
+        let bufs: Vec<B> = chunk
+            .par_iter()
+            .map(|t| fetch_one(&t.blob))
+            .collect::<Result<_, _>>()?;
+        for (t, b) in chunk.iter().zip(&bufs) {
+            let p = Blob::parse(b.as_ref(), &t.blob, BlobKind::TexturePartition)?;
+            images.add(
+                p.name(),
+                p.section(SEC_IMAGES)?,
+                p.section(SEC_PIXELS)?,
+                &|_| true,
+            )?;
+        }
+    }
+    let images: Vec<Arc<Image>> = images
+        .finish(&|_| true)?
+        .into_iter()
+        .map(Arc::new)
+        .collect();
+
+    let mut resolver = Resolver::new(m, &images);
+    let materials = resolver.materials()?;
+    let lights = resolver.lights()?;
+    let mut attrs = |a: RawAttrs| -> Result<PrimAttrs, LoadError> {
+        Ok(PrimAttrs {
+            material: a.material,
+            light: opt(a.light),
+            alpha: opt(a.alpha).map(|a| resolver.float(a)).transpose()?,
+        })
+    };
     let mut blases = Vec::with_capacity(parts.len());
     for (spec, mut bp) in m.blases.iter().zip(parts) {
         if bp.filled_nodes != bp.nodes.len() || bp.filled_blocks != bp.blocks.len() {
@@ -252,13 +296,44 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
             min: spec.bounds[0],
             max: spec.bounds[1],
         };
+        let meshes = bp
+            .meshes
+            .into_iter()
+            .map(|(mesh, source_tris, a)| {
+                Ok(MeshPrim {
+                    mesh,
+                    attrs: attrs(a)?,
+                    source_tris: Some(source_tris),
+                })
+            })
+            .collect::<Result<Vec<_>, LoadError>>()?;
+        let quadrics = bp
+            .quadrics
+            .into_iter()
+            .map(|(shape, a)| {
+                Ok(ShapePrim {
+                    shape,
+                    attrs: attrs(a)?,
+                })
+            })
+            .collect::<Result<Vec<_>, LoadError>>()?;
+        let patches = bp
+            .patches
+            .into_iter()
+            .map(|(shape, a)| {
+                Ok(ShapePrim {
+                    shape,
+                    attrs: attrs(a)?,
+                })
+            })
+            .collect::<Result<Vec<_>, LoadError>>()?;
         blases.push(Blas::from_parts(
             spec.name.clone(),
             tris,
-            bp.meshes,
+            meshes,
             PrimMap::from_table(bp.table),
-            bp.quadrics,
-            bp.patches,
+            quadrics,
+            patches,
             bounds,
         ));
     }
@@ -309,30 +384,60 @@ pub(crate) fn assemble_images(
     sources: &[(&str, &[ImageRec], &[f32])],
     wanted: &dyn Fn(u32) -> bool,
 ) -> Result<Vec<Image>, LoadError> {
-    let mut images: Vec<Image> = m
-        .images
-        .iter()
-        .map(|s| Image {
-            width: s.width,
-            height: s.height,
-            channels: s.channels,
-            pixels: Vec::new(),
-        })
-        .collect();
-    let mut rows_seen: Vec<Vec<bool>> = m
-        .images
-        .iter()
-        .map(|s| vec![false; s.height as usize])
-        .collect();
+    let mut a = ImageAssembly::new(m);
     for &(blob_name, recs, pixels) in sources {
+        a.add(blob_name, recs, pixels, wanted)?;
+    }
+    a.finish(wanted)
+}
+
+/// A manifest's images as their bands arrive, blob by blob, so that a blob can be dropped
+/// once its bands are copied.
+pub(crate) struct ImageAssembly {
+    images: Vec<Image>,
+    rows_seen: Vec<Vec<bool>>,
+}
+
+impl ImageAssembly {
+    /// No rows yet of the images of `m`.
+    pub(crate) fn new(m: &Manifest) -> ImageAssembly {
+        ImageAssembly {
+            images: m
+                .images
+                .iter()
+                .map(|s| Image {
+                    width: s.width,
+                    height: s.height,
+                    channels: s.channels,
+                    pixels: Vec::new(),
+                })
+                .collect(),
+            rows_seen: m
+                .images
+                .iter()
+                .map(|s| vec![false; s.height as usize])
+                .collect(),
+        }
+    }
+
+    /// Copy the bands of the images `wanted` selects that blob `blob_name` holds (its
+    /// image records and pixel pool).
+    pub(crate) fn add(
+        &mut self,
+        blob_name: &str,
+        recs: &[ImageRec],
+        pixels: &[f32],
+        wanted: &dyn Fn(u32) -> bool,
+    ) -> Result<(), LoadError> {
+        let n_images = self.images.len();
         for r in recs {
             if !wanted(r.image) {
                 continue;
             }
-            let Some(img) = images.get_mut(r.image as usize) else {
+            let Some(img) = self.images.get_mut(r.image as usize) else {
                 return Err(inconsistent(
                     blob_name,
-                    format!("holds image {} of {}", r.image, m.images.len()),
+                    format!("holds image {} of {n_images}", r.image),
                 ));
             };
             if r.width != img.width
@@ -359,18 +464,23 @@ pub(crate) fn assemble_images(
                 })?;
             img.pixels[r.y as usize * stride..r.y as usize * stride + n].copy_from_slice(src);
             for y in r.y..r.y + r.rows {
-                rows_seen[r.image as usize][y as usize] = true;
+                self.rows_seen[r.image as usize][y as usize] = true;
             }
         }
+        Ok(())
     }
-    for (i, seen) in rows_seen.iter().enumerate() {
-        if wanted(i as u32) && seen.iter().any(|&s| !s) {
-            return Err(LoadError::Manifest(format!(
-                "image {i}: some rows are in no blob"
-            )));
+
+    /// The images, once every row of every wanted one has arrived.
+    pub(crate) fn finish(self, wanted: &dyn Fn(u32) -> bool) -> Result<Vec<Image>, LoadError> {
+        for (i, seen) in self.rows_seen.iter().enumerate() {
+            if wanted(i as u32) && seen.iter().any(|&s| !s) {
+                return Err(LoadError::Manifest(format!(
+                    "image {i}: some rows are in no blob"
+                )));
+            }
         }
+        Ok(self.images)
     }
-    Ok(images)
 }
 
 /// A validated treelet whose sections are used in place: what a worker holding the
@@ -623,5 +733,24 @@ impl TreeletView {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{LOAD_WINDOW_BYTES, windows};
+
+    #[test]
+    fn load_windows_hold_at_most_their_bytes_or_one_larger_blob() {
+        let w = LOAD_WINDOW_BYTES;
+        let sizes = [w / 2, w / 2, w / 3, 3 * w, 1, w, w / 4];
+        let runs = windows(&sizes, |&b| b);
+        let lens: Vec<usize> = runs.iter().map(|r| r.len()).collect();
+        assert_eq!(lens, vec![2, 1, 1, 1, 1, 1]);
+        assert_eq!(runs.iter().map(|r| r.len()).sum::<usize>(), sizes.len());
+        for r in &runs {
+            assert!(r.len() == 1 || r.iter().sum::<u64>() <= w, "{r:?}");
+        }
+        assert!(windows(&[] as &[u64], |&b| b).is_empty());
     }
 }

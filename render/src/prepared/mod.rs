@@ -14,6 +14,6 @@ pub use blob::{AlignedBuf, BlobError};
 /// The error of a blob fetch or write that the caller supplies (a store's error, kept
 /// whole with its chain of causes, or a message).
 pub type BlobIoError = Box<dyn std::error::Error + Send + Sync>;
-pub use load::{LoadError, TreeletView, load_prepared, parse_manifest};
+pub use load::{LOAD_WINDOW_BYTES, LoadError, TreeletView, load_prepared, parse_manifest};
 pub use spec::{MANIFEST, Manifest, manifest_hash};
 pub use write::{PrepareError, PrepareOptions, prepare};

@@ -211,15 +211,30 @@ fn prepare_with(
     let layout = pack_treelets(&attempt, pieces);
     let mut specs = material_tables(scene);
     let numbering = renumber(&used, &layout);
-    let datas = fill_treelets(&used, &layout, &numbering, &mut specs.tables);
-    let placement = place_images(&attempt, &datas, &specs);
+    let fill = Fill {
+        used: &used,
+        layout: &layout,
+        numbering: &numbering,
+    };
+    let uses = survey_treelets(&fill, &mut specs.tables);
+    let placement = place_images(&attempt, &uses, &specs);
     let bands = band_images(&attempt, &placement)?;
-    // Check the real sizes before anything is written.
-    let largest = placement.sizes.iter().copied().max().unwrap_or(0);
+    // Check the sizes before anything is written: the estimates, then each blob's exact
+    // bytes plus the images copied into it (the next cut is scaled by the estimate while
+    // that is over, as it always was, so that scenes cut within the budget before the
+    // exact check existed are cut the same).
+    let estimated = placement.sizes.iter().copied().max().unwrap_or(0);
+    let exact = uses
+        .iter()
+        .zip(&placement.sizes)
+        .map(|(u, &with_images)| u.exact + (with_images - u.size))
+        .max()
+        .unwrap_or(0);
+    let largest = if estimated > budget { estimated } else { exact };
     if largest > budget && !last {
         return Ok(Cut::Oversize { largest });
     }
-    let treelet_specs = write_treelets(&datas, &used, &layout, &placement, sink)?;
+    let treelet_specs = write_treelets(&fill, &placement, &mut specs.tables, sink)?;
     let (partition_specs, tiles) = write_partitions(&placement, &bands, sink)?;
     let written = Written {
         treelet_specs,
@@ -344,7 +359,7 @@ fn split_into_pieces(attempt: &Attempt, used: &UsedBlases) -> Pieces {
     } = used;
     // The root treelet: small instanced objects copied whole (at most half of it), then
     // the top of the world BVH as far as it fits.
-    let is_object = |b: usize| blases[b].name != "world" && blases[b].name != "world-alpha";
+    let is_object = |b: usize| !crate::world::split::is_world(&blases[b].name);
     let mut root: Vec<Piece> = Vec::new();
     let mut root_used = 0u64;
     let mut copied = vec![false; blases.len()];
@@ -553,27 +568,28 @@ fn renumber(used: &UsedBlases, layout: &Layout) -> Numbering {
     }
 }
 
-/// Fill every treelet with its pieces' nodes, blocks, fragments and analytic shapes.
-fn fill_treelets(
-    used: &UsedBlases,
-    layout: &Layout,
-    numbering: &Numbering,
-    tables: &mut SpecTables,
-) -> Vec<TreeletData> {
-    let UsedBlases { blases, trees, .. } = used;
-    let treelets = &layout.treelets;
-    let Numbering {
-        node_map,
-        block_map,
-        ..
-    } = numbering;
-    let mut datas: Vec<TreeletData> = Vec::with_capacity(treelets.len());
-    for pieces in treelets {
+/// What filling a treelet reads: the BLASes, the layout and the new numbering.
+#[derive(Clone, Copy)]
+struct Fill<'a, 's> {
+    used: &'a UsedBlases<'s>,
+    layout: &'a Layout,
+    numbering: &'a Numbering,
+}
+
+impl Fill<'_, '_> {
+    /// Treelet `ti`'s contents: its pieces' nodes, blocks, fragments and analytic shapes.
+    fn treelet(&self, ti: usize, tables: &mut SpecTables) -> TreeletData {
+        let UsedBlases { blases, trees, .. } = self.used;
+        let Numbering {
+            node_map,
+            block_map,
+            ..
+        } = self.numbering;
         let mut d = TreeletData {
             bounds: (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
             ..Default::default()
         };
-        for p in pieces {
+        for p in &self.layout.treelets[ti] {
             write_piece(
                 &mut d,
                 p,
@@ -584,9 +600,41 @@ fn fill_treelets(
                 tables,
             );
         }
-        datas.push(d);
+        d
     }
-    datas
+}
+
+/// What placing the images needs of a treelet: its size and what its primitives use.
+struct TreeletUse {
+    /// Its estimated bytes without images ([`treelet_size`]).
+    size: u64,
+    /// Its blob's bytes without images, exactly: the part table of a treelet packed with
+    /// many small leftover pieces (hundreds of thousands, in a BLAS of millions of
+    /// triangles) is megabytes that the estimate leaves out.
+    exact: u64,
+    /// The materials its primitives use.
+    materials: BTreeSet<u32>,
+    /// The alpha textures its primitives use.
+    alpha: BTreeSet<u32>,
+}
+
+/// Fill every treelet once to learn its size and what it uses (and to number the
+/// textures its primitives use, in treelet order), keeping only that: the treelets are
+/// filled again, one at a time, as they are written, so that no more than one treelet's
+/// contents is ever held besides the scene.
+fn survey_treelets(fill: &Fill, tables: &mut SpecTables) -> Vec<TreeletUse> {
+    (0..fill.layout.treelets.len())
+        .map(|ti| {
+            let d = fill.treelet(ti, tables);
+            let q = quadric_json(&d);
+            TreeletUse {
+                size: treelet_size(&d),
+                exact: treelet_writer(ti, &d, &q, &[], &[]).len() as u64,
+                materials: d.materials,
+                alpha: d.alpha,
+            }
+        })
+        .collect()
 }
 
 /// Where the images go: into the treelets that use them, or texture partitions.
@@ -600,7 +648,7 @@ struct ImagePlacement {
 }
 
 /// Copy small images into the treelets whose materials use them, where they fit.
-fn place_images(attempt: &Attempt, datas: &[TreeletData], specs: &Specs) -> ImagePlacement {
+fn place_images(attempt: &Attempt, uses: &[TreeletUse], specs: &Specs) -> ImagePlacement {
     let budget = attempt.budget;
     let Specs {
         tables, materials, ..
@@ -609,7 +657,7 @@ fn place_images(attempt: &Attempt, datas: &[TreeletData], specs: &Specs) -> Imag
     // the rest (and all that lights use) go to texture partitions.
     let images: Vec<Arc<Image>> = tables.images.clone();
     let mut users: Vec<BTreeSet<u32>> = vec![BTreeSet::new(); images.len()];
-    for (ti, d) in datas.iter().enumerate() {
+    for (ti, d) in uses.iter().enumerate() {
         let mut used = BTreeSet::new();
         for &m in &d.materials {
             material_images(materials, &TexTables::of(tables), m, &mut used, 0);
@@ -629,7 +677,7 @@ fn place_images(attempt: &Attempt, datas: &[TreeletData], specs: &Specs) -> Imag
         }
     }
     let image_bytes = |i: usize| images[i].pixels.len() as u64 * 4;
-    let mut sizes: Vec<u64> = datas.iter().map(treelet_size).collect();
+    let mut sizes: Vec<u64> = uses.iter().map(|u| u.size).collect();
     let mut copied_into: Vec<Vec<u32>> = vec![Vec::new(); images.len()];
     let light_images: BTreeSet<u32> = tables.light_images.iter().copied().collect();
     for i in 0..images.len() {
@@ -710,35 +758,25 @@ fn band_images(attempt: &Attempt, placement: &ImagePlacement) -> Result<Bands, P
     })
 }
 
-/// Write the treelet blobs (with the images copied into them) to the sink.
+/// Write the treelet blobs (with the images copied into them) to the sink, filling each
+/// just before it is written.
 fn write_treelets(
-    datas: &[TreeletData],
-    used: &UsedBlases,
-    layout: &Layout,
+    fill: &Fill,
     placement: &ImagePlacement,
+    tables: &mut SpecTables,
     sink: &mut BlobSink,
 ) -> Result<Vec<TreeletSpec>, PrepareError> {
-    let blases = &used.blases;
-    let Layout { treelets, copied } = layout;
+    let blases = &fill.used.blases;
+    let Layout { treelets, copied } = fill.layout;
     let ImagePlacement {
         images,
         copied_into,
         ..
     } = placement;
-    // Write treelet blobs.
-    let mut treelet_specs = Vec::with_capacity(datas.len());
-    for (ti, d) in datas.iter().enumerate() {
-        let mut w = BlobWriter::new(BlobKind::Treelet, ti as u32);
-        w.add(SEC_PARTS, &d.parts);
-        w.add(SEC_NODES, &d.nodes);
-        w.add(SEC_BLOCKS, &d.blocks);
-        w.add(SEC_FRAGS, &d.frags);
-        w.add(SEC_F32, &d.f32s);
-        w.add(SEC_U32, &d.u32s);
-        w.add(SEC_I32, &d.i32s);
-        let q = serde_json::to_vec(&d.quadrics).unwrap_or_default();
-        w.add(SEC_QUADRICS_JSON, &q);
-        w.add(SEC_PATCHES, &d.patches);
+    let mut treelet_specs = Vec::with_capacity(treelets.len());
+    for (ti, pieces) in treelets.iter().enumerate() {
+        let d = &fill.treelet(ti, tables);
+        let q = quadric_json(d);
         let mut recs = Vec::new();
         let mut pixels: Vec<f32> = Vec::new();
         for (i, into) in copied_into.iter().enumerate() {
@@ -755,11 +793,9 @@ fn write_treelets(
                 pixels.extend_from_slice(&img.pixels);
             }
         }
-        w.add(SEC_IMAGES, &recs);
-        w.add(SEC_PIXELS, &pixels);
-        let bytes = w.finish();
+        let bytes = treelet_writer(ti, d, &q, &recs, &pixels).finish();
         let name = store_blob(sink, &bytes)?;
-        let instances_copied = treelets[ti]
+        let instances_copied = pieces
             .iter()
             .filter(|p| copied[p.blas as usize])
             .map(|p| blases[p.blas as usize].name.clone())
@@ -776,6 +812,35 @@ fn write_treelets(
         });
     }
     Ok(treelet_specs)
+}
+
+/// The quadric table of a treelet as stored (JSON).
+fn quadric_json(d: &TreeletData) -> Vec<u8> {
+    serde_json::to_vec(&d.quadrics).unwrap_or_default()
+}
+
+/// Treelet `ti`'s blob: its sections (borrowed), with the quadric table `q` and the
+/// images copied into it (`recs`, `pixels`).
+fn treelet_writer<'a>(
+    ti: usize,
+    d: &'a TreeletData,
+    q: &'a [u8],
+    recs: &'a [ImageRec],
+    pixels: &'a [f32],
+) -> BlobWriter<'a> {
+    let mut w = BlobWriter::new(BlobKind::Treelet, ti as u32);
+    w.add(SEC_PARTS, &d.parts);
+    w.add(SEC_NODES, &d.nodes);
+    w.add(SEC_BLOCKS, &d.blocks);
+    w.add(SEC_FRAGS, &d.frags);
+    w.add(SEC_F32, &d.f32s);
+    w.add(SEC_U32, &d.u32s);
+    w.add(SEC_I32, &d.i32s);
+    w.add(SEC_QUADRICS_JSON, q);
+    w.add(SEC_PATCHES, &d.patches);
+    w.add(SEC_IMAGES, recs);
+    w.add(SEC_PIXELS, pixels);
+    w
 }
 
 /// Write the texture partition blobs to the sink; their specs, and every image's tiles.
@@ -954,6 +1019,9 @@ fn manifest(
     }
 }
 
+/// A treelet's estimated bytes, images aside, which decides where images are copied (the
+/// part table and the quadric table's JSON are not counted; [`TreeletUse::exact`] is
+/// what the budget is checked against).
 fn treelet_size(d: &TreeletData) -> u64 {
     (d.nodes.len() * std::mem::size_of::<BvhNode>()
         + d.blocks.len() * std::mem::size_of::<TriBlock>()

@@ -4,6 +4,7 @@
 
 pub(crate) mod analytic;
 mod blas;
+pub mod split;
 
 pub use blas::{Blas, PrimMap};
 
@@ -294,9 +295,23 @@ pub struct SurfaceHit<'a> {
 
 impl World {
     /// Build BLASes (in parallel) and place them.
+    ///
+    /// BLASes of more than a quarter of [`split::MAX_BLAS_TRIANGLES`] are built one at a
+    /// time, after the others (which build in parallel), so that the peaks of no two
+    /// large builds add up.
     pub fn build(blases: Vec<BlasDesc>, instances: Vec<(u32, Mat4)>) -> World {
-        let blases: Vec<Blas> = blases.into_par_iter().map(Blas::build).collect();
-        World::from_blases(blases, instances)
+        let large = |b: &BlasDesc| b.triangles() > split::MAX_BLAS_TRIANGLES / 4;
+        let (big, small): (Vec<_>, Vec<_>) =
+            blases.into_iter().enumerate().partition(|(_, b)| large(b));
+        let mut built: Vec<(usize, Blas)> = small
+            .into_par_iter()
+            .map(|(i, b)| (i, Blas::build(b)))
+            .collect();
+        for (i, b) in big {
+            built.push((i, Blas::build(b)));
+        }
+        built.sort_by_key(|(i, _)| *i);
+        World::from_blases(built.into_iter().map(|(_, b)| b).collect(), instances)
     }
 
     /// Place built BLASes. Instances of empty BLASes are dropped.

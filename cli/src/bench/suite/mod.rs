@@ -30,6 +30,10 @@ pub struct SceneRecord {
     pub generate_seconds: f64,
     /// Seconds to prepare (0 when cached).
     pub prepare_seconds: f64,
+    /// Peak resident memory of `rayfarm prepare` on it (`None` in results from before
+    /// the suite measured it).
+    #[serde(default)]
+    pub prepare_peak_rss_bytes: Option<u64>,
     /// Single-process baseline, when the scene was rendered that way.
     pub single: Option<SingleRecord>,
 }
@@ -206,7 +210,7 @@ pub fn summary(r: &SuiteResult) -> String {
     );
     let _ = writeln!(
         s,
-        "| scene | in memory | triangles | treelets | single process: load | single: Mrays/CPU-s |\n|---|---|---|---|---|---|"
+        "| scene | in memory | triangles | treelets | prepare: peak memory | single process: load | single: Mrays/CPU-s |\n|---|---|---|---|---|---|---|"
     );
     for sc in &r.scenes {
         let (load, rate) = sc.single.as_ref().map_or(("–".into(), "–".into()), |x| {
@@ -215,9 +219,12 @@ pub fn summary(r: &SuiteResult) -> String {
                 format!("{:.3}", x.rays_per_cpu_second / 1e6),
             )
         });
+        let prep = sc
+            .prepare_peak_rss_bytes
+            .map_or("–".into(), |p| format!("{:.2} GB", p as f64 / 1e9));
         let _ = writeln!(
             s,
-            "| {} GB | {:.2} GB | {} | {} | {load} | {rate} |",
+            "| {} GB | {:.2} GB | {} | {} | {prep} | {load} | {rate} |",
             sc.target_gb,
             sc.bytes as f64 / 1e9,
             sc.triangles,

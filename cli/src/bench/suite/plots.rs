@@ -450,5 +450,49 @@ pub fn draw_all(r: &SuiteResult, dir: &Path) -> Result<Vec<PathBuf>> {
     let f = dir.join("paths_per_second.png");
     timeline(r, &f)?;
     files.push(f);
+    let f = dir.join("prepare_memory.png");
+    prepare_memory(r, &f)?;
+    files.push(f);
     Ok(files)
+}
+
+/// Peak resident memory of `rayfarm prepare` against the scene's size, with the scene's
+/// size itself and the machine's memory as guides: what decides the largest scene a
+/// machine can prepare.
+fn prepare_memory(r: &SuiteResult, path: &Path) -> Result<()> {
+    let mut pts: Vec<(f64, f64)> = r
+        .scenes
+        .iter()
+        .filter_map(|s| {
+            s.prepare_peak_rss_bytes
+                .map(|p| (s.bytes as f64 / 1e9, p as f64 / 1e9))
+        })
+        .collect();
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let x1 = pts.last().map_or(1.0, |p| p.0);
+    let mut curves: Vec<Line> = vec![(
+        "peak resident memory of prepare".into(),
+        pts,
+        style(0, "processes"),
+    )];
+    curves.push((
+        "the scene's size".into(),
+        vec![(0.0, 0.0), (x1, x1)],
+        RGBColor(110, 110, 110).stroke_width(2),
+    ));
+    curves.push((
+        "this machine's memory".into(),
+        vec![
+            (0.0, r.memory_bytes as f64 / 1e9),
+            (x1, r.memory_bytes as f64 / 1e9),
+        ],
+        RGBColor(200, 0, 0).stroke_width(2),
+    ));
+    lines(
+        path,
+        "Peak memory of rayfarm prepare against scene size",
+        ("scene size in memory (GB)", "peak resident memory (GB)"),
+        &curves,
+        true,
+    )
 }

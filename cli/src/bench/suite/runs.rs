@@ -5,17 +5,16 @@ use super::{RunRecord, SceneRecord, SingleRecord, SuiteResult};
 use crate::bench::BenchArgs;
 use crate::generate::terrain::{TerrainSpec, generate};
 use crate::generate::{BYTES_PER_TRIANGLE, BYTES_PER_VERTEX};
+use crate::prepare::PrepareStats;
 use anyhow::{Context, Result};
 use rayfarm_orchestrator::cluster::{Cluster, LocalOptions};
-use rayfarm_render::builder::load_scene;
-use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::distributed::embedded::{DistOptions, render_embedded};
 use rayfarm_render::distributed::job::{RunStats, apply_overrides};
 use rayfarm_render::distributed::queue::MemQueue;
 use rayfarm_render::prepared::BlobIoError;
 use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::{MANIFEST, manifest_hash};
-use rayfarm_render::prepared::{Manifest, PrepareOptions, load_prepared, parse_manifest, prepare};
+use rayfarm_render::prepared::{Manifest, load_prepared, parse_manifest};
 use rayfarm_render::render::{Progress, render};
 use rayfarm_store::{BlobStore, LocalStore};
 use rayfarm_telemetry::cpu::process_cpu_seconds;
@@ -45,6 +44,7 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
     );
     let src = cache.join(&name);
     let dir = cache.join(format!("{name}-prepared"));
+    let stats_file = cache.join(format!("{name}-prepare-stats.json"));
     let unique = (200.0 * gb).round() as u32;
     // Rocks are 5120 triangles each (level 4); the terrain takes the rest.
     let rock_bytes = unique as f64 * (5120.0 * BYTES_PER_TRIANGLE + 2562.0 * BYTES_PER_VERTEX);
@@ -71,28 +71,40 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
         let g = generate(&spec, &src)?;
         gen_s = t0.elapsed().as_secs_f64();
         println!("  generated {} triangles in {gen_s:.1} s", g.triangles);
+        // `rayfarm prepare` in a process of its own, as a user runs it: its peak
+        // memory is the suite's prepare-memory curve.
         let t1 = Instant::now();
-        let mut diag = Diagnostics::default();
-        let (sc, _) = load_scene(&g.scene, &Default::default(), &mut diag)
-            .with_context(|| format!("loading {}", g.scene.display()))?;
-        let store = LocalStore::new(&dir);
-        let budget = ((gb * 1e9) / 10.0) as u64;
-        let m = prepare(
-            &sc,
-            &g.scene.display().to_string(),
-            &PrepareOptions {
-                treelet_bytes: budget.max(4 << 20),
-            },
-            &mut |n, d| store.put(n, d).map_err(Into::into),
-        )?;
-        drop(sc);
-        store.put(MANIFEST, &serde_json::to_vec_pretty(&m)?)?;
+        let budget = (((gb * 1e9) / 10.0) as u64).max(4 << 20);
+        let exe = std::env::current_exe().context("locating the rayfarm binary")?;
+        let status = std::process::Command::new(&exe)
+            .arg("prepare")
+            .arg(&g.scene)
+            .arg("--out")
+            .arg(&dir)
+            .args(["--treelet-bytes", &budget.to_string(), "--quiet"])
+            .arg("--stats-json")
+            .arg(&stats_file)
+            .status()
+            .with_context(|| format!("running {} prepare", exe.display()))?;
+        if !status.success() {
+            anyhow::bail!("rayfarm prepare {} failed: {status}", g.scene.display());
+        }
         prep_s = t1.elapsed().as_secs_f64();
-        println!("  prepared {} treelets in {prep_s:.1} s", m.treelets.len());
         // The source geometry is not needed again.
         let _ = std::fs::remove_dir_all(&src);
     }
     let m = read_manifest(a, &dir)?;
+    let prepare_stats: Option<PrepareStats> = std::fs::read(&stats_file)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    if let Some(p) = &prepare_stats {
+        println!(
+            "  prepared {} treelets ({:.2} GB) with a peak of {:.2} GB resident",
+            p.treelets,
+            p.blob_bytes as f64 / 1e9,
+            p.peak_rss_bytes as f64 / 1e9
+        );
+    }
     Ok((
         SceneRecord {
             target_gb: gb,
@@ -102,6 +114,7 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
             treelet_bytes: m.treelet_bytes,
             generate_seconds: gen_s,
             prepare_seconds: prep_s,
+            prepare_peak_rss_bytes: prepare_stats.as_ref().map(|p| p.peak_rss_bytes),
             single: None,
         },
         dir,
