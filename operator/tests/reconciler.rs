@@ -868,15 +868,17 @@ fn failed_message(log: &[Req]) -> String {
         .to_string()
 }
 
+/// The operator with the chart's default memory limit, 3 GiB.
+fn limit_3g() -> OperatorConfig {
+    OperatorConfig {
+        memory_limit: Some(3 << 30),
+        ..OperatorConfig::default()
+    }
+}
+
 #[tokio::test]
 async fn a_film_that_cannot_fit_the_operator_or_an_accum_worker_is_refused_before_it_starts() {
-    let e = env_with(
-        |k| k,
-        OperatorConfig {
-            memory_limit: Some(3 << 30),
-            ..OperatorConfig::default()
-        },
-    );
+    let e = env_with(|k| k, limit_3g());
     // 60000x60000 assembled in the operator: ~107 GiB against its 3 GiB.
     let rj = job(&e, json!({"resolution": {"width": 60000, "height": 60000}}));
     assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
@@ -894,13 +896,7 @@ async fn a_film_that_cannot_fit_the_operator_or_an_accum_worker_is_refused_befor
     );
 
     // 8K fits the operator's 3 GiB, not an Accum worker of 1 GiB (its film is ~1.1 GiB).
-    let e = env_with(
-        |k| k,
-        OperatorConfig {
-            memory_limit: Some(3 << 30),
-            ..OperatorConfig::default()
-        },
-    );
+    let e = env_with(|k| k, limit_3g());
     let rj = job(
         &e,
         json!({"resolution": {"width": 7680, "height": 4320}, "workerResources": {"memory": "1Gi"}}),
@@ -918,13 +914,7 @@ async fn a_film_that_cannot_fit_the_operator_or_an_accum_worker_is_refused_befor
     );
 
     // With 2Gi workers it starts.
-    let e = env_with(
-        |k| k,
-        OperatorConfig {
-            memory_limit: Some(3 << 30),
-            ..OperatorConfig::default()
-        },
-    );
+    let e = env_with(|k| k, limit_3g());
     let rj = job(
         &e,
         json!({"resolution": {"width": 7680, "height": 4320}, "workerResources": {"memory": "2Gi"}}),

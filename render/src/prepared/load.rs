@@ -152,6 +152,22 @@ impl BlasParts {
     }
 }
 
+/// Analytic shapes with their attributes resolved.
+fn shape_prims<S>(
+    shapes: Vec<(S, RawAttrs)>,
+    attrs: &mut impl FnMut(RawAttrs) -> Result<PrimAttrs, LoadError>,
+) -> Result<Vec<ShapePrim<S>>, LoadError> {
+    shapes
+        .into_iter()
+        .map(|(shape, a)| {
+            Ok(ShapePrim {
+                shape,
+                attrs: attrs(a)?,
+            })
+        })
+        .collect()
+}
+
 /// Bytes of blobs that [`load_prepared`] holds at once at most (or one blob, if larger):
 /// fetched and checked in parallel, then copied into the scene and dropped.
 pub const LOAD_WINDOW_BYTES: u64 = 64 << 20;
@@ -307,26 +323,8 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
                 })
             })
             .collect::<Result<Vec<_>, LoadError>>()?;
-        let quadrics = bp
-            .quadrics
-            .into_iter()
-            .map(|(shape, a)| {
-                Ok(ShapePrim {
-                    shape,
-                    attrs: attrs(a)?,
-                })
-            })
-            .collect::<Result<Vec<_>, LoadError>>()?;
-        let patches = bp
-            .patches
-            .into_iter()
-            .map(|(shape, a)| {
-                Ok(ShapePrim {
-                    shape,
-                    attrs: attrs(a)?,
-                })
-            })
-            .collect::<Result<Vec<_>, LoadError>>()?;
+        let quadrics = shape_prims(bp.quadrics, &mut attrs)?;
+        let patches = shape_prims(bp.patches, &mut attrs)?;
         blases.push(Blas::from_parts(
             spec.name.clone(),
             tris,
