@@ -5,9 +5,11 @@ use crate::generate::parse_count;
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result};
 use clap::Args;
-use rayfarm_render::builder::{BuildOptions, Overrides, load_scene_with};
+use rayfarm_render::builder::{BuildOptions, Overrides, load_scene_streamed};
 use rayfarm_render::diag::Diagnostics;
-use rayfarm_render::prepared::{MANIFEST, Manifest, PrepareOptions, parse_manifest, prepare};
+use rayfarm_render::prepared::{
+    MANIFEST, Manifest, PrepareOptions, SpillWriter, parse_manifest, prepare_world,
+};
 use rayfarm_render::world::split::MAX_BLAS_TRIANGLES;
 use rayfarm_store::{BlobStore, open_store};
 use rayfarm_telemetry::cpu::peak_rss_bytes;
@@ -40,6 +42,11 @@ pub struct PrepareArgs {
     /// Write the same figures as JSON to this file (what the scaling suite reads).
     #[arg(long)]
     pub stats_json: Option<PathBuf>,
+    /// Where the built BLASes are spilled while the scene is cut (an unlinked temporary
+    /// file of about the prepared scene's size); default: the output directory when it
+    /// is local, else the system's temporary directory.
+    #[arg(long, env = "RAYFARM_SPILL_DIR")]
+    pub spill_dir: Option<PathBuf>,
 }
 
 /// Where `rayfarm prepare`'s time and memory went (`--stats-json`).
@@ -61,6 +68,9 @@ pub struct PrepareStats {
     pub treelets: usize,
     /// Triangles of the scene (instanced geometry counted once).
     pub triangles: u64,
+    /// Bytes of the spill file the built BLASes were read back from.
+    #[serde(default)]
+    pub spill_bytes: u64,
 }
 
 /// Arguments of `rayfarm inspect`.
@@ -77,17 +87,35 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     let build = BuildOptions {
         max_blas_triangles: usize::try_from(a.max_blas_triangles).unwrap_or(usize::MAX),
     };
-    let loaded = load_scene_with(&a.scene, &Overrides::default(), &build, &mut diag);
+    let store = open_store(&a.out).with_context(|| format!("opening {}", a.out))?;
+    let spill_dir = match &a.spill_dir {
+        Some(d) => d.clone(),
+        None if !a.out.starts_with("s3://") => PathBuf::from(&a.out),
+        None => std::env::temp_dir(),
+    };
+    // Each BLAS goes to the spill file as soon as it is built, so that the scene's
+    // geometry is never all in memory; the cut reads it back through a mapping.
+    std::fs::create_dir_all(&spill_dir)
+        .with_context(|| format!("making the directory {}", spill_dir.display()))?;
+    let mut spill = SpillWriter::new(&spill_dir)?;
+    let loaded = load_scene_streamed(
+        &a.scene,
+        &Overrides::default(),
+        &build,
+        &mut diag,
+        &mut |id, blas| spill.spill(id, blas).map_err(Into::into),
+    );
     for w in diag.warnings() {
         eprintln!("warning: {w}");
     }
-    let (scene, info) = loaded.map_err(anyhow::Error::from)?;
+    let (scene, placed, info) = loaded.map_err(anyhow::Error::from)?;
+    let world = spill.finish(placed)?;
     let loaded_peak = peak_rss_bytes();
     let t_cut = Instant::now();
-    let store = open_store(&a.out).with_context(|| format!("opening {}", a.out))?;
     let mut written = 0u64;
-    let manifest = prepare(
+    let manifest = prepare_world(
         &scene,
+        &world,
         &a.scene.display().to_string(),
         &PrepareOptions {
             treelet_bytes: a.treelet_bytes,
@@ -110,6 +138,7 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
         blob_bytes: written,
         treelets: manifest.treelets.len(),
         triangles: info.triangles as u64,
+        spill_bytes: world.bytes(),
     };
     if a.stats {
         println!(

@@ -1,7 +1,9 @@
-//! Memory as a user of a big scene meets it: `rayfarm prepare --stats-json` reports its
-//! peak, and a prepared scene loads into one process at about its own size, its treelets
-//! copied into the scene a window at a time and dropped rather than all held beside it
-//! (before, the peak was about twice the scene).
+//! Memory as a user of a big scene meets it: `rayfarm prepare` holds a bounded working
+//! set whatever the scene's size (each BLAS spilled to a file as it is built, treelets
+//! filled from the mapped file one at a time), its peak reported by `--stats-json`; and a
+//! prepared scene loads into one process at about its own size, its treelets copied into
+//! the scene a window at a time and dropped rather than all held beside it (before, the
+//! peak was about twice the scene).
 
 mod common;
 
@@ -49,7 +51,7 @@ fn a_prepared_scene_loads_at_about_its_size_not_twice_it() {
     assert!(blobs > 200 << 20, "the scene is {blobs} bytes");
     let prep_peak = prep["peak_rss_bytes"].as_u64().unwrap();
     assert!(
-        prep_peak >= blobs && prep_peak >= prep["loaded_peak_rss_bytes"].as_u64().unwrap(),
+        prep_peak >= prep["loaded_peak_rss_bytes"].as_u64().unwrap(),
         "{prep}"
     );
     ok(
@@ -73,5 +75,79 @@ fn a_prepared_scene_loads_at_about_its_size_not_twice_it() {
     assert!(
         peak > blobs && peak < bound,
         "loading {blobs} bytes of treelets peaked at {peak} bytes (bound {bound})"
+    );
+}
+
+/// Generate a terrain of `triangles` in tiles of 128K and prepare it into 8 MiB
+/// treelets; its `--stats-json`.
+fn prepare_terrain(d: &std::path::Path, name: &str, triangles: &str) -> serde_json::Value {
+    let gen_args = [
+        "generate",
+        "terrain",
+        "-o",
+        name,
+        "--triangles",
+        triangles,
+        "--tile-triangles",
+        "128k",
+        "--unique",
+        "0",
+        "--instances",
+        "0",
+        "--resolution",
+        "32x18",
+        "--spp",
+        "1",
+    ];
+    ok(&gen_args, d);
+    let out = format!("{name}-prepared");
+    let stats = format!("{name}.json");
+    let scene = format!("{name}/scene.pbrt");
+    let args = [
+        "prepare",
+        scene.as_str(),
+        "--out",
+        out.as_str(),
+        "--treelet-bytes",
+        "8MiB",
+        "--quiet",
+        "--stats-json",
+        stats.as_str(),
+    ];
+    ok(&args, d);
+    // Only the blobs and the manifest are left (the spill file was never linked).
+    for e in std::fs::read_dir(d.join(&out)).unwrap() {
+        let n = e.unwrap().file_name().into_string().unwrap();
+        assert!(n == "manifest.json" || n.ends_with(".blob"), "{out}: {n}");
+    }
+    json(&d.join(stats))
+}
+
+#[test]
+fn prepare_holds_a_bounded_working_set_whatever_the_scenes_size() {
+    let d = tmpdir("prepare-memory");
+    let small = prepare_terrain(&d, "small", "1M");
+    let large = prepare_terrain(&d, "large", "8M");
+    let figure = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap();
+    let (b_small, b_large) = (figure(&small, "blob_bytes"), figure(&large, "blob_bytes"));
+    let (p_small, p_large) = (
+        figure(&small, "peak_rss_bytes"),
+        figure(&large, "peak_rss_bytes"),
+    );
+    assert!(
+        b_large > 7 * b_small,
+        "{b_small} and {b_large} bytes of blobs"
+    );
+    assert!(figure(&large, "spill_bytes") > b_large / 2, "{large}");
+    // Holding the scene (as `prepare` did) would peak above its size; streaming it
+    // peaks at the largest objects' builds, a few treelets and the cut's tables (a few
+    // bytes a triangle), so eight times the scene costs a small part of the difference.
+    assert!(
+        p_large < b_large / 2,
+        "preparing {b_large} bytes of blobs peaked at {p_large}"
+    );
+    assert!(
+        p_large < p_small + (b_large - b_small) / 8,
+        "the peak grew from {p_small} to {p_large} bytes for {b_small} -> {b_large} bytes of blobs"
     );
 }

@@ -12,6 +12,7 @@ pub mod distributed;
 pub mod film;
 pub mod fits;
 pub mod geometry;
+pub mod heap;
 pub mod imageio;
 pub mod integrator;
 pub mod light;

@@ -88,3 +88,52 @@ pub fn prepare_mem(
     .unwrap_or_else(|e| panic!("{e}"));
     (m, blobs)
 }
+
+/// Prepare the scene of `desc` as `rayfarm prepare` does: each BLAS spilled to a file as
+/// it is built, the treelets cut from the mapped file (into memory, as [`prepare_mem`]).
+pub fn prepare_streamed(
+    desc: &rayfarm_render::parse::SceneDesc,
+    build: &BuildOptions,
+    bytes: u64,
+) -> (
+    rayfarm_render::prepared::Manifest,
+    std::collections::HashMap<String, Vec<u8>>,
+) {
+    use rayfarm_render::prepared::{PrepareOptions, SpillWriter, prepare_world};
+    let mut diag = Diagnostics::default();
+    let mut spill = SpillWriter::new(&std::env::temp_dir()).unwrap_or_else(|e| panic!("{e}"));
+    let (scene, placed, _) = rayfarm_render::builder::build_scene_streamed(
+        desc,
+        &Overrides::default(),
+        build,
+        &mut diag,
+        &mut |id, blas| spill.spill(id, blas).map_err(Into::into),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        scene.world.blases.is_empty(),
+        "the BLASes went to the spill"
+    );
+    let world = spill.finish(placed).unwrap_or_else(|e| panic!("{e}"));
+    let mut blobs = std::collections::HashMap::new();
+    let m = prepare_world(
+        &scene,
+        &world,
+        "test.pbrt",
+        &PrepareOptions {
+            treelet_bytes: bytes,
+        },
+        &mut |name, data| {
+            blobs.insert(name.to_string(), data.to_vec());
+            Ok(())
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    (m, blobs)
+}
+
+/// Parse inline scene text.
+pub fn desc_from_str(text: &str) -> rayfarm_render::parse::SceneDesc {
+    let mut diag = Diagnostics::default();
+    parse_str("test.pbrt", text, Path::new("."), &mut diag).unwrap_or_else(|e| panic!("{e}"))
+}

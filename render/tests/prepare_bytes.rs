@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{prepare_mem, scene_from_file, scenes_root};
+use common::{prepare_mem, prepare_streamed, scene_from_file, scenes_root};
 use rayfarm_render::builder::Overrides;
 use rayfarm_render::prepared::blob::content_name;
 use xxhash_rust::xxh3::xxh3_128;
@@ -80,6 +80,21 @@ fn prepared_shared_scenes_are_byte_identical_to_the_recorded_ones() {
         if got != want {
             wrong.push(format!("(\"{rel}\", {budget}, \"{got}\")"));
         }
+        // `rayfarm prepare`'s way (each BLAS spilled to a file as it is built) writes the
+        // same blobs and manifest.
+        let mut diag = rayfarm_render::diag::Diagnostics::default();
+        let desc = rayfarm_render::parse::parse_file(&path, &mut diag).expect("parses");
+        let (ms, streamed) = prepare_streamed(&desc, &Default::default(), budget);
+        let json_s = serde_json::to_vec(&ms).expect("manifest serialises");
+        assert_eq!(
+            format!("{:032x}", xxh3_128(&json_s)),
+            got,
+            "{rel}: the streamed prepare's manifest differs from the in-memory one"
+        );
+        assert_eq!(
+            streamed, blobs,
+            "{rel}: the streamed prepare's blobs differ"
+        );
     }
     assert!(
         wrong.is_empty(),

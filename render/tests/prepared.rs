@@ -3,7 +3,9 @@
 
 mod common;
 
-use common::{prepare_mem, render_scene, scene_from_str, scene_from_str_with};
+use common::{
+    desc_from_str, prepare_mem, prepare_streamed, render_scene, scene_from_str, scene_from_str_with,
+};
 use rayfarm_render::prepared::{AlignedBuf, Manifest, load_prepared};
 use rayfarm_render::scene::Scene;
 use std::collections::HashMap;
@@ -166,6 +168,21 @@ fn a_world_split_into_pieces_renders_the_same_image() {
     assert!(same(&a.rgb, &b.rgb), "the split world renders differently");
     let (m, blobs) = prepare_mem(&split, 256 * 1024);
     assert!(m.blases.len() >= pieces);
+    // Built one BLAS at a time and spilled (as `rayfarm prepare` does), the pieces are
+    // numbered and cut the same.
+    let (ms, streamed) = prepare_streamed(
+        &desc_from_str(&text),
+        &rayfarm_render::builder::BuildOptions {
+            max_blas_triangles: 1000,
+        },
+        256 * 1024,
+    );
+    assert_eq!(
+        serde_json::to_string(&ms).unwrap(),
+        serde_json::to_string(&m).unwrap(),
+        "the streamed prepare of the split world differs"
+    );
+    assert_eq!(streamed, blobs);
     let (c, _) = render_scene(&load_mem(&m, &blobs).unwrap(), 2);
     assert!(
         same(&a.rgb, &c.rgb),
@@ -212,6 +229,14 @@ fn instance_policies() {
             .instances_copied
             .contains(&"small".to_string())
     );
+    // Objects built one at a time and spilled (as `rayfarm prepare` does): the same.
+    let (ms, streamed) = prepare_streamed(&desc_from_str(&text), &Default::default(), 256 * 1024);
+    assert_eq!(
+        serde_json::to_string(&ms).unwrap(),
+        serde_json::to_string(&m).unwrap(),
+        "the streamed prepare of objects and instances differs"
+    );
+    assert_eq!(streamed, blobs);
     let (a, _) = render_scene(&load_mem(&m, &blobs).unwrap(), 0);
     // Large budget: both are copied into the root treelet.
     let (m, blobs) = prepare_mem(&scene, 64 * 1024 * 1024);

@@ -6,11 +6,15 @@ mod lights;
 mod materials;
 mod params;
 mod shapes;
+mod stream;
 mod textures;
+
+pub use stream::{BlasSink, StreamedWorld, build_scene_streamed, load_scene_streamed};
 
 use crate::camera::{CameraParams, CameraSpec};
 use crate::diag::Diagnostics;
 use crate::film::{Filter, FilterKind, PixelBounds};
+use crate::geometry::Bounds;
 use crate::imageio::{ColorEncoding, Image, ImageError, pbrt_effective_encoding, read_image};
 use crate::light::LightSampler;
 use crate::parse::{Entity, Loc, ParamError, ParseError, SceneDesc, parse_file};
@@ -18,6 +22,8 @@ use crate::scene::{FilmSettings, RenderSettings, Scene};
 use crate::world::World;
 use crate::world::split::{MAX_BLAS_TRIANGLES, split_large};
 use glam::{UVec2, Vec2};
+use materials::Materials;
+use params::Textures;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -70,6 +76,14 @@ pub enum SceneError {
         loc: Loc,
         /// The error.
         source: crate::geometry::loop_subdiv::SubdivError,
+    },
+    /// A built BLAS could not be handed on (a streamed build's sink failed).
+    #[error("storing the built BLAS '{name}': {source}")]
+    Sink {
+        /// The BLAS.
+        name: String,
+        /// The sink's error.
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
@@ -215,6 +229,47 @@ pub fn build_scene_with(
     build: &BuildOptions,
     diag: &mut Diagnostics,
 ) -> Result<(Scene, SceneInfo), SceneError> {
+    build_with_geometry(desc, ov, diag, &mut |ctx, tex, mats| {
+        let geo = shapes::build_shapes(ctx, tex, mats)?;
+        let (blases, instances) = split_large(geo.blases, geo.instances, build.max_blas_triangles);
+        let world = World::build(blases, instances);
+        Ok(Geometry {
+            bounds: world.bounds,
+            triangles: world.unique_triangles(),
+            analytic_shapes: world
+                .blases
+                .iter()
+                .map(|b| b.quadrics.len() + b.patches.len())
+                .sum(),
+            instances: world.instances.len(),
+            world,
+            area_lights: geo.area_lights,
+        })
+    })
+}
+
+/// The scene's geometry as a builder made it, with its figures (the world may be empty
+/// when its BLASes were handed on as they were built).
+pub(crate) struct Geometry {
+    world: World,
+    bounds: Bounds,
+    area_lights: Vec<crate::light::Light>,
+    triangles: usize,
+    analytic_shapes: usize,
+    instances: usize,
+}
+
+/// What builds the geometry once textures and materials exist.
+pub(crate) type GeometryBuilder<'g> =
+    dyn FnMut(&mut Ctx, &Textures, &Materials) -> Result<Geometry, SceneError> + 'g;
+
+/// Build a scene from a parsed description, its geometry by `geometry`.
+pub(crate) fn build_with_geometry(
+    desc: &SceneDesc,
+    ov: &Overrides,
+    diag: &mut Diagnostics,
+    geometry: &mut GeometryBuilder,
+) -> Result<(Scene, SceneInfo), SceneError> {
     let mut ctx = Ctx {
         desc,
         diag,
@@ -227,11 +282,10 @@ pub fn build_scene_with(
 
     let textures = textures::build_textures(&mut ctx)?;
     let materials = materials::build_materials(&mut ctx, &textures)?;
-    let mut geo = shapes::build_shapes(&mut ctx, &textures, &materials)?;
-    let mut lights = std::mem::take(&mut geo.area_lights);
-    let (blases, instances) = split_large(geo.blases, geo.instances, build.max_blas_triangles);
-    let world = World::build(blases, instances);
-    let (center, radius) = world.bounds.bounding_sphere();
+    let geo = geometry(&mut ctx, &textures, &materials)?;
+    let mut lights = geo.area_lights;
+    let world = geo.world;
+    let (center, radius) = geo.bounds.bounding_sphere();
     lights::build_lights(&mut ctx, &mut lights)?;
     let infinite_lights = lights
         .iter()
@@ -248,13 +302,9 @@ pub fn build_scene_with(
         );
     }
     let info = SceneInfo {
-        triangles: world.unique_triangles(),
-        analytic_shapes: world
-            .blases
-            .iter()
-            .map(|b| b.quadrics.len() + b.patches.len())
-            .sum(),
-        instances: world.instances.len(),
+        triangles: geo.triangles,
+        analytic_shapes: geo.analytic_shapes,
+        instances: geo.instances,
         lights: lights.len(),
         ..Default::default()
     };

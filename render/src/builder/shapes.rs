@@ -12,7 +12,7 @@ use crate::geometry::quadric::Quadric;
 use crate::geometry::{normal_matrix, swaps_handedness};
 use crate::imageio::{ColorEncoding, Image};
 use crate::light::{AreaGeom, Light, LightKind};
-use crate::parse::{Entity, Loc, ShapeDesc};
+use crate::parse::{Entity, Loc, ObjectDesc, SceneDesc, ShapeDesc};
 use crate::spectrum::luminance;
 use crate::texture::FloatTex;
 use crate::world::{BlasDesc, MeshPrim, PrimAttrs, ShapePrim};
@@ -398,6 +398,26 @@ pub(crate) fn build_shapes(
     tex: &Textures,
     mats: &Materials,
 ) -> Result<Geo, SceneError> {
+    let mut lights = Vec::new();
+    let mut blases = world_shapes(ctx, tex, mats, &mut lights)?;
+    for o in &ctx.desc.objects {
+        blases.push(object_shapes(ctx, tex, mats, o, &mut lights)?);
+    }
+    Ok(Geo {
+        blases,
+        instances: instances(ctx.desc)?,
+        area_lights: lights,
+    })
+}
+
+/// The shapes outside objects: BLAS 0 ("world", opaque) and 1 ("world-alpha",
+/// alpha-tested), with the area lights they carry added to `lights`.
+pub(crate) fn world_shapes(
+    ctx: &mut Ctx,
+    tex: &Textures,
+    mats: &Materials,
+    lights: &mut Vec<Light>,
+) -> Result<Vec<BlasDesc>, SceneError> {
     let desc = ctx.desc;
     let mut blases = vec![
         BlasDesc {
@@ -409,7 +429,6 @@ pub(crate) fn build_shapes(
             ..Default::default()
         },
     ];
-    let mut lights = Vec::new();
     let emissions: Vec<Option<Emission>> = desc
         .area_lights
         .iter()
@@ -417,30 +436,38 @@ pub(crate) fn build_shapes(
         .collect::<Result<_, _>>()?;
     for s in &desc.shapes {
         let em = s.area_light.and_then(|i| emissions[i].as_ref());
-        shape(
-            ctx,
-            tex,
-            mats,
-            s,
-            em,
-            Dest::World(&mut blases[..2]),
-            &mut lights,
-        )?;
+        shape(ctx, tex, mats, s, em, Dest::World(&mut blases[..2]), lights)?;
     }
+    Ok(blases)
+}
+
+/// The BLAS of one object (`ObjectBegin` … `ObjectEnd`), its meshes read: BLAS
+/// `2 + k` for the k-th object. Shapes in objects carry no area lights.
+pub(crate) fn object_shapes(
+    ctx: &mut Ctx,
+    tex: &Textures,
+    mats: &Materials,
+    o: &ObjectDesc,
+    lights: &mut Vec<Light>,
+) -> Result<BlasDesc, SceneError> {
+    let mut b = BlasDesc {
+        name: o.name.clone(),
+        ..Default::default()
+    };
+    for s in &o.shapes {
+        // Alpha-tested and opaque shapes share the object's BLAS.
+        shape(ctx, tex, mats, s, None, Dest::Object(&mut b), lights)?;
+    }
+    Ok(b)
+}
+
+/// Every instance as (BLAS, world from object): the world's two BLASes once each, then
+/// each `ObjectInstance` (of the last object defined under its name).
+pub(crate) fn instances(desc: &SceneDesc) -> Result<Vec<(u32, Mat4)>, SceneError> {
     let mut instances = vec![(0u32, Mat4::IDENTITY), (1u32, Mat4::IDENTITY)];
     let mut object_blas: HashMap<&str, u32> = HashMap::new();
-    for o in &desc.objects {
-        let mut b = BlasDesc {
-            name: o.name.clone(),
-            ..Default::default()
-        };
-        let id = blases.len() as u32;
-        for s in &o.shapes {
-            // Alpha-tested and opaque shapes share the object's BLAS.
-            shape(ctx, tex, mats, s, None, Dest::Object(&mut b), &mut lights)?;
-        }
-        blases.push(b);
-        object_blas.insert(o.name.as_str(), id);
+    for (k, o) in desc.objects.iter().enumerate() {
+        object_blas.insert(o.name.as_str(), 2 + k as u32);
     }
     for inst in &desc.instances {
         let Some(&id) = object_blas.get(inst.object.as_str()) else {
@@ -451,11 +478,7 @@ pub(crate) fn build_shapes(
         };
         instances.push((id, inst.world_from_instance));
     }
-    Ok(Geo {
-        blases,
-        instances,
-        area_lights: lights,
-    })
+    Ok(instances)
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -19,8 +19,11 @@ pub struct Group {
 pub struct GroupTree {
     /// All groups; group 0 is the root.
     pub groups: Vec<Group>,
-    /// Child groups of each group.
-    pub children: Vec<Vec<u32>>,
+    /// Child groups of group `g`: `child_list[child_start[g]..child_start[g + 1]]` (one
+    /// table, not a vector per group: a scene has millions of groups).
+    pub child_start: Vec<u32>,
+    /// The child groups of every group, group after group.
+    pub child_list: Vec<u32>,
     /// Bytes of each group: its nodes, their triangle blocks and the blocks' triangles.
     pub bytes: Vec<u64>,
     /// Surface area of each group's bounds.
@@ -85,7 +88,8 @@ impl GroupTree {
     pub fn new(nodes: &[BvhNode], block_bytes: &dyn Fn(u32) -> u64) -> GroupTree {
         let mut t = GroupTree {
             groups: Vec::new(),
-            children: Vec::new(),
+            child_start: Vec::new(),
+            child_list: Vec::new(),
             bytes: Vec::new(),
             area: Vec::new(),
             node_blocks: nodes.iter().map(node_block_range).collect(),
@@ -97,7 +101,6 @@ impl GroupTree {
         let mut stack = vec![Group { first: 0, count: 1 }];
         while let Some(g) = stack.pop() {
             t.groups.push(g);
-            t.children.push(Vec::new());
             let mut bytes = 0u64;
             let mut b = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
             for ni in g.first..g.first + g.count {
@@ -126,18 +129,31 @@ impl GroupTree {
         for (i, g) in t.groups.iter().enumerate() {
             first_to_group.insert(g.first, i as u32);
         }
+        t.child_start.reserve_exact(t.groups.len() + 1);
         for gi in 0..t.groups.len() {
+            t.child_start.push(t.child_list.len() as u32);
             let g = t.groups[gi];
             for ni in g.first..g.first + g.count {
                 let n = &nodes[ni as usize];
                 if n.imask != 0
                     && let Some(&c) = first_to_group.get(&n.child_base)
                 {
-                    t.children[gi].push(c);
+                    t.child_list.push(c);
                 }
             }
         }
+        t.child_start.push(t.child_list.len() as u32);
+        t.child_list.shrink_to_fit();
+        t.groups.shrink_to_fit();
+        t.bytes.shrink_to_fit();
+        t.area.shrink_to_fit();
         t
+    }
+
+    /// The child groups of group `g`.
+    pub fn children(&self, g: u32) -> &[u32] {
+        let g = g as usize;
+        &self.child_list[self.child_start[g] as usize..self.child_start[g + 1] as usize]
     }
 
     /// Total bytes.
@@ -168,7 +184,7 @@ pub fn grow(tree: &GroupTree, root: u32, budget: u64) -> (Vec<u32>, Vec<u32>) {
     let mut used = tree.bytes[root as usize];
     let mut heap = BinaryHeap::new();
     let mut rest = Vec::new();
-    for &c in &tree.children[root as usize] {
+    for &c in tree.children(root) {
         heap.push(ByArea(tree.area[c as usize], c));
     }
     while let Some(ByArea(_, g)) = heap.pop() {
@@ -176,7 +192,7 @@ pub fn grow(tree: &GroupTree, root: u32, budget: u64) -> (Vec<u32>, Vec<u32>) {
         if used + b <= budget {
             used += b;
             taken.push(g);
-            for &c in &tree.children[g as usize] {
+            for &c in tree.children(g) {
                 heap.push(ByArea(tree.area[c as usize], c));
             }
         } else {

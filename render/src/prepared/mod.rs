@@ -7,6 +7,8 @@ pub mod cut;
 pub mod load;
 pub mod sections;
 pub mod spec;
+pub mod spill;
+pub mod view;
 pub mod write;
 
 pub use blob::{AlignedBuf, BlobError};
@@ -16,4 +18,6 @@ pub use blob::{AlignedBuf, BlobError};
 pub type BlobIoError = Box<dyn std::error::Error + Send + Sync>;
 pub use load::{LOAD_WINDOW_BYTES, LoadError, TreeletView, load_prepared, parse_manifest};
 pub use spec::{MANIFEST, Manifest, manifest_hash};
-pub use write::{PrepareError, PrepareOptions, prepare};
+pub use spill::{SpillError, SpillWriter, SpilledWorld};
+pub use view::WorldSource;
+pub use write::{PrepareError, PrepareOptions, prepare, prepare_world};

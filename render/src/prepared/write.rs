@@ -5,10 +5,11 @@ use super::blob::{BlobKind, BlobWriter, content_name};
 use super::cut::{GroupTree, cut, grow, pack};
 use super::sections::*;
 use super::spec::*;
+use super::view::{BlasFigures, BlasView, WorldSource};
 use crate::accel::{BvhNode, EMPTY_PRIM, TriBlock};
 use crate::imageio::Image;
 use crate::scene::Scene;
-use crate::world::{Blas, PrimAttrs};
+use crate::world::PrimAttrs;
 use glam::Vec3;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
@@ -59,43 +60,8 @@ struct Piece {
     bytes: u64,
 }
 
-/// Estimated stored bytes of one triangle (its share of its fragment's data): vertices
-/// are shared as in its mesh, plus a margin for those duplicated at fragment borders.
-/// `prepare` checks the real sizes and cuts again, tighter, if an estimate was short.
-fn tri_bytes(blas: &Blas, prim: u32, vertex_share: &[f64]) -> u64 {
-    let Some((m, _)) = blas.prim_map().locate(prim) else {
-        return 0;
-    };
-    let mesh = &blas.meshes[m as usize].mesh;
-    let per_vertex =
-        12 + if mesh.normals.is_some() { 12 } else { 0 } + if mesh.uvs.is_some() { 8 } else { 0 };
-    let verts = (per_vertex as f64 * vertex_share[m as usize]).ceil() as u64;
-    verts + 12 + 4 + 4 + if mesh.face_indices.is_some() { 4 } else { 0 }
-}
-
-/// Vertices per triangle of each mesh of a BLAS, with a 15 % margin, at most 3.
-fn vertex_shares(blas: &Blas) -> Vec<f64> {
-    blas.meshes
-        .iter()
-        .map(|m| {
-            let t = m.mesh.len().max(1) as f64;
-            (m.mesh.positions.len() as f64 / t * 1.15).min(3.0)
-        })
-        .collect()
-}
-
-fn block_bytes(blas: &Blas, b: &TriBlock, shares: &[f64]) -> u64 {
-    std::mem::size_of::<TriBlock>() as u64
-        + b.prim
-            .iter()
-            .filter(|&&p| p != EMPTY_PRIM)
-            .map(|&p| tri_bytes(blas, p, shares))
-            .sum::<u64>()
-}
-
-fn analytic_bytes(blas: &Blas) -> u64 {
-    blas.quadrics.len() as u64 * 2048
-        + blas.patches.len() as u64 * std::mem::size_of::<PatchRec>() as u64
+fn analytic_bytes(blas: &BlasFigures) -> u64 {
+    blas.quadrics as u64 * 2048 + blas.patches as u64 * std::mem::size_of::<PatchRec>() as u64
 }
 
 fn none_or(v: Option<u32>) -> u32 {
@@ -154,15 +120,36 @@ pub fn prepare(
     opts: &PrepareOptions,
     sink: &mut BlobSink,
 ) -> Result<Manifest, PrepareError> {
+    prepare_world(scene, &scene.world, source, opts, sink)
+}
+
+/// [`prepare`] with the geometry read from `world` (the scene's own world, or one spilled
+/// to a file as it was built); `scene` gives the camera, film, materials and lights.
+pub fn prepare_world(
+    scene: &Scene,
+    world: &dyn WorldSource,
+    source: &str,
+    opts: &PrepareOptions,
+    sink: &mut BlobSink,
+) -> Result<Manifest, PrepareError> {
     let budget = opts.treelet_bytes;
     if budget < MIN_TREELET_BYTES {
         return Err(PrepareError::BudgetTooSmall(budget));
     }
+    let used = used_blases(world);
+    let attempt = |cut_budget| Attempt {
+        scene,
+        world,
+        used: &used,
+        source,
+        budget,
+        cut_budget,
+    };
     // Cut with the estimated sizes; if a treelet turns out larger than the budget, cut
     // again with a proportionally smaller target (rare: the estimate has a margin).
     let mut cut_budget = budget - OVERHEAD;
     for _ in 0..8 {
-        match prepare_with(scene, source, budget, cut_budget, sink, false)? {
+        match prepare_with(&attempt(cut_budget), sink, false)? {
             Cut::Done(m) => return Ok(*m),
             Cut::Oversize { largest } => {
                 cut_budget = ((cut_budget as f64) * (budget - OVERHEAD) as f64 / largest as f64
@@ -173,14 +160,7 @@ pub fn prepare(
             }
         }
     }
-    match prepare_with(
-        scene,
-        source,
-        budget,
-        cut_budget.max(MIN_TREELET_BYTES / 2),
-        sink,
-        true,
-    )? {
+    match prepare_with(&attempt(cut_budget.max(MIN_TREELET_BYTES / 2)), sink, true)? {
         Cut::Done(m) => Ok(*m),
         Cut::Oversize { largest } => Err(PrepareError::TooBig(format!(
             "could not fit the treelets into {budget} bytes (largest {largest})"
@@ -191,34 +171,22 @@ pub fn prepare(
 /// One attempt, cutting to `cut_budget`, stage by stage: [`Cut::Oversize`] if the
 /// largest treelet would exceed `budget` (then nothing is written), unless `last`, when
 /// the treelets are written whatever their size.
-fn prepare_with(
-    scene: &Scene,
-    source: &str,
-    budget: u64,
-    cut_budget: u64,
-    sink: &mut BlobSink,
-    last: bool,
-) -> Result<Cut, PrepareError> {
-    let attempt = Attempt {
-        scene,
-        source,
-        budget,
-        cut_budget,
-    };
-    let used = used_blases(scene);
-    check_analytic_fit(&attempt, &used)?;
-    let pieces = split_into_pieces(&attempt, &used);
-    let layout = pack_treelets(&attempt, pieces);
-    let mut specs = material_tables(scene);
-    let numbering = renumber(&used, &layout);
+fn prepare_with(attempt: &Attempt, sink: &mut BlobSink, last: bool) -> Result<Cut, PrepareError> {
+    let Attempt { budget, used, .. } = *attempt;
+    check_analytic_fit(attempt, used)?;
+    let pieces = split_into_pieces(attempt, used);
+    let layout = pack_treelets(attempt, pieces);
+    let mut specs = material_tables(attempt.scene);
+    let numbering = renumber(used, &layout);
     let fill = Fill {
-        used: &used,
+        world: attempt.world,
+        used,
         layout: &layout,
         numbering: &numbering,
     };
     let uses = survey_treelets(&fill, &mut specs.tables);
-    let placement = place_images(&attempt, &uses, &specs);
-    let bands = band_images(&attempt, &placement)?;
+    let placement = place_images(attempt, &uses, &specs);
+    let bands = band_images(attempt, &placement)?;
     // Check the sizes before anything is written: the estimates, then each blob's exact
     // bytes plus the images copied into it (the next cut is scaled by the estimate while
     // that is over, as it always was, so that scenes cut within the budget before the
@@ -242,7 +210,7 @@ fn prepare_with(
         tiles,
     };
     Ok(Cut::Done(Box::new(manifest(
-        &attempt, &used, &layout, &numbering, specs, &placement, written,
+        attempt, used, &layout, &numbering, specs, &placement, written,
     ))))
 }
 
@@ -250,6 +218,10 @@ fn prepare_with(
 #[derive(Clone, Copy)]
 struct Attempt<'s> {
     scene: &'s Scene,
+    /// Its geometry.
+    world: &'s dyn WorldSource,
+    /// The BLASes to store.
+    used: &'s UsedBlases,
     /// The scene file, as the manifest names it.
     source: &'s str,
     /// The byte budget of a treelet (and texture partition).
@@ -260,13 +232,13 @@ struct Attempt<'s> {
 
 /// The BLASes that instances use, renumbered densely, with their groups and estimated
 /// sizes.
-struct UsedBlases<'s> {
+struct UsedBlases {
     /// The scene's id of each stored BLAS.
     blas_ids: Vec<u32>,
     /// The stored id of each scene BLAS that instances use.
     new_id: HashMap<u32, u32>,
-    /// The stored BLASes.
-    blases: Vec<&'s Blas>,
+    /// The stored BLASes' figures.
+    blases: Vec<BlasFigures>,
     /// Each one's groups of nodes, with their estimated bytes.
     trees: Vec<GroupTree>,
     /// Each one's estimated bytes, analytic shapes included.
@@ -274,32 +246,18 @@ struct UsedBlases<'s> {
 }
 
 /// Select the BLASes to store (those instances use) and estimate their sizes.
-fn used_blases(scene: &Scene) -> UsedBlases<'_> {
-    let world = &scene.world;
-
+fn used_blases(world: &dyn WorldSource) -> UsedBlases {
     // Only BLASes that instances use are stored; they are renumbered densely.
     let mut blas_ids: Vec<u32> = Vec::new();
     let mut new_id = HashMap::new();
-    for inst in &world.instances {
+    for inst in world.instances() {
         if let std::collections::hash_map::Entry::Vacant(e) = new_id.entry(inst.blas) {
             e.insert(blas_ids.len() as u32);
             blas_ids.push(inst.blas);
         }
     }
-    let blases: Vec<&Blas> = blas_ids
-        .iter()
-        .map(|&b| &world.blases[b as usize])
-        .collect();
-    let trees: Vec<GroupTree> = blases
-        .iter()
-        .map(|b| {
-            let parts = b.tri_bvh().parts();
-            let shares = vertex_shares(b);
-            GroupTree::new(parts.nodes, &|i| {
-                block_bytes(b, &parts.blocks[i as usize], &shares)
-            })
-        })
-        .collect();
+    let blases: Vec<BlasFigures> = blas_ids.iter().map(|&b| world.figures(b)).collect();
+    let trees: Vec<GroupTree> = blas_ids.iter().map(|&b| world.group_tree(b)).collect();
     let totals: Vec<u64> = blases
         .iter()
         .zip(&trees)
@@ -381,7 +339,7 @@ fn split_into_pieces(attempt: &Attempt, used: &UsedBlases) -> Pieces {
             continue;
         }
         let t = &trees[b];
-        let a = analytic_bytes(blases[b]);
+        let a = analytic_bytes(&blases[b]);
         if t.groups.is_empty() {
             let piece = Piece {
                 blas: b as u32,
@@ -517,10 +475,7 @@ fn renumber(used: &UsedBlases, layout: &Layout) -> Numbering {
         .iter()
         .map(|t| vec![u32::MAX; t.node_blocks.len()])
         .collect();
-    let mut block_map: Vec<Vec<u32>> = blases
-        .iter()
-        .map(|b| vec![u32::MAX; b.tri_bvh().parts().blocks.len()])
-        .collect();
+    let mut block_map: Vec<Vec<u32>> = blases.iter().map(|b| vec![u32::MAX; b.blocks]).collect();
     let mut next_node = vec![0u32; blases.len()];
     let mut next_block = vec![0u32; blases.len()];
     let mut blas_root_treelet = vec![0u32; blases.len()];
@@ -570,16 +525,19 @@ fn renumber(used: &UsedBlases, layout: &Layout) -> Numbering {
 
 /// What filling a treelet reads: the BLASes, the layout and the new numbering.
 #[derive(Clone, Copy)]
-struct Fill<'a, 's> {
-    used: &'a UsedBlases<'s>,
+struct Fill<'a> {
+    world: &'a dyn WorldSource,
+    used: &'a UsedBlases,
     layout: &'a Layout,
     numbering: &'a Numbering,
 }
 
-impl Fill<'_, '_> {
+impl Fill<'_> {
     /// Treelet `ti`'s contents: its pieces' nodes, blocks, fragments and analytic shapes.
     fn treelet(&self, ti: usize, tables: &mut SpecTables) -> TreeletData {
-        let UsedBlases { blases, trees, .. } = self.used;
+        let UsedBlases {
+            blas_ids, trees, ..
+        } = self.used;
         let Numbering {
             node_map,
             block_map,
@@ -589,18 +547,42 @@ impl Fill<'_, '_> {
             bounds: (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
             ..Default::default()
         };
+        // The pieces of one BLAS are consecutive: view it once for them, and release it
+        // (a spilled BLAS's pages) before the next.
+        let mut view: Option<(u32, BlasView)> = None;
         for p in &self.layout.treelets[ti] {
+            if view.as_ref().is_none_or(|(b, _)| *b != p.blas) {
+                if let Some((b, v)) = view.take() {
+                    drop(v);
+                    self.world.release(blas_ids[b as usize]);
+                }
+                view = Some((p.blas, self.world.view(blas_ids[p.blas as usize])));
+            }
+            let Some((_, blas)) = &view else {
+                unreachable!("a view was just made")
+            };
             write_piece(
                 &mut d,
                 p,
-                blases[p.blas as usize],
+                blas,
                 &trees[p.blas as usize],
                 &node_map[p.blas as usize],
                 &block_map[p.blas as usize],
                 tables,
             );
         }
+        if let Some((b, v)) = view.take() {
+            drop(v);
+            self.world.release(blas_ids[b as usize]);
+        }
         d
+    }
+
+    /// [`Fill::treelet`] after the previous treelet's freed memory went back to the
+    /// system (one treelet at a time is the working set).
+    fn next_treelet(&self, ti: usize, tables: &mut SpecTables) -> TreeletData {
+        crate::heap::return_freed();
+        self.treelet(ti, tables)
     }
 }
 
@@ -625,7 +607,7 @@ struct TreeletUse {
 fn survey_treelets(fill: &Fill, tables: &mut SpecTables) -> Vec<TreeletUse> {
     (0..fill.layout.treelets.len())
         .map(|ti| {
-            let d = fill.treelet(ti, tables);
+            let d = fill.next_treelet(ti, tables);
             let q = quadric_json(&d);
             TreeletUse {
                 size: treelet_size(&d),
@@ -775,7 +757,7 @@ fn write_treelets(
     } = placement;
     let mut treelet_specs = Vec::with_capacity(treelets.len());
     for (ti, pieces) in treelets.iter().enumerate() {
-        let d = &fill.treelet(ti, tables);
+        let d = &fill.next_treelet(ti, tables);
         let q = quadric_json(d);
         let mut recs = Vec::new();
         let mut pixels: Vec<f32> = Vec::new();
@@ -922,11 +904,11 @@ fn manifest(
 ) -> Manifest {
     let Attempt {
         scene,
+        world,
         source,
         budget,
         ..
     } = *attempt;
-    let world = &scene.world;
     let UsedBlases {
         blas_ids,
         new_id,
@@ -957,7 +939,7 @@ fn manifest(
         partition_specs,
         tiles,
     } = written;
-    let crossings = expected_crossings(scene, blas_ids, trees, treelets, blas_root_treelet);
+    let crossings = expected_crossings(world, blases, blas_ids, trees, treelets, blas_root_treelet);
     let blas_specs = blases
         .iter()
         .enumerate()
@@ -966,8 +948,8 @@ fn manifest(
             root_treelet: blas_root_treelet[b],
             nodes: next_node[b],
             blocks: next_block[b],
-            triangles: blas.triangles() as u64,
-            analytic: (blas.quadrics.len() + blas.patches.len()) as u32,
+            triangles: blas.triangles,
+            analytic: (blas.quadrics + blas.patches) as u32,
             bounds: [blas.bounds.min, blas.bounds.max],
             copied: copied[b],
             root_node: if trees[b].groups.is_empty() {
@@ -975,12 +957,12 @@ fn manifest(
             } else {
                 node_map[b][0]
             },
-            abs_max: blas.tri_bvh().abs_max(),
-            stack_need: blas.tri_bvh().stack_need() as u32,
+            abs_max: blas.abs_max,
+            stack_need: blas.stack_need,
         })
         .collect();
     let instances = world
-        .instances
+        .instances()
         .iter()
         .map(|i| InstanceSpec {
             blas: new_id[&i.blas],
@@ -1039,13 +1021,13 @@ fn treelet_size(d: &TreeletData) -> u64 {
 fn write_piece(
     d: &mut TreeletData,
     p: &Piece,
-    blas: &Blas,
+    blas: &BlasView,
     tree: &GroupTree,
     node_map: &[u32],
     block_map: &[u32],
     tables: &mut SpecTables,
 ) {
-    let parts = blas.tri_bvh().parts();
+    let parts = blas;
     let mut rec = PartRec {
         blas: p.blas,
         nodes_at: d.nodes.len() as u32,
@@ -1094,13 +1076,13 @@ fn write_piece(
     prims.dedup();
     let mut by_mesh: BTreeMap<u32, Vec<(u32, u32)>> = BTreeMap::new();
     for &prim in &prims {
-        if let Some((m, t)) = blas.prim_map().locate(prim) {
+        if let Some((m, t)) = blas.prim_map.locate(prim) {
             by_mesh.entry(m).or_default().push((prim, t));
         }
     }
     for (m, tris) in by_mesh {
         let mp = &blas.meshes[m as usize];
-        let mesh = &mp.mesh;
+        let mesh = mp;
         let mut remap: HashMap<u32, u32> = HashMap::new();
         let mut verts: Vec<u32> = Vec::new();
         let mut idx = Vec::with_capacity(tris.len() * 3);
@@ -1174,7 +1156,7 @@ fn write_piece(
     let mut quadrics = Vec::new();
     if p.analytic {
         rec.has_quadrics = 1;
-        for q in &blas.quadrics {
+        for q in blas.quadrics {
             d.materials.insert(q.attrs.material);
             let e = entry_attrs(&q.attrs, tables);
             if e.2 != NONE {
@@ -1190,7 +1172,7 @@ fn write_piece(
                 alpha: e.2,
             });
         }
-        for pp in &blas.patches {
+        for pp in blas.patches {
             d.materials.insert(pp.attrs.material);
             let (material, light, alpha) = entry_attrs(&pp.attrs, tables);
             if alpha != NONE {
@@ -1382,13 +1364,13 @@ pub(crate) fn material_images(
 /// visits it, estimated by the surface-area ratio to its BLAS's root and, for instanced
 /// objects, the instances' share of the scene's area.
 fn expected_crossings(
-    scene: &Scene,
+    world: &dyn WorldSource,
+    blases: &[BlasFigures],
     blas_ids: &[u32],
     trees: &[GroupTree],
     treelets: &[Vec<Piece>],
     roots: &[u32],
 ) -> f64 {
-    let world = &scene.world;
     let area = |b: &crate::geometry::Bounds| {
         if b.is_empty() {
             return 0.0;
@@ -1396,13 +1378,11 @@ fn expected_crossings(
         let d = b.max - b.min;
         2.0 * (d.x * d.y + d.y * d.z + d.z * d.x) as f64
     };
-    let world_area = area(&world.bounds).max(1e-30);
+    let world_area = area(&world.bounds()).max(1e-30);
     let mut enter = vec![0.0f64; blas_ids.len()];
-    for inst in &world.instances {
+    for inst in world.instances() {
         if let Some(b) = blas_ids.iter().position(|&x| x == inst.blas) {
-            let ib = world.blases[inst.blas as usize]
-                .bounds
-                .transformed(&inst.world_from_object);
+            let ib = blases[b].bounds.transformed(&inst.world_from_object);
             enter[b] += area(&ib) / world_area;
         }
     }
@@ -1423,8 +1403,8 @@ fn expected_crossings(
         if roots[b] != 0 {
             total += enter[b];
         }
-        for (g, children) in t.children.iter().enumerate() {
-            for &c in children {
+        for g in 0..t.groups.len() {
+            for &c in t.children(g as u32) {
                 if group_treelet[b][c as usize] != group_treelet[b][g] {
                     total += enter[b] * (t.area[c as usize] as f64 / root_area).min(1.0);
                 }

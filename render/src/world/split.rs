@@ -72,7 +72,16 @@ pub fn split_large(
         pieces_of.push(ids);
     }
     out.extend(extra);
-    let instances = instances
+    (out, expand_instances(instances, &pieces_of))
+}
+
+/// Every instance of a split BLAS as one instance of each of its pieces, where it was
+/// (`pieces_of[b]`: the BLAS numbers of BLAS `b`'s pieces).
+pub(crate) fn expand_instances(
+    instances: Vec<(u32, Mat4)>,
+    pieces_of: &[Vec<u32>],
+) -> Vec<(u32, Mat4)> {
+    instances
         .into_iter()
         .flat_map(|(b, m)| {
             pieces_of
@@ -82,15 +91,14 @@ pub fn split_large(
                 .into_iter()
                 .map(move |p| (p, m))
         })
-        .collect();
-    (out, instances)
+        .collect()
 }
 
 /// The pieces of one BLAS, each at most `max` triangles (piece 0 with its analytic
 /// shapes). Each original mesh is dropped as soon as its triangles are copied into the
 /// pieces, so the peak is the BLAS's meshes plus the largest one's copies and 12 bytes a
 /// triangle of bookkeeping.
-fn split_one(b: BlasDesc, max: usize) -> Vec<BlasDesc> {
+pub(crate) fn split_one(b: BlasDesc, max: usize) -> Vec<BlasDesc> {
     let total = b.triangles();
     let n_pieces = total.div_ceil(max);
     let BlasDesc {
