@@ -41,6 +41,10 @@ spec:
                 description: Image overrides.
                 nullable: true
                 properties:
+                  cli:
+                    description: The image with the `rayfarm` command that prepare Jobs run.
+                    nullable: true
+                    type: string
                   redis:
                     description: The Redis image of the shards.
                     nullable: true
@@ -63,6 +67,47 @@ spec:
                 x-kubernetes-validations:
                 - message: output must be an s3:// prefix
                   rule: self.startsWith('s3://')
+              prepare:
+                description: "How a `.pbrt` scene is prepared: the treelet budget and the Job's resources."
+                nullable: true
+                properties:
+                  resources:
+                    description: |-
+                      CPU and memory of the prepare Job's pod (its peak is about the largest object's
+                      build plus a few treelets, not the scene).
+                    nullable: true
+                    properties:
+                      cpu:
+                        anyOf:
+                        - {}
+                        - {}
+                        description: CPU, e.g. `2` or `"500m"`.
+                        nullable: true
+                        pattern: >-
+                          ^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$
+                        x-kubernetes-int-or-string: true
+                      memory:
+                        anyOf:
+                        - {}
+                        - {}
+                        description: Memory, e.g. `4Gi`; also the worker's memory budget.
+                        nullable: true
+                        pattern: >-
+                          ^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$
+                        x-kubernetes-int-or-string: true
+                    type: object
+                  treeletBytes:
+                    anyOf:
+                    - {}
+                    - {}
+                    description: |-
+                      Byte budget of one treelet (a quantity, e.g. `256Mi`; default `1Gi`): at most the
+                      workers' memory, less their reserve.
+                    nullable: true
+                    pattern: >-
+                      ^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$
+                    x-kubernetes-int-or-string: true
+                type: object
               profiling:
                 description: The profiling pass that sizes the allocation.
                 nullable: true
@@ -131,10 +176,14 @@ spec:
                 nullable: true
                 type: integer
               scene:
-                description: "The prepared scene: `s3://bucket/prefix` or its `manifest.json`."
+                description: |-
+                  The scene: a prepared one (`s3://bucket/prefix` or its `manifest.json`), or a
+                  pbrt-v4 scene file (`s3://bucket/dir/scene.pbrt`, its PLYs and textures beside it),
+                  which the operator prepares first with a Kubernetes Job (see `prepare`) into
+                  `s3://bucket/rayfarm-prepared/<hash of the inputs>`, reused while they are unchanged.
                 type: string
                 x-kubernetes-validations:
-                - message: scene must be an s3:// URL of a prepared scene
+                - message: scene must be an s3:// URL of a prepared scene or of a .pbrt scene file
                   rule: self.startsWith('s3://')
               storageSecretRef:
                 description: |-
@@ -260,7 +309,11 @@ spec:
                 nullable: true
                 type: string
               phase:
-                description: Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
+                description: Preparing, Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
+                nullable: true
+                type: string
+              preparedScene:
+                description: The prepared scene rendered, when `spec.scene` is a `.pbrt` file.
                 nullable: true
                 type: string
               progress:

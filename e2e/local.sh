@@ -22,7 +22,11 @@
 #   9. `helm upgrade` to a new operator image (a re-tag of the same build) mid-render:
 #      the rolling update hands over, same image;
 #  10. two operator replicas (`replicas: 2`): the leader pod force-deleted mid-render,
-#      the standby takes over without restarting the job, same image.
+#      the standby takes over without restarting the job, same image;
+#  11. a RenderJob on an unprepared scene in S3 (a generated terrain: scene.pbrt with its
+#      PLYs beside it): Preparing while the operator's prepare Job runs, then the render,
+#      its image equal to the local render of the scene file; a second RenderJob on the
+#      same scene reuses the prepared scene (a PreparedSceneReused Event, no Job).
 # Also: the peak memory of every pod against its limit (e2e/out/local/memory.md).
 #
 # Usage: bash e2e/local.sh [--keep] [--only 1,3,...]
@@ -151,9 +155,10 @@ RES=${RAYFARM_E2E_RESOLUTION:-800x500}
 SPP=${RAYFARM_E2E_SPP:-96}
 DEPTH=5
 
-# apply_job NAMESPACE NAME [RESOLUTION SPP WORKERS]
+# apply_job NAMESPACE NAME [RESOLUTION SPP WORKERS SCENE EXTRA_SPEC_LINE]
 apply_job() {
     local n=$1 name=$2 res=${3:-$RES} spp=${4:-$SPP} workers=${5:-4}
+    local scene=${6:-s3://scenes/gallery/manifest.json} extra=${7:-}
     # A job of that name left by an earlier run (a kept cluster) would already be done.
     kubectl -n "$n" delete rj "$name" --ignore-not-found --wait=true --timeout=120s >/dev/null
     rm -f "$out/$name.watch"
@@ -163,7 +168,7 @@ kind: RenderJob
 metadata:
   name: $name
 spec:
-  scene: s3://scenes/gallery/manifest.json
+  scene: $scene
   output: s3://renders/$n/$name/
   resolution: {width: ${res%x*}, height: ${res#*x}}
   samplesPerPixel: $spp
@@ -174,6 +179,7 @@ spec:
   rayQueue: {workersPerShard: 2}
   profiling: {width: 120, height: 75, samplesPerPixel: 1}
   storageSecretRef: {name: $RAYFARM_E2E_S3_SECRET}
+  $extra
 EOF
 }
 jp() { kubectl -n "$1" get rj "$2" -o jsonpath="$3" 2>/dev/null || true; }
@@ -201,18 +207,20 @@ wait_job() {
     done
 }
 
-# The references: one local single-process render per resolution and spp.
+# The references: one local single-process render per scene, resolution and spp.
 reference() {
-    local res=$1 spp=$2 f="$out/reference-$1-$2.exr"
-    [ -f "$f" ] || "$rf" render "$SCENE" --resolution "$res" --spp "$spp" --max-depth $DEPTH \
+    local res=$1 spp=$2 scene=${3:-$SCENE}
+    local f="$out/reference-$(basename "$(dirname "$scene")")-$res-$spp.exr"
+    [ -f "$f" ] || "$rf" render "$scene" --resolution "$res" --spp "$spp" --max-depth $DEPTH \
         -o "$f" --quiet >/dev/null
     echo "$f"
 }
 
-# check_image NAMESPACE NAME [RESOLUTION SPP]: fetch the job's EXR from the in-cluster S3
-# (curl's SigV4, as any S3 client) and compare it with the single-process render.
+# check_image NAMESPACE NAME [RESOLUTION SPP SCENE]: fetch the job's EXR from the
+# in-cluster S3 (curl's SigV4, as any S3 client) and compare it with the single-process
+# render.
 check_image() {
-    local n=$1 name=$2 res=${3:-$RES} spp=${4:-$SPP} url
+    local n=$1 name=$2 res=${3:-$RES} spp=${4:-$SPP} scene=${5:-$SCENE} url
     url=$(jp "$n" "$name" '{.status.outputUrl}')
     [ -n "$url" ] || die "renderjob $n/$name has no status.outputUrl"
     # S3 wants the payload's hash signed too (curl 7.88 does not add it): an empty one.
@@ -220,9 +228,17 @@ check_image() {
         -H "x-amz-content-sha256: e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855" \
         "$AWS_ENDPOINT_URL/renders/$n/$name/$name.exr" -o "$out/$name.exr" ||
         die "cannot fetch s3://renders/$n/$name/$name.exr (outputUrl $url)"
-    "$rf" compare "$(reference "$res" "$spp")" "$out/$name.exr" --tolerance 1e-5 ||
+    "$rf" compare "$(reference "$res" "$spp" "$scene")" "$out/$name.exr" --tolerance 1e-5 ||
         die "renderjob $n/$name: its image differs from the single-process render"
     echo "   $n/$name: EXR equals the single-process render (relative 1e-5)"
+}
+
+# s3_put FILE BUCKET/KEY: upload a file to the in-cluster S3 (curl's SigV4, the payload's
+# hash signed).
+s3_put() {
+    curl -sf --aws-sigv4 "aws:amz:$AWS_REGION:s3" --user "$AWS_ACCESS_KEY_ID:$AWS_SECRET_ACCESS_KEY" \
+        -H "x-amz-content-sha256: $(sha256sum "$1" | cut -d' ' -f1)" \
+        -T "$1" "$AWS_ENDPOINT_URL/$2" >/dev/null || die "cannot upload $1 to s3://$2"
 }
 
 # Objects labelled with the job, in its namespace and (orchestrator Service) the chart's.
@@ -481,6 +497,41 @@ if want 10; then
     resumed standby "${pct%\%}"
     check_image "$ns" standby
     helm -n "$ns" upgrade rayfarm charts/rayfarm --reuse-values --set replicas=1 --wait --timeout 5m >/dev/null
+fi
+
+if want 11; then
+    step "check 11: a RenderJob on an unprepared .pbrt scene in S3: the prepare Job, then the render"
+    src="$out/terrain-src"
+    rm -rf "$src"
+    "$rf" generate terrain -o "$src" --triangles 200k --tile-triangles 50k --unique 4 \
+        --instances 20 >/dev/null
+    files=0
+    while read -r f; do
+        s3_put "$src/$f" "scenes/terrain-src/$f"
+        files=$((files + 1))
+    done < <(cd "$src" && find . -type f | sed 's|^\./||')
+    echo "   uploaded $files files of $src to s3://scenes/terrain-src/"
+    prep_spec="prepare: {treeletBytes: 1Mi, resources: {memory: 1Gi}}"
+    apply_job "$ns" prep 320x180 16 3 s3://scenes/terrain-src/scene.pbrt "$prep_spec"
+    wait_job "$ns" prep Preparing 120
+    jobs=$(k get jobs -l rayfarm.dev/job=prep -o name)
+    [ -n "$jobs" ] || die "renderjob prep is Preparing but no prepare Job is labelled with it"
+    echo "   Preparing: $(jp "$ns" prep '{.status.conditions[?(@.type=="Progressing")].message}')"
+    wait_job "$ns" prep succeeded 600
+    prepared=$(jp "$ns" prep '{.status.preparedScene}')
+    [[ $prepared == s3://scenes/rayfarm-prepared/* ]] || die "renderjob prep: status.preparedScene is '$prepared'"
+    events_of "$ns" prep | grep -q '^Prepared: ' || die "renderjob prep: no Prepared Event ($(events_of "$ns" prep | tr '\n' ';'))"
+    echo "   $jobs prepared the scene into $prepared"
+    check_image "$ns" prep 320x180 16 "$src/scene.pbrt"
+    apply_job "$ns" prep-again 320x180 16 3 s3://scenes/terrain-src/scene.pbrt "$prep_spec"
+    wait_job "$ns" prep-again succeeded 600
+    [ "$(jp "$ns" prep-again '{.status.preparedScene}')" = "$prepared" ] ||
+        die "renderjob prep-again rendered $(jp "$ns" prep-again '{.status.preparedScene}'), not $prepared"
+    events_of "$ns" prep-again | grep -q '^PreparedSceneReused: ' ||
+        die "renderjob prep-again: no PreparedSceneReused Event ($(events_of "$ns" prep-again | tr '\n' ';'))"
+    ! grep -q Preparing "$out/prep-again.watch" || die "renderjob prep-again was Preparing: the scene was prepared again"
+    echo "   prep-again reused $prepared (a PreparedSceneReused Event, never Preparing)"
+    check_image "$ns" prep-again 320x180 16 "$src/scene.pbrt"
 fi
 
 kill "$sampler" 2>/dev/null; sampler=""

@@ -37,8 +37,9 @@ image:
     # -- Pull policy of the Redis containers (passed as RAYFARM_REDIS_IMAGE_PULL_POLICY;
     # the operator sets it on every shard StatefulSet).
     pullPolicy: IfNotPresent
-  # The `rayfarm` command-line tool (prepare, render, inspect). The chart starts no pod
-  # from it; NOTES.txt uses it to show how to prepare a scene inside the cluster.
+  # The `rayfarm` command-line tool (prepare, render, inspect): the operator runs it as
+  # the Job that prepares a RenderJob's .pbrt scene (passed as RAYFARM_CLI_IMAGE; a
+  # RenderJob's spec.images.cli overrides it); NOTES.txt shows it too.
   cli:
     # -- CLI image repository.
     repository: rayfarm/cli

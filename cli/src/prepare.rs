@@ -19,7 +19,8 @@ use std::time::Instant;
 /// Arguments of `rayfarm prepare`.
 #[derive(Args, Debug)]
 pub struct PrepareArgs {
-    /// The pbrt-v4 scene file.
+    /// The pbrt-v4 scene file, or `s3://bucket/dir/scene.pbrt` (everything under
+    /// `s3://bucket/dir/` is fetched first: the PLYs and textures beside it).
     pub scene: PathBuf,
     /// Where to store the prepared scene: a directory or s3://bucket/prefix.
     #[arg(long)]
@@ -97,9 +98,19 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     // geometry is never all in memory; the cut reads it back through a mapping.
     std::fs::create_dir_all(&spill_dir)
         .with_context(|| format!("making the directory {}", spill_dir.display()))?;
+    let source = a.scene.display().to_string();
+    // A scene in S3 is fetched beside the spill file (its directory goes with `fetched`).
+    let fetched = match source.strip_prefix("s3://") {
+        Some(_) => Some(fetch_scene(&source, &spill_dir)?),
+        None => None,
+    };
+    let scene_path = match &fetched {
+        Some((dir, file)) => dir.path().join(file),
+        None => a.scene.clone(),
+    };
     let mut spill = SpillWriter::new(&spill_dir)?;
     let loaded = load_scene_streamed(
-        &a.scene,
+        &scene_path,
         &Overrides::default(),
         &build,
         &mut diag,
@@ -116,7 +127,7 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     let manifest = prepare_world(
         &scene,
         &world,
-        &a.scene.display().to_string(),
+        &source,
         &PrepareOptions {
             treelet_bytes: a.treelet_bytes,
         },
@@ -170,6 +181,59 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Fetch everything under the directory of the scene file at `url` (`s3://bucket/dir/
+/// scene.pbrt`) into a new temporary directory in `into`: the directory and the scene
+/// file's name in it.
+fn fetch_scene(url: &str, into: &std::path::Path) -> Result<(tempfile::TempDir, String)> {
+    let (dir, file) = url
+        .rsplit_once('/')
+        .filter(|(d, f)| !f.is_empty() && d.len() > "s3://".len())
+        .with_context(|| format!("{url}: expected s3://bucket/[dir/]scene.pbrt"))?;
+    let store = open_store(dir).with_context(|| format!("opening {dir}"))?;
+    let listed = store
+        .list()
+        .with_context(|| format!("listing {}", store.location()))?;
+    if !listed.iter().any(|l| l.name == file) {
+        anyhow::bail!("{url}: no such scene file in {}", store.location());
+    }
+    let local = tempfile::Builder::new()
+        .prefix("rayfarm-scene-")
+        .tempdir_in(into)
+        .with_context(|| format!("making a directory in {}", into.display()))?;
+    let mut bytes = 0u64;
+    for l in &listed {
+        let rel = std::path::Path::new(&l.name);
+        if !rel
+            .components()
+            .all(|c| matches!(c, std::path::Component::Normal(_)))
+        {
+            anyhow::bail!(
+                "{}: the object name '{}' is not a relative path",
+                store.location(),
+                l.name
+            );
+        }
+        let path = local.path().join(rel);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("making {}", parent.display()))?;
+        }
+        let data = store
+            .get(&l.name)
+            .with_context(|| format!("fetching {} from {}", l.name, store.location()))?;
+        std::fs::write(&path, data.as_slice())
+            .with_context(|| format!("writing {}", path.display()))?;
+        bytes += l.size;
+    }
+    tracing::info!(
+        scene = url,
+        files = listed.len(),
+        bytes,
+        "fetched the scene"
+    );
+    Ok((local, file.to_string()))
 }
 
 /// Read a prepared scene's manifest from a directory, an s3:// prefix or the manifest

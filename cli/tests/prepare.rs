@@ -175,3 +175,77 @@ fn prepare_to_s3_and_render_from_it() {
         "{err}"
     );
 }
+
+/// Copy the directory `from` into `to`, recursively.
+#[cfg(feature = "s3")]
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dst = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), dst).unwrap();
+        }
+    }
+}
+
+#[cfg(feature = "s3")]
+#[test]
+fn prepare_a_scene_file_in_s3_with_its_plys_beside_it() {
+    let d = tmpdir("s3-source");
+    std::fs::create_dir_all(d.join("s3root")).unwrap();
+    let s3 = TestS3::start(&d.join("s3root"));
+    let env = s3.env();
+    let gen_args = [
+        "generate",
+        "terrain",
+        "-o",
+        "src",
+        "--triangles",
+        "40k",
+        "--tile-triangles",
+        "10k",
+        "--unique",
+        "3",
+        "--instances",
+        "6",
+    ];
+    ok(&rayfarm(&gen_args, &d, &[]));
+    // The S3 server keeps objects as files under <root>/<bucket>/: upload by copying.
+    copy_dir(
+        &d.join("src"),
+        &d.join("s3root").join(&s3.bucket).join("in/t"),
+    );
+    let budget = ["--treelet-bytes", "256KiB", "--quiet"];
+    let mut local = vec!["prepare", "src/scene.pbrt", "--out", "local"];
+    local.extend(budget);
+    ok(&rayfarm(&local, &d, &[]));
+    let scene_url = format!("s3://{}/in/t/scene.pbrt", s3.bucket);
+    let out_url = format!("s3://{}/out/t", s3.bucket);
+    let mut remote = vec!["prepare", scene_url.as_str(), "--out", out_url.as_str()];
+    remote.extend(budget);
+    ok(&rayfarm(&remote, &d, &env));
+    let manifest = |p: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p.join("manifest.json")).unwrap()).unwrap()
+    };
+    let a = manifest(&d.join("local"));
+    let b = manifest(&d.join("s3root").join(&s3.bucket).join("out/t"));
+    assert_eq!(
+        b["source"],
+        scene_url.as_str(),
+        "the manifest names the S3 scene"
+    );
+    assert!(a["treelets"].as_array().unwrap().len() >= 2);
+    assert_eq!(
+        a["treelets"], b["treelets"],
+        "the same blobs, fetched or local"
+    );
+    assert_eq!(a["blases"], b["blases"]);
+    // A scene file that is not there is named.
+    let missing = format!("s3://{}/in/t/nope.pbrt", s3.bucket);
+    let o = rayfarm(&["prepare", &missing, "--out", "x"], &d, &env);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("nope.pbrt"), "{err}");
+}

@@ -38,9 +38,15 @@ const NAME_MESSAGE: &str = "metadata.name must be at most 40 characters of lower
 #[x_kube(validation = Rule::new("!has(self.profiling) || !has(self.resolution) || (self.profiling.width <= self.resolution.width && self.profiling.height <= self.resolution.height)").message("profiling must not be larger than the resolution").field_path(".profiling"))]
 #[serde(rename_all = "camelCase")]
 pub struct RenderJobSpec {
-    /// The prepared scene: `s3://bucket/prefix` or its `manifest.json`.
-    #[x_kube(validation = Rule::new("self.startsWith('s3://')").message("scene must be an s3:// URL of a prepared scene"))]
+    /// The scene: a prepared one (`s3://bucket/prefix` or its `manifest.json`), or a
+    /// pbrt-v4 scene file (`s3://bucket/dir/scene.pbrt`, its PLYs and textures beside it),
+    /// which the operator prepares first with a Kubernetes Job (see `prepare`) into
+    /// `s3://bucket/rayfarm-prepared/<hash of the inputs>`, reused while they are unchanged.
+    #[x_kube(validation = Rule::new("self.startsWith('s3://')").message("scene must be an s3:// URL of a prepared scene or of a .pbrt scene file"))]
     pub scene: String,
+    /// How a `.pbrt` scene is prepared: the treelet budget and the Job's resources.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prepare: Option<PrepareSpec>,
     /// Where the EXR and PNG are written: an `s3://bucket/prefix/`.
     #[x_kube(validation = Rule::new("self.startsWith('s3://')").message("output must be an s3:// prefix"))]
     pub output: String,
@@ -88,6 +94,20 @@ pub struct Resolution {
     /// Pixels down.
     #[schemars(range(min = 1, max = 65536))]
     pub height: u32,
+}
+
+/// How the operator prepares a `.pbrt` scene.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct PrepareSpec {
+    /// Byte budget of one treelet (a quantity, e.g. `256Mi`; default `1Gi`): at most the
+    /// workers' memory, less their reserve.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub treelet_bytes: Option<Quantity>,
+    /// CPU and memory of the prepare Job's pod (its peak is about the largest object's
+    /// build plus a few treelets, not the scene).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resources: Option<WorkerResources>,
 }
 
 /// Resources of a worker pod (Kubernetes quantities).
@@ -195,6 +215,9 @@ pub struct Images {
     /// The Redis image of the shards.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub redis: Option<String>,
+    /// The image with the `rayfarm` command that prepare Jobs run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cli: Option<String>,
 }
 
 /// A Secret in the job's namespace.
@@ -208,7 +231,7 @@ pub struct SecretRef {
 #[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
 #[serde(rename_all = "camelCase")]
 pub struct RenderJobStatus {
-    /// Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
+    /// Preparing, Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub phase: Option<String>,
     /// Conditions (Ready, Progressing, Failed).
@@ -232,6 +255,9 @@ pub struct RenderJobStatus {
     /// The EXR written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub output_url: Option<String>,
+    /// The prepared scene rendered, when `spec.scene` is a `.pbrt` file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prepared_scene: Option<String>,
 }
 
 /// A status condition, as Kubernetes conventions define it.

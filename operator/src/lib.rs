@@ -7,6 +7,7 @@
 pub mod crd;
 pub mod leader;
 pub mod platform;
+pub mod prepare;
 pub mod reconcile;
 
 /// Where the generated CRD lives in the repository.

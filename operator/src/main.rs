@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use futures::StreamExt;
 use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
+use k8s_openapi::api::batch::v1::Job as K8sJob;
 use k8s_openapi::api::core::v1::Pod;
 use kube::runtime::controller::Action;
 use kube::runtime::reflector::ObjectRef;
@@ -57,6 +58,9 @@ enum Command {
         /// Default Redis image.
         #[arg(long, env = "RAYFARM_REDIS_IMAGE", default_value = "redis:7-alpine")]
         redis_image: String,
+        /// Default image of the prepare Jobs (the `rayfarm` command).
+        #[arg(long, env = "RAYFARM_CLI_IMAGE", default_value = "rayfarm/cli:0.1.0")]
+        cli_image: String,
         /// Elect a leader among the operator's replicas over this Lease (in
         /// `RAYFARM_NAMESPACE`; this replica is `POD_NAME`): only the leader reconciles.
         #[arg(long, env = "RAYFARM_LEADER_LEASE")]
@@ -216,6 +220,7 @@ async fn run(cli: Cli) -> Result<()> {
             watch_namespaces,
             worker_image,
             redis_image,
+            cli_image,
             leader_lease,
             memory_limit,
         } => {
@@ -288,6 +293,7 @@ async fn run(cli: Cli) -> Result<()> {
                 OperatorConfig {
                     worker_image,
                     redis_image,
+                    cli_image,
                     grpc_port_base,
                     // The StatefulSet watch wakes a job whose shard got ready.
                     pending_poll: Duration::from_secs(30),
@@ -369,13 +375,14 @@ where
 }
 
 /// The watches of one scope (a namespace or the cluster): RenderJobs, and what they
-/// own — worker Deployments, shard StatefulSets, worker pods — so that a change to any
+/// own — worker Deployments, shard StatefulSets, prepare Jobs, worker pods — so that a change to any
 /// of them (a Deployment deleted by hand, a pod that crashed) wakes its RenderJob, and
 /// reconciles read them from memory instead of calling the API.
 struct Watches {
     renderjobs: Reflected<RenderJob>,
     deployments: Reflected<Deployment>,
     statefulsets: Reflected<StatefulSet>,
+    jobs: Reflected<K8sJob>,
     pods: Reflected<Pod>,
 }
 
@@ -387,7 +394,8 @@ impl Watches {
         Watches {
             renderjobs: reflect(api_in(client, ns), watcher::Config::default()),
             deployments: reflect(api_in(client, ns), managed.clone()),
-            statefulsets: reflect(api_in(client, ns), managed),
+            statefulsets: reflect(api_in(client, ns), managed.clone()),
+            jobs: reflect(api_in(client, ns), managed),
             pods: reflect(api_in(client, ns), workers),
         }
     }
@@ -400,6 +408,7 @@ impl Watches {
         Controller::for_stream(stream, reader)
             .owns_stream(self.deployments.1)
             .owns_stream(self.statefulsets.1)
+            .owns_stream(self.jobs.1)
             .watches_stream(self.pods.1, |pod: Pod| {
                 let job = pod.labels().get(JOB_LABEL)?.clone();
                 Some(ObjectRef::<RenderJob>::new(&job).within(&pod.namespace()?))

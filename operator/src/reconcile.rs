@@ -26,6 +26,8 @@ pub struct OperatorConfig {
     pub worker_image: String,
     /// Default Redis image.
     pub redis_image: String,
+    /// Default image of the prepare Jobs (the `rayfarm` command).
+    pub cli_image: String,
     /// Orchestrators listen on ports from here (one per running job); 0: any free port.
     pub grpc_port_base: u16,
     /// A silent worker is dead after this long.
@@ -51,6 +53,7 @@ impl Default for OperatorConfig {
         OperatorConfig {
             worker_image: "rayfarm/worker:0.1.0".into(),
             redis_image: "redis:7-alpine".into(),
+            cli_image: "rayfarm/cli:0.1.0".into(),
             grpc_port_base: 50051,
             dead_after: Duration::from_secs(10),
             poll: Duration::from_secs(1),
@@ -356,7 +359,7 @@ pub fn parse_quantity(q: &str) -> Option<u64> {
     (b.is_finite() && (1.0..1.8e19).contains(&b)).then(|| b.round() as u64)
 }
 
-fn now() -> String {
+pub(crate) fn now() -> String {
     k8s_openapi::jiff::Timestamp::now().to_string()
 }
 
@@ -416,7 +419,7 @@ fn manifest_for(
     Ok(m)
 }
 
-async fn set_phase<P: Platform, O: Orchestrators>(
+pub(crate) async fn set_phase<P: Platform, O: Orchestrators>(
     ctx: &Ctx<P, O>,
     job: &JobRef,
     st: &mut RenderJobStatus,
@@ -599,7 +602,17 @@ async fn start<P: Platform, O: Orchestrators>(
     // replica led before). Its shards, token and workers are still there, and its
     // orchestrator continues the render from the journal on the shards.
     let restarted = phase == "Profiling" || phase == "Rendering";
-    if st.phase.is_none() || phase == "Suspended" {
+    // A .pbrt scene is prepared first, by a Job (or an earlier prepare of the same
+    // inputs is reused), before any shard or worker is made.
+    let scene = if crate::prepare::is_scene_file(&spec.scene) {
+        match crate::prepare::prepared_scene(job, ctx, spec, st).await? {
+            Ok(url) => url,
+            Err(next) => return Ok(next),
+        }
+    } else {
+        spec.scene.clone()
+    };
+    if st.phase.is_none() || phase == "Suspended" || phase == "Preparing" {
         st.start_time.get_or_insert_with(now);
         st.allocation = None;
         set_phase(ctx, job, st, "Pending", "creating the ray-queue shards").await?;
@@ -616,11 +629,11 @@ async fn start<P: Platform, O: Orchestrators>(
     else {
         return Ok(Next::Requeue(ctx.config.pending_poll));
     };
-    let (store_url, bytes) = match p.read_manifest(job, &spec.scene, secret(spec)).await {
+    let (store_url, bytes) = match p.read_manifest(job, &scene, secret(spec)).await {
         Ok(x) => x,
         Err(e) => return scene_failed(ctx, job, st, &e.to_string()).await,
     };
-    let m = match manifest_for(spec, &bytes, &spec.scene) {
+    let m = match manifest_for(spec, &bytes, &scene) {
         Ok(m) => m,
         Err(e) => return scene_failed(ctx, job, st, &e.to_string()).await,
     };
@@ -751,7 +764,7 @@ async fn apply_pool<P: Platform, O: Orchestrators>(
 }
 
 /// The scene cannot be read: Failed, and nothing left running.
-async fn scene_failed<P: Platform, O: Orchestrators>(
+pub(crate) async fn scene_failed<P: Platform, O: Orchestrators>(
     ctx: &Ctx<P, O>,
     job: &JobRef,
     st: &mut RenderJobStatus,

@@ -364,6 +364,7 @@ const APPS: &str = "/apis/apps/v1/namespaces/renders";
 const RJ: &str = "/apis/rayfarm.dev/v1alpha1/namespaces/renders/renderjobs/gallery";
 const EVENTS: &str = "/apis/events.k8s.io/v1/namespaces/renders/events";
 const NETPOL: &str = "/apis/networking.k8s.io/v1/namespaces/renders/networkpolicies";
+const JOBS: &str = "/apis/batch/v1/namespaces/renders/jobs";
 
 /// First reconcile: shards, orchestrator Service, the worker Deployment with the whole
 /// budget (`workers: 4`) and no service of its own, status Profiling.
@@ -590,6 +591,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
             format!("DELETE {APPS}/deployments"),
             format!("DELETE {APPS}/statefulsets"),
             format!("DELETE {NETPOL}"),
+            format!("DELETE {JOBS}"),
             format!("DELETE {NS}/services/gallery-redis"),
             format!("DELETE {NS}/services/gallery-orchestrator"),
             format!("PATCH {RJ}/status"),
@@ -607,13 +609,13 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     );
     assert_eq!(rendered["regarding"]["kind"], "RenderJob");
     assert_eq!(rendered["regarding"]["name"], "gallery");
-    assert_eq!(log[8].body["reason"], "Succeeded");
+    assert_eq!(log[9].body["reason"], "Succeeded");
     assert!(
         log[2]
             .query
             .contains("labelSelector=rayfarm.dev%2Fjob%3Dgallery")
     );
-    let st = &log[7].body["status"];
+    let st = &log[8].body["status"];
     assert_eq!(st["phase"], "Succeeded");
     let url = st["outputUrl"].as_str().unwrap();
     assert!(url.ends_with("/gallery.exr"), "{url}");
@@ -941,12 +943,13 @@ async fn deletion_stops_the_job_cleans_up_and_removes_the_finalizer() {
             format!("DELETE {APPS}/deployments"),
             format!("DELETE {APPS}/statefulsets"),
             format!("DELETE {NETPOL}"),
+            format!("DELETE {JOBS}"),
             format!("DELETE {NS}/services/gallery-redis"),
             format!("DELETE {NS}/services/gallery-orchestrator"),
             format!("PATCH {RJ}"),
         ]
     );
-    assert_eq!(log[5].body["metadata"]["finalizers"], json!([]));
+    assert_eq!(log[6].body["metadata"]["finalizers"], json!([]));
     assert_eq!(e.script.stopped.lock().unwrap().len(), 1);
 }
 
@@ -1195,6 +1198,7 @@ fn pods_get_the_charts_pull_policy_and_secrets() {
     let images = ImagePolicy {
         worker_pull_policy: Some("Always".into()),
         redis_pull_policy: Some("Never".into()),
+        cli_pull_policy: Some("IfNotPresent".into()),
         pull_secrets: vec!["registry".into()],
     };
     let (sts, _) = shard_objects(&job, 2, "redis:7", &images);
@@ -1213,6 +1217,42 @@ fn pods_get_the_charts_pull_policy_and_secrets() {
     let pod = &d["spec"]["template"]["spec"];
     assert_eq!(pod["containers"][0]["imagePullPolicy"], "Always");
     assert_eq!(pod["imagePullSecrets"], json!([{"name": "registry"}]));
+    // The prepare Job: the CLI image's policy; `rayfarm prepare` of the scene into the
+    // prepared URL, spilling into its emptyDir; its pod never restarts in place.
+    let prep = rayfarm_operator::platform::PrepareSetup {
+        name: "gallery-prepare-0123456789".into(),
+        scene: "s3://scenes/in/scene.pbrt".into(),
+        out: "s3://scenes/rayfarm-prepared/k".into(),
+        treelet_bytes: 1 << 28,
+        image: "cli:1".into(),
+        cpu: Some("2".into()),
+        memory: Some("3Gi".into()),
+        storage_secret: Some("s3".into()),
+    };
+    let j = rayfarm_operator::platform::kubernetes::prepare_job(&job, &prep, &images);
+    assert_eq!(j["kind"], "Job");
+    assert_eq!(j["metadata"]["ownerReferences"][0]["uid"], "u");
+    let pod = &j["spec"]["template"]["spec"];
+    assert_eq!(pod["restartPolicy"], "Never");
+    let c = &pod["containers"][0];
+    assert_eq!(c["imagePullPolicy"], "IfNotPresent");
+    assert_eq!(
+        c["args"],
+        json!([
+            "prepare",
+            "s3://scenes/in/scene.pbrt",
+            "--out",
+            "s3://scenes/rayfarm-prepared/k",
+            "--treelet-bytes",
+            "268435456",
+            "--quiet",
+            "--stats"
+        ])
+    );
+    assert_eq!(c["resources"]["limits"]["memory"], "3Gi");
+    assert_eq!(c["envFrom"][0]["secretRef"]["name"], "s3");
+    assert_eq!(c["volumeMounts"][0]["mountPath"], "/scratch");
+    assert_eq!(c["securityContext"]["readOnlyRootFilesystem"], true);
     // Unset: the cluster's default, no secrets.
     let (sts, _) = shard_objects(&job, 1, "redis:7", &ImagePolicy::default());
     let pod = &sts["spec"]["template"]["spec"];

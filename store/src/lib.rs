@@ -99,6 +99,21 @@ pub trait BlobStore: Send + Sync {
     fn size(&self, name: &str) -> Result<u64, StoreError>;
     /// `s3://bucket/prefix` or the directory path, for messages.
     fn location(&self) -> String;
+    /// Every blob in the store (its whole prefix or directory, recursively), sorted by
+    /// name: what a scene directory holds, to fetch it or to tell whether it changed.
+    fn list(&self) -> Result<Vec<Listed>, StoreError>;
+}
+
+/// One blob of a [`BlobStore::list`]ing.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Listed {
+    /// Its name in the store (`/`-separated, relative).
+    pub name: String,
+    /// Its size in bytes.
+    pub size: u64,
+    /// What changes when its bytes do: S3's ETag (a hash of the content), or a local
+    /// file's modification time in nanoseconds.
+    pub tag: String,
 }
 
 /// Opens the store a URL names, so the CLI can take `--out s3://bucket/x` or `--out dir`
@@ -352,6 +367,24 @@ mod tests {
             open_store("http://host/x"),
             Err(StoreError::InvalidUrl { .. })
         ));
+    }
+
+    #[test]
+    fn a_local_listing_names_every_blob_relative_to_the_store() {
+        let dir = std::env::temp_dir().join(format!("rayfarm-store-list-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = open_store(dir.to_str().unwrap()).unwrap();
+        assert!(
+            store.list().unwrap().is_empty(),
+            "a store never written is empty"
+        );
+        store.put("scene.pbrt", b"WorldBegin").unwrap();
+        store.put("geometry/a.ply", b"ply").unwrap();
+        let l = store.list().unwrap();
+        let names: Vec<&str> = l.iter().map(|x| x.name.as_str()).collect();
+        assert_eq!(names, ["geometry/a.ply", "scene.pbrt"]);
+        assert_eq!((l[0].size, l[1].size), (3, 10));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

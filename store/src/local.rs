@@ -5,7 +5,7 @@ use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use super::{AlignedBytes, BlobStore, StoreError, check_name};
+use super::{AlignedBytes, BlobStore, Listed, StoreError, check_name};
 
 /// Distinguishes temporary files of concurrent `put`s in one process.
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
@@ -132,6 +132,56 @@ impl BlobStore for LocalStore {
 
     fn location(&self) -> String {
         self.dir.display().to_string()
+    }
+
+    fn list(&self) -> Result<Vec<Listed>, StoreError> {
+        let mut out = Vec::new();
+        let mut dirs = vec![self.dir.clone()];
+        while let Some(d) = dirs.pop() {
+            let entries = match fs::read_dir(&d) {
+                Ok(e) => e,
+                Err(e) if e.kind() == io::ErrorKind::NotFound && d == self.dir => break,
+                Err(e) => return Err(self.io_err(&d.display().to_string(), e)),
+            };
+            for e in entries {
+                let e = e.map_err(|e| self.io_err(&d.display().to_string(), e))?;
+                let path = e.path();
+                let m = e
+                    .metadata()
+                    .map_err(|err| self.io_err(&path.display().to_string(), err))?;
+                if m.is_dir() {
+                    dirs.push(path);
+                    continue;
+                }
+                if !m.is_file() {
+                    continue;
+                }
+                let Ok(rel) = path.strip_prefix(&self.dir) else {
+                    continue;
+                };
+                let name = rel
+                    .components()
+                    .map(|c| c.as_os_str().to_string_lossy())
+                    .collect::<Vec<_>>()
+                    .join("/");
+                // Temporary files of a `put` in progress are not blobs yet.
+                if name.contains(".tmp-") {
+                    continue;
+                }
+                let mtime = m
+                    .modified()
+                    .ok()
+                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                    .map_or(0, |d| d.as_nanos());
+                out.push(Listed {
+                    name,
+                    size: m.len(),
+                    tag: mtime.to_string(),
+                });
+            }
+        }
+        out.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(out)
     }
 }
 

@@ -33,7 +33,7 @@ use aws_sdk_s3::types::{CompletedMultipartUpload, CompletedPart};
 use bytes::Bytes;
 use futures::{SinkExt, StreamExt};
 
-use super::{AlignedBytes, BlobStore, StoreError, check_bucket, check_name};
+use super::{AlignedBytes, BlobStore, Listed, StoreError, check_bucket, check_name};
 
 mod config;
 pub use config::{S3Config, StaticCredentials};
@@ -329,6 +329,16 @@ impl BlobStore for S3Store {
     fn location(&self) -> String {
         self.ctx.location.clone()
     }
+
+    fn list(&self) -> Result<Vec<Listed>, StoreError> {
+        let ctx = self.ctx.clone();
+        let prefix = if self.prefix.is_empty() {
+            String::new()
+        } else {
+            format!("{}/", self.prefix)
+        };
+        self.run("", async move { list_objects(&ctx, &prefix).await })
+    }
 }
 
 /// Builds the SDK client: standard retries, the configured timeouts, and path-style
@@ -413,6 +423,51 @@ fn status_of<E>(err: &SdkError<E>) -> Option<u16> {
 struct Head {
     size: u64,
     etag: Option<String>,
+}
+
+/// Every object under `prefix` (ListObjectsV2, page by page), named relative to it. A
+/// server whose listing has no ETags (s3s-fs, which stands in for MinIO in the tests) is
+/// asked for each object's with a HEAD.
+async fn list_objects(ctx: &Ctx, prefix: &str) -> Result<Vec<Listed>, StoreError> {
+    let mut out = Vec::new();
+    let mut token: Option<String> = None;
+    loop {
+        let page = ctx
+            .client
+            .list_objects_v2()
+            .bucket(&ctx.bucket)
+            .prefix(prefix)
+            .set_continuation_token(token.take())
+            .send()
+            .await
+            .map_err(|e| ctx.sdk_err("", "ListObjectsV2", &e))?;
+        for o in page.contents() {
+            let Some(key) = o.key() else { continue };
+            let Some(name) = key.strip_prefix(prefix) else {
+                continue;
+            };
+            if name.is_empty() || name.ends_with('/') {
+                continue;
+            }
+            out.push(Listed {
+                name: name.to_string(),
+                size: o.size().and_then(|s| u64::try_from(s).ok()).unwrap_or(0),
+                tag: o.e_tag().unwrap_or_default().trim_matches('"').to_string(),
+            });
+        }
+        match page.next_continuation_token() {
+            Some(t) if page.is_truncated() == Some(true) => token = Some(t.to_string()),
+            _ => break,
+        }
+    }
+    for l in out.iter_mut().filter(|l| l.tag.is_empty()) {
+        let key = format!("{prefix}{}", l.name);
+        if let Some(h) = head(ctx, &l.name, &key).await? {
+            l.tag = h.etag.unwrap_or_default().trim_matches('"').to_string();
+        }
+    }
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(out)
 }
 
 /// HEAD of an object; `Ok(None)` when it does not exist.

@@ -142,6 +142,18 @@ fn serves_signed_requests_refuses_a_wrong_secret_and_stops_on_sigterm() {
         std::fs::read(dir.join("data/scenes/gallery/blobs/a.bin")).unwrap(),
         b"hello from the test"
     );
+    // A listing: every object under the prefix, named relative to it, with its size
+    // and an ETag that changes with the bytes.
+    store.put("scene.pbrt", b"WorldBegin").unwrap();
+    let listed = store.list().unwrap();
+    let names: Vec<&str> = listed.iter().map(|l| l.name.as_str()).collect();
+    assert_eq!(names, ["blobs/a.bin", "scene.pbrt"]);
+    assert_eq!(listed[0].size, 19);
+    assert!(!listed[0].tag.is_empty());
+    store.put("scene.pbrt", b"WorldBegin # changed").unwrap();
+    let again = store.list().unwrap();
+    assert_eq!(again[0], listed[0]);
+    assert_ne!(again[1].tag, listed[1].tag, "the ETag follows the content");
     let renders = server.store("renders", "", SECRET);
     renders.put("out.exr", b"exr").unwrap();
     assert_eq!(renders.get("out.exr").unwrap().as_slice(), b"exr");

@@ -122,6 +122,11 @@ The operator's RBAC rules, shared by the ClusterRole and the per-namespace Roles
 - apiGroups: ["apps"]
   resources: ["statefulsets"]
   verbs: ["get", "list", "watch", "create", "patch", "delete", "deletecollection"]
+# The Job that prepares a RenderJob's .pbrt scene: watched (a finished one wakes its
+# RenderJob), read back for its state, removed with the job's other objects.
+- apiGroups: ["batch"]
+  resources: ["jobs"]
+  verbs: ["get", "list", "watch", "create", "patch", "delete", "deletecollection"]
 # The shards' headless Service and the orchestrator Service.
 - apiGroups: [""]
   resources: ["services"]

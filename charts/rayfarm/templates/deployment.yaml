@@ -58,6 +58,10 @@ spec:
               value: {{ include "rayfarm.image" (list . .Values.image.worker) | quote }}
             - name: RAYFARM_WORKER_IMAGE_PULL_POLICY
               value: {{ .Values.image.worker.pullPolicy | quote }}
+            - name: RAYFARM_CLI_IMAGE
+              value: {{ include "rayfarm.image" (list . .Values.image.cli) | quote }}
+            - name: RAYFARM_CLI_IMAGE_PULL_POLICY
+              value: {{ .Values.image.cli.pullPolicy | quote }}
             - name: RAYFARM_REDIS_IMAGE
               value: {{ include "rayfarm.image" (list . .Values.image.redis) | quote }}
             - name: RAYFARM_REDIS_IMAGE_PULL_POLICY

@@ -50,3 +50,18 @@ pub async fn write_output(
     .map_err(|e| PlatformError::Blocking(e.to_string()))??;
     Ok(format!("{base}/{first}"))
 }
+
+/// Every object under the directory of the scene file at `scene` (`…/dir/scene.pbrt`).
+pub async fn scene_inputs(
+    scene: &str,
+    open: Box<Opener>,
+) -> Result<Vec<rayfarm_store::Listed>, PlatformError> {
+    let dir = scene
+        .rsplit_once('/')
+        .map(|(d, _)| d.to_string())
+        .unwrap_or_default();
+    tokio::task::spawn_blocking(move || open(&dir)?.list())
+        .await
+        .map_err(|e| PlatformError::Blocking(e.to_string()))?
+        .map_err(Into::into)
+}

@@ -2,10 +2,14 @@
 //! StatefulSet and headless Service, the orchestrator Service, one worker Deployment per
 //! service), applied with server-side apply, plus status, finalizer and events.
 
-use super::{JobRef, OutputFiles, Platform, PlatformError, Pool, WorkerFailure, WorkerSetup};
+use super::{
+    JobRef, OutputFiles, Platform, PlatformError, Pool, PrepareSetup, PrepareState, WorkerFailure,
+    WorkerSetup,
+};
 use crate::crd::{RenderJob, RenderJobStatus};
 use crate::reconcile::FINALIZER;
 use k8s_openapi::api::apps::v1::{Deployment, StatefulSet};
+use k8s_openapi::api::batch::v1::Job as K8sJob;
 use k8s_openapi::api::core::v1::{ObjectReference, Pod, Secret, Service};
 use k8s_openapi::api::networking::v1::NetworkPolicy;
 use kube::api::{Api, DeleteParams, ListParams, Patch, PatchParams};
@@ -62,6 +66,21 @@ pub const API_VERBS: &[(&str, &str, &[&str])] = &[
         ],
     ),
     ("", "services", &["create", "patch", "delete"]),
+    // Prepare Jobs of `.pbrt` scenes: watched (a finished one wakes its RenderJob), read
+    // back for their state, removed by `cleanup`.
+    (
+        "batch",
+        "jobs",
+        &[
+            "get",
+            "list",
+            "watch",
+            "create",
+            "patch",
+            "delete",
+            "deletecollection",
+        ],
+    ),
     ("", "secrets", &["get", "create", "patch", "delete"]),
     // Worker pods, watched for failures; the leading replica labels its own pod.
     ("", "pods", &["list", "watch", "patch"]),
@@ -88,18 +107,22 @@ pub struct ImagePolicy {
     pub worker_pull_policy: Option<String>,
     /// `imagePullPolicy` of the Redis containers.
     pub redis_pull_policy: Option<String>,
+    /// `imagePullPolicy` of the prepare Jobs' containers (the CLI image).
+    pub cli_pull_policy: Option<String>,
     /// Names of Secrets in each job's namespace for pulling from private registries.
     pub pull_secrets: Vec<String>,
 }
 
 impl ImagePolicy {
-    /// From `RAYFARM_WORKER_IMAGE_PULL_POLICY`, `RAYFARM_REDIS_IMAGE_PULL_POLICY` and
+    /// From `RAYFARM_WORKER_IMAGE_PULL_POLICY`, `RAYFARM_REDIS_IMAGE_PULL_POLICY`,
+    /// `RAYFARM_CLI_IMAGE_PULL_POLICY` and
     /// `RAYFARM_IMAGE_PULL_SECRETS` (comma-separated names).
     pub fn from_env() -> ImagePolicy {
         let var = |k: &str| std::env::var(k).ok().filter(|v| !v.trim().is_empty());
         ImagePolicy {
             worker_pull_policy: var("RAYFARM_WORKER_IMAGE_PULL_POLICY"),
             redis_pull_policy: var("RAYFARM_REDIS_IMAGE_PULL_POLICY"),
+            cli_pull_policy: var("RAYFARM_CLI_IMAGE_PULL_POLICY"),
             pull_secrets: var("RAYFARM_IMAGE_PULL_SECRETS")
                 .map(|v| {
                     v.split(',')
@@ -479,6 +502,80 @@ pub fn worker_deployment(
     d
 }
 
+/// The Job that prepares a `.pbrt` scene: `rayfarm prepare` in the CLI image, the scene
+/// fetched and the BLASes spilled into an `emptyDir` (the root file system is read-only),
+/// its last log lines kept as the termination message for the RenderJob's status.
+pub fn prepare_job(job: &JobRef, setup: &PrepareSetup, images: &ImagePolicy) -> Value {
+    let l = labels(job, "prepare");
+    let mut q = serde_json::Map::new();
+    if let Some(c) = &setup.cpu {
+        q.insert("cpu".into(), json!(c));
+    }
+    if let Some(m) = &setup.memory {
+        q.insert("memory".into(), json!(m));
+    }
+    let resources = if q.is_empty() {
+        json!({})
+    } else {
+        json!({ "requests": q.clone(), "limits": q })
+    };
+    let env_from = match &setup.storage_secret {
+        Some(s) => json!([{ "secretRef": { "name": s } }]),
+        None => json!([]),
+    };
+    let mut j = json!({
+        "apiVersion": "batch/v1",
+        "kind": "Job",
+        "metadata": { "name": setup.name, "namespace": job.namespace, "labels": l.clone(), "ownerReferences": owner(job) },
+        "spec": {
+            "backoffLimit": 1,
+            "template": {
+                "metadata": { "labels": l },
+                "spec": {
+                    "restartPolicy": "Never",
+                    "securityContext": { "runAsNonRoot": true },
+                    "containers": [{
+                        "name": "prepare",
+                        "image": setup.image,
+                        "args": [
+                            "prepare", setup.scene, "--out", setup.out,
+                            "--treelet-bytes", setup.treelet_bytes.to_string(),
+                            "--quiet", "--stats",
+                        ],
+                        "env": [
+                            { "name": "RAYFARM_SPILL_DIR", "value": "/scratch" },
+                            { "name": "TMPDIR", "value": "/scratch" },
+                        ],
+                        "envFrom": env_from,
+                        "resources": resources,
+                        "securityContext": security(),
+                        "terminationMessagePolicy": "FallbackToLogsOnError",
+                        "volumeMounts": [{ "name": "scratch", "mountPath": "/scratch" }],
+                    }],
+                    "volumes": [{ "name": "scratch", "emptyDir": {} }],
+                },
+            },
+        },
+    });
+    images.apply(&mut j["spec"]["template"]["spec"], &images.cli_pull_policy);
+    j
+}
+
+impl Kube {
+    /// The termination message of the prepare Job's last failed pod (its last log lines).
+    async fn prepare_pod_message(&self, job: &JobRef, name: &str) -> Option<String> {
+        let lp = ListParams::default().labels(&format!("job-name={name}"));
+        let pods = self.api::<Pod>(&job.namespace).list(&lp).await.ok()?;
+        pods.items
+            .iter()
+            .filter_map(|p| p.status.as_ref()?.container_statuses.as_ref())
+            .flatten()
+            .filter_map(|c| c.state.as_ref()?.terminated.as_ref()?.message.clone())
+            .map(|m| m.trim().lines().last().unwrap_or_default().to_string())
+            .next_back()
+    }
+}
+
 async fn apply<K>(api: &Api<K>, name: &str, obj: &Value) -> Result<(), PlatformError>
 where
     K: Clone + serde::de::DeserializeOwned + std::fmt::Debug,
@@ -669,6 +766,66 @@ impl Platform for Kube {
         .await
     }
 
+    async fn scene_inputs(
+        &self,
+        job: &JobRef,
+        scene: &str,
+        secret: Option<&str>,
+    ) -> Result<Vec<rayfarm_store::Listed>, PlatformError> {
+        let cfg = self.s3_config(&job.namespace, secret).await?;
+        super::blobs::scene_inputs(
+            scene,
+            Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)),
+        )
+        .await
+    }
+
+    async fn prepare_scene(
+        &self,
+        job: &JobRef,
+        setup: &PrepareSetup,
+    ) -> Result<PrepareState, PlatformError> {
+        let api = self.api::<K8sJob>(&job.namespace);
+        let Some(j) = api.get_opt(&setup.name).await.map_err(kerr)? else {
+            apply(&api, &setup.name, &prepare_job(job, setup, &self.images)).await?;
+            return Ok(PrepareState::Running(format!(
+                "preparing {} with the Job {}",
+                setup.scene, setup.name
+            )));
+        };
+        let status = j.status.unwrap_or_default();
+        if status.succeeded.unwrap_or(0) > 0 {
+            return Ok(PrepareState::Succeeded);
+        }
+        let failed = status
+            .conditions
+            .unwrap_or_default()
+            .into_iter()
+            .find(|c| c.type_ == "Failed" && c.status == "True");
+        if let Some(c) = failed {
+            let last = self.prepare_pod_message(job, &setup.name).await;
+            return Ok(PrepareState::Failed(format!(
+                "the prepare Job {} failed ({}{}){}",
+                setup.name,
+                c.reason.unwrap_or_default(),
+                c.message.map(|m| format!(": {m}")).unwrap_or_default(),
+                last.map(|m| format!("; its pod said: {m}"))
+                    .unwrap_or_default(),
+            )));
+        }
+        let since = status
+            .start_time
+            .map(|t| format!(" since {}", t.0))
+            .unwrap_or_default();
+        Ok(PrepareState::Running(format!(
+            "preparing {} with the Job {} ({} pod(s) running{since}, {} failed)",
+            setup.scene,
+            setup.name,
+            status.active.unwrap_or(0),
+            status.failed.unwrap_or(0)
+        )))
+    }
+
     async fn write_output(
         &self,
         job: &JobRef,
@@ -707,6 +864,10 @@ impl Platform for Kube {
             .await
             .map_err(kerr)?;
         self.api::<NetworkPolicy>(ns)
+            .delete_collection(&dp, &lp)
+            .await
+            .map_err(kerr)?;
+        self.api::<K8sJob>(ns)
             .delete_collection(&dp, &lp)
             .await
             .map_err(kerr)?;

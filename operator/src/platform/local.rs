@@ -362,6 +362,15 @@ impl Platform for LocalPlatform {
         super::blobs::read_manifest(scene, Box::new(rayfarm_store::open_store)).await
     }
 
+    async fn scene_inputs(
+        &self,
+        _job: &JobRef,
+        scene: &str,
+        _secret: Option<&str>,
+    ) -> Result<Vec<rayfarm_store::Listed>, PlatformError> {
+        super::blobs::scene_inputs(scene, Box::new(rayfarm_store::open_store)).await
+    }
+
     async fn write_output(
         &self,
         _job: &JobRef,

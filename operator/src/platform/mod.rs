@@ -35,6 +35,9 @@ pub enum PlatformError {
     /// The orchestrator could not start.
     #[error("orchestrator: {0}")]
     Orchestrator(#[from] rayfarm_orchestrator::OrchestratorError),
+    /// The platform cannot do what the job asks.
+    #[error("{0}")]
+    Unsupported(String),
 }
 
 /// The identity of a job on its platform.
@@ -94,6 +97,38 @@ pub struct WorkerSetup {
     pub storage_secret: Option<String>,
 }
 
+/// A prepare Job: `rayfarm prepare SCENE --out OUT --treelet-bytes N` in the CLI image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PrepareSetup {
+    /// The Job's name (it names the inputs' hash: a changed scene is a new Job).
+    pub name: String,
+    /// The `.pbrt` scene file's URL.
+    pub scene: String,
+    /// Where the prepared scene goes.
+    pub out: String,
+    /// The treelet budget in bytes.
+    pub treelet_bytes: u64,
+    /// The image with the `rayfarm` command.
+    pub image: String,
+    /// CPU of the Job's pod.
+    pub cpu: Option<String>,
+    /// Memory of the Job's pod.
+    pub memory: Option<String>,
+    /// Storage credentials Secret.
+    pub storage_secret: Option<String>,
+}
+
+/// Where a prepare Job stands.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PrepareState {
+    /// Created or running; what it is doing, for the status.
+    Running(String),
+    /// Done: the prepared scene is where [`PrepareSetup::out`] says.
+    Succeeded,
+    /// Failed for good; why (its pod's last words).
+    Failed(String),
+}
+
 /// The place a job runs.
 #[tonic::async_trait]
 pub trait Platform: Send + Sync + 'static {
@@ -125,6 +160,25 @@ pub trait Platform: Send + Sync + 'static {
         scene: &str,
         secret: Option<&str>,
     ) -> Result<(String, Vec<u8>), PlatformError>;
+    /// Every object beside the scene file `scene` (`s3://bucket/dir/scene.pbrt`: all of
+    /// `s3://bucket/dir/`), whose names, sizes and ETags name its prepared form.
+    async fn scene_inputs(
+        &self,
+        job: &JobRef,
+        scene: &str,
+        secret: Option<&str>,
+    ) -> Result<Vec<rayfarm_store::Listed>, PlatformError>;
+    /// Run the prepare Job `setup` (create it the first time) and say where it stands.
+    async fn prepare_scene(
+        &self,
+        job: &JobRef,
+        setup: &PrepareSetup,
+    ) -> Result<PrepareState, PlatformError> {
+        let _ = (job, setup);
+        Err(PlatformError::Unsupported(
+            "this platform cannot prepare a .pbrt scene: run `rayfarm prepare` and give spec.scene the prepared scene".into(),
+        ))
+    }
     /// Write the output files under `output`; returns the EXR's URL. The files are
     /// shared, not copied: an 8K EXR is ~0.4 GB, kept until it is written.
     async fn write_output(
