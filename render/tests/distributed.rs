@@ -86,6 +86,21 @@ fn check_run(out: &DistOutput, m: &Manifest) {
             })
             .collect();
         assert_eq!(w.treelets, want, "worker {} hosting {:?}", w.id, w.services);
+        // What the worker holds once loaded is within what the allocation packed it by
+        // (else a set judged to fit a budget would be refused once loaded).
+        let hosted: Vec<Service> = w
+            .services
+            .iter()
+            .filter_map(|s| Service::parse(s))
+            .collect();
+        let counted = rayfarm_render::distributed::memory::services_bytes(m, &hosted);
+        assert!(
+            w.resident_bytes <= counted,
+            "worker {} holds {} bytes, more than the {counted} its allocation counted for {:?}",
+            w.id,
+            w.resident_bytes,
+            w.services
+        );
         let total: u64 = m.treelets.iter().map(|t| t.bytes).sum();
         if m.treelets.len() > 2 && want.len() == 1 {
             assert!(

@@ -13,6 +13,17 @@ use std::collections::BTreeSet;
 /// whole process, so the scene data must fit in the budget less this.
 pub const RESERVE_BYTES: u64 = 128 << 20;
 
+/// Bytes a loaded treelet holds beyond its blob for each of its triangles: its prim
+/// table's `(prim, mesh, triangle)` entry is 12 bytes where the blob stores the prim's 4.
+pub const RESIDENT_BYTES_PER_TRIANGLE: u64 = 8;
+
+/// What treelet `t` holds once a worker has loaded it (its blob's bytes and the tables
+/// it builds), as the worker counts it after loading: the allocation packs by this, so
+/// that a set it judged to fit is not refused once loaded.
+pub fn resident_bytes(t: &crate::prepared::spec::TreeletSpec) -> u64 {
+    t.bytes + RESIDENT_BYTES_PER_TRIANGLE * t.triangles
+}
+
 /// Bytes per film pixel on an Accum worker (the film's sums and the sample count).
 const FILM_PIXEL_BYTES: u64 = crate::fits::ACCUM_PIXEL_BYTES;
 
@@ -27,7 +38,7 @@ pub fn services_bytes(m: &Manifest, services: &[Service]) -> u64 {
     for s in services {
         match *s {
             Service::Trace(t) => {
-                bytes += m.treelets.get(t as usize).map_or(0, |t| t.bytes);
+                bytes += m.treelets.get(t as usize).map_or(0, resident_bytes);
                 shades = true;
             }
             Service::Shade => {
