@@ -73,9 +73,22 @@ pub fn prepare_mem(
     rayfarm_render::prepared::Manifest,
     std::collections::HashMap<String, Vec<u8>>,
 ) {
+    prepare_world_mem(scene, &scene.world, bytes)
+}
+
+/// Prepare `scene` with its geometry from `world` into memory: the manifest and the blobs.
+fn prepare_world_mem(
+    scene: &Scene,
+    world: &dyn rayfarm_render::prepared::WorldSource,
+    bytes: u64,
+) -> (
+    rayfarm_render::prepared::Manifest,
+    std::collections::HashMap<String, Vec<u8>>,
+) {
     let mut blobs = std::collections::HashMap::new();
-    let m = rayfarm_render::prepared::prepare(
+    let m = rayfarm_render::prepared::prepare_world(
         scene,
+        world,
         "test.pbrt",
         &rayfarm_render::prepared::PrepareOptions {
             treelet_bytes: bytes,
@@ -99,7 +112,7 @@ pub fn prepare_streamed(
     rayfarm_render::prepared::Manifest,
     std::collections::HashMap<String, Vec<u8>>,
 ) {
-    use rayfarm_render::prepared::{PrepareOptions, SpillWriter, prepare_world};
+    use rayfarm_render::prepared::SpillWriter;
     let mut diag = Diagnostics::default();
     let mut spill = SpillWriter::new(&std::env::temp_dir()).unwrap_or_else(|e| panic!("{e}"));
     let (scene, placed, _) = rayfarm_render::builder::build_scene_streamed(
@@ -115,21 +128,7 @@ pub fn prepare_streamed(
         "the BLASes went to the spill"
     );
     let world = spill.finish(placed).unwrap_or_else(|e| panic!("{e}"));
-    let mut blobs = std::collections::HashMap::new();
-    let m = prepare_world(
-        &scene,
-        &world,
-        "test.pbrt",
-        &PrepareOptions {
-            treelet_bytes: bytes,
-        },
-        &mut |name, data| {
-            blobs.insert(name.to_string(), data.to_vec());
-            Ok(())
-        },
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
-    (m, blobs)
+    prepare_world_mem(&scene, &world, bytes)
 }
 
 /// Parse inline scene text.

@@ -435,6 +435,30 @@ pub fn workers_name(job: &JobRef) -> String {
     format!("{}-workers", job.name)
 }
 
+/// A container's resources: the same requests and limits of CPU and memory, when given.
+fn pod_resources(cpu: &Option<String>, memory: &Option<String>) -> Value {
+    let mut q = serde_json::Map::new();
+    if let Some(c) = cpu {
+        q.insert("cpu".into(), json!(c));
+    }
+    if let Some(m) = memory {
+        q.insert("memory".into(), json!(m));
+    }
+    if q.is_empty() {
+        json!({})
+    } else {
+        json!({ "requests": q.clone(), "limits": q })
+    }
+}
+
+/// A container's `envFrom` of the storage Secret (the S3 settings), if any.
+fn secret_env(secret: &Option<String>) -> Value {
+    match secret {
+        Some(s) => json!([{ "secretRef": { "name": s } }]),
+        None => json!([]),
+    }
+}
+
 /// The Deployment of the job's workers: identical pods, no service of their own (the
 /// orchestrator assigns services, see [`Pool`]).
 pub fn worker_deployment(
@@ -445,17 +469,7 @@ pub fn worker_deployment(
 ) -> Value {
     let name = workers_name(job);
     let l = labels(job, "worker");
-    let mut resources = json!({});
-    let mut q = serde_json::Map::new();
-    if let Some(c) = &setup.cpu {
-        q.insert("cpu".into(), json!(c));
-    }
-    if let Some(m) = &setup.memory {
-        q.insert("memory".into(), json!(m));
-    }
-    if !q.is_empty() {
-        resources = json!({ "requests": q.clone(), "limits": q });
-    }
+    let resources = pod_resources(&setup.cpu, &setup.memory);
     let mut env = vec![
         json!({ "name": "RAYFARM_ORCHESTRATOR", "value": setup.orchestrator_url }),
         json!({ "name": "RAYFARM_TOKEN", "valueFrom": { "secretKeyRef": { "name": setup.token, "key": "token" } } }),
@@ -466,10 +480,7 @@ pub fn worker_deployment(
     if let Some(m) = &setup.memory {
         env.push(json!({ "name": "RAYFARM_WORKER_MEMORY_QUANTITY", "value": m }));
     }
-    let env_from = match &setup.storage_secret {
-        Some(s) => json!([{ "secretRef": { "name": s } }]),
-        None => json!([]),
-    };
+    let env_from = secret_env(&setup.storage_secret);
     let mut d = json!({
         "apiVersion": "apps/v1",
         "kind": "Deployment",
@@ -507,22 +518,8 @@ pub fn worker_deployment(
 /// its last log lines kept as the termination message for the RenderJob's status.
 pub fn prepare_job(job: &JobRef, setup: &PrepareSetup, images: &ImagePolicy) -> Value {
     let l = labels(job, "prepare");
-    let mut q = serde_json::Map::new();
-    if let Some(c) = &setup.cpu {
-        q.insert("cpu".into(), json!(c));
-    }
-    if let Some(m) = &setup.memory {
-        q.insert("memory".into(), json!(m));
-    }
-    let resources = if q.is_empty() {
-        json!({})
-    } else {
-        json!({ "requests": q.clone(), "limits": q })
-    };
-    let env_from = match &setup.storage_secret {
-        Some(s) => json!([{ "secretRef": { "name": s } }]),
-        None => json!([]),
-    };
+    let resources = pod_resources(&setup.cpu, &setup.memory);
+    let env_from = secret_env(&setup.storage_secret);
     let mut j = json!({
         "apiVersion": "batch/v1",
         "kind": "Job",
@@ -601,6 +598,16 @@ fn secret_lookup(s: &Secret) -> impl Fn(&str) -> Option<String> + '_ {
 }
 
 impl Kube {
+    /// Opens stores with the S3 settings of `secret` in `ns`.
+    async fn opener(
+        &self,
+        ns: &str,
+        secret: Option<&str>,
+    ) -> Result<Box<super::blobs::Opener>, PlatformError> {
+        let cfg = self.s3_config(ns, secret).await?;
+        Ok(Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)))
+    }
+
     async fn s3_config(
         &self,
         ns: &str,
@@ -758,12 +765,8 @@ impl Platform for Kube {
         scene: &str,
         secret: Option<&str>,
     ) -> Result<(String, Vec<u8>), PlatformError> {
-        let cfg = self.s3_config(&job.namespace, secret).await?;
-        super::blobs::read_manifest(
-            scene,
-            Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)),
-        )
-        .await
+        let open = self.opener(&job.namespace, secret).await?;
+        super::blobs::read_manifest(scene, open).await
     }
 
     async fn scene_inputs(
@@ -772,12 +775,8 @@ impl Platform for Kube {
         scene: &str,
         secret: Option<&str>,
     ) -> Result<Vec<rayfarm_store::Listed>, PlatformError> {
-        let cfg = self.s3_config(&job.namespace, secret).await?;
-        super::blobs::scene_inputs(
-            scene,
-            Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)),
-        )
-        .await
+        let open = self.opener(&job.namespace, secret).await?;
+        super::blobs::scene_inputs(scene, open).await
     }
 
     async fn prepare_scene(
@@ -833,13 +832,8 @@ impl Platform for Kube {
         secret: Option<&str>,
         files: Arc<OutputFiles>,
     ) -> Result<String, PlatformError> {
-        let cfg = self.s3_config(&job.namespace, secret).await?;
-        super::blobs::write_output(
-            output,
-            files,
-            Box::new(move |u| rayfarm_store::open_store_with(u, &cfg)),
-        )
-        .await
+        let open = self.opener(&job.namespace, secret).await?;
+        super::blobs::write_output(output, files, open).await
     }
 
     fn pool_missing(&self, job: &JobRef, pool: &Pool) -> bool {

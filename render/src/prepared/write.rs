@@ -910,7 +910,6 @@ fn manifest(
         ..
     } = *attempt;
     let UsedBlases {
-        blas_ids,
         new_id,
         blases,
         trees,
@@ -939,7 +938,7 @@ fn manifest(
         partition_specs,
         tiles,
     } = written;
-    let crossings = expected_crossings(world, blases, blas_ids, trees, treelets, blas_root_treelet);
+    let crossings = expected_crossings(world, blases, new_id, trees, treelets, blas_root_treelet);
     let blas_specs = blases
         .iter()
         .enumerate()
@@ -1366,7 +1365,7 @@ pub(crate) fn material_images(
 fn expected_crossings(
     world: &dyn WorldSource,
     blases: &[BlasFigures],
-    blas_ids: &[u32],
+    new_id: &HashMap<u32, u32>,
     trees: &[GroupTree],
     treelets: &[Vec<Piece>],
     roots: &[u32],
@@ -1379,9 +1378,10 @@ fn expected_crossings(
         2.0 * (d.x * d.y + d.y * d.z + d.z * d.x) as f64
     };
     let world_area = area(&world.bounds()).max(1e-30);
-    let mut enter = vec![0.0f64; blas_ids.len()];
+    let mut enter = vec![0.0f64; blases.len()];
     for inst in world.instances() {
-        if let Some(b) = blas_ids.iter().position(|&x| x == inst.blas) {
+        if let Some(&b) = new_id.get(&inst.blas) {
+            let b = b as usize;
             let ib = blases[b].bounds.transformed(&inst.world_from_object);
             enter[b] += area(&ib) / world_area;
         }
