@@ -1,28 +1,37 @@
 //! `--worker-memory` as users pass it: the embedded renderer packs treelets within the
-//! budget and renders the single-process image; budgets that cannot work are refused
-//! with the reason; the single-process renderer rejects the flag.
+//! budget and renders the single-process image; workers whose budgets add up to less
+//! than the scene page their treelets and still render it; budgets that cannot work
+//! are refused with the reason; the single-process renderer rejects the flag.
 
 mod common;
 
 use common::{assert_same_image, gallery, json, ok, rayfarm, tmpdir};
 use std::path::PathBuf;
 
+/// The render settings of these tests (small and quick).
+const BASE: [&str; 7] = [
+    "--spp",
+    "2",
+    "--resolution",
+    "40x24",
+    "--max-depth",
+    "4",
+    "--quiet",
+];
+
+/// The single-process render of `scene` into `d/single.exr`, the reference.
+fn render_single(scene: &str, d: &std::path::Path) {
+    let mut single = vec!["render", scene, "-o", "single.exr"];
+    single.extend(BASE);
+    ok(&single, d);
+}
+
 #[test]
 fn embedded_workers_stay_within_their_memory_and_render_the_same_image() {
     let d = tmpdir("memory");
     let scene = gallery();
-    let base = [
-        "--spp",
-        "2",
-        "--resolution",
-        "40x24",
-        "--max-depth",
-        "4",
-        "--quiet",
-    ];
-    let mut single = vec!["render", scene.as_str(), "-o", "single.exr"];
-    single.extend(base);
-    ok(&single, &d);
+    let base = BASE;
+    render_single(&scene, &d);
     // 132 MiB: the 128 MiB reserve leaves 4 MiB of scene data per worker (the scene is
     // about 11 MB), so its 512 KiB treelets are spread over the workers.
     let mut dist = vec![
@@ -74,6 +83,50 @@ fn embedded_workers_stay_within_their_memory_and_render_the_same_image() {
     let out = rayfarm(&["render", scene.as_str(), "--worker-memory", "1GiB"], &d);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--worker-memory"));
+}
+
+#[test]
+fn workers_too_small_for_the_scene_page_their_treelets_and_render_the_same_image() {
+    let d = tmpdir("paging");
+    let scene = gallery();
+    let base = BASE;
+    render_single(&scene, &d);
+    // Two workers of 132 MiB leave 2 × 4 MiB of scene data for a scene of about 11 MB.
+    let args = [
+        "render",
+        scene.as_str(),
+        "-o",
+        "paged.exr",
+        "--workers",
+        "2",
+        "--treelet-bytes",
+        "512KiB",
+        "--worker-memory",
+        "132MiB",
+        "--stats",
+        "s.json",
+    ];
+    let mut paged = args.to_vec();
+    paged.extend(base);
+    ok(&paged, &d);
+    assert_same_image(&d.join("single.exr"), &d.join("paged.exr"));
+    let s = json(&d.join("s.json"));
+    let workers = s["render"]["workers"].as_array().unwrap();
+    assert_eq!(workers.len(), 2);
+    let mut paged_in = 0;
+    for w in workers {
+        let r = w["resident_bytes"].as_u64().unwrap();
+        assert!(r <= 4 << 20, "worker {} held {r} bytes", w["id"]);
+        paged_in += w["stats"]["treelets_paged_in"].as_u64().unwrap();
+    }
+    assert!(paged_in > 0, "no treelet was paged: {workers:?}");
+    // Without --quiet the render says it paged.
+    let mut loud: Vec<&str> = args.to_vec();
+    loud.extend(&base[..base.len() - 1]);
+    let out = rayfarm(&loud, &d);
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("treelets loaded as rays needed them"), "{err}");
 }
 
 #[test]

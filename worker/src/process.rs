@@ -623,6 +623,8 @@ async fn process_batch(
     let mut error = None;
     let mut accum_new = Vec::new();
     let w = &mut p.worker;
+    let scene = &p.scene;
+    let fetch = |name: &str| scene.fetch(name);
     tokio::task::block_in_place(|| {
         for b in &batch {
             let bytes = if b.inline.is_empty() {
@@ -648,6 +650,17 @@ async fn process_batch(
                     error = Some(e.to_string());
                     break;
                 }
+            }
+        }
+        // A paging worker traces the rays its batch parked (one load per treelet they
+        // wait for, for the whole batch) before the batch is acknowledged.
+        if error.is_none() {
+            match w.serve_parked(&fetch, &mut |s| outs.push(s)) {
+                Ok(o) => {
+                    generated += o.paths_generated;
+                    finished += o.paths_finished;
+                }
+                Err(e) => error = Some(e.to_string()),
             }
         }
         w.flush(&mut |s| outs.push(s));
@@ -724,6 +737,10 @@ async fn process_batch(
         .bags
         .fetch_add(batch.len() as u64, Ordering::Relaxed);
     counters.rays.fetch_add(rays, Ordering::Relaxed);
+    // A paging worker's holdings change as it pages treelets in and out.
+    counters
+        .resident
+        .store(p.worker.resident_bytes, Ordering::Relaxed);
     counters.sent.fetch_add(sent, Ordering::Relaxed);
     counters.received.fetch_add(received, Ordering::Relaxed);
     Ok(())
@@ -744,7 +761,7 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
         id,
         services: p.services.iter().map(|s| s.to_string()).collect(),
         treelets: w.treelet_ids(),
-        resident_bytes: w.resident_bytes,
+        resident_bytes: w.peak_resident_bytes.max(w.resident_bytes),
         load_seconds: p.load_seconds,
         cpu_seconds: thread_cpu_seconds() - p.cpu0,
         stats: w.stats.clone(),

@@ -27,6 +27,16 @@ pub struct JobScene {
     pub index: Arc<SceneIndex>,
 }
 
+impl JobScene {
+    /// Fetch blob `name` of the scene from its store (loading a worker, paging a treelet).
+    pub fn fetch(&self, name: &str) -> Result<BlobBytes, BlobIoError> {
+        self.store
+            .get(name)
+            .map(|b| BlobBytes::Owned(Box::new(b)))
+            .map_err(BlobIoError::from)
+    }
+}
+
 /// Open the scene of `job` from `store_url`, refusing a manifest whose hash is not the
 /// job's (a worker pointed at the wrong scene must not render it).
 pub fn open_scene(store_url: &str, job: &Job) -> Result<JobScene> {
@@ -82,16 +92,10 @@ pub fn load_worker(
     kept: &Kept,
 ) -> Result<Worker> {
     let codec = Codec::parse(&job.codec).ok_or_else(|| anyhow!("job codec '{}'", job.codec))?;
-    let fetch = |name: &str| -> Result<BlobBytes, BlobIoError> {
-        scene
-            .store
-            .get(name)
-            .map(|b| BlobBytes::Owned(Box::new(b)))
-            .map_err(BlobIoError::from)
-    };
+    let fetch = |name: &str| scene.fetch(name);
     let m = &scene.manifest;
     let budget = (job.worker_memory > 0).then_some(job.worker_memory);
-    let load = || {
+    let load = |residency| {
         let bag_bytes = job.bag_bytes.max(1024) as usize;
         Worker::load(
             id,
@@ -99,6 +103,7 @@ pub fn load_worker(
             m,
             scene.index.clone(),
             (&fetch, kept),
+            residency,
             bag_bytes,
             codec,
         )

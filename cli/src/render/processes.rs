@@ -245,6 +245,11 @@ fn render(
             png_path.display()
         );
     }
+    if !args.quiet
+        && let Some(line) = run.paging_summary()
+    {
+        eprintln!("{line}");
+    }
     if let Some(path) = &args.stats {
         let stats = ProcessStats {
             scene: args.scene.clone(),

@@ -236,6 +236,11 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
             png_path.display()
         );
     }
+    if !args.quiet
+        && let Some(line) = r.paging_summary()
+    {
+        eprintln!("{line}");
+    }
     if r.bad_contributions > 0 {
         eprintln!(
             "warning: {} contributions were NaN or infinite and were discarded",

@@ -23,7 +23,7 @@ use rayfarm_render::distributed::allocate::{
 use rayfarm_render::distributed::job::{
     RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides, services_of,
 };
-use rayfarm_render::distributed::memory::{data_budget, load_peak_bytes};
+use rayfarm_render::distributed::memory::{data_budget, fit_bytes, needs_paging};
 use rayfarm_render::distributed::scheduler::{BagMeta, BagScheduler, JobStatus};
 use rayfarm_render::distributed::service::Service;
 use rayfarm_render::prepared::Manifest;

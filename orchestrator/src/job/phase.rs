@@ -26,8 +26,38 @@ impl State {
         } else {
             live.len() as u32
         };
+        // A pod started for its service hosts that one; workers given their services
+        // here may host several, heavy services replicated.
+        let sharing = if fixed {
+            Sharing::OnePerWorker
+        } else {
+            Sharing::Balanced
+        };
+        // Workers whose budgets cannot hold the treelets page them (load each when rays
+        // need it); the allocation then packs by what paging needs.
+        let paging = match self.plan.worker_memory {
+            Some(b) => {
+                let cost = &self.plan.cost;
+                match needs_paging(&self.plan.manifest, &services, n, cost, b, sharing) {
+                    Ok(p) => p,
+                    Err(e) => return self.fail(format!("allocation: {e}")),
+                }
+            }
+            None => false,
+        };
+        if paging {
+            self.event(format!(
+                "{} phase: {n} workers cannot hold the scene's treelets within their budgets; \
+                 they page them in as rays need them",
+                if kind == Kind::Profile {
+                    "profiling"
+                } else {
+                    "render"
+                }
+            ));
+        }
         let m = &self.plan.manifest;
-        let bytes = |ss: &[Service]| load_peak_bytes(m, ss);
+        let bytes = |ss: &[Service]| fit_bytes(m, ss, paging);
         let fit = self.plan.worker_memory.map(|b| Fit {
             bytes: &bytes,
             budget: data_budget(b),
@@ -35,13 +65,6 @@ impl State {
         let loads = match (kind, &self.profile) {
             (Kind::Render, Some((_, loads))) => loads.as_slice(),
             _ => &[],
-        };
-        // A pod started for its service hosts that one; workers given their services
-        // here may host several, heavy services replicated.
-        let sharing = if fixed {
-            Sharing::OnePerWorker
-        } else {
-            Sharing::Balanced
         };
         // Workers given their services here also hold the root treelet where the budget
         // allows, so that rays start where they are made.

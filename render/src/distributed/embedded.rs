@@ -10,7 +10,7 @@ use super::job::{
     ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides,
     services_of,
 };
-use super::memory::{data_budget, load_peak_bytes, load_within};
+use super::memory::{data_budget, fit_bytes, load_within, needs_paging};
 use super::queue::RayQueue;
 use super::scheduler::{BagMeta, BagScheduler, JobStatus};
 use super::service::Service;
@@ -97,22 +97,17 @@ pub fn render_embedded(
 ) -> Result<DistOutput, DistError> {
     let idx = Arc::new(SceneIndex::new(m)?);
     let services = services_of(m);
-    let bytes = |ss: &[Service]| load_peak_bytes(m, ss);
+    // Say now, before anything loads, if the budget cannot hold the scene, and whether
+    // the workers must page their treelets.
+    let paging = match opts.worker_memory {
+        Some(b) => needs_paging(m, &services, opts.workers, &opts.cost, b, Sharing::Balanced)?,
+        None => false,
+    };
+    let bytes = |ss: &[Service]| fit_bytes(m, ss, paging);
     let fit = opts.worker_memory.map(|b| Fit {
         bytes: &bytes,
         budget: data_budget(b),
     });
-    if let Some(f) = &fit {
-        // Say now, before anything loads, if the budget cannot hold the scene.
-        allocate_within(
-            &[],
-            &services,
-            opts.workers,
-            &opts.cost,
-            Some(f),
-            Sharing::Balanced,
-        )?;
-    }
     // The profiling workers' treelets, for the render phase's workers to take.
     let kept = Kept::default();
     let profile = if opts.profile {
@@ -351,7 +346,7 @@ fn run_job(
             id: w.id,
             services: w.services().iter().map(|s| s.to_string()).collect(),
             treelets: w.treelet_ids(),
-            resident_bytes: w.resident_bytes,
+            resident_bytes: w.peak_resident_bytes.max(w.resident_bytes),
             load_seconds: load,
             cpu_seconds: cpu,
             stats: w.stats.clone(),
@@ -375,9 +370,18 @@ fn worker_loop(
     shared: &Shared,
 ) -> Result<(Worker, f64, f64), DistError> {
     let t0 = Instant::now();
-    let load = || {
+    let load = |residency| {
         let from = (fetch, shared.kept);
-        Worker::load(id, services, m, idx, from, opts.bag_bytes, opts.codec)
+        Worker::load(
+            id,
+            services,
+            m,
+            idx,
+            from,
+            residency,
+            opts.bag_bytes,
+            opts.codec,
+        )
     };
     let mut w = match load_within(m, id, services, opts.worker_memory, load) {
         Ok(w) => w,
@@ -438,7 +442,15 @@ fn worker_loop(
             continue;
         };
         shared.acquire();
-        let r = w.process_bag(bag.id, &bytes, &mut |b| shared.submit(Some(id), b));
+        let mut submit = |b| shared.submit(Some(id), b);
+        let r = w
+            .process_bag(bag.id, &bytes, &mut submit)
+            .and_then(|mut o| {
+                let parked = w.serve_parked(fetch, &mut submit)?;
+                o.paths_generated += parked.paths_generated;
+                o.paths_finished += parked.paths_finished;
+                Ok(o)
+            });
         shared.release();
         let mut s = shared.sched.lock().map_err(|_| poisoned())?;
         match r {

@@ -24,7 +24,8 @@ pub struct WorkerReport {
     pub services: Vec<String>,
     /// Treelets held resident.
     pub treelets: Vec<u32>,
-    /// Bytes of geometry and images held.
+    /// Bytes of geometry and images held (the most at once: a paging worker's holdings
+    /// change).
     pub resident_bytes: u64,
     /// Seconds to load.
     pub load_seconds: f64,
@@ -88,7 +89,37 @@ pub struct RunStats {
     pub orchestrator: SchedulerStats,
 }
 
+/// Bytes in a GiB (for the summaries).
+const GIB: f64 = (1u64 << 30) as f64;
+
 impl RunStats {
+    /// A line on the treelets the workers paged, if any did (their budgets could not hold
+    /// the scene): how many were loaded as rays needed them, the blob bytes and seconds
+    /// that took, how many were dropped for room, and the most scene data a worker held.
+    pub fn paging_summary(&self) -> Option<String> {
+        let sum = |f: &dyn Fn(&WorkerStats) -> u64| -> u64 {
+            self.workers.iter().map(|w| f(&w.stats)).sum()
+        };
+        let paged_in = sum(&|s| s.treelets_paged_in);
+        if paged_in == 0 {
+            return None;
+        }
+        let seconds: f64 = self.workers.iter().map(|w| w.stats.page_in_seconds).sum();
+        let held = self
+            .workers
+            .iter()
+            .map(|w| w.resident_bytes)
+            .max()
+            .unwrap_or(0);
+        Some(format!(
+            "paging: {paged_in} treelets loaded as rays needed them ({:.2} GiB of blobs, \
+             {seconds:.1} s), {} dropped for room; the most a worker held: {:.2} GiB",
+            sum(&|s| s.page_in_bytes) as f64 / GIB,
+            sum(&|s| s.treelets_paged_out),
+            held as f64 / GIB
+        ))
+    }
+
     /// Sum the workers' accounts of a run of `m` that took `seconds`.
     pub fn from_reports(
         m: &Manifest,

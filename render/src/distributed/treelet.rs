@@ -287,6 +287,14 @@ impl Resident {
         self.treelets.get(t as usize).and_then(|t| t.as_deref())
     }
 
+    /// Hold treelet `lt` (in its slot, replacing any there).
+    pub fn put(&mut self, lt: std::sync::Arc<LocalTreelet>) {
+        if let Some(slot) = self.treelets.get_mut(lt.id as usize) {
+            *slot = Some(lt);
+            self.index();
+        }
+    }
+
     /// Give up treelet `t`.
     pub fn take(&mut self, t: u32) -> Option<std::sync::Arc<LocalTreelet>> {
         let lt = self.treelets.get_mut(t as usize).and_then(Option::take);

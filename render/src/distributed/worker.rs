@@ -12,6 +12,7 @@ use super::shading::ShadingData;
 use super::treelet::{LocalTreelet, Next, Resident, SceneIndex, Scratch, advance, begin};
 
 mod load;
+mod paging;
 pub use load::Kept;
 
 use crate::camera::Ray;
@@ -89,6 +90,18 @@ pub struct WorkerStats {
     pub ray_bytes_kind: [u64; 3],
     /// Seconds spent compressing.
     pub compress_seconds: f64,
+    /// Paged treelets loaded when rays needed them (a worker short of memory).
+    #[serde(default)]
+    pub treelets_paged_in: u64,
+    /// Paged treelets dropped to make room for another.
+    #[serde(default)]
+    pub treelets_paged_out: u64,
+    /// Blob bytes of the treelets paged in.
+    #[serde(default)]
+    pub page_in_bytes: u64,
+    /// Seconds spent paging treelets in (fetching and building them).
+    #[serde(default)]
+    pub page_in_seconds: f64,
     /// Per service hosted.
     pub work: BTreeMap<String, ServiceWork>,
 }
@@ -149,6 +162,10 @@ pub struct Worker {
     outcome: BagOutcome,
     /// Bytes of geometry and images held.
     pub resident_bytes: u64,
+    /// The most bytes of geometry and images held at once (paging changes what is held).
+    pub peak_resident_bytes: u64,
+    /// Paged treelets, when the worker's budget cannot hold them all.
+    pager: Option<paging::Pager>,
     /// Statistics.
     pub stats: WorkerStats,
 }
@@ -231,7 +248,9 @@ impl Worker {
     }
 
     /// Open, check and process a bag, handing sealed outgoing bags to `out`. A bag that
-    /// fails its checks is rejected before any of its records is used.
+    /// fails its checks is rejected before any of its records is used. A paging worker
+    /// parks the rays that need treelets it has not loaded: [`Worker::serve_parked`]
+    /// must run before the bag is acknowledged.
     pub fn process_bag(
         &mut self,
         id: u64,
@@ -269,7 +288,13 @@ impl Worker {
         let t0 = thread_cpu_seconds();
         self.stack.extend(records.into_iter().rev());
         while let Some(r) = self.stack.pop() {
-            self.handle(r, out)?;
+            if let Err(e) = self.handle(r, out) {
+                self.stack.clear();
+                if let Some(p) = self.pager.as_mut() {
+                    p.discard_parked();
+                }
+                return Err(e);
+            }
         }
         if self.misrouted > 0 {
             return Err(DistError::Record(format!(
@@ -323,6 +348,26 @@ impl Worker {
                 self.seal(i, out);
             }
         }
+    }
+
+    /// Trace the rays parked for treelets a paging worker had not loaded (none on a worker
+    /// that does not page): each treelet they wait for is loaded once with `fetch`, the
+    /// most awaited first. Run it after a bag, or after a batch of bags (fewer loads:
+    /// the rays of the whole batch share them), and before acknowledging them; the
+    /// outcome counts the paths the parked rays generated and finished.
+    pub fn serve_parked(
+        &mut self,
+        fetch: &super::Fetch<'_>,
+        out: &mut dyn FnMut(SealedBag),
+    ) -> Result<BagOutcome, DistError> {
+        self.outcome = BagOutcome::default();
+        if let Err(e) = self.serve_parked_rays(fetch, out) {
+            if let Some(p) = self.pager.as_mut() {
+                p.discard_parked();
+            }
+            return Err(e);
+        }
+        Ok(self.outcome)
     }
 
     /// Whether partial bags are waiting to be sealed.
@@ -543,8 +588,17 @@ impl Worker {
                     }
                 };
                 if self.local(at).is_none() {
+                    if self.paged_out(at) {
+                        if let Some(p) = self.pager.as_mut() {
+                            p.park(at, ray);
+                        }
+                        return Ok(());
+                    }
                     self.emit(Service::Trace(at), Record::Ray(ray), out);
                     return Ok(());
+                }
+                if let Some(p) = self.pager.as_mut() {
+                    p.touch(at);
                 }
                 if ray.done {
                     return self.shade_hit(at, ray, out);

@@ -1,8 +1,10 @@
 //! Loading a worker: the treelets of its trace services, the images its materials and
 //! the lights read, shading data and the film.
 
+use super::paging::{Pager, alphas_of};
 use super::{BagOutcome, Worker, WorkerStats};
 use crate::distributed::bag::Codec;
+use crate::distributed::memory::{Residency, alpha_images, pageable};
 use crate::distributed::service::Service;
 use crate::distributed::shading::{ShadingData, light_images};
 use crate::distributed::treelet::{LocalTreelet, Resident, SceneIndex, Scratch};
@@ -65,13 +67,17 @@ impl Kept {
 impl Worker {
     /// Load what `services` need: their treelets (taken from `kept` where an earlier
     /// phase left them, else fetched), the images their materials read (and the
-    /// lights'), the film for Accum.
+    /// lights'), the film for Accum. With [`Residency::Paged`] the pageable treelets are
+    /// not fetched: each is loaded when a ray first needs it (those `kept` hands over are
+    /// taken while they fit).
+    #[allow(clippy::too_many_arguments)]
     pub fn load(
         id: u32,
         services: &[Service],
         m: &Manifest,
         idx: Arc<SceneIndex>,
         (fetch, kept): (&Fetch<'_>, &Kept),
+        residency: Residency,
         bag_bytes: usize,
         codec: Codec,
     ) -> Result<Worker, DistError> {
@@ -91,12 +97,18 @@ impl Worker {
         let mut copied: Vec<(String, Vec<ImageRec>, Vec<f32>)> = Vec::new();
         let mut plain: BTreeMap<u32, String> = BTreeMap::new();
         let mut kept_treelets = 0;
+        let paging = matches!(residency, Residency::Paged { .. });
+        let mut paged: Vec<u32> = Vec::new();
         for s in &services {
             if let Service::Trace(t) = *s {
                 let spec = m
                     .treelets
                     .get(t as usize)
                     .ok_or_else(|| DistError::Manifest(format!("no treelet {t}")))?;
+                if paging && pageable(m, t) {
+                    paged.push(t);
+                    continue;
+                }
                 if let Some(lt) = kept.take(&spec.blob).filter(|lt| lt.id == t) {
                     plain.insert(t, spec.blob.clone());
                     kept_treelets += 1;
@@ -116,16 +128,7 @@ impl Worker {
                     )));
                 }
                 // Alpha masks are evaluated during traversal: their images must be here.
-                let mut alphas: BTreeSet<u32> = BTreeSet::new();
-                for (pi, r) in v.parts().iter().enumerate() {
-                    let a = v
-                        .frags(r)
-                        .iter()
-                        .map(|f| f.alpha)
-                        .chain(v.patches(r).iter().map(|p| p.alpha))
-                        .chain(v.quadrics(pi).iter().map(|q| q.alpha));
-                    alphas.extend(a.filter(|&a| a != u32::MAX));
-                }
+                let alphas = alphas_of(&v);
                 for &a in &alphas {
                     tex_images(
                         tables.float_textures,
@@ -163,6 +166,10 @@ impl Worker {
             for i in light_images(m) {
                 wanted.insert(i);
             }
+        }
+        if paging && shades {
+            // The paged treelets' alpha masks are not known before they load.
+            wanted.extend(alpha_images(m));
         }
         for (i, img) in m.images.iter().enumerate() {
             if services.contains(&Service::Shade)
@@ -234,6 +241,28 @@ impl Worker {
             let id = t.id as usize;
             treelets[id] = Some(t);
         }
+        let pager = match residency {
+            Residency::Paged { room, budget } => {
+                let room = room.saturating_sub(resident_bytes);
+                let mut p = Pager::new(m, paged, images.clone(), room, budget);
+                // Treelets an earlier phase left resident start the cache while they fit.
+                for &t in p.paged().to_vec().iter() {
+                    let Some(spec) = m.treelets.get(t as usize) else {
+                        continue;
+                    };
+                    if let Some(lt) = kept.take(&spec.blob).filter(|lt| lt.id == t)
+                        && p.admit(t, lt.bytes)
+                    {
+                        plain.insert(t, spec.blob.clone());
+                        kept_treelets += 1;
+                        resident_bytes += lt.bytes;
+                        treelets[t as usize] = Some(lt);
+                    }
+                }
+                Some(p)
+            }
+            Residency::AllLoaded => None,
+        };
         let film = services
             .contains(&Service::Accum)
             .then(|| PixelBuffer::new(m.film.bounds.size()));
@@ -272,6 +301,8 @@ impl Worker {
             spares: Default::default(),
             outcome: BagOutcome::default(),
             resident_bytes,
+            peak_resident_bytes: resident_bytes,
+            pager,
             stats: WorkerStats::default(),
         })
     }
