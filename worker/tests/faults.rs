@@ -1,6 +1,7 @@
 //! Fault tolerance with real processes: workers SIGKILLed at random points (with and
 //! without replacements) and a SIGTERMed worker that drains; the image stays the
-//! undisturbed one and every sample is counted once.
+//! undisturbed one and every sample is counted once, also when the killed worker was
+//! paging its treelets.
 
 mod common;
 use common::*;
@@ -150,5 +151,39 @@ fn a_sigtermed_worker_drains_and_the_job_continues() {
         "{:?}",
         out.workers
     );
+    std::fs::remove_dir_all(&p.dir).ok();
+}
+
+#[test]
+fn a_paging_worker_killed_mid_render_is_replaced_and_the_image_is_kept() {
+    use rayfarm_render::distributed::job::services_of;
+    use rayfarm_render::distributed::memory::{RESERVE_BYTES, paged_peak_bytes, services_bytes};
+    let p = gallery_cut((128, 80), 16, true, 256 << 10);
+    let m = &p.manifest;
+    let services = services_of(m);
+    // As in tests/memory.rs: two such budgets cannot hold the scene, so workers page.
+    let whole = services_bytes(m, &services);
+    let budget = RESERVE_BYTES + paged_peak_bytes(m, &services) + whole / 8;
+    let mut opts = options(2, 1);
+    opts.worker_memory = Some(budget);
+    opts.replace_dead = true;
+    let c = cluster(&p, opts.clone());
+    // Rays parked for treelets not loaded are traced before their batch is acknowledged:
+    // a worker killed with rays parked loses nothing the replayed bags do not carry.
+    let sent = disturb(&c, &points(1), libc::SIGKILL);
+    assert_eq!(sent, 1);
+    let out = finish(c, &opts);
+    let r = &out.result;
+    assert_close(&r.image, &p.single);
+    assert_counts(&r.sample_counts, 16);
+    assert!(r.render.deaths >= 1, "{} deaths", r.render.deaths);
+    let paged: u64 = r
+        .render
+        .run
+        .workers
+        .iter()
+        .map(|w| w.stats.treelets_paged_in)
+        .sum();
+    assert!(paged > 0, "the workers did not page");
     std::fs::remove_dir_all(&p.dir).ok();
 }
