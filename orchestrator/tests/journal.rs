@@ -49,6 +49,7 @@ async fn a_journal_is_read_back_as_written_and_fenced_by_the_next_epoch() {
             paths_generated: 256,
             paths_finished: 100,
             error: String::new(),
+            cold_treelets: vec![3, 5],
         }),
         Record::Ack(AckRequest {
             worker_id: 16385,

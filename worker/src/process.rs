@@ -687,6 +687,7 @@ async fn process_batch(
             paths_generated: generated,
             paths_finished: finished,
             error: String::new(),
+            cold_treelets: p.worker.cold_treelets(),
         }),
     )
     .await?;

@@ -55,6 +55,9 @@ impl State {
                 return true;
             }
         }
+        // A paging worker's cold treelets wait until it is out of other work.
+        let cold = r.cold_treelets.iter().map(|&t| Service::Trace(t)).collect();
+        let _ = p.orch.set_cold(core, cold);
         for &b in &r.bags {
             let _ = p.orch.ack(core, b);
             match p.metas.get(&b) {
@@ -79,6 +82,7 @@ impl State {
                 paths_generated: r.paths_generated,
                 paths_finished: r.paths_finished,
                 error: String::new(),
+                cold_treelets: Vec::new(),
             })));
             p.since_snapshot += 1;
         }

@@ -457,6 +457,11 @@ fn worker_loop(
             Ok(out) => {
                 s.orch.paths_generated(out.paths_generated);
                 s.orch.paths_finished(out.paths_finished);
+                let cold = w.cold_treelets();
+                if !cold.is_empty() || w.pages() {
+                    s.orch
+                        .set_cold(id, cold.into_iter().map(Service::Trace).collect())?;
+                }
                 s.orch.ack(id, bag.id)?;
             }
             Err(e) => {

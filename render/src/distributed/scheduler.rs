@@ -4,6 +4,12 @@
 //! small and every call is cheap: per-service FIFO queues feed bounded per-worker inboxes,
 //! and each bag goes to the least-loaded worker hosting its service. Completion is decided
 //! exactly (no timeouts): everything drained, every worker idle, and path counts balanced.
+//!
+//! A worker that pages its treelets reports which of its services it does not hold loaded
+//! ([`BagScheduler::set_cold`]). Their bags wait while it has others to do, and go to it
+//! together, one service at a time, when it runs out of work: each load then serves a
+//! whole queue, where handing bags over in arrival order would load a treelet for almost
+//! every bag.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet, VecDeque};
 
@@ -166,6 +172,8 @@ struct Worker {
     in_hand: HashMap<BagId, (u64, BagMeta)>,
     load_bytes: u64,
     idle: bool,
+    /// Services it hosts but does not hold loaded now (a paging worker), as it last said.
+    cold: BTreeSet<Service>,
 }
 
 impl Worker {
@@ -232,6 +240,7 @@ impl BagScheduler {
                 in_hand: HashMap::new(),
                 load_bytes: 0,
                 idle: false,
+                cold: BTreeSet::new(),
             },
         );
         self.worker_stats.entry(id).or_default();
@@ -438,6 +447,15 @@ impl BagScheduler {
                     .any(|s| self.queues.get(s).is_some_and(|q| !q.is_empty())))
     }
 
+    /// Record which of its services worker `w` does not hold loaded now (it pages its
+    /// treelets; empty: it holds them all). Their bags go to it only when it is out of
+    /// work, one service's at a time. Unknown ids are an error.
+    pub fn set_cold(&mut self, w: WorkerId, cold: BTreeSet<Service>) -> Result<(), SchedulerError> {
+        self.worker_mut(w)?.cold = cold;
+        self.assign();
+        Ok(())
+    }
+
     /// Bags waiting in `s`'s queue, not yet assigned to any worker (backlog monitoring).
     pub fn queued(&self, s: Service) -> usize {
         self.queues.get(&s).map_or(0, VecDeque::len)
@@ -492,8 +510,9 @@ impl BagScheduler {
     }
 
     /// Moves queued bags into inboxes: per service in order, the front bag goes to the
-    /// least-loaded host with inbox room (bytes, then bag count, then id). Costs one scan
-    /// of the hosts per assigned bag plus one per non-empty queue.
+    /// least-loaded host with inbox room (bytes, then bag count, then id) that holds the
+    /// service loaded. Then a worker out of work (nothing in its inbox or in hand) gets
+    /// the bags of its cold service ([`BagScheduler::set_cold`]) with the longest queue. Costs one scan of the hosts per assigned bag plus one per non-empty queue.
     fn assign(&mut self) {
         let Self {
             queues,
@@ -513,7 +532,7 @@ impl BagScheduler {
                 let best = hs
                     .iter()
                     .filter_map(|id| workers.get(id).map(|w| (*id, w)))
-                    .filter(|(_, w)| w.inbox.len() < *inbox_depth)
+                    .filter(|(_, w)| w.inbox.len() < *inbox_depth && !w.cold.contains(service))
                     .min_by_key(|(id, w)| (w.load_bytes, w.load_bags(), *id))
                     .map(|(id, _)| id);
                 let Some(id) = best else { break };
@@ -523,6 +542,29 @@ impl BagScheduler {
                     w.inbox.push_back(bag);
                 }
             }
+        }
+        // Cold services: to a worker out of work, the longest queue first.
+        for w in workers.values_mut() {
+            if w.cold.is_empty() || !w.inbox.is_empty() || !w.in_hand.is_empty() {
+                continue;
+            }
+            let longest = w
+                .cold
+                .iter()
+                .filter_map(|s| queues.get(s).map(|q| (q.len(), *s)))
+                .filter(|(n, _)| *n > 0)
+                .max_by_key(|(n, s)| (*n, std::cmp::Reverse(*s)));
+            let Some((_, s)) = longest else { continue };
+            let Some(queue) = queues.get_mut(&s) else {
+                continue;
+            };
+            while w.inbox.len() < *inbox_depth {
+                let Some(bag) = queue.pop_front() else { break };
+                w.load_bytes += bag.bytes;
+                w.inbox.push_back(bag);
+            }
+            // Its bags are coming: it holds the service loaded once it has them.
+            w.cold.remove(&s);
         }
     }
 }

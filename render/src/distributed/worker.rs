@@ -166,6 +166,8 @@ pub struct Worker {
     pub peak_resident_bytes: u64,
     /// Paged treelets, when the worker's budget cannot hold them all.
     pager: Option<paging::Pager>,
+    /// The treelets the bags processed since the last [`Worker::serve_parked`] were for.
+    in_hand_dests: BTreeSet<u32>,
     /// Statistics.
     pub stats: WorkerStats,
 }
@@ -258,6 +260,9 @@ impl Worker {
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<BagOutcome, DistError> {
         let (dest, records) = open_bag_reusing(bytes, id, self.width, &mut self.spares)?;
+        if let Service::Trace(t) = dest {
+            self.in_hand_dests.insert(t);
+        }
         if !self.hosts(dest) {
             return Err(DistError::Bag(super::bag::BagError {
                 id,
@@ -361,7 +366,9 @@ impl Worker {
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<BagOutcome, DistError> {
         self.outcome = BagOutcome::default();
-        if let Err(e) = self.serve_parked_rays(fetch, out) {
+        let served = self.serve_parked_rays(fetch, out);
+        self.in_hand_dests.clear();
+        if let Err(e) = served {
             if let Some(p) = self.pager.as_mut() {
                 p.discard_parked();
             }
@@ -402,6 +409,12 @@ impl Worker {
             self.stack.push(r);
             return;
         }
+        self.emit_bag(dest, r, out);
+    }
+
+    /// Add `r` to the outgoing bag for `dest` (sealed when full), even if `dest` is
+    /// hosted here.
+    fn emit_bag(&mut self, dest: Service, r: Record, out: &mut dyn FnMut(SealedBag)) {
         let width = self.width;
         let Some(slot) = Self::slot_in(self.treelets.len(), dest) else {
             // Cannot happen for a validated manifest; the bag in hand fails if it does.
@@ -589,8 +602,15 @@ impl Worker {
                 };
                 if self.local(at).is_none() {
                     if self.paged_out(at) {
-                        if let Some(p) = self.pager.as_mut() {
-                            p.park(at, ray);
+                        // Rays of the bags in hand wait for their treelet to load; others
+                        // leave in a bag of their own, which the scheduler hands back with
+                        // the treelet's other bags when this worker is out of work.
+                        if self.in_hand_dests.contains(&at) {
+                            if let Some(p) = self.pager.as_mut() {
+                                p.park(at, ray);
+                            }
+                        } else {
+                            self.emit_bag(Service::Trace(at), Record::Ray(ray), out);
                         }
                         return Ok(());
                     }

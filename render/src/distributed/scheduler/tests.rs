@@ -237,3 +237,46 @@ fn bad_calls_are_errors() {
         Err(SchedulerError::NoWorkerFor(Shade))
     );
 }
+
+#[test]
+fn a_paging_workers_cold_services_wait_then_go_to_it_one_queue_at_a_time() {
+    let mut o = BagScheduler::new(2);
+    let w = o.add_worker(vec![Trace(0), Trace(1), Trace(2)]);
+    o.set_cold(w, [Trace(1), Trace(2)].into_iter().collect())
+        .unwrap();
+    o.submit(None, bag(2, Trace(0), 10)).unwrap();
+    o.submit(None, bag(5, Trace(0), 10)).unwrap();
+    assert_eq!(o.take(w).unwrap().unwrap().id, 2);
+    // Busy: the cold services' bags wait, though they came first.
+    for (id, t) in [(1, 1), (3, 2), (4, 2), (6, 2)] {
+        o.submit(None, bag(id, Trace(t), 10)).unwrap();
+    }
+    assert_eq!(inbox(&o, w), vec![5]);
+    o.ack(w, 2).unwrap();
+    assert_eq!(inbox(&o, w), vec![5]);
+    assert_eq!(o.take(w).unwrap().unwrap().id, 5);
+    o.ack(w, 5).unwrap();
+    // Out of work: the longest cold queue, trace[2]'s, as a whole; then trace[1]'s.
+    assert_eq!(inbox(&o, w), vec![3, 4]);
+    for b in [3, 4] {
+        assert_eq!(o.take(w).unwrap().unwrap().id, b);
+        o.ack(w, b).unwrap();
+    }
+    assert_eq!(inbox(&o, w), vec![6], "trace[2] is loaded now");
+    assert_eq!(o.take(w).unwrap().unwrap().id, 6);
+    o.ack(w, 6).unwrap();
+    assert_eq!(inbox(&o, w), vec![1]);
+    assert_eq!(o.take(w).unwrap().unwrap().id, 1);
+    o.ack(w, 1).unwrap();
+    // Another host that holds a service loaded takes its bags while this one is cold.
+    let warm = o.add_worker(vec![Trace(1)]);
+    o.set_cold(w, [Trace(1)].into_iter().collect()).unwrap();
+    o.submit(None, bag(7, Trace(0), 10)).unwrap();
+    assert_eq!(o.take(w).unwrap().unwrap().id, 7);
+    o.submit(None, bag(8, Trace(1), 10)).unwrap();
+    assert_eq!(inbox(&o, warm), vec![8]);
+    assert_eq!(
+        o.set_cold(99, BTreeSet::new()),
+        Err(SchedulerError::UnknownWorker(99))
+    );
+}

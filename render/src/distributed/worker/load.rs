@@ -303,6 +303,7 @@ impl Worker {
             resident_bytes,
             peak_resident_bytes: resident_bytes,
             pager,
+            in_hand_dests: BTreeSet::new(),
             stats: WorkerStats::default(),
         })
     }

@@ -1,14 +1,18 @@
 //! Paging treelets: a worker whose memory budget cannot hold all its treelets keeps the
 //! root treelet (and any with images copied into it) loaded and loads the others when a
-//! ray needs them, dropping the least recently used to make room.
+//! ray needs them, dropping the one rays visited longest ago to make room.
 //!
-//! A ray that needs a paged treelet not loaded waits (is parked) until the bag, or the
-//! batch of bags, in hand is done; then each treelet rays wait for is loaded once, the
-//! treelet most rays wait for first, and its rays traced. A batch costs one load per
-//! missing treelet it needs, not one per ray, and the image is the one a worker holding everything makes: the same
-//! rays are traced through the same treelets, only later.
-//!
-//! The treelet dropped for room is the one rays visited longest ago.
+//! Loads are what paging costs, so rays wait for a treelet rather than a treelet for
+//! rays. A ray of a bag in hand that needs the bag's own treelet, not loaded, is parked;
+//! when the bag (embedded) or the batch of bags (a worker process) is done, each treelet
+//! rays wait for is loaded once, the most awaited first, and its rays traced
+//! ([`Worker::serve_parked`]), before the bags are acknowledged. A ray that moves on to
+//! another treelet not loaded leaves in a bag for it, as if it were hosted elsewhere;
+//! the worker reports its cold treelets with each acknowledgement, and the scheduler
+//! holds their bags back until the worker is out of other work, then hands it one cold
+//! treelet's queue at a time ([`crate::distributed::scheduler`]). The image is the one a
+//! worker holding everything makes: the same rays are traced through the same treelets,
+//! only later.
 
 use super::{DistError, Worker};
 use crate::distributed::Fetch;
@@ -156,6 +160,23 @@ impl Pager {
 }
 
 impl Worker {
+    /// The treelets this worker pages and does not hold loaded now (none if it does not
+    /// page): the scheduler holds their bags back until the worker is out of other work.
+    pub fn cold_treelets(&self) -> Vec<u32> {
+        self.pager.as_ref().map_or_else(Vec::new, |p| {
+            p.paged
+                .iter()
+                .copied()
+                .filter(|t| !p.loaded.contains(t))
+                .collect()
+        })
+    }
+
+    /// Whether this worker pages its treelets.
+    pub fn pages(&self) -> bool {
+        self.pager.is_some()
+    }
+
     /// Whether this worker pages treelet `t` and it is not loaded now.
     #[inline]
     pub(super) fn paged_out(&self, t: u32) -> bool {
