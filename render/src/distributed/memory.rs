@@ -14,8 +14,10 @@ use std::collections::BTreeSet;
 pub const RESERVE_BYTES: u64 = 128 << 20;
 
 /// Bytes a loaded treelet holds beyond its blob for each of its triangles: its prim
-/// table's `(prim, mesh, triangle)` entry is 12 bytes where the blob stores the prim's 4.
-pub const RESIDENT_BYTES_PER_TRIANGLE: u64 = 8;
+/// map takes at most 13 bytes a prim (`PrimMap::from_table`: a `(prim, mesh, triangle)`
+/// entry and its share of the bucket index, or a dense entry of 8 over a span of at
+/// most 1.5 prims) where the blob stores the prim's 4.
+pub const RESIDENT_BYTES_PER_TRIANGLE: u64 = 9;
 
 /// What treelet `t` holds once a worker has loaded it (its blob's bytes and the tables
 /// it builds), as the worker counts it after loading: the allocation packs by this, so

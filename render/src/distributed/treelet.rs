@@ -594,9 +594,9 @@ impl LocalTreelet {
                     a.table.push((p, mesh_id, k as u32));
                 }
                 let (mesh, source_tris) = view.frag_mesh(f);
-                // The mesh, its source triangle ids and its entries in the prim table.
-                bytes +=
-                    (mesh.memory_bytes() + source_tris.len() * 4 + source_tris.len() * 12) as u64;
+                // The mesh and its source triangle ids (the prim map is counted once
+                // built, below).
+                bytes += (mesh.memory_bytes() + source_tris.len() * 4) as u64;
                 a.meshes.push(MeshPrim {
                     mesh,
                     attrs: attrs(f.material, f.light, f.alpha)?,
@@ -654,13 +654,15 @@ impl LocalTreelet {
                 parts.push(part);
             }
             a.table.sort_unstable();
+            let prim_map = PrimMap::from_table(a.table);
+            bytes += prim_map.memory_bytes() as u64;
             blases.push(Some(LocalBlas {
                 parts,
                 shapes: Blas::from_parts(
                     spec.name.clone(),
                     TriBvh::build(&[]),
                     a.meshes,
-                    PrimMap::from_table(a.table),
+                    prim_map,
                     a.quadrics,
                     a.patches,
                     Bounds {

@@ -20,14 +20,20 @@ pub enum PrimMap {
     /// Sorted `(prim, mesh, local triangle)`: a BLAS assembled from treelets, whose mesh
     /// fragments hold arbitrary subsets of the triangles.
     Table(Vec<(u32, u32, u32)>),
-    /// Open-addressing hash table of `(prim, mesh, local triangle)` (`u32::MAX` prim:
-    /// empty slot), `2^bits` slots: one or two cache lines per lookup where a binary
-    /// search over a scattered table would miss the cache at every step.
-    Hashed {
-        /// log2 of the slot count.
-        bits: u32,
-        /// Slots.
-        slots: Vec<(u32, u32, u32)>,
+    /// The sorted table with a bucket index: prims `base + (b << shift)` onward start at
+    /// `table[starts[b]]`, so a lookup reads one index entry and searches a few
+    /// neighbouring entries (one or two cache lines) where a binary search over a
+    /// scattered table would miss the cache at every step. At most one index entry per
+    /// four prims: 13 bytes a prim in all.
+    Indexed {
+        /// Smallest prim.
+        base: u32,
+        /// log2 of the prims a bucket spans.
+        shift: u32,
+        /// Per bucket, its first entry in `table` (one more at the end).
+        starts: Vec<u32>,
+        /// Sorted `(prim, mesh, local triangle)`.
+        table: Vec<(u32, u32, u32)>,
     },
     /// `map[prim - base]` is (mesh, local triangle), `u32::MAX` mesh if absent: the
     /// table's fast form when its prims span a compact range.
@@ -55,19 +61,17 @@ impl PrimMap {
                 let i = t.binary_search_by_key(&prim, |e| e.0).ok()?;
                 Some((t[i].1, t[i].2))
             }
-            PrimMap::Hashed { bits, slots } => {
-                let mask = (1usize << bits) - 1;
-                let mut i = hash_slot(prim, *bits);
-                loop {
-                    let e = slots.get(i)?;
-                    if e.0 == prim {
-                        return Some((e.1, e.2));
-                    }
-                    if e.0 == u32::MAX {
-                        return None;
-                    }
-                    i = (i + 1) & mask;
-                }
+            PrimMap::Indexed {
+                base,
+                shift,
+                starts,
+                table,
+            } => {
+                let b = (prim.checked_sub(*base)? >> shift) as usize;
+                let (lo, hi) = (*starts.get(b)? as usize, *starts.get(b + 1)? as usize);
+                let run = table.get(lo..hi)?;
+                let i = run.binary_search_by_key(&prim, |e| e.0).ok()?;
+                Some((run[i].1, run[i].2))
             }
             PrimMap::Dense { base, map } => {
                 let &(m, t) = map.get(prim.checked_sub(*base)? as usize)?;
@@ -77,39 +81,56 @@ impl PrimMap {
     }
 
     /// A map for sorted `(prim, mesh, local triangle)` entries: dense when the prims span
-    /// at most four times their number, else hashed.
+    /// at most 1.5 times their number, else indexed; either way at most 13 bytes a prim
+    /// and 8 more ([`PrimMap::memory_bytes`]), what a worker's memory budget counts on.
     pub fn from_table(t: Vec<(u32, u32, u32)>) -> PrimMap {
         let (Some(first), Some(last)) = (t.first(), t.last()) else {
             return PrimMap::Table(t);
         };
-        let span = (last.0 - first.0) as usize + 1;
-        if span > 4 * t.len() {
-            // Load factor at most 1/2; prims are unique and never u32::MAX (EMPTY_PRIM).
-            let bits = (2 * t.len()).next_power_of_two().trailing_zeros().max(4);
-            let mask = (1usize << bits) - 1;
-            let mut slots = vec![(u32::MAX, 0, 0); 1 << bits];
-            for &e in &t {
-                let mut i = hash_slot(e.0, bits);
-                while slots[i].0 != u32::MAX {
-                    i = (i + 1) & mask;
-                }
-                slots[i] = e;
+        let (base, span) = (first.0, u64::from(last.0 - first.0) + 1);
+        if 2 * span <= 3 * t.len() as u64 {
+            let mut map = vec![(u32::MAX, 0); span as usize];
+            for &(p, m, l) in &t {
+                map[(p - base) as usize] = (m, l);
             }
-            return PrimMap::Hashed { bits, slots };
+            return PrimMap::Dense { base, map };
         }
-        let mut map = vec![(u32::MAX, 0); span];
-        for &(p, m, l) in &t {
-            map[(p - first.0) as usize] = (m, l);
+        // Buckets of 2^shift prims, fewer than one per four entries.
+        let buckets_max = (t.len() as u64 / 4).saturating_sub(1).max(1);
+        let mut shift = 0;
+        while (span >> shift) + 1 > buckets_max {
+            shift += 1;
         }
-        PrimMap::Dense { base: first.0, map }
+        let buckets = ((span - 1) >> shift) as usize + 1;
+        let mut starts = Vec::with_capacity(buckets + 1);
+        let mut i = 0usize;
+        for b in 0..buckets as u64 {
+            let lo = u64::from(base) + (b << shift);
+            while i < t.len() && u64::from(t[i].0) < lo {
+                i += 1;
+            }
+            starts.push(i as u32);
+        }
+        starts.push(t.len() as u32);
+        PrimMap::Indexed {
+            base,
+            shift,
+            starts,
+            table: t,
+        }
     }
-}
 
-/// Slot of `prim` in a table of `2^bits` slots (Fibonacci hashing).
-#[inline]
-fn hash_slot(prim: u32, bits: u32) -> usize {
-    ((prim.wrapping_mul(0x9E37_79B9) as u64) >> (32 - bits.min(32))) as usize
-        & ((1usize << bits) - 1)
+    /// Bytes its tables hold (what a worker counts against its memory budget).
+    pub fn memory_bytes(&self) -> usize {
+        match self {
+            PrimMap::Ranges(o) => std::mem::size_of_val(&o[..]),
+            PrimMap::Table(t) => std::mem::size_of_val(&t[..]),
+            PrimMap::Indexed { starts, table, .. } => {
+                std::mem::size_of_val(&starts[..]) + std::mem::size_of_val(&table[..])
+            }
+            PrimMap::Dense { map, .. } => std::mem::size_of_val(&map[..]),
+        }
+    }
 }
 
 /// A bottom-level BVH.
@@ -422,7 +443,7 @@ mod tests {
 
     #[test]
     fn prim_maps_agree_whatever_their_form() {
-        // Compact (dense) and scattered (hashed) prim sets, with misses around them.
+        // Compact (dense) and scattered (indexed) prim sets, with misses around them.
         for (step, n) in [(1u32, 1000u32), (3, 1000), (97, 5000), (1 << 20, 40)] {
             let table: Vec<(u32, u32, u32)> = (0..n).map(|i| (7 + i * step, i % 5, i)).collect();
             let map = PrimMap::from_table(table.clone());
@@ -434,6 +455,12 @@ mod tests {
                 assert_eq!(map.locate(p), reference.locate(p), "prim {p}, step {step}");
             }
             assert_eq!(map.locate(u32::MAX - 1), None);
+            // What a worker's budget counts on: at most 13 bytes a prim.
+            assert!(
+                map.memory_bytes() <= 13 * n as usize + 8,
+                "{} bytes for {n} prims, step {step}",
+                map.memory_bytes()
+            );
         }
     }
 }
