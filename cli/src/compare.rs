@@ -4,6 +4,7 @@
 use anyhow::{Result, bail};
 use clap::Args;
 use rayfarm_render::imageio::{ColorEncoding, read_image};
+use rayfarm_render::progressive::relative_rms_error;
 use std::path::PathBuf;
 
 /// Arguments of `rayfarm compare`.
@@ -16,6 +17,10 @@ pub struct CompareArgs {
     /// Relative tolerance per value.
     #[arg(long, default_value_t = 1e-5)]
     pub tolerance: f64,
+    /// Instead of checking that they match, print the relative RMS error of A against B
+    /// as the reference (luminance, ε = 0.01): the figure `render --noise` bounds.
+    #[arg(long)]
+    pub error: bool,
 }
 
 /// Run `rayfarm compare`: fails naming the first value out of bounds.
@@ -33,8 +38,30 @@ pub fn run(a: CompareArgs) -> Result<()> {
             ib.height
         );
     }
-    let mut worst = 0f64;
     let ch = (ia.pixels.len() / (ia.width as usize * ia.height as usize).max(1)).max(1);
+    if a.error {
+        if ch < 3 {
+            bail!(
+                "--error needs RGB images; {} has {ch} channels",
+                a.a.display()
+            );
+        }
+        let rgb = |v: &[f32]| -> Vec<f32> {
+            v.chunks_exact(ch)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect()
+        };
+        let e = relative_rms_error(&rgb(&ia.pixels), &rgb(&ib.pixels));
+        println!(
+            "relative RMS error of {} against {}: {e:.5} ({}x{})",
+            a.a.display(),
+            a.b.display(),
+            ia.width,
+            ia.height
+        );
+        return Ok(());
+    }
+    let mut worst = 0f64;
     for (i, (x, y)) in ia.pixels.iter().zip(&ib.pixels).enumerate() {
         let (x, y) = (*x as f64, *y as f64);
         let d = (x - y).abs();

@@ -63,6 +63,11 @@ pub struct PrepareStats {
     pub loaded_peak_rss_bytes: u64,
     /// Peak resident memory (VmHWM) of the whole run.
     pub peak_rss_bytes: u64,
+    /// Peak resident memory of cutting and writing alone (VmHWM reset once the scene was
+    /// built; `None` where it cannot be reset): the stage whose tables grow with the
+    /// scene, where loading and building peak with its largest objects.
+    #[serde(default)]
+    pub cut_peak_rss_bytes: Option<u64>,
     /// Bytes of the blobs written (the prepared scene's size).
     pub blob_bytes: u64,
     /// Treelets written.
@@ -122,6 +127,7 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     let (scene, placed, info) = loaded.map_err(anyhow::Error::from)?;
     let world = spill.finish(placed)?;
     let loaded_peak = peak_rss_bytes();
+    let cut_peak_known = rayfarm_telemetry::cpu::reset_peak_rss();
     let t_cut = Instant::now();
     let mut written = 0u64;
     let manifest = prepare_world(
@@ -145,7 +151,8 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
         build_seconds: info.build_seconds,
         cut_seconds: t_cut.elapsed().as_secs_f64(),
         loaded_peak_rss_bytes: loaded_peak,
-        peak_rss_bytes: peak_rss_bytes(),
+        peak_rss_bytes: peak_rss_bytes().max(loaded_peak),
+        cut_peak_rss_bytes: cut_peak_known.then(peak_rss_bytes),
         blob_bytes: written,
         treelets: manifest.treelets.len(),
         triangles: info.triangles as u64,
@@ -153,12 +160,16 @@ pub fn run_prepare(a: PrepareArgs) -> Result<()> {
     };
     if a.stats {
         println!(
-            "stats: parse {:.2}s, load and build {:.2}s (peak memory {}), cut and write {:.2}s; \
+            "stats: parse {:.2}s, load and build {:.2}s (peak memory {}), cut and write {:.2}s{}; \
              peak memory (VmHWM) {} for {} of blobs ({:.2}x)",
             stats.parse_seconds,
             stats.build_seconds,
             show_size(stats.loaded_peak_rss_bytes),
             stats.cut_seconds,
+            stats.cut_peak_rss_bytes.map_or(String::new(), |b| format!(
+                " (peak memory {})",
+                show_size(b)
+            )),
             show_size(stats.peak_rss_bytes),
             show_size(written),
             stats.peak_rss_bytes as f64 / written.max(1) as f64

@@ -150,4 +150,22 @@ fn prepare_holds_a_bounded_working_set_whatever_the_scenes_size() {
         p_large < p_small + (b_large - b_small) / 8,
         "the peak grew from {p_small} to {p_large} bytes for {b_small} -> {b_large} bytes of blobs"
     );
+    // Cutting and writing (its own peak: VmHWM reset once the scene is built) reads the
+    // BLASes, their group trees and the renumbering from mapped files one BLAS at a time,
+    // and the manifest lists a treelet's nodes per BLAS, not per piece: what grows with
+    // the scene is the list of pieces (this scene's 128K-triangle tiles in 8 MiB
+    // treelets leave many small ones: measured 64 -> 89 MB for 8x the scene; the group
+    // trees and renumbering held in memory were about 2.5 bytes a triangle, and the
+    // manifest's 12,000 parts of a single treelet 1.2 MB of JSON).
+    let (c_small, c_large) = (
+        figure(&small, "cut_peak_rss_bytes"),
+        figure(&large, "cut_peak_rss_bytes"),
+    );
+    eprintln!(
+        "prepare peaks: {p_small} -> {p_large} bytes, cutting and writing {c_small} -> {c_large}, for {b_small} -> {b_large} bytes of blobs"
+    );
+    assert!(
+        c_large < c_small + (b_large - b_small) / 12,
+        "cutting and writing peaked at {c_small} then {c_large} bytes for {b_small} -> {b_large} bytes of blobs"
+    );
 }

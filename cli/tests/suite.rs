@@ -96,3 +96,58 @@ fn the_suite_writes_its_results_and_plots() {
     );
     assert!(plots.join("load_time.png").exists());
 }
+
+/// `--suite-prepare-only`: the prepare-memory curve alone, with a fixed treelet budget;
+/// each measured scene is deleted, and the peaks are the `prepare` processes' own.
+#[test]
+fn the_prepare_only_suite_records_each_sizes_prepare_peak_and_deletes_the_scene() {
+    let d = tmpdir("suite-prepare");
+    ok(
+        &[
+            "bench",
+            "--only",
+            "suite",
+            "--suite-prepare-only",
+            "--sizes",
+            "0.01,0.03",
+            "--suite-treelet-bytes",
+            "2MiB",
+            "--results",
+            "results",
+            "--cache",
+            "cache",
+        ],
+        &d,
+    );
+    let file = std::fs::read_dir(d.join("results"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|e| e == "json"))
+        .expect("a result file");
+    let r = json(&file);
+    assert!(r["runs"].as_array().unwrap().is_empty(), "{r}");
+    let scenes = r["scenes"].as_array().unwrap();
+    assert_eq!(scenes.len(), 2);
+    for sc in scenes {
+        assert_eq!(sc["treelet_bytes"].as_u64(), Some(2 << 20), "{sc}");
+        let peak = sc["prepare_peak_rss_bytes"].as_u64().unwrap_or(0);
+        assert!(peak >= sc["bytes"].as_u64().unwrap(), "{sc}");
+        // The cut and write stage's own peak (VmHWM reset after building) is within it.
+        let cut = sc["prepare_cut_peak_rss_bytes"].as_u64().unwrap_or(0);
+        assert!(cut > 0 && cut <= peak, "{sc}");
+    }
+    // The larger scene has more treelets of the same budget.
+    assert!(scenes[1]["treelets"].as_u64() > scenes[0]["treelets"].as_u64());
+    // Nothing of the scenes is left in the cache: sources and prepared output are gone.
+    let left: Vec<_> = std::fs::read_dir(d.join("cache"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.path())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    let plot = file.with_extension("").join("prepare_memory.png");
+    let img = image::open(&plot).unwrap_or_else(|e| panic!("{}: {e}", plot.display()));
+    assert_eq!((img.width(), img.height()), (1000, 620));
+}

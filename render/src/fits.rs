@@ -8,6 +8,10 @@ use std::fmt;
 /// Bytes per pixel the single-process render holds by its end: each tile's resolved
 /// pixels and the image (12 + 12), then the EXR and the PNG being encoded (at most 12 + 4).
 pub const SINGLE_PIXEL_BYTES: u64 = 40;
+/// Bytes per pixel of a progressive single-process render (a preview, a time limit or a
+/// noise target): the whole film's sums and moments (32 + 16), the image (12), then the
+/// EXR and the PNG being encoded (at most 12 + 4).
+pub const PROGRESSIVE_PIXEL_BYTES: u64 = 76;
 /// Bytes per pixel of an Accum worker's film: four f64 sums and a u32 count.
 pub const ACCUM_PIXEL_BYTES: u64 = 4 * 8 + 4;
 /// Bytes per pixel an orchestrator holds while it assembles and writes the image: the

@@ -20,6 +20,7 @@ pub mod material;
 pub mod math;
 pub mod parse;
 pub mod prepared;
+pub mod progressive;
 pub mod render;
 pub mod sampler;
 pub mod scene;

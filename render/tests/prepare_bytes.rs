@@ -11,43 +11,55 @@ use rayfarm_render::builder::Overrides;
 use rayfarm_render::prepared::blob::content_name;
 use xxhash_rust::xxh3::xxh3_128;
 
-/// (scene, treelet budget, xxh3-128 of the manifest's JSON), recorded on 2026-12-22 from
-/// the code of a5c32a2 (whose `rayfarm prepare` writes the very same blobs).
-const RECORDED: &[(&str, u64, &str)] = &[
+/// (scene, treelet budget, xxh3-128 of the manifest's JSON, xxh3-128 of the sorted blob
+/// names joined by commas). The blob digests were recorded on 2026-12-24 from the code
+/// that wrote the manifests of a5c32a2 (2026-12-22), so the blobs are byte for byte
+/// those; the manifests were recorded again on 2026-12-24 when the manifest's parts of a
+/// treelet were merged per BLAS (`write.rs`, `add_spec_part`: the same nodes in far
+/// fewer entries), which changed the manifests of the scenes with several pieces of a
+/// BLAS in one treelet and no blob.
+const RECORDED: &[(&str, u64, &str, &str)] = &[
     (
         "cornell-box/scene.pbrt",
         256 << 10,
         "833da74421f9be791004d2ff28b43577",
+        "0d105290ebcae5ebb26f3891a12ce536",
     ),
     (
         "veach-mis/scene.pbrt",
         256 << 10,
         "0574bb8958e5572a19ca7b15d4d4e450",
+        "fc0210029c1a354fb682a88b73f016b7",
     ),
     (
         "killeroo-simple/scene.pbrt",
         256 << 10,
-        "1152ea6184399046ed12926835290dbc",
+        "c017bdf45927af0f8a32aedace0d1d00",
+        "a9de27f27c3f0cc0a4c4a92bd8461bef",
     ),
     (
         "killeroo-gold/scene.pbrt",
         256 << 10,
-        "052e60ea23cc931d27b25181fc7cf1b9",
+        "0bbc505b6ab4254490fb76a12300c58b",
+        "3d06c3ee99150b28b7e91e460c3aa9dc",
     ),
     (
         "shimmer-cornell-bunny/scene.pbrt",
         512 << 10,
-        "9ca1ebdf895c693de483ee251649ec1f",
+        "1b2a8ce4ce16dd29517b7c5dbca50b0f",
+        "3475c482acacf575b1812f394d5fda54",
     ),
     (
         "shimmer-image-skybox/scene.pbrt",
         1 << 20,
         "4204b516fce2093d128016c610e10fde",
+        "445821e9919d460d1a0e34168475940a",
     ),
     (
         "bmw-m6/scene.pbrt",
         8 << 20,
-        "eb5fd55c37fdff0c6211127cf3b1b1e7",
+        "78464761460e3b2a6094e09ad061cae0",
+        "c5af1e0203cb3002c46fd3a308e4cfa0",
     ),
 ];
 
@@ -57,7 +69,7 @@ fn prepared_shared_scenes_are_byte_identical_to_the_recorded_ones() {
         return;
     };
     let mut wrong = Vec::new();
-    for &(rel, budget, want) in RECORDED {
+    for &(rel, budget, want, want_blobs) in RECORDED {
         let path = root.join(rel);
         let scene = scene_from_file(&path, &Overrides::default());
         let (m, blobs) = prepare_mem(&scene, budget);
@@ -70,6 +82,12 @@ fn prepared_shared_scenes_are_byte_identical_to_the_recorded_ones() {
         }
         let listed = m.treelets.len() + m.texture_partitions.len();
         assert_eq!(blobs.len(), listed, "{rel}: every blob written is listed");
+        let mut names: Vec<&str> = blobs.keys().map(|n| n.as_str()).collect();
+        names.sort_unstable();
+        let blob_digest = format!("{:032x}", xxh3_128(names.join(",").as_bytes()));
+        if blob_digest != want_blobs {
+            wrong.push(format!("{rel}: blobs {blob_digest}, recorded {want_blobs}"));
+        }
         let json = serde_json::to_vec(&m).expect("manifest serialises");
         let got = format!("{:032x}", xxh3_128(&json));
         eprintln!(
@@ -78,7 +96,7 @@ fn prepared_shared_scenes_are_byte_identical_to_the_recorded_ones() {
             m.texture_partitions.len()
         );
         if got != want {
-            wrong.push(format!("(\"{rel}\", {budget}, \"{got}\")"));
+            wrong.push(format!("{rel}: manifest {got}, recorded {want}"));
         }
         // `rayfarm prepare`'s way (each BLAS spilled to a file as it is built) writes the
         // same blobs and manifest.

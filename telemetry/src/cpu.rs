@@ -53,6 +53,13 @@ pub fn peak_rss_bytes() -> u64 {
     }
 }
 
+/// Reset this process's peak resident memory (`VmHWM`) to what it holds now (Linux's
+/// `/proc/self/clear_refs`), so that a later [`peak_rss_bytes`] is the peak of what came
+/// after: one stage's peak, not the whole run's. Returns whether it was reset.
+pub fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", b"5").is_ok()
+}
+
 /// Hand memory the allocator keeps free back to the system (glibc's `malloc_trim`), so
 /// what a worker freed when it dropped one phase's treelets does not count against its
 /// memory budget in the next. A no-op elsewhere.

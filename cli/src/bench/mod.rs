@@ -62,6 +62,16 @@ pub struct BenchArgs {
     /// Suite: worker counts.
     #[arg(long, default_value = "2,4,8,16", value_delimiter = ',')]
     pub suite_workers: Vec<u32>,
+    /// Suite: the treelet budget of every scene (default: a tenth of its size, at least
+    /// 4 MiB).
+    #[arg(long, value_parser = crate::size::parse_size)]
+    pub suite_treelet_bytes: Option<u64>,
+    /// Suite: only generate and prepare each size and record `prepare`'s peak memory
+    /// (the prepare-memory curve), deleting each prepared scene once measured, so that
+    /// the sizes it reaches are bounded by the disk (one scene's source, spill and
+    /// blobs at a time) and not by this machine's memory.
+    #[arg(long)]
+    pub suite_prepare_only: bool,
     /// Suite: runtimes, embedded and/or processes.
     #[arg(long, default_value = "embedded,processes", value_delimiter = ',')]
     pub modes: Vec<String>,

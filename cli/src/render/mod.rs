@@ -15,10 +15,11 @@ use glam::UVec2;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayfarm_render::builder::{Overrides, SceneInfo, load_scene};
 use rayfarm_render::diag::Diagnostics;
-use rayfarm_render::fits::{self, SINGLE_PIXEL_BYTES};
+use rayfarm_render::fits::{self, PROGRESSIVE_PIXEL_BYTES, SINGLE_PIXEL_BYTES};
 use rayfarm_render::imageio::{write_exr, write_png_srgb};
 use rayfarm_render::prepared::load_prepared;
-use rayfarm_render::render::{Image, Progress, render};
+use rayfarm_render::progressive::{Budget, Stopped, render_progressive};
+use rayfarm_render::render::{Image, Progress, RenderStats, render};
 use rayfarm_telemetry::cpu::process_cpu_seconds;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -88,6 +89,50 @@ pub struct RenderArgs {
     /// Use these Redis servers (comma-separated redis:// URLs) as shards instead.
     #[arg(long, value_delimiter = ',', requires = "processes")]
     pub redis: Vec<String>,
+    /// Write the image so far to this PNG every `--preview-interval` while rendering
+    /// (replaced atomically, so a viewer never reads half a file).
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
+    /// Seconds between previews (and the length of the chunks of samples a budgeted
+    /// render checks its time limit between).
+    #[arg(long, default_value_t = 5.0)]
+    pub preview_interval: f64,
+    /// Stop rendering once the next sample a pixel would not fit in this time (e.g. 90s,
+    /// 5m, 1h30m); every pixel gets the same samples, and the image equals a render
+    /// with `--spp` set to what was reached.
+    #[arg(long, value_parser = humantime::parse_duration)]
+    pub time_limit: Option<Duration>,
+    /// Stop once the estimated relative RMS error of the image (from each pixel's sample
+    /// variance, on luminance, ε = 0.01) is at or below this, e.g. 0.02; at most the
+    /// scene's samples per pixel are taken.
+    #[arg(long)]
+    pub noise: Option<f64>,
+}
+
+impl RenderArgs {
+    /// The budget asked for (time limit, noise target), checked.
+    fn budget(&self) -> Result<Budget> {
+        if let Some(n) = self.noise
+            && !(n.is_finite() && n > 0.0)
+        {
+            bail!("--noise {n}: the target must be a relative error above 0, e.g. 0.02");
+        }
+        if !(self.preview_interval.is_finite() && self.preview_interval > 0.0) {
+            bail!(
+                "--preview-interval {}: must be a number of seconds above 0",
+                self.preview_interval
+            );
+        }
+        Ok(Budget {
+            time_limit: self.time_limit,
+            noise: self.noise,
+        })
+    }
+
+    /// Whether the render runs in passes (a preview or a budget asked for).
+    fn progressive(&self) -> bool {
+        self.preview.is_some() || self.time_limit.is_some() || self.noise.is_some()
+    }
 }
 
 fn parse_resolution(s: &str) -> Result<UVec2, String> {
@@ -132,6 +177,12 @@ struct Stats {
     cpu_seconds: f64,
     msamples_per_second: f64,
     mrays_per_second: f64,
+    /// Samples every pixel got (less than `spp` when a budget stopped the render).
+    spp_reached: u32,
+    /// Why the render stopped: samples, time-limit, noise or cancelled.
+    stopped: Stopped,
+    /// The estimated relative RMS error at the end (with `--noise`).
+    estimated_error: Option<f64>,
     warnings: usize,
     /// Peak resident memory of the process (VmHWM).
     peak_rss_bytes: u64,
@@ -169,6 +220,13 @@ pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
 
 /// Run `rayfarm render`.
 pub fn run(args: RenderArgs) -> Result<()> {
+    let budget = args.budget()?;
+    if args.progressive() && (args.workers.is_some() || args.processes.is_some()) {
+        bail!(
+            "--preview, --time-limit and --noise apply to the single-process renderer; \
+             distributed renders (--workers, --processes) do not support them yet"
+        );
+    }
     if let Some(n) = args.workers {
         return workers::run(args, n);
     }
@@ -238,7 +296,16 @@ pub fn run(args: RenderArgs) -> Result<()> {
     };
     let (exr_path, png_path) = output_paths(&args, &scene.film.filename);
     let size = scene.film.bounds.size();
-    check_memory(size, SINGLE_PIXEL_BYTES, 0, "to render and write")?;
+    if args.progressive() {
+        check_memory(
+            size,
+            PROGRESSIVE_PIXEL_BYTES,
+            0,
+            "to render in passes (the whole film's sums) and write",
+        )?;
+    } else {
+        check_memory(size, SINGLE_PIXEL_BYTES, 0, "to render and write")?;
+    }
     if !args.quiet {
         eprintln!(
             "{}: {}x{} px, {} spp, {} triangles, {} lights (parsed in {:.2}s, built in {:.2}s)",
@@ -254,15 +321,49 @@ pub fn run(args: RenderArgs) -> Result<()> {
     }
     let progress = Arc::new(Progress::default());
     let bar = (!args.quiet).then(|| spawn_progress_bar(progress.clone()));
-    let result = render(&scene, args.threads, &progress);
+    let result = if args.progressive() {
+        render_watched(&args, &scene, &progress, &budget)
+    } else {
+        render(&scene, args.threads, &progress)
+            .context("cannot start the render threads")
+            .map(|(image, st)| Rendered {
+                image,
+                stats: st,
+                spp: scene.settings.spp,
+                stopped: Stopped::Samples,
+                error: None,
+            })
+    };
     if let Some((pb, handle)) = bar {
         progress.cancel.store(false, Ordering::Relaxed);
         handle.0.store(true, Ordering::Relaxed);
         let _ = handle.1.join();
         pb.finish_and_clear();
     }
-    let (image, st) = result.context("cannot start the render threads")?;
+    let Rendered {
+        image,
+        stats: st,
+        spp: spp_reached,
+        stopped,
+        error,
+    } = result?;
     write_outputs(&exr_path, &png_path, &image)?;
+    if !args.quiet && stopped != Stopped::Samples {
+        let why = match stopped {
+            Stopped::TimeLimit => "the time limit".to_string(),
+            Stopped::Noise => format!(
+                "the noise target (estimated relative error {:.4} <= {})",
+                error.unwrap_or(0.0),
+                args.noise.unwrap_or(0.0)
+            ),
+            Stopped::Cancelled => "cancellation".to_string(),
+            Stopped::Samples => unreachable!("checked above"),
+        };
+        eprintln!(
+            "stopped by {why} at {spp_reached} of {} samples per pixel (every pixel has {spp_reached})",
+            scene.settings.spp
+        );
+    }
     let rays = st.rays.closest + st.rays.shadow;
     if !args.quiet {
         eprintln!(
@@ -307,12 +408,99 @@ pub fn run(args: RenderArgs) -> Result<()> {
             cpu_seconds: process_cpu_seconds(),
             msamples_per_second: st.samples as f64 / st.seconds / 1e6,
             mrays_per_second: rays as f64 / st.seconds / 1e6,
+            spp_reached,
+            stopped,
+            estimated_error: error,
             warnings: diag.warnings().len(),
             peak_rss_bytes: rayfarm_telemetry::cpu::peak_rss_bytes(),
         };
         let json = serde_json::to_string_pretty(&stats)?;
         std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
     }
+    Ok(())
+}
+
+/// A finished single-process render.
+struct Rendered {
+    image: Image,
+    stats: RenderStats,
+    /// Samples every pixel got.
+    spp: u32,
+    stopped: Stopped,
+    error: Option<f64>,
+}
+
+/// The render in passes: previews written as it goes, stopped on the budget.
+fn render_watched(
+    args: &RenderArgs,
+    scene: &rayfarm_render::scene::Scene,
+    progress: &Progress,
+    budget: &Budget,
+) -> Result<Rendered> {
+    let mut preview_error: Option<anyhow::Error> = None;
+    let mut last_preview: Option<Instant> = None;
+    let mut on_chunk = |film: &rayfarm_render::progressive::Film| {
+        let (Some(path), None) = (&args.preview, &preview_error) else {
+            return;
+        };
+        if last_preview.is_some_and(|t| t.elapsed().as_secs_f64() < args.preview_interval) {
+            return;
+        }
+        last_preview = Some(Instant::now());
+        if let Err(e) = write_preview(path, &film.image()) {
+            preview_error = Some(e);
+        }
+    };
+    let out = render_progressive(
+        scene,
+        args.threads,
+        progress,
+        budget,
+        args.preview_interval,
+        &mut on_chunk,
+    )
+    .context("cannot start the render threads")?;
+    if let Some(e) = preview_error {
+        return Err(e);
+    }
+    if let Some(path) = &args.preview {
+        // The last preview is the final image.
+        write_preview(path, &out.image)?;
+    }
+    Ok(Rendered {
+        image: out.image,
+        stats: out.stats,
+        spp: out.spp,
+        stopped: out.stopped,
+        error: out.error,
+    })
+}
+
+/// Write a preview PNG atomically: to a temporary file beside it, then renamed over it.
+fn write_preview(path: &Path, image: &Image) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let bytes =
+        rayfarm_render::imageio::encode_png_srgb(path, image.width, image.height, &image.rgb)
+            .with_context(|| format!("encoding the preview {}", path.display()))?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".preview-").suffix(".png");
+    // Readable as the final image is (a temporary file is private by default).
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o644));
+    }
+    let mut tmp = builder
+        .tempfile_in(dir)
+        .with_context(|| format!("writing the preview in {}", dir.display()))?;
+    std::io::Write::write_all(&mut tmp, &bytes)
+        .with_context(|| format!("writing the preview {}", path.display()))?;
+    tmp.persist(path)
+        .with_context(|| format!("writing the preview {}", path.display()))?;
     Ok(())
 }
 

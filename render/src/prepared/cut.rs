@@ -4,10 +4,12 @@
 //! (Aila & Karras 2010, scaled from cache lines to treelets of megabytes or gigabytes).
 
 use crate::accel::{BLOCK_LANES, BvhNode};
+use std::borrow::Cow;
 use std::collections::BinaryHeap;
 
 /// A run of nodes that are the internal children of one node (or the root alone).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Group {
     /// First node.
     pub first: u32,
@@ -15,21 +17,24 @@ pub struct Group {
     pub count: u32,
 }
 
-/// The group structure of a BVH with the sizes and areas the cut needs.
-pub struct GroupTree {
+/// The group structure of a BVH with the sizes and areas the cut needs. Its tables are
+/// owned where it was just analysed, or borrowed from the file `prepare` spilled it to
+/// (`super::spill`): a scene's trees take about 2 bytes a triangle, which `prepare`
+/// must not hold for the whole scene at once.
+pub struct GroupTree<'a> {
     /// All groups; group 0 is the root.
-    pub groups: Vec<Group>,
+    pub groups: Cow<'a, [Group]>,
     /// Child groups of group `g`: `child_list[child_start[g]..child_start[g + 1]]` (one
     /// table, not a vector per group: a scene has millions of groups).
-    pub child_start: Vec<u32>,
+    pub child_start: Cow<'a, [u32]>,
     /// The child groups of every group, group after group.
-    pub child_list: Vec<u32>,
+    pub child_list: Cow<'a, [u32]>,
     /// Bytes of each group: its nodes, their triangle blocks and the blocks' triangles.
-    pub bytes: Vec<u64>,
+    pub bytes: Cow<'a, [u64]>,
     /// Surface area of each group's bounds.
-    pub area: Vec<f32>,
-    /// Blocks of each node: (first, count).
-    pub node_blocks: Vec<(u32, u32)>,
+    pub area: Cow<'a, [f32]>,
+    /// Blocks of each node: `[first, count]`.
+    pub node_blocks: Cow<'a, [[u32; 2]]>,
 }
 
 /// Bounds of every node, from its parent's quantised child boxes (the root's from its
@@ -69,7 +74,7 @@ fn area(b: &([f32; 3], [f32; 3])) -> f32 {
 }
 
 /// The blocks holding a node's leaf triangles.
-pub fn node_block_range(n: &BvhNode) -> (u32, u32) {
+pub fn node_block_range(n: &BvhNode) -> [u32; 2] {
     let mut end = 0u32;
     for slot in 0..8 {
         let m = n.child_meta[slot];
@@ -80,33 +85,32 @@ pub fn node_block_range(n: &BvhNode) -> (u32, u32) {
         let count = (m >> 5).count_ones();
         end = end.max(off + count);
     }
-    (n.tri_block_base, end.div_ceil(BLOCK_LANES as u32))
+    [n.tri_block_base, end.div_ceil(BLOCK_LANES as u32)]
 }
 
-impl GroupTree {
+impl GroupTree<'static> {
     /// Analyse `nodes`; `block_bytes(b)` is what block `b` costs with its triangles.
-    pub fn new(nodes: &[BvhNode], block_bytes: &dyn Fn(u32) -> u64) -> GroupTree {
-        let mut t = GroupTree {
-            groups: Vec::new(),
-            child_start: Vec::new(),
-            child_list: Vec::new(),
-            bytes: Vec::new(),
-            area: Vec::new(),
-            node_blocks: nodes.iter().map(node_block_range).collect(),
-        };
-        if nodes.is_empty() {
-            return t;
-        }
+    pub fn new(nodes: &[BvhNode], block_bytes: &dyn Fn(u32) -> u64) -> GroupTree<'static> {
+        let node_blocks: Vec<[u32; 2]> = nodes.iter().map(node_block_range).collect();
+        let mut groups = Vec::new();
+        let mut child_start = Vec::new();
+        let mut child_list = Vec::new();
+        let mut group_bytes = Vec::new();
+        let mut areas = Vec::new();
         let boxes = node_boxes(nodes);
-        let mut stack = vec![Group { first: 0, count: 1 }];
+        // The root group, if there are nodes at all.
+        let mut stack: Vec<Group> = (!nodes.is_empty())
+            .then_some(Group { first: 0, count: 1 })
+            .into_iter()
+            .collect();
         while let Some(g) = stack.pop() {
-            t.groups.push(g);
+            groups.push(g);
             let mut bytes = 0u64;
             let mut b = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
             for ni in g.first..g.first + g.count {
                 let n = &nodes[ni as usize];
                 bytes += std::mem::size_of::<BvhNode>() as u64;
-                let (bb, bc) = t.node_blocks[ni as usize];
+                let [bb, bc] = node_blocks[ni as usize];
                 for blk in bb..bb + bc {
                     bytes += block_bytes(blk);
                 }
@@ -121,35 +125,43 @@ impl GroupTree {
                     });
                 }
             }
-            t.bytes.push(bytes);
-            t.area.push(area(&b));
+            group_bytes.push(bytes);
+            areas.push(area(&b));
         }
         // Link parents to children: a group's nodes' child groups.
-        let mut first_to_group = std::collections::HashMap::with_capacity(t.groups.len());
-        for (i, g) in t.groups.iter().enumerate() {
+        let mut first_to_group = std::collections::HashMap::with_capacity(groups.len());
+        for (i, g) in groups.iter().enumerate() {
             first_to_group.insert(g.first, i as u32);
         }
-        t.child_start.reserve_exact(t.groups.len() + 1);
-        for gi in 0..t.groups.len() {
-            t.child_start.push(t.child_list.len() as u32);
-            let g = t.groups[gi];
+        child_start.reserve_exact(groups.len() + 1);
+        for g in &groups {
+            child_start.push(child_list.len() as u32);
             for ni in g.first..g.first + g.count {
                 let n = &nodes[ni as usize];
                 if n.imask != 0
                     && let Some(&c) = first_to_group.get(&n.child_base)
                 {
-                    t.child_list.push(c);
+                    child_list.push(c);
                 }
             }
         }
-        t.child_start.push(t.child_list.len() as u32);
-        t.child_list.shrink_to_fit();
-        t.groups.shrink_to_fit();
-        t.bytes.shrink_to_fit();
-        t.area.shrink_to_fit();
-        t
+        child_start.push(child_list.len() as u32);
+        child_list.shrink_to_fit();
+        groups.shrink_to_fit();
+        group_bytes.shrink_to_fit();
+        areas.shrink_to_fit();
+        GroupTree {
+            groups: Cow::Owned(groups),
+            child_start: Cow::Owned(child_start),
+            child_list: Cow::Owned(child_list),
+            bytes: Cow::Owned(group_bytes),
+            area: Cow::Owned(areas),
+            node_blocks: Cow::Owned(node_blocks),
+        }
     }
+}
 
+impl GroupTree<'_> {
     /// The child groups of group `g`.
     pub fn children(&self, g: u32) -> &[u32] {
         let g = g as usize;
@@ -259,7 +271,7 @@ mod tests {
         let nodes = bvh.parts().nodes;
         let tree = GroupTree::new(nodes, &|_| 320);
         let mut seen = vec![0u8; nodes.len()];
-        for g in &tree.groups {
+        for g in tree.groups.iter() {
             for n in g.first..g.first + g.count {
                 seen[n as usize] += 1;
             }

@@ -668,7 +668,7 @@ impl TreeletView {
             }
             for n in &nodes[p.nodes_at as usize..(p.nodes_at + p.node_count) as usize] {
                 let children = n.imask.count_ones();
-                let (b0, bc) = super::cut::node_block_range(n);
+                let [b0, bc] = super::cut::node_block_range(n);
                 if n.child_base as u64 + children as u64 > bn as u64
                     || (bc > 0
                         && (b0 < p.block_begin

@@ -1,8 +1,10 @@
 //! Built BLASes spilled to a temporary file as they are built and read back through a
 //! read-only mapping, so that `prepare` holds the figures of every BLAS but the arrays
-//! of none: filling a treelet touches only its pieces' pages, which are dropped from
-//! the process again once it is written ([`WorldSource::release`]). The file is
-//! unlinked from the start and goes when the process does.
+//! of none, nor their group trees (written beside the arrays): filling a treelet
+//! touches only its pieces' pages, which are dropped from the process again once it is
+//! written ([`WorldSource::release`]). The cut's renumbering of every node and block is
+//! spilled the same way ([`Tables`]). The files are unlinked from the start and go when
+//! the process does.
 
 use super::cut::GroupTree;
 use super::view::{BlasFigures, BlasView, MeshView, WorldSource, group_tree};
@@ -13,9 +15,9 @@ use crate::geometry::quadric::Quadric;
 use crate::world::{Blas, Instance, PrimAttrs, PrimMap, ShapePrim};
 use bytemuck::Pod;
 use memmap2::{Mmap, UncheckedAdvice};
+use std::borrow::Cow;
 use std::io::{BufWriter, Seek, Write};
-use std::path::Path;
-use std::sync::Mutex;
+use std::path::{Path, PathBuf};
 
 /// Arrays in the file start at multiples of this (the alignment of a triangle block).
 const ALIGN: u64 = 64;
@@ -39,7 +41,7 @@ pub enum SpillError {
 
 /// Bytes `at..at + len` of the file.
 #[derive(Clone, Copy, Debug, Default)]
-struct Span {
+pub(crate) struct Span {
     at: u64,
     len: u64,
 }
@@ -59,9 +61,9 @@ struct SpilledMesh {
 /// A BLAS in the file: its small parts in memory, its arrays as spans.
 struct SpilledBlas {
     figures: BlasFigures,
-    /// Taken by the first [`WorldSource::group_tree`].
-    tree: Mutex<Option<GroupTree>>,
-    /// All its arrays: the bytes to release.
+    /// Its group tree.
+    tree: SpilledTree,
+    /// All its arrays and its tree: the bytes to release.
     all: Span,
     nodes: Span,
     blocks: Span,
@@ -71,36 +73,34 @@ struct SpilledBlas {
     patches: Vec<ShapePrim<BilinearPatch>>,
 }
 
-/// Writes built BLASes to the spill file.
-pub struct SpillWriter {
-    dir: String,
+/// An unlinked file written once, array after array, then mapped read-only: what
+/// `prepare` keeps of the scene between building it and writing its treelets.
+pub(crate) struct SpillFile {
+    dir: PathBuf,
     out: BufWriter<std::fs::File>,
     at: u64,
-    blases: Vec<Option<SpilledBlas>>,
 }
 
-impl SpillWriter {
-    /// A writer of a new unlinked file in `dir`.
-    pub fn new(dir: &Path) -> Result<SpillWriter, SpillError> {
-        let d = dir.display().to_string();
+impl SpillFile {
+    /// A new unlinked file in `dir`.
+    pub(crate) fn new(dir: &Path) -> Result<SpillFile, SpillError> {
         let file = tempfile::tempfile_in(dir).map_err(|source| SpillError::Io {
-            dir: d.clone(),
+            dir: dir.display().to_string(),
             source,
         })?;
-        let mut w = SpillWriter {
-            dir: d,
+        let mut f = SpillFile {
+            dir: dir.to_path_buf(),
             out: BufWriter::with_capacity(8 << 20, file),
             at: 0,
-            blases: Vec::new(),
         };
         // Never an empty file (which cannot be mapped).
-        w.put_bytes(b"rayfarm spill\n").map_err(|e| w.io(e))?;
-        Ok(w)
+        f.put_bytes(b"rayfarm spill\n").map_err(|e| f.io(e))?;
+        Ok(f)
     }
 
     fn io(&self, source: std::io::Error) -> SpillError {
         SpillError::Io {
-            dir: self.dir.clone(),
+            dir: self.dir.display().to_string(),
             source,
         }
     }
@@ -126,9 +126,157 @@ impl SpillWriter {
         v.map(|v| self.put(v)).transpose()
     }
 
+    /// Where the next array starts.
+    fn next_at(&self) -> u64 {
+        self.at.next_multiple_of(ALIGN)
+    }
+
+    /// Finish writing and map the file.
+    fn finish(self) -> Result<Mapped, SpillError> {
+        let dir = self.dir.display().to_string();
+        let io = |source| SpillError::Io {
+            dir: dir.clone(),
+            source,
+        };
+        let mut file = self.out.into_inner().map_err(|e| io(e.into_error()))?;
+        file.flush().map_err(io)?;
+        file.rewind().map_err(io)?;
+        // SAFETY: the file is this process's own, unlinked and never written again.
+        let map = unsafe { Mmap::map(&file) }.map_err(io)?;
+        Ok(Mapped(map))
+    }
+}
+
+/// A finished spill file, mapped.
+pub(crate) struct Mapped(Mmap);
+
+impl Mapped {
+    fn slice<T: Pod>(&self, s: Span) -> &[T] {
+        bytemuck::cast_slice(&self.0[s.at as usize..(s.at + s.len) as usize])
+    }
+
+    /// Drop the pages of `span` from the process (whole pages around it: fault-around
+    /// maps neighbours too).
+    fn release(&self, Span { at, len }: Span) {
+        let page = 4096u64;
+        let from = at / page * page;
+        let to = (at + len).next_multiple_of(page).min(self.0.len() as u64);
+        if to <= from {
+            return;
+        }
+        // SAFETY: a shared read-only mapping of a file: dropping its pages only makes the
+        // next read fault them in again from the page cache (or the file), unchanged.
+        let _ = unsafe {
+            self.0.unchecked_advise_range(
+                UncheckedAdvice::DontNeed,
+                from as usize,
+                (to - from) as usize,
+            )
+        };
+    }
+}
+
+/// One `u32` table per BLAS, computed one BLAS at a time and read back later (the cut's
+/// renumbering of every node and block: 4 bytes each, the scene's largest tables after
+/// its geometry): in memory for a scene in memory, else spilled.
+pub(crate) enum Tables {
+    /// Held.
+    Memory(Vec<Vec<u32>>),
+    /// Spilled and mapped.
+    Spilled {
+        /// The file.
+        map: Mapped,
+        /// Each table's bytes.
+        spans: Vec<Span>,
+    },
+}
+
+/// Builds [`Tables`], table after table.
+pub(crate) enum TablesWriter {
+    /// Kept in memory.
+    Memory(Vec<Vec<u32>>),
+    /// Written to a spill file.
+    Spilled(SpillFile, Vec<Span>),
+}
+
+impl TablesWriter {
+    /// Tables spilled to a file in `dir`, or held if there is none.
+    pub(crate) fn new(dir: Option<&Path>) -> Result<TablesWriter, SpillError> {
+        Ok(match dir {
+            Some(d) => TablesWriter::Spilled(SpillFile::new(d)?, Vec::new()),
+            None => TablesWriter::Memory(Vec::new()),
+        })
+    }
+
+    /// Add the next table.
+    pub(crate) fn push(&mut self, table: Vec<u32>) -> Result<(), SpillError> {
+        match self {
+            TablesWriter::Memory(v) => v.push(table),
+            TablesWriter::Spilled(f, spans) => {
+                let span = f.put(&table).map_err(|e| f.io(e))?;
+                spans.push(span);
+            }
+        }
+        Ok(())
+    }
+
+    /// The tables, to read.
+    pub(crate) fn finish(self) -> Result<Tables, SpillError> {
+        Ok(match self {
+            TablesWriter::Memory(v) => Tables::Memory(v),
+            TablesWriter::Spilled(f, spans) => Tables::Spilled {
+                map: f.finish()?,
+                spans,
+            },
+        })
+    }
+}
+
+impl Tables {
+    /// Table `i`.
+    pub(crate) fn get(&self, i: usize) -> &[u32] {
+        match self {
+            Tables::Memory(v) => &v[i],
+            Tables::Spilled { map, spans } => map.slice(spans[i]),
+        }
+    }
+
+    /// Drop the pages of table `i` that reading it mapped.
+    pub(crate) fn release(&self, i: usize) {
+        if let Tables::Spilled { map, spans } = self {
+            map.release(spans[i]);
+        }
+    }
+}
+
+/// A BLAS's group tree in the file.
+struct SpilledTree {
+    groups: Span,
+    child_start: Span,
+    child_list: Span,
+    bytes: Span,
+    area: Span,
+    node_blocks: Span,
+}
+
+/// Writes built BLASes to the spill file.
+pub struct SpillWriter {
+    file: SpillFile,
+    blases: Vec<Option<SpilledBlas>>,
+}
+
+impl SpillWriter {
+    /// A writer of a new unlinked file in `dir`.
+    pub fn new(dir: &Path) -> Result<SpillWriter, SpillError> {
+        Ok(SpillWriter {
+            file: SpillFile::new(dir)?,
+            blases: Vec::new(),
+        })
+    }
+
     /// Spill BLAS number `id` (its figures and groups are computed first) and drop it.
     pub fn spill(&mut self, id: u32, mut blas: Blas) -> Result<(), SpillError> {
-        let spilled = self.write(&mut blas).map_err(|e| self.io(e))?;
+        let spilled = self.write(&mut blas).map_err(|e| self.file.io(e))?;
         let i = id as usize;
         if self.blases.len() <= i {
             self.blases.resize_with(i + 1, || None);
@@ -141,31 +289,42 @@ impl SpillWriter {
 
     fn write(&mut self, blas: &mut Blas) -> std::io::Result<SpilledBlas> {
         let view = BlasView::of(blas);
-        let tree = group_tree(&view);
-        let start = self.at.next_multiple_of(ALIGN);
-        let nodes = self.put(view.nodes)?;
-        let blocks = self.put(view.blocks)?;
+        let f = &mut self.file;
+        let start = f.next_at();
+        let nodes = f.put(view.nodes)?;
+        let blocks = f.put(view.blocks)?;
         let mut meshes = Vec::with_capacity(view.meshes.len());
         for m in &view.meshes {
             meshes.push(SpilledMesh {
-                positions: self.put(m.positions)?,
-                normals: self.put_opt(m.normals)?,
-                uvs: self.put_opt(m.uvs)?,
-                indices: self.put(m.indices)?,
-                face_indices: self.put_opt(m.face_indices)?,
-                source_tris: self.put_opt(m.source_tris)?,
+                positions: f.put(m.positions)?,
+                normals: f.put_opt(m.normals)?,
+                uvs: f.put_opt(m.uvs)?,
+                indices: f.put(m.indices)?,
+                face_indices: f.put_opt(m.face_indices)?,
+                source_tris: f.put_opt(m.source_tris)?,
                 flip_normal: m.flip_normal,
                 attrs: m.attrs.clone(),
             });
         }
+        // Its group tree goes beside its arrays: the cut reads them BLAS by BLAS.
+        let t = group_tree(&view);
+        let tree = SpilledTree {
+            groups: f.put(&t.groups)?,
+            child_start: f.put(&t.child_start)?,
+            child_list: f.put(&t.child_list)?,
+            bytes: f.put(&t.bytes)?,
+            area: f.put(&t.area)?,
+            node_blocks: f.put(&t.node_blocks)?,
+        };
+        drop(t);
         let prim_map = view.prim_map.clone();
         drop(view);
         Ok(SpilledBlas {
             figures: BlasFigures::of(blas),
-            tree: Mutex::new(Some(tree)),
+            tree,
             all: Span {
                 at: start,
-                len: self.at - start,
+                len: f.at - start,
             },
             nodes,
             blocks,
@@ -178,16 +337,11 @@ impl SpillWriter {
 
     /// Bytes written so far.
     pub fn bytes(&self) -> u64 {
-        self.at
+        self.file.at
     }
 
     /// Finish the file and map it: the world placed by `placed`.
     pub fn finish(self, placed: StreamedWorld) -> Result<SpilledWorld, SpillError> {
-        let dir = self.dir.clone();
-        let io = |source| SpillError::Io {
-            dir: dir.clone(),
-            source,
-        };
         if self.blases.len() != placed.blases {
             return Err(SpillError::Numbering(self.blases.len() as u32));
         }
@@ -197,13 +351,10 @@ impl SpillWriter {
             .enumerate()
             .map(|(i, b)| b.ok_or(SpillError::Numbering(i as u32)))
             .collect::<Result<Vec<_>, _>>()?;
-        let mut file = self.out.into_inner().map_err(|e| io(e.into_error()))?;
-        file.flush().map_err(io)?;
-        file.rewind().map_err(io)?;
-        // SAFETY: the file is this process's own, unlinked and never written again.
-        let map = unsafe { Mmap::map(&file) }.map_err(io)?;
+        let dir = self.file.dir.clone();
         Ok(SpilledWorld {
-            map,
+            map: self.file.finish()?,
+            dir,
             blases,
             instances: placed.instances,
             bounds: placed.bounds,
@@ -213,7 +364,9 @@ impl SpillWriter {
 
 /// The scene's BLASes in the mapped spill file, as `prepare` reads them.
 pub struct SpilledWorld {
-    map: Mmap,
+    map: Mapped,
+    /// Where the file is (and `prepare`'s other scratch files go).
+    dir: PathBuf,
     blases: Vec<SpilledBlas>,
     instances: Vec<Instance>,
     bounds: Bounds,
@@ -221,12 +374,12 @@ pub struct SpilledWorld {
 
 impl SpilledWorld {
     fn slice<T: Pod>(&self, s: Span) -> &[T] {
-        bytemuck::cast_slice(&self.map[s.at as usize..(s.at + s.len) as usize])
+        self.map.slice(s)
     }
 
     /// Bytes of the spill file.
     pub fn bytes(&self) -> u64 {
-        self.map.len() as u64
+        self.map.0.len() as u64
     }
 }
 
@@ -239,13 +392,16 @@ impl WorldSource for SpilledWorld {
         self.blases[b as usize].figures.clone()
     }
 
-    fn group_tree(&self, b: u32) -> GroupTree {
-        let taken = self.blases[b as usize]
-            .tree
-            .lock()
-            .map(|mut t| t.take())
-            .unwrap_or(None);
-        taken.unwrap_or_else(|| group_tree(&self.view(b)))
+    fn group_tree(&self, b: u32) -> GroupTree<'_> {
+        let t = &self.blases[b as usize].tree;
+        GroupTree {
+            groups: Cow::Borrowed(self.slice(t.groups)),
+            child_start: Cow::Borrowed(self.slice(t.child_start)),
+            child_list: Cow::Borrowed(self.slice(t.child_list)),
+            bytes: Cow::Borrowed(self.slice(t.bytes)),
+            area: Cow::Borrowed(self.slice(t.area)),
+            node_blocks: Cow::Borrowed(self.slice(t.node_blocks)),
+        }
     }
 
     fn view(&self, b: u32) -> BlasView<'_> {
@@ -283,22 +439,10 @@ impl WorldSource for SpilledWorld {
     }
 
     fn release(&self, b: u32) {
-        let Span { at, len } = self.blases[b as usize].all;
-        // Whole pages around the BLAS's bytes (fault-around maps neighbours too).
-        let page = 4096u64;
-        let from = at / page * page;
-        let to = (at + len).next_multiple_of(page).min(self.map.len() as u64);
-        if to <= from {
-            return;
-        }
-        // SAFETY: a shared read-only mapping of a file: dropping its pages only makes the
-        // next read fault them in again from the page cache (or the file), unchanged.
-        let _ = unsafe {
-            self.map.unchecked_advise_range(
-                UncheckedAdvice::DontNeed,
-                from as usize,
-                (to - from) as usize,
-            )
-        };
+        self.map.release(self.blases[b as usize].all);
+    }
+
+    fn scratch_dir(&self) -> Option<&Path> {
+        Some(&self.dir)
     }
 }

@@ -140,7 +140,7 @@ pub trait WorldSource {
     /// Figures of BLAS `b`.
     fn figures(&self, b: u32) -> BlasFigures;
     /// BLAS `b`'s groups of nodes with their estimated bytes ([`group_tree`]).
-    fn group_tree(&self, b: u32) -> GroupTree;
+    fn group_tree(&self, b: u32) -> GroupTree<'_>;
     /// A view of BLAS `b`'s arrays.
     fn view(&self, b: u32) -> BlasView<'_>;
     /// The instances placing the BLASes.
@@ -151,6 +151,11 @@ pub trait WorldSource {
     /// touched from the process's memory (they stay in the page cache), so that what is
     /// mapped at any time is at most one BLAS's arrays.
     fn release(&self, _b: u32) {}
+    /// Where `prepare` may write scratch files of its own (the directory of a spilled
+    /// source; none for a world in memory, whose tables stay in memory too).
+    fn scratch_dir(&self) -> Option<&std::path::Path> {
+        None
+    }
 }
 
 impl WorldSource for World {
@@ -160,7 +165,7 @@ impl WorldSource for World {
     fn figures(&self, b: u32) -> BlasFigures {
         BlasFigures::of(&self.blases[b as usize])
     }
-    fn group_tree(&self, b: u32) -> GroupTree {
+    fn group_tree(&self, b: u32) -> GroupTree<'_> {
         group_tree(&BlasView::of(&self.blases[b as usize]))
     }
     fn view(&self, b: u32) -> BlasView<'_> {
@@ -175,7 +180,7 @@ impl WorldSource for World {
 }
 
 /// BLAS `b`'s groups of nodes, each with its estimated stored bytes.
-pub fn group_tree(b: &BlasView) -> GroupTree {
+pub fn group_tree(b: &BlasView) -> GroupTree<'static> {
     let shares = vertex_shares(b);
     GroupTree::new(b.nodes, &|i| block_bytes(b, &b.blocks[i as usize], &shares))
 }

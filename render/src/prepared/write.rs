@@ -5,6 +5,7 @@ use super::blob::{BlobKind, BlobWriter, content_name};
 use super::cut::{GroupTree, cut, grow, pack};
 use super::sections::*;
 use super::spec::*;
+use super::spill::{Tables, TablesWriter};
 use super::view::{BlasFigures, BlasView, WorldSource};
 use crate::accel::{BvhNode, EMPTY_PRIM, TriBlock};
 use crate::imageio::Image;
@@ -39,6 +40,9 @@ pub enum PrepareError {
     /// A single image row or analytic shape table does not fit the budget.
     #[error("{0}")]
     TooBig(String),
+    /// A scratch file of the cut's tables could not be written or mapped.
+    #[error(transparent)]
+    Scratch(#[from] super::spill::SpillError),
     /// The sink could not store a blob.
     #[error("storing '{name}': {source}")]
     Store {
@@ -177,7 +181,7 @@ fn prepare_with(attempt: &Attempt, sink: &mut BlobSink, last: bool) -> Result<Cu
     let pieces = split_into_pieces(attempt, used);
     let layout = pack_treelets(attempt, pieces);
     let mut specs = material_tables(attempt.scene);
-    let numbering = renumber(used, &layout);
+    let numbering = renumber(attempt, &layout)?;
     let fill = Fill {
         world: attempt.world,
         used,
@@ -221,7 +225,7 @@ struct Attempt<'s> {
     /// Its geometry.
     world: &'s dyn WorldSource,
     /// The BLASes to store.
-    used: &'s UsedBlases,
+    used: &'s UsedBlases<'s>,
     /// The scene file, as the manifest names it.
     source: &'s str,
     /// The byte budget of a treelet (and texture partition).
@@ -231,8 +235,9 @@ struct Attempt<'s> {
 }
 
 /// The BLASes that instances use, renumbered densely, with their groups and estimated
-/// sizes.
-struct UsedBlases {
+/// sizes. The groups are borrowed from a spilled source: every use reads one BLAS's
+/// tree, then releases it ([`UsedBlases::release`]).
+struct UsedBlases<'w> {
     /// The scene's id of each stored BLAS.
     blas_ids: Vec<u32>,
     /// The stored id of each scene BLAS that instances use.
@@ -240,13 +245,13 @@ struct UsedBlases {
     /// The stored BLASes' figures.
     blases: Vec<BlasFigures>,
     /// Each one's groups of nodes, with their estimated bytes.
-    trees: Vec<GroupTree>,
+    trees: Vec<GroupTree<'w>>,
     /// Each one's estimated bytes, analytic shapes included.
     totals: Vec<u64>,
 }
 
 /// Select the BLASes to store (those instances use) and estimate their sizes.
-fn used_blases(world: &dyn WorldSource) -> UsedBlases {
+fn used_blases(world: &dyn WorldSource) -> UsedBlases<'_> {
     // Only BLASes that instances use are stored; they are renumbered densely.
     let mut blas_ids: Vec<u32> = Vec::new();
     let mut new_id = HashMap::new();
@@ -258,10 +263,12 @@ fn used_blases(world: &dyn WorldSource) -> UsedBlases {
     }
     let blases: Vec<BlasFigures> = blas_ids.iter().map(|&b| world.figures(b)).collect();
     let trees: Vec<GroupTree> = blas_ids.iter().map(|&b| world.group_tree(b)).collect();
-    let totals: Vec<u64> = blases
-        .iter()
-        .zip(&trees)
-        .map(|(b, t)| t.total_bytes() + analytic_bytes(b))
+    let totals: Vec<u64> = (blases.iter().zip(&trees).zip(&blas_ids))
+        .map(|((b, t), &id)| {
+            let total = t.total_bytes() + analytic_bytes(b);
+            world.release(id);
+            total
+        })
         .collect();
     UsedBlases {
         blas_ids,
@@ -269,6 +276,14 @@ fn used_blases(world: &dyn WorldSource) -> UsedBlases {
         blases,
         trees,
         totals,
+    }
+}
+
+impl UsedBlases<'_> {
+    /// Drop the pages of stored BLAS `b` (its arrays and group tree) that reading it
+    /// mapped, if its source is spilled.
+    fn release(&self, world: &dyn WorldSource, b: usize) {
+        world.release(self.blas_ids[b]);
     }
 }
 
@@ -282,6 +297,7 @@ fn check_analytic_fit(attempt: &Attempt, used: &UsedBlases) -> Result<(), Prepar
     for (b, blas) in blases.iter().enumerate() {
         let a = analytic_bytes(blas);
         let root = trees[b].bytes.first().copied().unwrap_or(0);
+        used.release(attempt.world, b);
         if a + root > cut_budget {
             return Err(PrepareError::TooBig(format!(
                 "the analytic shapes of '{}' ({a} bytes) do not fit a treelet of {budget} bytes",
@@ -307,7 +323,10 @@ struct Pieces {
 /// Cut the BLASes into pieces that fit the target: the root treelet's, and the others.
 fn split_into_pieces(attempt: &Attempt, used: &UsedBlases) -> Pieces {
     let Attempt {
-        budget, cut_budget, ..
+        budget,
+        cut_budget,
+        world,
+        ..
     } = *attempt;
     let UsedBlases {
         blases,
@@ -384,6 +403,7 @@ fn split_into_pieces(attempt: &Attempt, used: &UsedBlases) -> Pieces {
                 bytes,
             });
         }
+        used.release(world, b);
     }
     Pieces {
         root,
@@ -455,10 +475,12 @@ fn material_tables(scene: &Scene) -> Specs {
 
 /// Every BLAS's nodes and blocks, renumbered in treelet order.
 struct Numbering {
-    /// Each BLAS's new number of each node.
-    node_map: Vec<Vec<u32>>,
+    /// Each BLAS's new number of each node (spilled with a spilled source).
+    node_map: Tables,
     /// Each BLAS's new number of each block.
-    block_map: Vec<Vec<u32>>,
+    block_map: Tables,
+    /// Each BLAS's new number of its root node ([`NONE`] if it has no nodes).
+    root_node: Vec<u32>,
     /// Each BLAS's number of nodes.
     next_node: Vec<u32>,
     /// Each BLAS's number of blocks.
@@ -467,15 +489,14 @@ struct Numbering {
     blas_root_treelet: Vec<u32>,
 }
 
-/// Renumber every BLAS's nodes and blocks in treelet order.
-fn renumber(used: &UsedBlases, layout: &Layout) -> Numbering {
+/// Renumber every BLAS's nodes and blocks in treelet order, one BLAS at a time.
+fn renumber(attempt: &Attempt, layout: &Layout) -> Result<Numbering, PrepareError> {
+    let Attempt { world, used, .. } = *attempt;
     let UsedBlases { blases, trees, .. } = used;
     let treelets = &layout.treelets;
-    let mut node_map: Vec<Vec<u32>> = trees
-        .iter()
-        .map(|t| vec![u32::MAX; t.node_blocks.len()])
-        .collect();
-    let mut block_map: Vec<Vec<u32>> = blases.iter().map(|b| vec![u32::MAX; b.blocks]).collect();
+    let mut node_maps = TablesWriter::new(world.scratch_dir())?;
+    let mut block_maps = TablesWriter::new(world.scratch_dir())?;
+    let mut root_node = vec![NONE; blases.len()];
     let mut next_node = vec![0u32; blases.len()];
     let mut next_block = vec![0u32; blases.len()];
     let mut blas_root_treelet = vec![0u32; blases.len()];
@@ -490,44 +511,54 @@ fn renumber(used: &UsedBlases, layout: &Layout) -> Numbering {
     // root (and the root's piece first), so that its root is node 0 and its nodes in any
     // one treelet are contiguous.
     for b in 0..blases.len() {
+        let tree = &trees[b];
+        let mut node_map = vec![u32::MAX; tree.node_blocks.len()];
+        let mut block_map = vec![u32::MAX; blases[b].blocks];
         let first = blas_root_treelet[b] as usize;
         let order = std::iter::once(first).chain((0..treelets.len()).filter(|&t| t != first));
         for ti in order {
             for p in treelets[ti].iter().filter(|p| p.blas as usize == b) {
                 for &g in &p.groups {
-                    let grp = trees[b].groups[g as usize];
+                    let grp = tree.groups[g as usize];
                     for n in grp.first..grp.first + grp.count {
-                        node_map[b][n as usize] = next_node[b];
+                        node_map[n as usize] = next_node[b];
                         next_node[b] += 1;
                     }
                 }
                 for &g in &p.groups {
-                    let grp = trees[b].groups[g as usize];
+                    let grp = tree.groups[g as usize];
                     for n in grp.first..grp.first + grp.count {
-                        let (bb, bc) = trees[b].node_blocks[n as usize];
+                        let [bb, bc] = tree.node_blocks[n as usize];
                         for blk in bb..bb + bc {
-                            block_map[b][blk as usize] = next_block[b];
+                            block_map[blk as usize] = next_block[b];
                             next_block[b] += 1;
                         }
                     }
                 }
             }
         }
+        if !tree.groups.is_empty() {
+            root_node[b] = node_map[0];
+        }
+        used.release(world, b);
+        node_maps.push(node_map)?;
+        block_maps.push(block_map)?;
     }
-    Numbering {
-        node_map,
-        block_map,
+    Ok(Numbering {
+        node_map: node_maps.finish()?,
+        block_map: block_maps.finish()?,
+        root_node,
         next_node,
         next_block,
         blas_root_treelet,
-    }
+    })
 }
 
 /// What filling a treelet reads: the BLASes, the layout and the new numbering.
 #[derive(Clone, Copy)]
 struct Fill<'a> {
     world: &'a dyn WorldSource,
-    used: &'a UsedBlases,
+    used: &'a UsedBlases<'a>,
     layout: &'a Layout,
     numbering: &'a Numbering,
 }
@@ -535,14 +566,17 @@ struct Fill<'a> {
 impl Fill<'_> {
     /// Treelet `ti`'s contents: its pieces' nodes, blocks, fragments and analytic shapes.
     fn treelet(&self, ti: usize, tables: &mut SpecTables) -> TreeletData {
-        let UsedBlases {
-            blas_ids, trees, ..
-        } = self.used;
+        let trees = &self.used.trees;
         let Numbering {
             node_map,
             block_map,
             ..
         } = self.numbering;
+        let release = |b: u32| {
+            self.used.release(self.world, b as usize);
+            node_map.release(b as usize);
+            block_map.release(b as usize);
+        };
         let mut d = TreeletData {
             bounds: (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
             ..Default::default()
@@ -554,9 +588,9 @@ impl Fill<'_> {
             if view.as_ref().is_none_or(|(b, _)| *b != p.blas) {
                 if let Some((b, v)) = view.take() {
                     drop(v);
-                    self.world.release(blas_ids[b as usize]);
+                    release(b);
                 }
-                view = Some((p.blas, self.world.view(blas_ids[p.blas as usize])));
+                view = Some((p.blas, self.world.view(self.used.blas_ids[p.blas as usize])));
             }
             let Some((_, blas)) = &view else {
                 unreachable!("a view was just made")
@@ -566,14 +600,14 @@ impl Fill<'_> {
                 p,
                 blas,
                 &trees[p.blas as usize],
-                &node_map[p.blas as usize],
-                &block_map[p.blas as usize],
+                node_map.get(p.blas as usize),
+                block_map.get(p.blas as usize),
                 tables,
             );
         }
         if let Some((b, v)) = view.take() {
             drop(v);
-            self.world.release(blas_ids[b as usize]);
+            release(b);
         }
         d
     }
@@ -909,15 +943,10 @@ fn manifest(
         budget,
         ..
     } = *attempt;
-    let UsedBlases {
-        new_id,
-        blases,
-        trees,
-        ..
-    } = used;
+    let UsedBlases { new_id, blases, .. } = used;
     let Layout { treelets, copied } = layout;
     let Numbering {
-        node_map,
+        root_node,
         next_node,
         next_block,
         blas_root_treelet,
@@ -938,7 +967,7 @@ fn manifest(
         partition_specs,
         tiles,
     } = written;
-    let crossings = expected_crossings(world, blases, new_id, trees, treelets, blas_root_treelet);
+    let crossings = expected_crossings(world, used, treelets, blas_root_treelet);
     let blas_specs = blases
         .iter()
         .enumerate()
@@ -951,11 +980,7 @@ fn manifest(
             analytic: (blas.quadrics + blas.patches) as u32,
             bounds: [blas.bounds.min, blas.bounds.max],
             copied: copied[b],
-            root_node: if trees[b].groups.is_empty() {
-                NONE
-            } else {
-                node_map[b][0]
-            },
+            root_node: root_node[b],
             abs_max: blas.abs_max,
             stack_need: blas.stack_need,
         })
@@ -1051,7 +1076,7 @@ fn write_piece(
         if node.imask != 0 {
             node.child_base = node_map[node.child_base as usize];
         }
-        let (bb, bc) = tree.node_blocks[n as usize];
+        let [bb, bc] = tree.node_blocks[n as usize];
         if bc > 0 {
             node.tri_block_base = block_map[bb as usize];
             rec.block_begin = rec.block_begin.min(node.tri_block_base);
@@ -1211,15 +1236,46 @@ fn write_piece(
         rec.patch_count = blas.patches.len() as u32;
     }
     d.quadrics.push(quadrics);
-    d.spec_parts.push(PartSpec {
-        blas: p.blas,
-        node_begin: rec.node_begin,
-        nodes: rec.node_count,
-        block_begin: rec.block_begin,
-        blocks: rec.block_count,
-        triangles: prims.len() as u64,
-    });
+    add_spec_part(
+        &mut d.spec_parts,
+        PartSpec {
+            blas: p.blas,
+            node_begin: rec.node_begin,
+            nodes: rec.node_count,
+            block_begin: rec.block_begin,
+            blocks: rec.block_count,
+            triangles: prims.len() as u64,
+        },
+    );
     d.parts.push(rec);
+}
+
+/// Add a piece to the manifest's parts of its treelet, merged into the last part when it
+/// continues it (the same BLAS, the next nodes and blocks): the pieces of one BLAS in a
+/// treelet are numbered one after the other, so a treelet packed with thousands of
+/// small leftover pieces is described by one part per BLAS, not one per piece (the
+/// manifest of a terrain of 8M triangles in 8 MiB treelets was 25 MB of such parts).
+/// The blob keeps a record per piece; the manifest's parts only say which treelet
+/// holds which nodes.
+fn add_spec_part(parts: &mut Vec<PartSpec>, p: PartSpec) {
+    if let Some(last) = parts.last_mut()
+        && last.blas == p.blas
+        && last.nodes > 0
+        && p.nodes > 0
+        && last.node_begin + last.nodes == p.node_begin
+        && (p.blocks == 0 || last.blocks == 0 || last.block_begin + last.blocks == p.block_begin)
+    {
+        last.nodes += p.nodes;
+        if p.blocks > 0 {
+            if last.blocks == 0 {
+                last.block_begin = p.block_begin;
+            }
+            last.blocks += p.blocks;
+        }
+        last.triangles += p.triangles;
+        return;
+    }
+    parts.push(p);
 }
 
 fn entry_attrs(a: &PrimAttrs, tables: &mut SpecTables) -> (u32, u32, u32) {
@@ -1364,12 +1420,16 @@ pub(crate) fn material_images(
 /// objects, the instances' share of the scene's area.
 fn expected_crossings(
     world: &dyn WorldSource,
-    blases: &[BlasFigures],
-    new_id: &HashMap<u32, u32>,
-    trees: &[GroupTree],
+    used: &UsedBlases,
     treelets: &[Vec<Piece>],
     roots: &[u32],
 ) -> f64 {
+    let UsedBlases {
+        blases,
+        new_id,
+        trees,
+        ..
+    } = used;
     let area = |b: &crate::geometry::Bounds| {
         if b.is_empty() {
             return 0.0;
@@ -1386,18 +1446,21 @@ fn expected_crossings(
             enter[b] += area(&ib) / world_area;
         }
     }
-    let mut group_treelet: Vec<Vec<u32>> = trees.iter().map(|t| vec![0; t.groups.len()]).collect();
-    for (ti, pieces) in treelets.iter().enumerate() {
-        for p in pieces {
-            for &g in &p.groups {
-                group_treelet[p.blas as usize][g as usize] = ti as u32;
-            }
-        }
-    }
     let mut total = 0.0;
+    // One BLAS at a time: which treelet holds each of its groups.
+    let mut group_treelet: Vec<u32> = Vec::new();
     for (b, t) in trees.iter().enumerate() {
         if t.groups.is_empty() {
             continue;
+        }
+        group_treelet.clear();
+        group_treelet.resize(t.groups.len(), 0);
+        for (ti, pieces) in treelets.iter().enumerate() {
+            for p in pieces.iter().filter(|p| p.blas as usize == b) {
+                for &g in &p.groups {
+                    group_treelet[g as usize] = ti as u32;
+                }
+            }
         }
         let root_area = (t.area[0] as f64).max(1e-30);
         if roots[b] != 0 {
@@ -1405,11 +1468,12 @@ fn expected_crossings(
         }
         for g in 0..t.groups.len() {
             for &c in t.children(g as u32) {
-                if group_treelet[b][c as usize] != group_treelet[b][g] {
+                if group_treelet[c as usize] != group_treelet[g] {
                     total += enter[b] * (t.area[c as usize] as f64 / root_area).min(1.0);
                 }
             }
         }
+        used.release(world, b);
     }
     total
 }

@@ -34,6 +34,10 @@ pub struct SceneRecord {
     /// the suite measured it).
     #[serde(default)]
     pub prepare_peak_rss_bytes: Option<u64>,
+    /// Peak resident memory of `prepare`'s cut and write alone (after the scene was
+    /// built), where its tables grow with the scene.
+    #[serde(default)]
+    pub prepare_cut_peak_rss_bytes: Option<u64>,
     /// Single-process baseline, when the scene was rendered that way.
     pub single: Option<SingleRecord>,
 }
@@ -210,7 +214,7 @@ pub fn summary(r: &SuiteResult) -> String {
     );
     let _ = writeln!(
         s,
-        "| scene | in memory | triangles | treelets | prepare: peak memory | single process: load | single: Mrays/CPU-s |\n|---|---|---|---|---|---|---|"
+        "| scene | in memory | triangles | treelets | prepare: peak memory | of which cut and write | single process: load | single: Mrays/CPU-s |\n|---|---|---|---|---|---|---|---|"
     );
     for sc in &r.scenes {
         let (load, rate) = sc.single.as_ref().map_or(("–".into(), "–".into()), |x| {
@@ -222,14 +226,20 @@ pub fn summary(r: &SuiteResult) -> String {
         let prep = sc
             .prepare_peak_rss_bytes
             .map_or("–".into(), |p| format!("{:.2} GB", p as f64 / 1e9));
+        let cut = sc
+            .prepare_cut_peak_rss_bytes
+            .map_or("–".into(), |p| format!("{:.2} GB", p as f64 / 1e9));
         let _ = writeln!(
             s,
-            "| {} GB | {:.2} GB | {} | {} | {prep} | {load} | {rate} |",
+            "| {} GB | {:.2} GB | {} | {} | {prep} | {cut} | {load} | {rate} |",
             sc.target_gb,
             sc.bytes as f64 / 1e9,
             sc.triangles,
             sc.treelets
         );
+    }
+    if r.runs.is_empty() {
+        return s;
     }
     let _ = writeln!(
         s,

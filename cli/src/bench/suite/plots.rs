@@ -339,6 +339,12 @@ pub fn weak_scaling(r: &SuiteResult, mode: &str) -> Vec<(f64, f64, u32)> {
 pub fn draw_all(r: &SuiteResult, dir: &Path) -> Result<Vec<PathBuf>> {
     register_font()?;
     let mut files = Vec::new();
+    if r.runs.is_empty() {
+        // A prepare-only suite (`--suite-prepare-only`): its curve is all there is.
+        let f = dir.join("prepare_memory.png");
+        prepare_memory(r, &f)?;
+        return Ok(vec![f]);
+    }
     let f = dir.join("time_breakdown.png");
     time_breakdown(r, &f)?;
     files.push(f);
@@ -469,12 +475,28 @@ fn prepare_memory(r: &SuiteResult, path: &Path) -> Result<()> {
         })
         .collect();
     pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut cut: Vec<(f64, f64)> = r
+        .scenes
+        .iter()
+        .filter_map(|s| {
+            s.prepare_cut_peak_rss_bytes
+                .map(|p| (s.bytes as f64 / 1e9, p as f64 / 1e9))
+        })
+        .collect();
+    cut.sort_by(|a, b| a.0.total_cmp(&b.0));
     let x1 = pts.last().map_or(1.0, |p| p.0);
     let mut curves: Vec<Line> = vec![(
         "peak resident memory of prepare".into(),
         pts,
         style(0, "processes"),
     )];
+    if !cut.is_empty() {
+        curves.push((
+            "its peak while cutting and writing".into(),
+            cut,
+            style(1, "embedded"),
+        ));
+    }
     curves.push((
         "the scene's size".into(),
         vec![(0.0, 0.0), (x1, x1)],

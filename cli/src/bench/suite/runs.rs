@@ -38,9 +38,16 @@ fn memory_bytes() -> u64 {
 /// Generate and prepare the terrain of about `gb` GB under `cache` (reused when its
 /// manifest is there).
 fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path::PathBuf)> {
+    let budget = a
+        .suite_treelet_bytes
+        .unwrap_or((((gb * 1e9) / 10.0) as u64).max(4 << 20));
     let name = format!(
-        "terrain-{gb}g-{}x{}-{}spp",
-        a.suite_resolution.0, a.suite_resolution.1, a.suite_spp
+        "terrain-{gb}g-{}x{}-{}spp{}",
+        a.suite_resolution.0,
+        a.suite_resolution.1,
+        a.suite_spp,
+        a.suite_treelet_bytes
+            .map_or(String::new(), |b| format!("-{b}b-treelets"))
     );
     let src = cache.join(&name);
     let dir = cache.join(format!("{name}-prepared"));
@@ -74,7 +81,6 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
         // `rayfarm prepare` in a process of its own, as a user runs it: its peak
         // memory is the suite's prepare-memory curve.
         let t1 = Instant::now();
-        let budget = (((gb * 1e9) / 10.0) as u64).max(4 << 20);
         let exe = std::env::current_exe().context("locating the rayfarm binary")?;
         let status = std::process::Command::new(&exe)
             .arg("prepare")
@@ -99,10 +105,14 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
         .and_then(|b| serde_json::from_slice(&b).ok());
     if let Some(p) = &prepare_stats {
         println!(
-            "  prepared {} treelets ({:.2} GB) with a peak of {:.2} GB resident",
+            "  prepared {} treelets ({:.2} GB) with a peak of {:.2} GB resident{}",
             p.treelets,
             p.blob_bytes as f64 / 1e9,
-            p.peak_rss_bytes as f64 / 1e9
+            p.peak_rss_bytes as f64 / 1e9,
+            p.cut_peak_rss_bytes.map_or(String::new(), |c| format!(
+                " ({:.2} GB cutting and writing)",
+                c as f64 / 1e9
+            ))
         );
     }
     Ok((
@@ -115,6 +125,7 @@ fn scene(a: &BenchArgs, gb: f64, cache: &Path) -> Result<(SceneRecord, std::path
             generate_seconds: gen_s,
             prepare_seconds: prep_s,
             prepare_peak_rss_bytes: prepare_stats.as_ref().map(|p| p.peak_rss_bytes),
+            prepare_cut_peak_rss_bytes: prepare_stats.as_ref().and_then(|p| p.cut_peak_rss_bytes),
             single: None,
         },
         dir,
@@ -331,6 +342,13 @@ pub fn run_matrix(a: &BenchArgs, have_single: &[f64], checkpoint: &Path) -> Resu
             sc.bytes as f64 / 1e9,
             sc.triangles
         );
+        if a.suite_prepare_only {
+            std::fs::remove_dir_all(&dir)
+                .with_context(|| format!("removing the measured scene {}", dir.display()))?;
+            scenes.push(sc);
+            save(&result(&scenes, &runs))?;
+            continue;
+        }
         if (sc.bytes as f64) < SINGLE_MAX_FRACTION_OF_MEMORY * memory as f64
             && !have_single.contains(&gb)
         {

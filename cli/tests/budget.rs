@@ -1,0 +1,218 @@
+//! A render that is watched (`--preview`) or stopped on a budget (`--noise`,
+//! `--time-limit`) in the single process: the preview is a real PNG while the render
+//! runs, previewing changes nothing, and a stopped render is exactly the render of the
+//! samples it reached, its error within the target.
+
+mod common;
+
+use common::{json, ok, tmpdir};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+fn scene() -> String {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples/cornell-glass/scene.pbrt")
+        .display()
+        .to_string()
+}
+
+fn same_bytes(a: &Path, b: &Path) -> bool {
+    std::fs::read(a).unwrap() == std::fs::read(b).unwrap()
+}
+
+/// Render the scene at 32x32 with a fixed `spp` into `out`.
+fn render_fixed(d: &Path, spp: u64, out: &str) {
+    let (s, spp) = (scene(), spp.to_string());
+    ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "32x32",
+            "--spp",
+            &spp,
+            "-o",
+            out,
+            "--quiet",
+        ],
+        d,
+    );
+}
+
+/// `rayfarm compare A REF --error`'s figure.
+fn measured_error(d: &Path, a: &str, reference: &str) -> f64 {
+    let out = ok(&["compare", a, reference, "--error"], d);
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let figure = text
+        .split(": ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no error figure in '{text}'"));
+    figure.parse().unwrap()
+}
+
+#[test]
+fn a_noise_stopped_render_is_within_its_target_against_a_16x_longer_render() {
+    let d = tmpdir("noise");
+    let s = scene();
+    let target = 0.1;
+    ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "32x32",
+            "--spp",
+            "100000",
+            "--noise",
+            "0.1",
+            "-o",
+            "noise.exr",
+            "--stats",
+            "noise.json",
+            "--quiet",
+        ],
+        &d,
+    );
+    let st = json(&d.join("noise.json"));
+    assert_eq!(st["stopped"], "noise", "{st}");
+    let spp = st["spp_reached"].as_u64().unwrap();
+    assert!(spp > 1 && spp < 100000, "{st}");
+    let estimated = st["estimated_error"].as_f64().unwrap();
+    assert!(estimated <= target, "{st}");
+    assert_eq!(st["samples"].as_u64(), Some(32 * 32 * spp), "{st}");
+    // Exactly the render of the samples it reached.
+    render_fixed(&d, spp, "fixed.exr");
+    assert!(same_bytes(&d.join("noise.exr"), &d.join("fixed.exr")));
+    // Its error against a render of 16 times the samples is within the target.
+    render_fixed(&d, 16 * spp, "long.exr");
+    let measured = measured_error(&d, "noise.exr", "long.exr");
+    eprintln!(
+        "noise target {target}: estimated {estimated:.4}, measured {measured:.4} at {spp} spp"
+    );
+    assert!(
+        measured <= target,
+        "measured {measured} above the target {target}"
+    );
+    // And it is not trivially so: the error is of the target's order (the 16x render
+    // has a quarter of it).
+    assert!(measured > target / 3.0, "measured {measured}");
+}
+
+#[test]
+fn a_preview_is_a_png_of_the_film_while_it_renders_and_changes_nothing() {
+    let d = tmpdir("preview");
+    let s = scene();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rayfarm"))
+        .args([
+            "render",
+            &s,
+            "--resolution",
+            "48x40",
+            "--spp",
+            "1024",
+            "--preview",
+            "watch/preview.png",
+            "--preview-interval",
+            "0.05",
+            "-o",
+            "previewed.exr",
+            "--quiet",
+        ])
+        .current_dir(&*d)
+        .spawn()
+        .unwrap();
+    let preview = d.join("watch/preview.png");
+    // Read a preview while the render is still running.
+    let start = Instant::now();
+    let mid = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the render ended ({status}) before a preview was read");
+        }
+        if let Ok(bytes) = std::fs::read(&preview) {
+            // Still running once read: a mid-render preview.
+            if child.try_wait().unwrap().is_none() {
+                break bytes;
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "no preview appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let img = image::load_from_memory_with_format(&mid, image::ImageFormat::Png)
+        .expect("a mid-render preview is a whole PNG");
+    assert_eq!((img.width(), img.height()), (48, 40));
+    assert!(child.wait().unwrap().success());
+    // The final preview is the final image's PNG.
+    assert!(same_bytes(&preview, &d.join("previewed.png")));
+    ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "48x40",
+            "--spp",
+            "1024",
+            "-o",
+            "plain.exr",
+            "--quiet",
+        ],
+        &d,
+    );
+    assert!(same_bytes(&d.join("previewed.exr"), &d.join("plain.exr")));
+}
+
+#[test]
+fn a_time_limited_render_is_the_render_of_the_samples_it_reached() {
+    let d = tmpdir("time-limit");
+    let s = scene();
+    ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "32x32",
+            "--spp",
+            "1000000",
+            "--time-limit",
+            "2s",
+            "--preview-interval",
+            "0.2",
+            "-o",
+            "limited.exr",
+            "--stats",
+            "limited.json",
+            "--quiet",
+        ],
+        &d,
+    );
+    let st = json(&d.join("limited.json"));
+    assert_eq!(st["stopped"], "time-limit", "{st}");
+    let spp = st["spp_reached"].as_u64().unwrap();
+    assert!((1..1000000).contains(&spp), "{st}");
+    assert_eq!(st["samples"].as_u64(), Some(32 * 32 * spp), "{st}");
+    render_fixed(&d, spp, "fixed.exr");
+    assert!(same_bytes(&d.join("limited.exr"), &d.join("fixed.exr")));
+}
+
+#[test]
+fn budgets_are_checked_before_rendering() {
+    let d = tmpdir("budget-errors");
+    let s = scene();
+    for (args, says) in [
+        (vec!["--noise", "0"], "--noise 0"),
+        (vec!["--noise=-1"], "--noise -1"),
+        (vec!["--time-limit", "soon"], "--time-limit"),
+        (vec!["--preview-interval", "0"], "--preview-interval 0"),
+        (vec!["--noise", "0.1", "--workers", "2"], "distributed"),
+    ] {
+        let mut all = vec!["render", s.as_str(), "--quiet"];
+        all.extend(&args);
+        let out = common::rayfarm(&all, &d);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}

@@ -1,0 +1,360 @@
+//! Rendering in passes, for a render that is watched or stopped on a budget: a preview
+//! of the image so far every few seconds, a time limit, or a noise target. The film is
+//! kept whole (each tile's sums, not only its resolved pixels) and every pixel gets the
+//! same samples in the same order as [`crate::render::render`] gives it, so a render
+//! that stops after `S` samples a pixel is bit-identical to one rendered with `spp = S`
+//! (the sampler is a pure function of pixel, sample index and dimension), and one that
+//! runs to the end is bit-identical to the one-shot render.
+//!
+//! Two units: a *pass* ends where the noise is estimated and the render may stop on its
+//! target; a pass's samples are sized from the estimate alone (never from time), so the
+//! point where a noise target stops is the same on every run and machine. A pass runs
+//! as *chunks* of samples sized to last about `chunk_seconds`; between chunks the caller
+//! sees the film (to write a preview) and the time limit is checked.
+
+use crate::film::PixelBuffer;
+use crate::render::{Image, Progress, RenderStats, TILE, render_sample};
+use crate::scene::Scene;
+use crate::spectrum::luminance;
+use glam::{UVec2, Vec3};
+use rayon::prelude::*;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+/// The ε of the relative squared error `(x - r)² / (r² + ε)` (the usual 0.01 of the
+/// denoising literature): dark pixels count, but do not dominate.
+pub const REL_EPSILON: f64 = 0.01;
+
+/// When to stop before the scene's samples per pixel are all taken.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Budget {
+    /// Stop once the next sample a pixel would not finish within this time of rendering
+    /// (the first is always taken).
+    pub time_limit: Option<Duration>,
+    /// Stop once the estimated relative RMS error of the image ([`Film::error`]) is at
+    /// or below this.
+    pub noise: Option<f64>,
+}
+
+/// Why a render stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stopped {
+    /// Every sample per pixel the scene asks for was taken.
+    Samples,
+    /// The time limit was reached.
+    TimeLimit,
+    /// The noise target was reached.
+    Noise,
+    /// [`Progress::cancel`] was set.
+    Cancelled,
+}
+
+/// A progressive render's outcome.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    /// The image.
+    pub image: Image,
+    /// Its statistics.
+    pub stats: RenderStats,
+    /// Samples every pixel got.
+    pub spp: u32,
+    /// Why it stopped.
+    pub stopped: Stopped,
+    /// The estimated relative RMS error at the end (`None` without a noise target or
+    /// before two samples a pixel).
+    pub error: Option<f64>,
+    /// Noise passes run.
+    pub passes: u32,
+}
+
+/// One tile of the film with its running sums.
+struct Tile {
+    lo: UVec2,
+    hi: UVec2,
+    buf: PixelBuffer,
+    /// Per pixel: Σ x and Σ x² of the samples' weighted luminance x = w·Y(L), for the
+    /// variance (kept only with a noise target).
+    moments: Vec<[f64; 2]>,
+    stats: RenderStats,
+}
+
+/// The film of a progressive render between chunks.
+pub struct Film<'a> {
+    tiles: &'a [Tile],
+    size: UVec2,
+    imaging_ratio: f32,
+    /// Samples each pixel has.
+    pub spp: u32,
+    /// Seconds rendered so far.
+    pub seconds: f64,
+}
+
+impl Film<'_> {
+    /// The image so far.
+    pub fn image(&self) -> Image {
+        assemble(self.tiles, self.size, self.imaging_ratio)
+    }
+
+    /// The estimated relative RMS error of the image so far, from each pixel's sample
+    /// variance: `sqrt(mean over pixels of Var[mean] / (mean² + ε))` on luminance, the
+    /// expected value of [`relative_rms_error`] against the converged image. `None`
+    /// without a noise target (no moments kept) or before two samples a pixel.
+    pub fn error(&self) -> Option<f64> {
+        estimate_error(self.tiles, self.spp, self.imaging_ratio)
+    }
+}
+
+/// The relative RMS error of `image` against `reference` (same size): `sqrt(mean over
+/// pixels of (Y - Y_ref)² / (Y_ref² + ε))` on luminance. What a noise target bounds.
+pub fn relative_rms_error(image: &[f32], reference: &[f32]) -> f64 {
+    let n = (image.len() / 3).max(1);
+    let sum: f64 = image
+        .chunks_exact(3)
+        .zip(reference.chunks_exact(3))
+        .map(|(a, r)| {
+            let y = luminance(Vec3::new(a[0], a[1], a[2])) as f64;
+            let yr = luminance(Vec3::new(r[0], r[1], r[2])) as f64;
+            (y - yr).powi(2) / (yr * yr + REL_EPSILON)
+        })
+        .sum();
+    (sum / n as f64).sqrt()
+}
+
+fn estimate_error(tiles: &[Tile], spp: u32, ratio: f32) -> Option<f64> {
+    if spp < 2 || tiles.iter().any(|t| t.moments.is_empty()) {
+        return None;
+    }
+    let n = spp as f64;
+    let k = ratio as f64;
+    let (mut sum, mut pixels) = (0.0f64, 0u64);
+    for t in tiles {
+        for (s, m) in t.buf.sums.iter().zip(&t.moments) {
+            pixels += 1;
+            let w = s[3] / n;
+            if w <= 0.0 {
+                continue;
+            }
+            let mean_x = m[0] / n;
+            let var_x = ((m[1] / n - mean_x * mean_x) * n / (n - 1.0)).max(0.0);
+            // The pixel's value is Σx / Σw (scaled by the imaging ratio); its variance is
+            // that of the mean of x over the mean weight squared.
+            let mean = k * mean_x / w;
+            let var_mean = k * k * var_x / n / (w * w);
+            sum += var_mean / (mean * mean + REL_EPSILON);
+        }
+    }
+    Some((sum / pixels.max(1) as f64).sqrt())
+}
+
+fn assemble(tiles: &[Tile], size: UVec2, ratio: f32) -> Image {
+    let mut rgb = vec![0.0f32; size.x as usize * size.y as usize * 3];
+    for t in tiles {
+        let v = t.buf.resolve(ratio);
+        let w = (t.hi.x - t.lo.x) as usize;
+        for y in 0..(t.hi.y - t.lo.y) as usize {
+            let at = ((t.lo.y as usize + y) * size.x as usize + t.lo.x as usize) * 3;
+            rgb[at..at + 3 * w].copy_from_slice(&v[3 * w * y..3 * w * (y + 1)]);
+        }
+    }
+    Image {
+        width: size.x,
+        height: size.y,
+        rgb,
+    }
+}
+
+/// Samples `from..to` of every pixel of a tile.
+fn render_chunk(scene: &Scene, t: &mut Tile, from: u32, to: u32, progress: &Progress) {
+    let origin = scene.film.bounds.min;
+    let keep_moments = !t.moments.is_empty();
+    for y in t.lo.y..t.hi.y {
+        if progress.cancel.load(Ordering::Relaxed) {
+            return;
+        }
+        for x in t.lo.x..t.hi.x {
+            let local = UVec2::new(x - t.lo.x, y - t.lo.y);
+            let i = (local.y * t.buf.size.x + local.x) as usize;
+            for s in from..to {
+                let (l, w) = render_sample(scene, origin + UVec2::new(x, y), s, &mut t.stats);
+                t.buf.add(local, l, w);
+                if keep_moments {
+                    let v = (w * luminance(l)) as f64;
+                    t.moments[i][0] += v;
+                    t.moments[i][1] += v * v;
+                }
+            }
+        }
+        progress.samples_done.fetch_add(
+            (t.hi.x - t.lo.x) as u64 * (to - from) as u64,
+            Ordering::Relaxed,
+        );
+    }
+}
+
+/// Samples of the next noise pass: what the estimate says the target needs (the error
+/// falls as one over the square root of the samples), at least one sample and at most
+/// as many as were taken (a first estimate is rough), within what is left.
+fn next_pass(spp_done: u32, error: Option<f64>, target: Option<f64>, spp_total: u32) -> u32 {
+    let left = spp_total - spp_done;
+    let (Some(e), Some(t)) = (error, target) else {
+        // Before a noise estimate (two samples): one sample at a time; without a target,
+        // one pass of everything.
+        return if target.is_some() { 1.min(left) } else { left };
+    };
+    let need = (spp_done as f64 * (e / t).powi(2)).ceil() as u64;
+    let more = need
+        .saturating_sub(spp_done as u64)
+        .clamp(1, spp_done.max(1) as u64);
+    (more as u32).min(left)
+}
+
+/// Render `scene` on `threads` threads (0: all cores) in passes until its samples are
+/// taken or `budget` says stop. `on_chunk` sees the film after every chunk of about
+/// `chunk_seconds` (a preview writer resolves it there); it does not change the image.
+pub fn render_progressive(
+    scene: &Scene,
+    threads: usize,
+    progress: &Progress,
+    budget: &Budget,
+    chunk_seconds: f64,
+    on_chunk: &mut (dyn FnMut(&Film) + Send),
+) -> Result<Outcome, rayon::ThreadPoolBuildError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
+    Ok(pool.install(|| run(scene, progress, budget, chunk_seconds, on_chunk)))
+}
+
+fn run(
+    scene: &Scene,
+    progress: &Progress,
+    budget: &Budget,
+    chunk_seconds: f64,
+    on_chunk: &mut (dyn FnMut(&Film) + Send),
+) -> Outcome {
+    let start = Instant::now();
+    let size = scene.film.bounds.size();
+    let spp_total = scene.settings.spp;
+    let ratio = scene.film.imaging_ratio;
+    progress.samples_total.store(
+        scene.film.bounds.area() * spp_total as u64,
+        Ordering::Relaxed,
+    );
+    let mut tiles: Vec<Tile> = Vec::new();
+    for ty in 0..size.y.div_ceil(TILE) {
+        for tx in 0..size.x.div_ceil(TILE) {
+            let lo = UVec2::new(tx * TILE, ty * TILE);
+            let hi = (lo + UVec2::splat(TILE)).min(size);
+            let n = ((hi.x - lo.x) * (hi.y - lo.y)) as usize;
+            tiles.push(Tile {
+                lo,
+                hi,
+                buf: PixelBuffer::new(hi - lo),
+                moments: if budget.noise.is_some() {
+                    vec![[0.0; 2]; n]
+                } else {
+                    Vec::new()
+                },
+                stats: RenderStats::default(),
+            });
+        }
+    }
+    let mut done = 0u32;
+    let mut passes = 0u32;
+    let mut error = None;
+    // Seconds a sample per pixel takes, from the chunks so far.
+    let mut per_spp: Option<f64> = None;
+    let stopped = 'render: loop {
+        if done >= spp_total {
+            break Stopped::Samples;
+        }
+        let pass_end = done + next_pass(done, error, budget.noise, spp_total);
+        while done < pass_end {
+            let elapsed = start.elapsed().as_secs_f64();
+            let mut chunk = per_spp.map_or(1, |p| (chunk_seconds / p).floor().max(1.0) as u32);
+            if let (Some(limit), Some(p)) = (budget.time_limit, per_spp) {
+                let fits = ((limit.as_secs_f64() - elapsed) / p).floor();
+                if fits < 1.0 {
+                    break 'render Stopped::TimeLimit;
+                }
+                chunk = chunk.min(fits as u32);
+            }
+            let to = (done + chunk).min(pass_end);
+            let t0 = Instant::now();
+            tiles
+                .par_iter_mut()
+                .for_each(|t| render_chunk(scene, t, done, to, progress));
+            per_spp = Some(t0.elapsed().as_secs_f64() / (to - done) as f64);
+            done = to;
+            if progress.cancel.load(Ordering::Relaxed) {
+                break 'render Stopped::Cancelled;
+            }
+            on_chunk(&Film {
+                tiles: &tiles,
+                size,
+                imaging_ratio: ratio,
+                spp: done,
+                seconds: start.elapsed().as_secs_f64(),
+            });
+        }
+        passes += 1;
+        error = estimate_error(&tiles, done, ratio);
+        if let (Some(e), Some(t)) = (error, budget.noise)
+            && e <= t
+        {
+            break Stopped::Noise;
+        }
+    };
+    if budget.noise.is_some() && error.is_none() {
+        error = estimate_error(&tiles, done, ratio);
+    }
+    let mut stats = RenderStats::default();
+    for t in &tiles {
+        stats.samples += t.stats.samples;
+        stats.paths += t.stats.paths;
+        stats.rays += t.stats.rays;
+        stats.bad_samples += t.stats.bad_samples;
+    }
+    stats.seconds = start.elapsed().as_secs_f64();
+    Outcome {
+        image: assemble(&tiles, size, ratio),
+        stats,
+        spp: done,
+        stopped,
+        error,
+        passes,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_passes_grow_with_the_estimate_and_stay_within_the_samples() {
+        // No target: one pass of everything.
+        assert_eq!(next_pass(0, None, None, 64), 64);
+        // A target, before an estimate: a sample at a time.
+        assert_eq!(next_pass(0, None, Some(0.1), 64), 1);
+        assert_eq!(next_pass(1, None, Some(0.1), 64), 1);
+        // Twice the target's error needs four times the samples: at most doubling.
+        assert_eq!(next_pass(8, Some(0.2), Some(0.1), 64), 8);
+        // 1.1x the target: 21 % more.
+        assert_eq!(next_pass(100, Some(0.11), Some(0.1), 1000), 21);
+        // Never beyond the scene's samples.
+        assert_eq!(next_pass(60, Some(0.2), Some(0.1), 64), 4);
+    }
+
+    #[test]
+    fn the_relative_error_is_zero_for_equal_images_and_scales_with_the_difference() {
+        let r = vec![1.0f32; 30];
+        assert_eq!(relative_rms_error(&r, &r), 0.0);
+        let a: Vec<f32> = r.iter().map(|v| v * 1.1).collect();
+        let e = relative_rms_error(&a, &r);
+        assert!(
+            (e - 0.1 / (1.0f64 + REL_EPSILON).sqrt()).abs() < 1e-6,
+            "{e}"
+        );
+    }
+}
