@@ -3,7 +3,7 @@
 //! of none, nor their group trees (written beside the arrays): filling a treelet
 //! touches only its pieces' pages, which are dropped from the process again once it is
 //! written ([`WorldSource::release`]). The cut's renumbering of every node and block is
-//! spilled the same way ([`Tables`]). The files are unlinked from the start and go when
+//! spilled the same way (`Tables`). The files are unlinked from the start and go when
 //! the process does.
 
 use super::cut::GroupTree;
