@@ -419,6 +419,18 @@ struct Layout {
     treelets: Vec<Vec<Piece>>,
     /// The BLASes copied whole into the root treelet.
     copied: Vec<bool>,
+    /// Each BLAS's pieces as (treelet, index in it), in treelet order: what the
+    /// per-BLAS stages walk instead of every piece of the scene for every BLAS.
+    by_blas: Vec<Vec<(u32, u32)>>,
+}
+
+impl Layout {
+    /// BLAS `b`'s pieces with their treelets, in treelet order.
+    fn pieces_of(&self, b: usize) -> impl Iterator<Item = (usize, &Piece)> {
+        self.by_blas[b]
+            .iter()
+            .map(|&(t, i)| (t as usize, &self.treelets[t as usize][i as usize]))
+    }
 }
 
 /// Pack the pieces into treelets.
@@ -448,7 +460,17 @@ fn pack_treelets(attempt: &Attempt, pieces: Pieces) -> Layout {
     for pieces in &mut treelets {
         pieces.sort_by_key(|p| (p.blas, !p.analytic));
     }
-    Layout { treelets, copied }
+    let mut by_blas = vec![Vec::new(); copied.len()];
+    for (ti, pieces) in treelets.iter().enumerate() {
+        for (pi, p) in pieces.iter().enumerate() {
+            by_blas[p.blas as usize].push((ti as u32, pi as u32));
+        }
+    }
+    Layout {
+        treelets,
+        copied,
+        by_blas,
+    }
 }
 
 /// The manifest's tables (textures, images) as materials and lights fill them.
@@ -515,24 +537,23 @@ fn renumber(attempt: &Attempt, layout: &Layout) -> Result<Numbering, PrepareErro
         let mut node_map = vec![u32::MAX; tree.node_blocks.len()];
         let mut block_map = vec![u32::MAX; blases[b].blocks];
         let first = blas_root_treelet[b] as usize;
-        let order = std::iter::once(first).chain((0..treelets.len()).filter(|&t| t != first));
-        for ti in order {
-            for p in treelets[ti].iter().filter(|p| p.blas as usize == b) {
-                for &g in &p.groups {
-                    let grp = tree.groups[g as usize];
-                    for n in grp.first..grp.first + grp.count {
-                        node_map[n as usize] = next_node[b];
-                        next_node[b] += 1;
-                    }
+        let in_root = layout.pieces_of(b).filter(|&(t, _)| t == first);
+        let others = layout.pieces_of(b).filter(|&(t, _)| t != first);
+        for (_, p) in in_root.chain(others) {
+            for &g in &p.groups {
+                let grp = tree.groups[g as usize];
+                for n in grp.first..grp.first + grp.count {
+                    node_map[n as usize] = next_node[b];
+                    next_node[b] += 1;
                 }
-                for &g in &p.groups {
-                    let grp = tree.groups[g as usize];
-                    for n in grp.first..grp.first + grp.count {
-                        let [bb, bc] = tree.node_blocks[n as usize];
-                        for blk in bb..bb + bc {
-                            block_map[blk as usize] = next_block[b];
-                            next_block[b] += 1;
-                        }
+            }
+            for &g in &p.groups {
+                let grp = tree.groups[g as usize];
+                for n in grp.first..grp.first + grp.count {
+                    let [bb, bc] = tree.node_blocks[n as usize];
+                    for blk in bb..bb + bc {
+                        block_map[blk as usize] = next_block[b];
+                        next_block[b] += 1;
                     }
                 }
             }
@@ -783,7 +804,9 @@ fn write_treelets(
     sink: &mut BlobSink,
 ) -> Result<Vec<TreeletSpec>, PrepareError> {
     let blases = &fill.used.blases;
-    let Layout { treelets, copied } = fill.layout;
+    let Layout {
+        treelets, copied, ..
+    } = fill.layout;
     let ImagePlacement {
         images,
         copied_into,
@@ -944,7 +967,7 @@ fn manifest(
         ..
     } = *attempt;
     let UsedBlases { new_id, blases, .. } = used;
-    let Layout { treelets, copied } = layout;
+    let copied = &layout.copied;
     let Numbering {
         root_node,
         next_node,
@@ -967,7 +990,7 @@ fn manifest(
         partition_specs,
         tiles,
     } = written;
-    let crossings = expected_crossings(world, used, treelets, blas_root_treelet);
+    let crossings = expected_crossings(world, used, layout, blas_root_treelet);
     let blas_specs = blases
         .iter()
         .enumerate()
@@ -1421,7 +1444,7 @@ pub(crate) fn material_images(
 fn expected_crossings(
     world: &dyn WorldSource,
     used: &UsedBlases,
-    treelets: &[Vec<Piece>],
+    layout: &Layout,
     roots: &[u32],
 ) -> f64 {
     let UsedBlases {
@@ -1455,11 +1478,9 @@ fn expected_crossings(
         }
         group_treelet.clear();
         group_treelet.resize(t.groups.len(), 0);
-        for (ti, pieces) in treelets.iter().enumerate() {
-            for p in pieces.iter().filter(|p| p.blas as usize == b) {
-                for &g in &p.groups {
-                    group_treelet[g as usize] = ti as u32;
-                }
+        for (ti, p) in layout.pieces_of(b) {
+            for &g in &p.groups {
+                group_treelet[g as usize] = ti as u32;
             }
         }
         let root_area = (t.area[0] as f64).max(1e-30);

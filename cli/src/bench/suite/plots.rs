@@ -466,24 +466,18 @@ pub fn draw_all(r: &SuiteResult, dir: &Path) -> Result<Vec<PathBuf>> {
 /// size itself and the machine's memory as guides: what decides the largest scene a
 /// machine can prepare.
 fn prepare_memory(r: &SuiteResult, path: &Path) -> Result<()> {
-    let mut pts: Vec<(f64, f64)> = r
-        .scenes
-        .iter()
-        .filter_map(|s| {
-            s.prepare_peak_rss_bytes
-                .map(|p| (s.bytes as f64 / 1e9, p as f64 / 1e9))
-        })
-        .collect();
-    pts.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut cut: Vec<(f64, f64)> = r
-        .scenes
-        .iter()
-        .filter_map(|s| {
-            s.prepare_cut_peak_rss_bytes
-                .map(|p| (s.bytes as f64 / 1e9, p as f64 / 1e9))
-        })
-        .collect();
-    cut.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // (scene GB, peak GB) of the scenes that have the figure, by size.
+    let curve = |peak: fn(&super::SceneRecord) -> Option<u64>| {
+        let mut pts: Vec<(f64, f64)> = r
+            .scenes
+            .iter()
+            .filter_map(|s| peak(s).map(|p| (s.bytes as f64 / 1e9, p as f64 / 1e9)))
+            .collect();
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        pts
+    };
+    let pts = curve(|s| s.prepare_peak_rss_bytes);
+    let cut = curve(|s| s.prepare_cut_peak_rss_bytes);
     let x1 = pts.last().map_or(1.0, |p| p.0);
     let mut curves: Vec<Line> = vec![(
         "peak resident memory of prepare".into(),
