@@ -8,10 +8,11 @@ use clap::Args;
 use rayfarm_render::builder::{BuildOptions, Overrides, load_scene_streamed};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::prepared::{
-    MANIFEST, Manifest, PrepareOptions, SpillWriter, parse_manifest, prepare_world,
+    BlobBytes, BlobIoError, MANIFEST, Manifest, PrepareOptions, SpillWriter, parse_manifest,
+    prepare_world,
 };
 use rayfarm_render::world::split::MAX_BLAS_TRIANGLES;
-use rayfarm_store::{BlobStore, open_store};
+use rayfarm_store::{BlobStore, StoreError, open_store};
 use rayfarm_telemetry::cpu::peak_rss_bytes;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -261,6 +262,26 @@ pub fn open_prepared(url: &str) -> Result<(Box<dyn BlobStore>, Manifest)> {
         .with_context(|| format!("reading the manifest of {url}"))?;
     let m = parse_manifest(&bytes, &format!("{}/{MANIFEST}", store.location()))?;
     Ok((store, m))
+}
+
+/// Fetch a blob of a prepared scene that a render keeps for its whole length: a local
+/// file is mapped (its pages are the scene, shared with the page cache and never
+/// copied), a remote one read into an aligned buffer.
+pub fn fetch_kept(store: &dyn BlobStore, name: &str) -> Result<BlobBytes, BlobIoError> {
+    if let Some(path) = store.local_path(name) {
+        return BlobBytes::map_file(&path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                StoreError::NotFound {
+                    name: name.to_string(),
+                    location: store.location(),
+                }
+                .into()
+            } else {
+                format!("mapping {}: {e}", path.display()).into()
+            }
+        });
+    }
+    Ok(BlobBytes::Owned(Box::new(store.get(name)?)))
 }
 
 /// Whether a scene argument names a prepared scene rather than a pbrt-v4 file.

@@ -1,17 +1,17 @@
 //! Memory as a user of a big scene meets it: `rayfarm prepare` holds a bounded working
 //! set whatever the scene's size (each BLAS spilled to a file as it is built, treelets
 //! filled from the mapped file one at a time), its peak reported by `--stats-json`; and a
-//! prepared scene loads into one process at about its own size, its treelets copied into
-//! the scene a window at a time and dropped rather than all held beside it (before, the
-//! peak was about twice the scene).
+//! prepared scene renders in one process at about its own size: its treelets are mapped
+//! and traversed in place, so the process's own memory holds only what the blobs do not
+//! (each triangle's entry in the prim map), not a copy of the scene (before, the peak
+//! was about twice the scene, then the scene plus a window of blobs being copied).
 
 mod common;
 
 use common::{json, ok, tmpdir};
-use rayfarm_render::prepared::LOAD_WINDOW_BYTES;
 
 #[test]
-fn a_prepared_scene_loads_at_about_its_size_not_twice_it() {
+fn a_prepared_scene_renders_from_its_mapped_treelets_at_about_its_size() {
     let d = tmpdir("load-memory");
     let gen_args = [
         "generate",
@@ -66,12 +66,34 @@ fn a_prepared_scene_loads_at_about_its_size_not_twice_it() {
         ],
         &d,
     );
-    let peak = json(&d.join("render.json"))["peak_rss_bytes"]
-        .as_u64()
-        .unwrap();
-    // The scene once, the window of blobs in flight, and a quarter of the scene for its
-    // in-memory form, the runtime and the allocator.
-    let bound = blobs + LOAD_WINDOW_BYTES + blobs / 4;
+    let stats = json(&d.join("render.json"));
+    let figure = |k: &str| stats[k].as_u64().unwrap_or_else(|| panic!("{k}: {stats}"));
+    let (peak, anon, file) = (
+        figure("peak_rss_bytes"),
+        figure("anon_rss_bytes"),
+        figure("file_rss_bytes"),
+    );
+    let m = json(&d.join("p/manifest.json"));
+    let triangles: u64 = m["blases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["triangles"].as_u64().unwrap())
+        .sum();
+    // The treelets are mapped: they are file pages, not the process's own memory, which
+    // holds the prim maps (at most 13 bytes a triangle) and the runtime (the allocator,
+    // the threads' stacks, the film).
+    let runtime = 48 << 20;
+    assert!(
+        file > blobs,
+        "{file} bytes of mapped files for {blobs} bytes of treelets: {stats}"
+    );
+    assert!(
+        anon < 13 * triangles + runtime,
+        "{anon} bytes of the process's own for {triangles} triangles: the scene was copied? {stats}"
+    );
+    // The scene once, the table of one BLAS's prims beside the maps, and the binary.
+    let bound = blobs + 25 * triangles + runtime;
     assert!(
         peak > blobs && peak < bound,
         "loading {blobs} bytes of treelets peaked at {peak} bytes (bound {bound})"

@@ -24,6 +24,7 @@ pub mod progressive;
 pub mod render;
 pub mod sampler;
 pub mod scene;
+pub mod shared;
 pub mod spectrum;
 pub mod texture;
 pub mod world;

@@ -6,8 +6,9 @@ mod common;
 use common::{
     desc_from_str, prepare_mem, prepare_streamed, render_scene, scene_from_str, scene_from_str_with,
 };
-use rayfarm_render::prepared::{AlignedBuf, Manifest, load_prepared};
+use rayfarm_render::prepared::{AlignedBuf, BlobBytes, Manifest, load_prepared};
 use rayfarm_render::scene::Scene;
+use rayfarm_render::world::BlasBvh;
 use std::collections::HashMap;
 use std::sync::Mutex;
 
@@ -18,7 +19,7 @@ fn load_mem(m: &Manifest, blobs: &HashMap<String, Vec<u8>>) -> Result<Scene, Str
             .lock()
             .unwrap()
             .get(name)
-            .map(|b| AlignedBuf::from_slice(b))
+            .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
             .ok_or_else(|| "not found".into())
     })
     .map_err(|e| e.to_string())
@@ -134,6 +135,65 @@ fn prepared_render_is_bit_identical() {
             .iter()
             .zip(&direct.rgb)
             .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+}
+
+/// A prepared scene loaded from files renders from its mapped treelets in place: every
+/// BVH is held as ranges of the blobs (several parts where a BVH spans treelets) and
+/// every mesh reads its arrays there, nothing copied out; the image is bit for bit the
+/// direct render's.
+#[test]
+fn a_prepared_scene_renders_in_place_from_its_mapped_treelets() {
+    let scene = scene_from_str(&busy_scene());
+    let (direct, _) = render_scene(&scene, 2);
+    let (m, blobs) = prepare_mem(&scene, 256 * 1024);
+    let dir = std::env::temp_dir().join(format!("rayfarm-mapped-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, b) in &blobs {
+        std::fs::write(dir.join(name), b).unwrap();
+    }
+    let loaded = load_prepared(&m, &|name| {
+        BlobBytes::map_file(&dir.join(name)).map_err(|e| e.to_string().into())
+    })
+    .unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let (mut parted, mut split, mut meshes) = (0, 0, 0);
+    for b in &loaded.world.blases {
+        let BlasBvh::Parted(p) = b.bvh() else {
+            panic!("BLAS '{}' was copied into one array", b.name)
+        };
+        assert_eq!(
+            b.bvh().memory_bytes(),
+            0,
+            "BLAS '{}' owns its nodes",
+            b.name
+        );
+        parted += 1;
+        split += (p.parts().len() > 1) as u32;
+        for mp in &b.meshes {
+            assert_eq!(
+                mp.mesh.memory_bytes(),
+                0,
+                "a mesh of '{}' was copied",
+                b.name
+            );
+            assert!(mp.mesh.positions.is_shared() && mp.mesh.indices.is_shared());
+            assert!(mp.source_tris.as_ref().is_some_and(|s| s.is_shared()));
+            meshes += 1;
+        }
+    }
+    assert!(parted > 0 && meshes > 0);
+    assert!(
+        split > 0,
+        "no BVH spans treelets: the crossing from part to part is untested"
+    );
+    let (img, _) = render_scene(&loaded, 2);
+    assert!(
+        img.rgb
+            .iter()
+            .zip(&direct.rgb)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "the render from mapped treelets differs from the direct render"
     );
 }
 

@@ -102,6 +102,12 @@ pub trait BlobStore: Send + Sync {
     /// Every blob in the store (its whole prefix or directory, recursively), sorted by
     /// name: what a scene directory holds, to fetch it or to tell whether it changed.
     fn list(&self) -> Result<Vec<Listed>, StoreError>;
+    /// The file that holds blob `name`, for stores whose blobs are local files: a reader
+    /// that keeps a blob for long maps it rather than reading a copy (`None` for remote
+    /// stores, and for names that are not valid).
+    fn local_path(&self, _name: &str) -> Option<std::path::PathBuf> {
+        None
+    }
 }
 
 /// One blob of a [`BlobStore::list`]ing.

@@ -134,6 +134,10 @@ impl BlobStore for LocalStore {
         self.dir.display().to_string()
     }
 
+    fn local_path(&self, name: &str) -> Option<PathBuf> {
+        self.path_of(name).ok()
+    }
+
     fn list(&self) -> Result<Vec<Listed>, StoreError> {
         let mut out = Vec::new();
         let mut dirs = vec![self.dir.clone()];

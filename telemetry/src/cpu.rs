@@ -22,6 +22,21 @@ pub fn process_cpu_seconds() -> f64 {
     }
 }
 
+/// Resident memory of this process now, split by what backs it: `RssAnon` (its own
+/// allocations) and `RssFile` (mapped files: the binary, and a prepared scene's
+/// treelets, which the page cache holds and can drop and read again), in bytes, from
+/// `/proc/self/status`; `None` where that is not available.
+pub fn rss_split_bytes() -> Option<(u64, u64)> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field = |name: &str| {
+        s.lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            .map(|kb| kb * 1024)
+    };
+    Some((field("RssAnon:")?, field("RssFile:")?))
+}
+
 /// Peak resident memory of this process in bytes: `VmHWM` from `/proc/self/status`
 /// (its own high-water mark since exec; `getrusage`'s `ru_maxrss` would also count the
 /// parent's memory at fork), else `ru_maxrss`; 0 if neither is known.

@@ -7,7 +7,7 @@
 pub mod processes;
 pub mod workers;
 
-use crate::prepare::{is_prepared, open_prepared};
+use crate::prepare::{fetch_kept, is_prepared, open_prepared};
 use crate::size::parse_size;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -186,6 +186,13 @@ struct Stats {
     warnings: usize,
     /// Peak resident memory of the process (VmHWM).
     peak_rss_bytes: u64,
+    /// Resident memory at the end of the render, the scene still loaded, that is the
+    /// process's own (RssAnon): a prepared scene's treelets are mapped, so they are not in
+    /// it.
+    anon_rss_bytes: Option<u64>,
+    /// Resident memory at the end of the render backed by mapped files (RssFile: the
+    /// treelets of a prepared scene, the binary).
+    file_rss_bytes: Option<u64>,
 }
 
 /// Write a rendered image as EXR and PNG preview, creating the output folder.
@@ -267,18 +274,25 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let (scene, info) = if is_prepared(&args.scene) {
         let t = Instant::now();
         let (store, m) = open_prepared(&args.scene)?;
-        // The treelets are copied into the scene a window at a time as they load: the
-        // scene once, plus the window.
+        // The treelets are kept (mapped, when they are local files) and traversed in
+        // place: the scene is their bytes, plus each triangle's entry in the map from
+        // primitives to fragments, plus a window of texture partitions as they load.
         let size = args.resolution.unwrap_or(m.film.bounds.size());
-        let largest = m.treelets.iter().map(|t| t.bytes).max().unwrap_or(0);
+        let triangles: u64 = m.blases.iter().map(|b| b.triangles).sum();
+        let largest = m
+            .texture_partitions
+            .iter()
+            .map(|t| t.bytes)
+            .max()
+            .unwrap_or(0);
         let in_flight = largest.max(rayfarm_render::prepared::LOAD_WINDOW_BYTES);
         check_memory(
             size,
             SINGLE_PIXEL_BYTES,
-            treelet_bytes(&m) + in_flight,
+            treelet_bytes(&m) + LOADED_BYTES_PER_TRIANGLE * triangles + in_flight,
             "to load the scene's treelets and render and write the film",
         )?;
-        let mut scene = load_prepared(&m, &|name| store.get(name).map_err(Into::into))?;
+        let mut scene = load_prepared(&m, &|name| fetch_kept(store.as_ref(), name))?;
         scene.apply_overrides(&ov);
         let info = SceneInfo {
             triangles: scene.world.unique_triangles(),
@@ -382,6 +396,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
         );
     }
     if let Some(path) = &args.stats {
+        // Read while the scene is still loaded.
+        let rss = rayfarm_telemetry::cpu::rss_split_bytes();
         let stats = Stats {
             scene: args.scene.clone(),
             output: exr_path.display().to_string(),
@@ -413,6 +429,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
             estimated_error: error,
             warnings: diag.warnings().len(),
             peak_rss_bytes: rayfarm_telemetry::cpu::peak_rss_bytes(),
+            anon_rss_bytes: rss.map(|r| r.0),
+            file_rss_bytes: rss.map(|r| r.1),
         };
         let json = serde_json::to_string_pretty(&stats)?;
         std::fs::write(path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
@@ -563,6 +581,11 @@ pub(crate) fn check_memory(size: UVec2, per_pixel: u64, base: u64, how: &str) ->
     )
     .map_err(|e| anyhow::anyhow!("{e}: lower --resolution, or render a crop of the film"))
 }
+
+/// Bytes a prepared scene's triangle takes in the single process beside its treelet at
+/// most: its 12-byte entry in the table of primitives collected as the treelets load,
+/// and in the map to fragments built from it (at most 13 bytes, `PrimMap::from_table`).
+const LOADED_BYTES_PER_TRIANGLE: u64 = 25;
 
 /// Bytes of a prepared scene's treelets (what its workers hold between them).
 pub(crate) fn treelet_bytes(m: &rayfarm_render::prepared::Manifest) -> u64 {

@@ -92,7 +92,7 @@ fn per_worker_budget(scene: &Scene, workers: u32) -> u64 {
         .blases
         .iter()
         .map(|b| {
-            b.tri_bvh().memory_bytes() as u64
+            b.bvh().memory_bytes() as u64
                 + b.meshes
                     .iter()
                     .map(|m| m.mesh.memory_bytes() as u64)

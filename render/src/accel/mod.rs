@@ -36,7 +36,9 @@ mod tests;
 
 pub use tri_bvh::{BLOCK_LANES, BuildQuality, BvhNode, EMPTY_PRIM, TriBlock};
 
+use crate::shared::Shared;
 use glam::Vec3;
+use std::borrow::Cow;
 use traverse::{Filtered, Plain, Query, RawHit, tri_test, tri_uv};
 use tri_bvh::Storage;
 
@@ -576,32 +578,34 @@ fn set_run<S: PartSet + ?Sized, Q: Query>(
     })
 }
 
-/// A validated [`BvhPart`] that owns its nodes and blocks: what a worker keeps resident
-/// for one BVH's share of its treelet.
+/// A validated [`BvhPart`] that holds its nodes and blocks: what a worker keeps resident
+/// for one BVH's share of its treelet (copied out), and what a single-process render of
+/// a prepared scene traverses in place (ranges of the loaded treelet blobs).
 #[derive(Clone, Debug)]
-pub struct OwnedPart {
-    nodes: Vec<BvhNode>,
+pub struct HeldPart {
+    nodes: Shared<BvhNode>,
     node_base: u32,
-    blocks: Vec<TriBlock>,
+    blocks: Shared<TriBlock>,
     block_base: u32,
     abs_max: f32,
     stack_need: usize,
     simd: bool,
 }
 
-impl OwnedPart {
+impl HeldPart {
     /// Validate and keep a part (arguments as [`BvhPart::new`]).
     pub fn new(
-        nodes: Vec<BvhNode>,
+        nodes: impl Into<Shared<BvhNode>>,
         node_base: u32,
-        blocks: Vec<TriBlock>,
+        blocks: impl Into<Shared<TriBlock>>,
         block_base: u32,
         abs_max: f32,
         stack_need: usize,
-    ) -> Result<OwnedPart, BvhError> {
+    ) -> Result<HeldPart, BvhError> {
+        let (nodes, blocks) = (nodes.into(), blocks.into());
         let p = BvhPart::new(&nodes, node_base, &blocks, block_base, abs_max, stack_need)?;
         let (stack_need, simd) = (p.stack_need, p.simd);
-        Ok(OwnedPart {
+        Ok(HeldPart {
             nodes,
             node_base,
             blocks,
@@ -612,7 +616,7 @@ impl OwnedPart {
         })
     }
 
-    /// The part, for traversal (validated once, in [`OwnedPart::new`]).
+    /// The part, for traversal (validated once, in [`HeldPart::new`]).
     #[inline]
     pub fn part(&self) -> BvhPart<'_> {
         BvhPart {
@@ -626,14 +630,235 @@ impl OwnedPart {
         }
     }
 
-    /// Bytes held.
+    /// Bytes this part owns (none when its arrays are ranges of a loaded blob).
     pub fn memory_bytes(&self) -> usize {
-        std::mem::size_of_val(&self.nodes[..]) + std::mem::size_of_val(&self.blocks[..])
+        self.nodes.owned_bytes() + self.blocks.owned_bytes()
     }
 
     /// Global index of the first node.
     pub fn node_base(&self) -> u32 {
         self.node_base
+    }
+
+    /// Use the portable kernel (tests compare it with the SIMD one).
+    pub fn set_force_scalar(&mut self, scalar: bool) {
+        self.simd = !scalar && simd_available();
+    }
+}
+
+/// One run of a BVH's nodes (from `node_base`) and triangle blocks (from `block_base`)
+/// as a treelet stores it, to assemble a [`PartedBvh`].
+pub struct BvhRun {
+    /// The nodes.
+    pub nodes: Shared<BvhNode>,
+    /// Global index of the first node.
+    pub node_base: u32,
+    /// The triangle blocks the nodes' leaves use.
+    pub blocks: Shared<TriBlock>,
+    /// Global index of the first block.
+    pub block_base: u32,
+}
+
+/// A whole BVH held as the parts its treelets store (every node in exactly one part):
+/// the BVH of a BLAS loaded from a prepared scene, traversed where the blobs hold it
+/// instead of copied into one array. The traversal is the whole-BVH one crossing from
+/// part to part ([`PartSet`]), so every hit is bit-identical to [`TriBvh`]'s.
+#[derive(Clone, Debug, Default)]
+pub struct PartedBvh {
+    /// Sorted by first node; together they hold nodes `0..nodes` and blocks `0..blocks`.
+    parts: Vec<HeldPart>,
+    nodes: u32,
+    blocks: u32,
+    abs_max: f32,
+    stack_need: usize,
+}
+
+impl PartSet for PartedBvh {
+    #[inline]
+    fn part(&self, node: u32) -> Option<BvhPart<'_>> {
+        // Most BVHs are one part; otherwise the last part starting at or before `node`.
+        let i = match self.parts.as_slice() {
+            [only] => return only.part().contains(node).then(|| only.part()),
+            ps => ps.partition_point(|p| p.node_base <= node).checked_sub(1)?,
+        };
+        let p = self.parts[i].part();
+        p.contains(node).then_some(p)
+    }
+}
+
+impl PartedBvh {
+    /// The BVH of `nodes` nodes and `blocks` blocks from the runs its treelets store,
+    /// which must cover both ranges exactly, without overlap. Checked as
+    /// [`TriBvh::from_parts`] checks one array (a node no run holds would end a ray's
+    /// traversal short, silently), and the box padding and stack size are derived from
+    /// the data as it does, not taken from a manifest.
+    pub fn new(mut runs: Vec<BvhRun>, nodes: u32, blocks: u32) -> Result<PartedBvh, BvhError> {
+        runs.retain(|r| !r.nodes.is_empty() || !r.blocks.is_empty());
+        runs.sort_by_key(|r| r.node_base);
+        let mut next = 0u64;
+        for r in &runs {
+            if r.node_base as u64 != next {
+                return Err(BvhError::Invalid(format!(
+                    "the parts hold nodes from {} on where node {next} was expected",
+                    r.node_base
+                )));
+            }
+            next += r.nodes.len() as u64;
+        }
+        if next != nodes as u64 {
+            return Err(BvhError::Invalid(format!(
+                "the parts hold {next} of {nodes} nodes"
+            )));
+        }
+        let mut by_block: Vec<(u32, usize)> = runs
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.block_base, i))
+            .collect();
+        by_block.sort_unstable();
+        let mut next = 0u64;
+        for &(b0, i) in &by_block {
+            let n = runs[i].blocks.len() as u64;
+            if n == 0 {
+                continue;
+            }
+            if b0 as u64 != next {
+                return Err(BvhError::Invalid(format!(
+                    "the parts hold blocks from {b0} on where block {next} was expected"
+                )));
+            }
+            next += n;
+        }
+        if next != blocks as u64 {
+            return Err(BvhError::Invalid(format!(
+                "the parts hold {next} of {blocks} triangle blocks"
+            )));
+        }
+        if nodes > u32::MAX / traverse::NODE_UNITS {
+            return Err(BvhError::Invalid(format!(
+                "{nodes} nodes is more than supported"
+            )));
+        }
+        let depth = tri_bvh::tree_depth(
+            runs.iter().flat_map(|r| r.nodes.iter()),
+            nodes as usize,
+            blocks as usize,
+        )?;
+        let (_, _, abs_max) =
+            tri_bvh::block_extent(by_block.iter().flat_map(|&(_, i)| runs[i].blocks.iter()));
+        let stack_need = tri_bvh::stack_need(depth);
+        let parts = runs
+            .into_iter()
+            .map(|r| {
+                HeldPart::new(
+                    r.nodes,
+                    r.node_base,
+                    r.blocks,
+                    r.block_base,
+                    abs_max,
+                    stack_need,
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(PartedBvh {
+            parts,
+            nodes,
+            blocks,
+            abs_max,
+            stack_need,
+        })
+    }
+
+    /// Its parts, by first node.
+    pub fn parts(&self) -> &[HeldPart] {
+        &self.parts
+    }
+
+    /// The node and block arrays as one BVH stores them: borrowed when the BVH is one
+    /// part, else gathered (to write the BVH out again).
+    pub fn arrays(&self) -> (Cow<'_, [BvhNode]>, Cow<'_, [TriBlock]>) {
+        if let [only] = self.parts.as_slice()
+            && only.node_base == 0
+            && only.block_base == 0
+        {
+            return (Cow::Borrowed(&only.nodes), Cow::Borrowed(&only.blocks));
+        }
+        let nodes = self
+            .parts
+            .iter()
+            .flat_map(|p| p.nodes.iter().copied())
+            .collect();
+        let mut by_block: Vec<&HeldPart> = self.parts.iter().collect();
+        by_block.sort_by_key(|p| p.block_base);
+        let blocks = by_block
+            .iter()
+            .flat_map(|p| p.blocks.iter().copied())
+            .collect();
+        (Cow::Owned(nodes), Cow::Owned(blocks))
+    }
+
+    /// Largest absolute vertex coordinate (sizes the box-test padding).
+    pub fn abs_max(&self) -> f32 {
+        self.abs_max
+    }
+
+    /// Stack entries a traversal may need.
+    pub fn stack_need(&self) -> usize {
+        self.stack_need
+    }
+
+    /// Number of nodes.
+    pub fn node_count(&self) -> usize {
+        self.nodes as usize
+    }
+
+    /// Number of triangle blocks.
+    pub fn block_count(&self) -> usize {
+        self.blocks as usize
+    }
+
+    /// Bytes its parts own (none when they are ranges of loaded blobs).
+    pub fn memory_bytes(&self) -> usize {
+        self.parts.iter().map(HeldPart::memory_bytes).sum()
+    }
+
+    /// Use the portable kernel (tests compare it with the SIMD one).
+    pub fn set_force_scalar(&mut self, scalar: bool) {
+        for p in &mut self.parts {
+            p.set_force_scalar(scalar);
+        }
+    }
+
+    /// As [`TriBvh::intersect_beating`].
+    #[inline]
+    pub fn intersect_beating(&self, ray: &Ray, best: Best) -> Option<TriHit> {
+        // Every node is here, so nothing is handed back (the Vec never allocates).
+        set_closest(self, ray, 0, Some(best), &mut Vec::new()).map(|h| h.hit)
+    }
+
+    /// As [`TriBvh::intersect_beating_filtered`].
+    pub fn intersect_beating_filtered(
+        &self,
+        ray: &Ray,
+        best: Best,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> Option<TriHit> {
+        set_closest_filtered(self, ray, 0, Some(best), &mut Vec::new(), accept).map(|h| h.hit)
+    }
+
+    /// As [`TriBvh::occluded`].
+    #[inline]
+    pub fn occluded(&self, ray: &Ray) -> bool {
+        set_occluded(self, ray, 0, &mut Vec::new())
+    }
+
+    /// As [`TriBvh::occluded_filtered`].
+    pub fn occluded_filtered(
+        &self,
+        ray: &Ray,
+        accept: &mut dyn FnMut(u32, f32, f32) -> bool,
+    ) -> bool {
+        set_occluded_filtered(self, ray, 0, &mut Vec::new(), accept)
     }
 }
 

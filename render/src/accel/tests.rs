@@ -586,3 +586,95 @@ fn sort_key_is_monotone() {
         }
     }
 }
+
+/// The BVH of `tris` cut at node `k` into two runs, the first holding nodes `..k` and
+/// the blocks their leaves use (`None` if some node below `k` uses a block after one
+/// that a node from `k` on uses: the split is then not a valid pair of parts).
+fn split_runs(bvh: &TriBvh, k: usize) -> Option<Vec<BvhRun>> {
+    let p = bvh.parts();
+    let leaf_blocks = |n: &BvhNode| {
+        let mut end = 0u32;
+        for slot in 0..8 {
+            let m = n.child_meta[slot];
+            if m != 0 && n.imask & (1 << slot) == 0 {
+                end = end.max((m & 0x1f) as u32 + (m >> 5).count_ones());
+            }
+        }
+        let nb = end.div_ceil(BLOCK_LANES as u32);
+        (nb > 0).then_some((n.tri_block_base, n.tri_block_base + nb))
+    };
+    let first_after = p.nodes[k..]
+        .iter()
+        .filter_map(leaf_blocks)
+        .map(|r| r.0)
+        .min()?;
+    if p.nodes[..k]
+        .iter()
+        .filter_map(leaf_blocks)
+        .any(|r| r.1 > first_after)
+    {
+        return None;
+    }
+    let b = first_after as usize;
+    Some(vec![
+        BvhRun {
+            nodes: p.nodes[k..].to_vec().into(),
+            node_base: k as u32,
+            blocks: p.blocks[b..].to_vec().into(),
+            block_base: b as u32,
+        },
+        BvhRun {
+            nodes: p.nodes[..k].to_vec().into(),
+            node_base: 0,
+            blocks: p.blocks[..b].to_vec().into(),
+            block_base: 0,
+        },
+    ])
+}
+
+#[test]
+fn a_bvh_held_in_parts_answers_as_the_whole_and_incomplete_parts_are_refused() {
+    let mut rng = Rng(7);
+    let tris = random_soup(&mut rng, 4000);
+    let whole = TriBvh::build(&tris);
+    let n = whole.node_count();
+    let (nn, nb) = (n as u32, whole.block_count() as u32);
+    let k = (n / 3..n)
+        .find(|&k| split_runs(&whole, k).is_some())
+        .expect("a node to split at");
+    let parted = PartedBvh::new(split_runs(&whole, k).unwrap(), nn, nb).unwrap();
+    assert_eq!(parted.parts().len(), 2);
+    assert_eq!(
+        parted.abs_max(),
+        whole.abs_max(),
+        "padding derived from the data"
+    );
+    assert_eq!(parted.stack_need(), whole.stack_need());
+    let rs = rays(&mut rng, 20_000, Vec3::splat(-10.0), Vec3::splat(10.0));
+    let mut hits = 0;
+    for r in &rs {
+        let best = Best {
+            t: r.tmax.next_down(),
+            prim: u32::MAX,
+        };
+        let a = whole.intersect_beating(r, best);
+        assert_eq!(parted.intersect_beating(r, best), a, "{r:?}");
+        assert_eq!(parted.occluded(r), whole.occluded(r), "{r:?}");
+        let odd = &mut |p: u32, _: f32, _: f32| p % 2 == 1;
+        let odd2 = &mut |p: u32, _: f32, _: f32| p % 2 == 1;
+        assert_eq!(
+            parted.intersect_beating_filtered(r, best, odd),
+            whole.intersect_beating_filtered(r, best, odd2)
+        );
+        hits += a.is_some() as u32;
+    }
+    assert!(hits > 1000, "{hits} hits");
+    // A part missing, or one too many, is an error rather than rays that stop short.
+    let mut missing = split_runs(&whole, k).unwrap();
+    missing.remove(0);
+    let e = PartedBvh::new(missing, nn, nb).unwrap_err().to_string();
+    assert!(e.contains(&format!("of {nn} nodes")), "{e}");
+    let mut twice = split_runs(&whole, k).unwrap();
+    twice.extend(split_runs(&whole, k).unwrap());
+    assert!(PartedBvh::new(twice, nn, nb).is_err());
+}

@@ -294,12 +294,41 @@ pub(super) fn finish_storage(
             "{nn} nodes is more than supported"
         )));
     }
+    let max_depth = tree_depth(nodes.iter(), nn, blocks.len())?;
+    let (nodes, blocks) = (rehome(nodes), rehome(blocks));
+    let (bmin, bmax, abs_max) = block_extent(blocks.iter());
+    Ok(Storage {
+        nodes,
+        blocks,
+        bounds_min: bmin,
+        bounds_max: bmax,
+        abs_max,
+        stack_need: stack_need(max_depth),
+    })
+}
+
+/// Stack entries a traversal of a tree `max_depth` levels deep may need.
+pub(super) fn stack_need(max_depth: u32) -> usize {
+    7 * max_depth as usize + 9
+}
+
+/// Check the tree structure of `nn` nodes given in index order (each node reachable
+/// from node 0 exactly once, children after their parent, leaf metadata well formed,
+/// triangle blocks below `n_blocks`) and return its depth.
+pub(super) fn tree_depth<'a>(
+    nodes: impl Iterator<Item = &'a BvhNode>,
+    nn: usize,
+    n_blocks: usize,
+) -> Result<u32, BvhError> {
     let mut depth = vec![0u32; nn];
     let mut referenced = vec![false; nn];
+    if nn == 0 {
+        return Ok(0);
+    }
     depth[0] = 1;
     referenced[0] = true;
     let mut max_depth = 1u32;
-    for (i, n) in nodes.iter().enumerate() {
+    for (i, n) in nodes.enumerate() {
         if !referenced[i] {
             return Err(BvhError::Invalid(format!("node {i} is unreachable")));
         }
@@ -339,7 +368,7 @@ pub(super) fn finish_storage(
                 }
                 let last_block =
                     n.tri_block_base as usize + (off + cnt.count_ones() as usize - 1) / 8;
-                if last_block >= blocks.len() {
+                if last_block >= n_blocks {
                     return Err(BvhError::Invalid(format!(
                         "node {i} slot {slot}: triangle block {last_block} out of range"
                     )));
@@ -347,11 +376,16 @@ pub(super) fn finish_storage(
             }
         }
     }
-    let (nodes, blocks) = (rehome(nodes), rehome(blocks));
+    Ok(max_depth)
+}
+
+/// Bounds of the stored triangles and their largest absolute coordinate (which scales
+/// the box-test padding).
+pub(super) fn block_extent<'a>(blocks: impl Iterator<Item = &'a TriBlock>) -> (Vec3, Vec3, f32) {
     let mut bmin = Vec3::splat(f32::INFINITY);
     let mut bmax = Vec3::splat(f32::NEG_INFINITY);
     let mut abs_max = 0.0f32;
-    for b in &blocks {
+    for b in blocks {
         for lane in 0..BLOCK_LANES {
             if b.prim[lane] == EMPTY_PRIM {
                 continue;
@@ -372,14 +406,7 @@ pub(super) fn finish_storage(
         bmin = Vec3::ZERO;
         bmax = Vec3::ZERO;
     }
-    Ok(Storage {
-        nodes,
-        blocks,
-        bounds_min: bmin,
-        bounds_max: bmax,
-        abs_max,
-        stack_need: 7 * max_depth as usize + 9,
-    })
+    (bmin, bmax, abs_max)
 }
 
 #[cfg(test)]

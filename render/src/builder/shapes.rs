@@ -357,11 +357,11 @@ fn place_mesh(
     }
     if !tris.is_empty() {
         let mesh = TriangleMesh {
-            positions: p,
-            normals: n,
-            uvs: uv,
-            indices: tris,
-            face_indices: raw.face_indices,
+            positions: p.into(),
+            normals: n.map(Into::into),
+            uvs: uv.map(Into::into),
+            indices: tris.into(),
+            face_indices: raw.face_indices.map(Into::into),
             flip_normal: flip,
         };
         let mut attrs = attrs.clone();

@@ -5,12 +5,14 @@
 
 use super::DistError;
 use super::records::{Entry, HitRef, RayMsg, UNKNOWN_TREELET};
-use crate::accel::{OwnedPart, Ray as TriRay, TriBvh};
+use crate::accel::{HeldPart, Ray as TriRay, TriBvh};
 use crate::geometry::Bounds;
 use crate::prepared::load::TreeletView;
 use crate::prepared::spec::{Manifest, Resolver};
 use crate::world::analytic::AnalyticSet;
-use crate::world::{Blas, Bound, Instance, MeshPrim, PrimAttrs, PrimHit, PrimMap, ShapePrim};
+use crate::world::{
+    Blas, BlasBvh, Bound, Instance, MeshPrim, PrimAttrs, PrimHit, PrimMap, ShapePrim,
+};
 use glam::Vec3;
 
 /// A node index meaning "no triangle node: the BLAS's analytic shapes only".
@@ -210,7 +212,7 @@ impl SceneIndex {
 /// to (as mesh fragments, in a [`Blas`] with no BVH of its own) and, in the treelet of
 /// the BLAS's root, its analytic shapes.
 struct LocalBlas {
-    parts: Vec<OwnedPart>,
+    parts: Vec<HeldPart>,
     shapes: Blas,
 }
 
@@ -600,7 +602,7 @@ impl LocalTreelet {
                 a.meshes.push(MeshPrim {
                     mesh,
                     attrs: attrs(f.material, f.light, f.alpha)?,
-                    source_tris: Some(source_tris),
+                    source_tris: Some(source_tris.into()),
                 });
             }
             for q in view.quadrics(pi) {
@@ -648,7 +650,7 @@ impl LocalTreelet {
                     bv.extend_from_slice(r.3);
                 }
                 i = j;
-                let part = OwnedPart::new(nv, n0, bv, b0, spec.abs_max, spec.stack_need as usize)
+                let part = HeldPart::new(nv, n0, bv, b0, spec.abs_max, spec.stack_need as usize)
                     .map_err(|e| DistError::Manifest(format!("{}: {e}", view.name())))?;
                 bytes += part.memory_bytes() as u64;
                 parts.push(part);
@@ -660,7 +662,7 @@ impl LocalTreelet {
                 parts,
                 shapes: Blas::from_parts(
                     spec.name.clone(),
-                    TriBvh::build(&[]),
+                    BlasBvh::Built(TriBvh::build(&[])),
                     a.meshes,
                     prim_map,
                     a.quadrics,

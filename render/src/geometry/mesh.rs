@@ -3,6 +3,7 @@
 
 use super::{Bounds, SurfaceGeom};
 use crate::math::warp::{coordinate_system, uniform_triangle};
+use crate::shared::Shared;
 use glam::{Vec2, Vec3};
 
 /// One triangle's corners and per-vertex attributes, gathered from a mesh: all that area
@@ -72,38 +73,30 @@ impl Tri {
 #[derive(Clone, Debug, Default)]
 pub struct TriangleMesh {
     /// Vertex positions.
-    pub positions: Vec<Vec3>,
+    pub positions: Shared<Vec3>,
     /// Per-vertex shading normals (already flipped for `ReverseOrientation`; need not be
     /// unit length: they are normalised after interpolation, as pbrt does).
-    pub normals: Option<Vec<Vec3>>,
+    pub normals: Option<Shared<Vec3>>,
     /// Per-vertex texture coordinates.
-    pub uvs: Option<Vec<Vec2>>,
+    pub uvs: Option<Shared<Vec2>>,
     /// Three vertex indices per triangle.
-    pub indices: Vec<u32>,
+    pub indices: Shared<u32>,
     /// Optional per-triangle face index.
-    pub face_indices: Option<Vec<i32>>,
+    pub face_indices: Option<Shared<i32>>,
     /// `ReverseOrientation` XOR the transform swapping handedness: flips the geometric
     /// normal of meshes without shading normals.
     pub flip_normal: bool,
 }
 
 impl TriangleMesh {
-    /// Bytes held (for memory accounting).
+    /// Bytes this mesh owns (for memory accounting; arrays that point into a loaded blob
+    /// are counted with the blob).
     pub fn memory_bytes(&self) -> usize {
-        std::mem::size_of_val(&self.positions[..])
-            + self
-                .normals
-                .as_ref()
-                .map_or(0, |n| std::mem::size_of_val(&n[..]))
-            + self
-                .uvs
-                .as_ref()
-                .map_or(0, |u| std::mem::size_of_val(&u[..]))
-            + std::mem::size_of_val(&self.indices[..])
-            + self
-                .face_indices
-                .as_ref()
-                .map_or(0, |f| std::mem::size_of_val(&f[..]))
+        self.positions.owned_bytes()
+            + self.normals.as_ref().map_or(0, |n| n.owned_bytes())
+            + self.uvs.as_ref().map_or(0, |u| u.owned_bytes())
+            + self.indices.owned_bytes()
+            + self.face_indices.as_ref().map_or(0, |f| f.owned_bytes())
     }
 
     /// Number of triangles.
@@ -270,15 +263,19 @@ mod tests {
                 Vec3::new(1.0, 0.0, 0.0),
                 Vec3::new(1.0, 1.0, 0.0),
                 Vec3::new(0.0, 1.0, 0.0),
-            ],
-            normals,
-            uvs: Some(vec![
-                Vec2::new(0.0, 0.0),
-                Vec2::new(2.0, 0.0),
-                Vec2::new(2.0, 2.0),
-                Vec2::new(0.0, 2.0),
-            ]),
-            indices: vec![0, 1, 2, 2, 3, 0],
+            ]
+            .into(),
+            normals: normals.map(Into::into),
+            uvs: Some(
+                vec![
+                    Vec2::new(0.0, 0.0),
+                    Vec2::new(2.0, 0.0),
+                    Vec2::new(2.0, 2.0),
+                    Vec2::new(0.0, 2.0),
+                ]
+                .into(),
+            ),
+            indices: vec![0, 1, 2, 2, 3, 0].into(),
             face_indices: None,
             flip_normal: flip,
         }

@@ -337,6 +337,33 @@ impl BlobBytes {
         let m = unsafe { memmap2::MmapOptions::new().populate().map(&f)? };
         Ok(BlobBytes::Mapped(m))
     }
+
+    /// Give back the memory of `part` (a range of these bytes that will not be read
+    /// again, such as pixels copied out into images): a mapping drops the whole pages
+    /// inside it from the process (a later read would fault them in again, unchanged);
+    /// owned bytes stay as they are.
+    pub fn release(&self, part: &[u8]) {
+        let BlobBytes::Mapped(m) = self else {
+            return;
+        };
+        let page = 4096usize;
+        let base = m.as_ptr() as usize;
+        let at = (part.as_ptr() as usize).wrapping_sub(base);
+        let end = at.wrapping_add(part.len());
+        if at > m.len() || end > m.len() || end < at {
+            return;
+        }
+        let (from, to) = (at.next_multiple_of(page), end / page * page);
+        if to <= from {
+            return;
+        }
+        // SAFETY: a read-only mapping of a file that is never written in place: dropping
+        // its pages only makes the next read fault them in again from the page cache (or
+        // the file), unchanged; nothing here holds a mutable view of them.
+        let _ = unsafe {
+            m.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, from, to - from)
+        };
+    }
 }
 
 impl AsRef<[u8]> for BlobBytes {

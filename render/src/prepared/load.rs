@@ -5,14 +5,15 @@ use super::blob::{Blob, BlobBytes, BlobError, BlobKind, SectionRange, section_in
 use super::sections::*;
 use super::spec::*;
 use super::write::QuadricEntry;
-use crate::accel::{BvhNode, TriBlock, TriBvh};
+use crate::accel::{BvhNode, BvhRun, PartedBvh, TriBlock};
 use crate::geometry::Bounds;
 use crate::geometry::bilinear::BilinearPatch;
 use crate::geometry::mesh::TriangleMesh;
 use crate::imageio::Image;
 use crate::light::LightSampler;
 use crate::scene::Scene;
-use crate::world::{Blas, MeshPrim, PrimAttrs, PrimMap, ShapePrim, World};
+use crate::shared::Shared;
+use crate::world::{Blas, BlasBvh, MeshPrim, PrimAttrs, PrimMap, ShapePrim, World};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -97,35 +98,70 @@ struct RawAttrs {
     alpha: u32,
 }
 
-/// What the loader assembles for one BLAS.
+/// Where one part of a BLAS lies: in which loaded treelet, at which nodes and blocks of
+/// the BLAS's numbering and of the treelet's sections.
+#[derive(Clone, Copy)]
+struct Run {
+    view: usize,
+    node_begin: u32,
+    nodes_at: u32,
+    node_count: u32,
+    block_begin: u32,
+    blocks_at: u32,
+    block_count: u32,
+}
+
+impl Run {
+    /// Whether `next` continues this run in the BLAS's numbering and in the same blob, so
+    /// that both are one range of it.
+    fn continued_by(&self, next: &Run) -> bool {
+        next.view == self.view
+            && next.node_begin == self.node_begin + self.node_count
+            && next.nodes_at == self.nodes_at + self.node_count
+            && (next.block_count == 0
+                || self.block_count == 0
+                || (next.block_begin == self.block_begin + self.block_count
+                    && next.blocks_at == self.blocks_at + self.block_count))
+    }
+}
+
+/// What the loader assembles for one BLAS: where its parts lie, and its primitives, all
+/// pointing into the loaded treelets.
+#[derive(Default)]
 struct BlasParts {
-    nodes: Vec<BvhNode>,
-    blocks: Vec<TriBlock>,
-    filled_nodes: usize,
-    filled_blocks: usize,
-    meshes: Vec<(TriangleMesh, Vec<u32>, RawAttrs)>,
+    runs: Vec<Run>,
+    meshes: Vec<(TriangleMesh, Shared<u32>, RawAttrs)>,
     table: Vec<(u32, u32, u32)>,
     quadrics: Vec<(crate::geometry::quadric::Quadric, RawAttrs)>,
     patches: Vec<(BilinearPatch, RawAttrs)>,
 }
 
 impl BlasParts {
-    /// Copy the parts of this BLAS that `view` holds (part `pi` is `r`).
-    fn take(&mut self, view: &TreeletView, pi: usize, r: &PartRec) {
-        let nodes = view.nodes(r);
-        self.nodes[r.node_begin as usize..r.node_begin as usize + nodes.len()]
-            .copy_from_slice(nodes);
-        self.filled_nodes += nodes.len();
-        let blocks = view.blocks(r);
-        self.blocks[r.block_begin as usize..r.block_begin as usize + blocks.len()]
-            .copy_from_slice(blocks);
-        self.filled_blocks += blocks.len();
+    /// Take the parts of this BLAS that treelet `v` (`view`) holds (part `pi` is `r`).
+    fn take(
+        &mut self,
+        v: usize,
+        view: &TreeletView,
+        pi: usize,
+        r: &PartRec,
+    ) -> Result<(), LoadError> {
+        if r.node_count > 0 || r.block_count > 0 {
+            self.runs.push(Run {
+                view: v,
+                node_begin: r.node_begin,
+                nodes_at: r.nodes_at,
+                node_count: r.node_count,
+                block_begin: r.block_begin,
+                blocks_at: r.blocks_at,
+                block_count: r.block_count,
+            });
+        }
         for f in view.frags(r) {
             let mesh_id = self.meshes.len() as u32;
             for (k, &p) in view.frag_prims(f).iter().enumerate() {
                 self.table.push((p, mesh_id, k as u32));
             }
-            let (mesh, source_tris) = view.frag_mesh(f);
+            let (mesh, source_tris) = view.frag_mesh_shared(f)?;
             let a = RawAttrs {
                 material: f.material,
                 light: f.light,
@@ -149,6 +185,47 @@ impl BlasParts {
             };
             self.patches.push((TreeletView::patch_shape(pr), a));
         }
+        Ok(())
+    }
+
+    /// The BVH from the runs, merged where they are one range of one blob (the pieces of
+    /// a BVH a treelet holds are stored one after another): ranges of the blobs, not
+    /// copies.
+    fn bvh(
+        &mut self,
+        views: &[TreeletView],
+        name: &str,
+        nodes: u32,
+        blocks: u32,
+    ) -> Result<PartedBvh, LoadError> {
+        self.runs.sort_unstable_by_key(|r| r.node_begin);
+        let mut merged: Vec<Run> = Vec::new();
+        for r in self.runs.drain(..) {
+            match merged.last_mut() {
+                Some(last) if last.continued_by(&r) => {
+                    if last.block_count == 0 {
+                        (last.block_begin, last.blocks_at) = (r.block_begin, r.blocks_at);
+                    }
+                    last.node_count += r.node_count;
+                    last.block_count += r.block_count;
+                }
+                _ => merged.push(r),
+            }
+        }
+        let runs = merged
+            .iter()
+            .map(|r| {
+                let view = &views[r.view];
+                Ok(BvhRun {
+                    nodes: view.shared(view.node_range(r.nodes_at, r.node_count))?,
+                    node_base: r.node_begin,
+                    blocks: view.shared(view.block_range(r.blocks_at, r.block_count))?,
+                    block_base: r.block_begin,
+                })
+            })
+            .collect::<Result<Vec<_>, LoadError>>()?;
+        PartedBvh::new(runs, nodes, blocks)
+            .map_err(|e| LoadError::Manifest(format!("BLAS '{name}': {e}")))
     }
 }
 
@@ -168,8 +245,8 @@ fn shape_prims<S>(
         .collect()
 }
 
-/// Bytes of blobs that [`load_prepared`] holds at once at most (or one blob, if larger):
-/// fetched and checked in parallel, then copied into the scene and dropped.
+/// Bytes of blobs that [`load_prepared`] fetches and checks at once at most (or one blob,
+/// if larger), in parallel.
 pub const LOAD_WINDOW_BYTES: u64 = 64 << 20;
 
 /// Consecutive runs of `items` whose `bytes` add up to at most [`LOAD_WINDOW_BYTES`] (a
@@ -193,12 +270,14 @@ fn windows<T>(items: &[T], bytes: impl Fn(&T) -> u64) -> Vec<&[T]> {
 
 /// Load the scene described by `m`, fetching blobs with `fetch(name)`.
 ///
-/// The blobs are fetched and checked a window at a time (at most
-/// [`LOAD_WINDOW_BYTES`], or one larger blob, in parallel), copied into the scene and
-/// dropped: the peak is the scene once plus that window, not the scene twice.
-pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
+/// The scene is held where the treelets hold it: each BLAS's BVH is traversed in place
+/// in the blobs ([`PartedBvh`]) and its meshes read their arrays there ([`Shared`]),
+/// so a scene whose blobs are mapped files costs their pages and little else (the
+/// images, which are assembled from bands, and the tables from primitives to
+/// fragments). Texture partitions are dropped once their bands are copied.
+pub fn load_prepared(
     m: &Manifest,
-    fetch: &(dyn Fn(&str) -> Result<B, super::BlobIoError> + Sync),
+    fetch: &(dyn Fn(&str) -> Result<BlobBytes, super::BlobIoError> + Sync),
 ) -> Result<Scene, LoadError> {
     let fetch_one = |name: &str| {
         fetch(name).map_err(|source| LoadError::Fetch {
@@ -208,37 +287,23 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
     };
     let blas_sizes: Vec<(u32, u32)> = m.blases.iter().map(|b| (b.nodes, b.blocks)).collect();
     let n_materials = m.materials.len() as u32;
-    let mut parts: Vec<BlasParts> = m
-        .blases
-        .iter()
-        .map(|b| BlasParts {
-            nodes: vec![BvhNode::default(); b.nodes as usize],
-            blocks: vec![TriBlock::default(); b.blocks as usize],
-            filled_nodes: 0,
-            filled_blocks: 0,
-            meshes: Vec::new(),
-            table: Vec::new(),
-            quadrics: Vec::new(),
-            patches: Vec::new(),
-        })
-        .collect();
+    // Which (treelet, part) pairs hold each BLAS, in treelet order: its primitives are
+    // gathered one BLAS at a time once every treelet is open, so the table from which
+    // its prim map is built exists for one BLAS at a time, not for the whole scene.
+    let mut held: Vec<Vec<(usize, usize)>> = vec![Vec::new(); m.blases.len()];
     // Images arrive from the treelets they are copied into and from texture partitions;
     // every row must arrive.
     let mut images = ImageAssembly::new(m);
+    let mut views: Vec<TreeletView> = Vec::with_capacity(m.treelets.len());
     for chunk in windows(&m.treelets, |t| t.bytes) {
-        let views: Vec<TreeletView> = chunk
+        let opened: Vec<TreeletView> = chunk
             .par_iter()
             .map(|t| {
                 let b = fetch_one(&t.blob)?;
-                TreeletView::open(
-                    BlobBytes::Owned(Box::new(b)),
-                    &t.blob,
-                    &blas_sizes,
-                    n_materials,
-                )
+                TreeletView::open(b, &t.blob, &blas_sizes, n_materials)
             })
             .collect::<Result<_, _>>()?;
-        for (t, view) in chunk.iter().zip(&views) {
+        for (t, view) in chunk.iter().zip(opened) {
             if view.id() != t.id {
                 return Err(inconsistent(
                     view.name(),
@@ -251,13 +316,17 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
             }
             let (recs, pixels) = view.images();
             images.add(view.name(), recs, pixels, &|_| true)?;
+            // The pixels now live in the images; the treelet stays for its geometry.
+            view.bytes.release(bytemuck::cast_slice(pixels));
+            let v = views.len();
             for (pi, r) in view.parts().iter().enumerate() {
-                parts[r.blas as usize].take(view, pi, r);
+                held[r.blas as usize].push((v, pi));
             }
+            views.push(view);
         }
     }
     for chunk in windows(&m.texture_partitions, |t| t.bytes) {
-        let bufs: Vec<B> = chunk
+        let bufs: Vec<BlobBytes> = chunk
             .par_iter()
             .map(|t| fetch_one(&t.blob))
             .collect::<Result<_, _>>()?;
@@ -287,17 +356,12 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
             alpha: opt(a.alpha).map(|a| resolver.float(a)).transpose()?,
         })
     };
-    let mut blases = Vec::with_capacity(parts.len());
-    for (spec, mut bp) in m.blases.iter().zip(parts) {
-        if bp.filled_nodes != bp.nodes.len() || bp.filled_blocks != bp.blocks.len() {
-            return Err(LoadError::Manifest(format!(
-                "BLAS '{}': the treelets hold {} of {} nodes and {} of {} blocks",
-                spec.name,
-                bp.filled_nodes,
-                bp.nodes.len(),
-                bp.filled_blocks,
-                bp.blocks.len()
-            )));
+    let mut blases = Vec::with_capacity(m.blases.len());
+    for (spec, held) in m.blases.iter().zip(&held) {
+        let mut bp = BlasParts::default();
+        for &(v, pi) in held {
+            let view = &views[v];
+            bp.take(v, view, pi, &view.parts()[pi])?;
         }
         if spec.root_node != 0 && spec.root_node != NONE {
             return Err(LoadError::Manifest(format!(
@@ -305,8 +369,7 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
                 spec.name, spec.root_node
             )));
         }
-        let tris = TriBvh::from_parts(bp.nodes, bp.blocks)
-            .map_err(|e| LoadError::Manifest(format!("BLAS '{}': {e}", spec.name)))?;
+        let tris = bp.bvh(&views, &spec.name, spec.nodes, spec.blocks)?;
         bp.table.sort_unstable();
         let bounds = Bounds {
             min: spec.bounds[0],
@@ -327,7 +390,7 @@ pub fn load_prepared<B: AsRef<[u8]> + Send + Sync + 'static>(
         let patches = shape_prims(bp.patches, &mut attrs)?;
         blases.push(Blas::from_parts(
             spec.name.clone(),
-            tris,
+            BlasBvh::Parted(tris),
             meshes,
             PrimMap::from_table(bp.table),
             quadrics,
@@ -485,7 +548,7 @@ impl ImageAssembly {
 /// treelet traces against. Opening it checks both checksums, every range of every record
 /// against its section and its BVH, and every vertex index against its fragment.
 pub struct TreeletView {
-    bytes: BlobBytes,
+    bytes: Arc<BlobBytes>,
     name: String,
     id: u32,
     ranges: Vec<SectionRange>,
@@ -506,7 +569,7 @@ impl TreeletView {
             (blob.id(), blob.ranges())
         };
         let mut v = TreeletView {
-            bytes,
+            bytes: Arc::new(bytes),
             name: name.to_string(),
             id,
             ranges,
@@ -523,7 +586,7 @@ impl TreeletView {
 
     fn section<T: bytemuck::Pod>(&self, kind: u32) -> Result<&[T], LoadError> {
         Ok(section_in(
-            self.bytes.as_ref(),
+            (*self.bytes).as_ref(),
             &self.ranges,
             kind,
             &self.name,
@@ -552,13 +615,28 @@ impl TreeletView {
 
     /// A part's nodes (the BVH's nodes `rec.node_begin..` in its numbering).
     pub fn nodes(&self, p: &PartRec) -> &[BvhNode] {
-        &self.sec::<BvhNode>(SEC_NODES)[p.nodes_at as usize..(p.nodes_at + p.node_count) as usize]
+        self.node_range(p.nodes_at, p.node_count)
     }
 
     /// A part's triangle blocks.
     pub fn blocks(&self, p: &PartRec) -> &[TriBlock] {
-        &self.sec::<TriBlock>(SEC_BLOCKS)
-            [p.blocks_at as usize..(p.blocks_at + p.block_count) as usize]
+        self.block_range(p.blocks_at, p.block_count)
+    }
+
+    /// Nodes `at..at + n` of the node section (ranges of parts, checked when opened).
+    fn node_range(&self, at: u32, n: u32) -> &[BvhNode] {
+        &self.sec::<BvhNode>(SEC_NODES)[at as usize..(at + n) as usize]
+    }
+
+    /// Blocks `at..at + n` of the block section.
+    fn block_range(&self, at: u32, n: u32) -> &[TriBlock] {
+        &self.sec::<TriBlock>(SEC_BLOCKS)[at as usize..(at + n) as usize]
+    }
+
+    /// `items` (a range of one of this blob's sections) as an array that keeps the blob
+    /// and points into it.
+    pub fn shared<T: bytemuck::Pod>(&self, items: &[T]) -> Result<Shared<T>, LoadError> {
+        Shared::in_blob(&self.bytes, items).map_err(|e| inconsistent(&self.name, e.to_string()))
     }
 
     /// A part's mesh fragments.
@@ -601,8 +679,10 @@ impl TreeletView {
         let u32s: &[u32] = self.sec(SEC_U32);
         let i32s: &[i32] = self.sec(SEC_I32);
         let (nv, nt) = (f.n_verts as usize, f.n_tris as usize);
-        let r3 = |at: u32| -> Vec<Vec3> {
-            bytemuck::cast_slice::<f32, Vec3>(&f32s[at as usize..at as usize + nv * 3]).to_vec()
+        let r3 = |at: u32| -> Shared<Vec3> {
+            bytemuck::cast_slice::<f32, Vec3>(&f32s[at as usize..at as usize + nv * 3])
+                .to_vec()
+                .into()
         };
         let mesh = TriangleMesh {
             positions: r3(f.pos),
@@ -610,13 +690,52 @@ impl TreeletView {
             uvs: (f.flags & FRAG_UVS != 0).then(|| {
                 bytemuck::cast_slice::<f32, Vec2>(&f32s[f.uv as usize..f.uv as usize + nv * 2])
                     .to_vec()
+                    .into()
             }),
-            indices: u32s[f.idx as usize..f.idx as usize + nt * 3].to_vec(),
+            indices: u32s[f.idx as usize..f.idx as usize + nt * 3]
+                .to_vec()
+                .into(),
             face_indices: (f.flags & FRAG_FACES != 0)
-                .then(|| i32s[f.face as usize..f.face as usize + nt].to_vec()),
+                .then(|| i32s[f.face as usize..f.face as usize + nt].to_vec().into()),
             flip_normal: f.flags & FRAG_FLIP != 0,
         };
         (mesh, u32s[f.src as usize..f.src as usize + nt].to_vec())
+    }
+
+    /// A fragment as a mesh whose arrays are ranges of this blob (no copy), with its
+    /// source-triangle indices: what a scene that keeps its treelets loaded holds.
+    pub fn frag_mesh_shared(&self, f: &FragRec) -> Result<(TriangleMesh, Shared<u32>), LoadError> {
+        let f32s: &[f32] = self.sec(SEC_F32);
+        let u32s: &[u32] = self.sec(SEC_U32);
+        let i32s: &[i32] = self.sec(SEC_I32);
+        let (nv, nt) = (f.n_verts as usize, f.n_tris as usize);
+        let r3 = |at: u32| -> Result<Shared<Vec3>, LoadError> {
+            self.shared(bytemuck::cast_slice::<f32, Vec3>(
+                &f32s[at as usize..at as usize + nv * 3],
+            ))
+        };
+        let mesh = TriangleMesh {
+            positions: r3(f.pos)?,
+            normals: (f.flags & FRAG_NORMALS != 0)
+                .then(|| r3(f.nrm))
+                .transpose()?,
+            uvs: (f.flags & FRAG_UVS != 0)
+                .then(|| {
+                    self.shared(bytemuck::cast_slice::<f32, Vec2>(
+                        &f32s[f.uv as usize..f.uv as usize + nv * 2],
+                    ))
+                })
+                .transpose()?,
+            indices: self.shared(&u32s[f.idx as usize..f.idx as usize + nt * 3])?,
+            face_indices: (f.flags & FRAG_FACES != 0)
+                .then(|| self.shared(&i32s[f.face as usize..f.face as usize + nt]))
+                .transpose()?,
+            flip_normal: f.flags & FRAG_FLIP != 0,
+        };
+        Ok((
+            mesh,
+            self.shared(&u32s[f.src as usize..f.src as usize + nt])?,
+        ))
     }
 
     /// A patch record as a shape.

@@ -11,7 +11,7 @@ pub mod spill;
 pub mod view;
 pub mod write;
 
-pub use blob::{AlignedBuf, BlobError};
+pub use blob::{AlignedBuf, BlobBytes, BlobError};
 
 /// The error of a blob fetch or write that the caller supplies (a store's error, kept
 /// whole with its chain of causes, or a message).

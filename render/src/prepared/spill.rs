@@ -291,8 +291,8 @@ impl SpillWriter {
         let view = BlasView::of(blas);
         let f = &mut self.file;
         let start = f.next_at();
-        let nodes = f.put(view.nodes)?;
-        let blocks = f.put(view.blocks)?;
+        let nodes = f.put(&view.nodes)?;
+        let blocks = f.put(&view.blocks)?;
         let mut meshes = Vec::with_capacity(view.meshes.len());
         for m in &view.meshes {
             meshes.push(SpilledMesh {
@@ -408,8 +408,8 @@ impl WorldSource for SpilledWorld {
         let s = &self.blases[b as usize];
         BlasView {
             name: &s.figures.name,
-            nodes: self.slice(s.nodes),
-            blocks: self.slice(s.blocks),
+            nodes: Cow::Borrowed(self.slice(s.nodes)),
+            blocks: Cow::Borrowed(self.slice(s.blocks)),
             prim_map: &s.prim_map,
             meshes: s
                 .meshes

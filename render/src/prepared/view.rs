@@ -9,6 +9,7 @@ use crate::geometry::bilinear::BilinearPatch;
 use crate::geometry::quadric::Quadric;
 use crate::world::{Blas, Instance, PrimAttrs, PrimMap, ShapePrim, World};
 use glam::{Vec2, Vec3};
+use std::borrow::Cow;
 
 /// One mesh of a BLAS (or a fragment of one), borrowed.
 #[derive(Clone, Copy)]
@@ -53,9 +54,9 @@ pub struct BlasView<'a> {
     /// Its name.
     pub name: &'a str,
     /// BVH nodes (node 0 is the root).
-    pub nodes: &'a [BvhNode],
+    pub nodes: Cow<'a, [BvhNode]>,
     /// Triangle blocks.
-    pub blocks: &'a [TriBlock],
+    pub blocks: Cow<'a, [TriBlock]>,
     /// Where each prim is stored.
     pub prim_map: &'a PrimMap,
     /// Its meshes.
@@ -69,11 +70,11 @@ pub struct BlasView<'a> {
 impl<'a> BlasView<'a> {
     /// A view of a BLAS in memory.
     pub fn of(b: &'a Blas) -> BlasView<'a> {
-        let parts = b.tri_bvh().parts();
+        let (nodes, blocks) = b.bvh().arrays();
         BlasView {
             name: &b.name,
-            nodes: parts.nodes,
-            blocks: parts.blocks,
+            nodes,
+            blocks,
             prim_map: b.prim_map(),
             meshes: b
                 .meshes
@@ -124,11 +125,11 @@ impl BlasFigures {
             name: b.name.clone(),
             bounds: b.bounds,
             triangles: b.triangles() as u64,
-            blocks: b.tri_bvh().parts().blocks.len(),
+            blocks: b.bvh().block_count(),
             quadrics: b.quadrics.len(),
             patches: b.patches.len(),
-            abs_max: b.tri_bvh().abs_max(),
-            stack_need: b.tri_bvh().stack_need() as u32,
+            abs_max: b.bvh().abs_max(),
+            stack_need: b.bvh().stack_need() as u32,
         }
     }
 }
@@ -182,7 +183,9 @@ impl WorldSource for World {
 /// BLAS `b`'s groups of nodes, each with its estimated stored bytes.
 pub fn group_tree(b: &BlasView) -> GroupTree<'static> {
     let shares = vertex_shares(b);
-    GroupTree::new(b.nodes, &|i| block_bytes(b, &b.blocks[i as usize], &shares))
+    GroupTree::new(&b.nodes, &|i| {
+        block_bytes(b, &b.blocks[i as usize], &shares)
+    })
 }
 
 /// Estimated stored bytes of one triangle (its share of its fragment's data): vertices

@@ -3,13 +3,14 @@
 
 use super::analytic::AnalyticSet;
 use super::{BlasDesc, Bound, MeshPrim, PrimAttrs, PrimHit, ShapePrim};
-use crate::accel::{Ray as TriRay, TriBvh};
+use crate::accel::{BvhNode, PartedBvh, Ray as TriRay, TriBlock, TriBvh};
 use crate::geometry::bilinear::BilinearPatch;
 use crate::geometry::quadric::Quadric;
 use crate::geometry::{Bounds, SurfaceGeom};
 use crate::math::hash::{hash_floats, hash_to_unit};
 use crate::texture::{FloatTex, TexCtx};
 use glam::{Vec2, Vec3};
+use std::borrow::Cow;
 
 /// Where each triangle of the BVH (its input index, the "prim") is stored.
 #[derive(Clone, Debug)]
@@ -133,6 +134,77 @@ impl PrimMap {
     }
 }
 
+/// A BLAS's triangle BVH: built in memory (from a scene file), or held as the parts of
+/// the prepared scene's treelets that store it, traversed in place.
+#[derive(Clone, Debug)]
+pub enum BlasBvh {
+    /// One array of nodes and blocks.
+    Built(TriBvh),
+    /// Ranges of loaded treelet blobs.
+    Parted(PartedBvh),
+}
+
+impl BlasBvh {
+    /// Bytes of nodes and blocks it owns (ranges of loaded blobs are counted with them).
+    pub fn memory_bytes(&self) -> usize {
+        match self {
+            BlasBvh::Built(t) => t.memory_bytes(),
+            BlasBvh::Parted(t) => t.memory_bytes(),
+        }
+    }
+
+    /// Number of BVH nodes.
+    pub fn node_count(&self) -> usize {
+        match self {
+            BlasBvh::Built(t) => t.node_count(),
+            BlasBvh::Parted(t) => t.node_count(),
+        }
+    }
+
+    /// Use the portable traversal kernel (tests compare it with the SIMD one).
+    pub fn set_force_scalar(&mut self, scalar: bool) {
+        match self {
+            BlasBvh::Built(t) => t.set_force_scalar(scalar),
+            BlasBvh::Parted(t) => t.set_force_scalar(scalar),
+        }
+    }
+
+    /// The node and block arrays as one (borrowed unless the BVH is in several parts).
+    pub fn arrays(&self) -> (Cow<'_, [BvhNode]>, Cow<'_, [TriBlock]>) {
+        match self {
+            BlasBvh::Built(t) => {
+                let p = t.parts();
+                (Cow::Borrowed(p.nodes), Cow::Borrowed(p.blocks))
+            }
+            BlasBvh::Parted(t) => t.arrays(),
+        }
+    }
+
+    /// Number of triangle blocks.
+    pub fn block_count(&self) -> usize {
+        match self {
+            BlasBvh::Built(t) => t.block_count(),
+            BlasBvh::Parted(t) => t.block_count(),
+        }
+    }
+
+    /// Largest absolute vertex coordinate (the traversal's error bound).
+    pub fn abs_max(&self) -> f32 {
+        match self {
+            BlasBvh::Built(t) => t.abs_max(),
+            BlasBvh::Parted(t) => t.abs_max(),
+        }
+    }
+
+    /// Stack entries a traversal may need.
+    pub fn stack_need(&self) -> usize {
+        match self {
+            BlasBvh::Built(t) => t.stack_need(),
+            BlasBvh::Parted(t) => t.stack_need(),
+        }
+    }
+}
+
 /// A bottom-level BVH.
 pub struct Blas {
     /// What it is: "world", "world-alpha" or the instanced object's name.
@@ -140,7 +212,7 @@ pub struct Blas {
     /// Meshes (or, for a BLAS loaded from treelets, mesh fragments).
     pub meshes: Vec<MeshPrim>,
     prim_map: PrimMap,
-    tris: TriBvh,
+    tris: BlasBvh,
     /// Quadrics.
     pub quadrics: Vec<ShapePrim<Quadric>>,
     /// Patches.
@@ -200,7 +272,7 @@ impl Blas {
             || desc.patches.iter().any(|m| m.attrs.alpha.is_some());
         Blas {
             name: desc.name,
-            tris: TriBvh::build(&tris),
+            tris: BlasBvh::Built(TriBvh::build(&tris)),
             meshes: desc.meshes,
             prim_map: PrimMap::Ranges(tri_offsets),
             quadrics: desc.quadrics,
@@ -216,7 +288,7 @@ impl Blas {
     #[allow(clippy::too_many_arguments)]
     pub fn from_parts(
         name: String,
-        tris: TriBvh,
+        tris: BlasBvh,
         meshes: Vec<MeshPrim>,
         prim_map: PrimMap,
         quadrics: Vec<ShapePrim<Quadric>>,
@@ -253,8 +325,16 @@ impl Blas {
     }
 
     /// The triangle BVH (for benchmarks and statistics).
-    pub fn tri_bvh(&self) -> &TriBvh {
+    pub fn bvh(&self) -> &BlasBvh {
         &self.tris
+    }
+
+    /// The triangle BVH as built in memory (`None` for one held in loaded treelets).
+    pub fn tri_bvh(&self) -> Option<&TriBvh> {
+        match &self.tris {
+            BlasBvh::Built(t) => Some(t),
+            BlasBvh::Parted(_) => None,
+        }
     }
 
     /// The (mesh, local triangle) of a prim. Every prim the BVH returns is stored, by
@@ -319,12 +399,16 @@ impl Blas {
         };
         let tb = bound.tri_best();
         let th = if self.has_alpha {
-            self.tris
-                .intersect_beating_filtered(&ray, tb, &mut |p, u, v| {
-                    self.tri_alpha_keeps(p, u, v, o, d)
-                })
+            let accept = &mut |p, u, v| self.tri_alpha_keeps(p, u, v, o, d);
+            match &self.tris {
+                BlasBvh::Built(t) => t.intersect_beating_filtered(&ray, tb, accept),
+                BlasBvh::Parted(t) => t.intersect_beating_filtered(&ray, tb, accept),
+            }
         } else {
-            self.tris.intersect_beating(&ray, tb)
+            match &self.tris {
+                BlasBvh::Built(t) => t.intersect_beating(&ray, tb),
+                BlasBvh::Parted(t) => t.intersect_beating(&ray, tb),
+            }
         };
         let best = th.map(|h| {
             (
@@ -393,10 +477,16 @@ impl Blas {
             tmax,
         };
         let hit = if self.has_alpha {
-            self.tris
-                .occluded_filtered(&ray, &mut |p, u, v| self.tri_alpha_keeps(p, u, v, o, d))
+            let accept = &mut |p, u, v| self.tri_alpha_keeps(p, u, v, o, d);
+            match &self.tris {
+                BlasBvh::Built(t) => t.occluded_filtered(&ray, accept),
+                BlasBvh::Parted(t) => t.occluded_filtered(&ray, accept),
+            }
         } else {
-            self.tris.occluded(&ray)
+            match &self.tris {
+                BlasBvh::Built(t) => t.occluded(&ray),
+                BlasBvh::Parted(t) => t.occluded(&ray),
+            }
         };
         hit || self.occluded_analytic(o, d, tmax)
     }

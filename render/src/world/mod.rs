@@ -6,12 +6,13 @@ pub(crate) mod analytic;
 mod blas;
 pub mod split;
 
-pub use blas::{Blas, PrimMap};
+pub use blas::{Blas, BlasBvh, PrimMap};
 
 use crate::geometry::bilinear::BilinearPatch;
 use crate::geometry::mesh::TriangleMesh;
 use crate::geometry::quadric::Quadric;
 use crate::geometry::{Bounds, SurfaceGeom, normal_matrix};
+use crate::shared::Shared;
 use crate::texture::FloatTex;
 use analytic::AnalyticSet;
 use glam::{Mat3, Mat4, Vec3};
@@ -38,7 +39,7 @@ pub struct MeshPrim {
     pub attrs: PrimAttrs,
     /// For a fragment: each local triangle's index in the mesh it came from (emissive
     /// triangles find their light by it). `None`: the whole mesh.
-    pub source_tris: Option<Vec<u32>>,
+    pub source_tris: Option<Shared<u32>>,
 }
 
 impl MeshPrim {

@@ -246,20 +246,23 @@ fn sub_mesh(src: &MeshPrim, tris: impl Iterator<Item = u32>, remap: &mut Vec<u32
     }
     let pick = |a: &[Vec3]| verts.iter().map(|&v| a[v as usize]).collect::<Vec<_>>();
     let mesh = TriangleMesh {
-        positions: pick(&m.positions),
-        normals: m.normals.as_deref().map(pick),
-        uvs: m
-            .uvs
-            .as_ref()
-            .map(|uv| verts.iter().map(|&v| uv[v as usize]).collect()),
-        indices,
-        face_indices: faces,
+        positions: pick(&m.positions).into(),
+        normals: m.normals.as_deref().map(|n| pick(n).into()),
+        uvs: m.uvs.as_ref().map(|uv| {
+            verts
+                .iter()
+                .map(|&v| uv[v as usize])
+                .collect::<Vec<_>>()
+                .into()
+        }),
+        indices: indices.into(),
+        face_indices: faces.map(Into::into),
         flip_normal: m.flip_normal,
     };
     MeshPrim {
         mesh,
         attrs: src.attrs.clone(),
-        source_tris: Some(source),
+        source_tris: Some(source.into()),
     }
 }
 
@@ -291,8 +294,8 @@ mod tests {
                     .collect(),
             ),
             normals: None,
-            positions,
-            indices,
+            positions: positions.into(),
+            indices: indices.into(),
             face_indices: Some((0..tris as i32).collect()),
             flip_normal: false,
         }

@@ -149,12 +149,7 @@ fn read_manifest(a: &BenchArgs, dir: &Path) -> Result<Manifest> {
 
 fn fetcher(dir: &Path) -> impl Fn(&str) -> Result<BlobBytes, BlobIoError> + Sync + use<> {
     let store = LocalStore::new(dir);
-    move |name: &str| {
-        store
-            .get(name)
-            .map(|b| BlobBytes::Owned(Box::new(b)))
-            .map_err(BlobIoError::from)
-    }
+    move |name: &str| crate::prepare::fetch_kept(&store, name)
 }
 
 fn single(dir: &Path, m: &Manifest, threads: usize) -> Result<SingleRecord> {
