@@ -216,3 +216,139 @@ fn budgets_are_checked_before_rendering() {
         assert!(err.contains(says), "{args:?}: {err}");
     }
 }
+
+/// tev's messages as a viewer reads them: (type, body after the type byte).
+fn read_messages(mut s: std::net::TcpStream) -> Vec<(u8, Vec<u8>)> {
+    use std::io::Read;
+    let mut all = Vec::new();
+    s.read_to_end(&mut all).unwrap();
+    let mut out = Vec::new();
+    let mut at = 0;
+    while at < all.len() {
+        let len = i32::from_le_bytes(all[at..at + 4].try_into().unwrap()) as usize;
+        assert!(len >= 5 && at + len <= all.len(), "a message cut short");
+        out.push((all[at + 4], all[at + 5..at + len].to_vec()));
+        at += len;
+    }
+    out
+}
+
+/// A NUL-terminated string at `*at` of `b`.
+fn cstr(b: &[u8], at: &mut usize) -> String {
+    let end = *at + b[*at..].iter().position(|&c| c == 0).unwrap();
+    let s = String::from_utf8(b[*at..end].to_vec()).unwrap();
+    *at = end + 1;
+    s
+}
+
+fn int(b: &[u8], at: &mut usize) -> usize {
+    let v = i32::from_le_bytes(b[*at..*at + 4].try_into().unwrap());
+    *at += 4;
+    v as usize
+}
+
+#[test]
+fn a_tev_display_server_is_sent_the_image_as_it_renders_and_the_final_image_last() {
+    let d = tmpdir("display");
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let viewer = std::thread::spawn(move || read_messages(listener.accept().unwrap().0));
+    let s = scene();
+    // 150 pixels across: two tiles of 128, the second 22 wide.
+    let (w, h) = (150usize, 40usize);
+    ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "150x40",
+            "--spp",
+            "512",
+            "--display-server",
+            &addr,
+            "--preview-interval",
+            "0.05",
+            "-o",
+            "shown.exr",
+            "--quiet",
+        ],
+        &d,
+    );
+    let msgs = viewer.join().unwrap();
+    let (kind, create) = &msgs[0];
+    assert_eq!(*kind, 4, "the image is created first");
+    let mut at = 1;
+    let title = cstr(create, &mut at);
+    assert!(title.starts_with("scene.pbrt ("), "{title}");
+    assert_eq!((int(create, &mut at), int(create, &mut at)), (w, h));
+    assert_eq!(int(create, &mut at), 3);
+    let names: Vec<String> = (0..3).map(|_| cstr(create, &mut at)).collect();
+    assert_eq!(names, ["R", "G", "B"]);
+    // Replay the updates into an image, as tev does.
+    let mut shown = vec![f32::NAN; w * h * 3];
+    let mut updates = 0;
+    for (kind, b) in &msgs[1..] {
+        assert_eq!(*kind, 3, "then only tile updates");
+        let mut at = 1;
+        assert_eq!(cstr(b, &mut at), title);
+        let channel = cstr(b, &mut at);
+        let c = ["R", "G", "B"].iter().position(|n| *n == channel).unwrap();
+        let [x, y, tw, th] = [0; 4].map(|_| int(b, &mut at));
+        assert!(x % 128 == 0 && y % 128 == 0 && x + tw <= w && y + th <= h);
+        assert_eq!(b.len(), at + tw * th * 4);
+        for (i, v) in b[at..].chunks(4).enumerate() {
+            let (px, py) = (x + i % tw, y + i / tw);
+            shown[(py * w + px) * 3 + c] = f32::from_le_bytes(v.try_into().unwrap());
+        }
+        updates += 1;
+    }
+    // Two tiles of three channels each time the image changes: more than once.
+    assert!(
+        updates > 6,
+        "{updates} updates: the image was not sent as it rendered"
+    );
+    let exr = common::pixels(&d.join("shown.exr"));
+    assert_eq!(exr.len(), shown.len());
+    assert!(
+        exr.iter()
+            .zip(&shown)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "the viewer's last image is not the final render"
+    );
+}
+
+#[test]
+fn a_display_server_that_is_not_there_costs_a_warning_not_the_render() {
+    let d = tmpdir("display-absent");
+    // A port nothing listens on (bound, then released).
+    let addr = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        l.local_addr().unwrap().to_string()
+    };
+    let s = scene();
+    let o = ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "16x16",
+            "--spp",
+            "4",
+            "--display-server",
+            &addr,
+            "-o",
+            "x.exr",
+            "--quiet",
+        ],
+        &d,
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("display server") && err.contains(&addr),
+        "{err}"
+    );
+    assert!(d.join("x.exr").exists());
+    let bad = common::rayfarm(&["render", &s, "--display-server", "nohost"], &d);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("HOST:PORT"));
+}

@@ -4,6 +4,7 @@
 //! ([`processes`], with the `processes` feature).
 
 #[cfg(feature = "processes")]
+mod display;
 pub mod processes;
 pub mod workers;
 
@@ -97,6 +98,11 @@ pub struct RenderArgs {
     /// render checks its time limit between).
     #[arg(long, default_value_t = 5.0)]
     pub preview_interval: f64,
+    /// Send the image so far to a running tev viewer at HOST:PORT every
+    /// `--preview-interval` while rendering (tev's protocol, as pbrt-v4's option of the
+    /// same name); a viewer that is not there costs a warning, not the render.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub display_server: Option<String>,
     /// Stop rendering once the next sample a pixel would not fit in this time (e.g. 90s,
     /// 5m, 1h30m); every pixel gets the same samples, and the image equals a render
     /// with `--spp` set to what was reached.
@@ -131,7 +137,10 @@ impl RenderArgs {
 
     /// Whether the render runs in passes (a preview or a budget asked for).
     fn progressive(&self) -> bool {
-        self.preview.is_some() || self.time_limit.is_some() || self.noise.is_some()
+        self.preview.is_some()
+            || self.display_server.is_some()
+            || self.time_limit.is_some()
+            || self.noise.is_some()
     }
 }
 
@@ -230,8 +239,9 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let budget = args.budget()?;
     if args.progressive() && (args.workers.is_some() || args.processes.is_some()) {
         bail!(
-            "--preview, --time-limit and --noise apply to the single-process renderer; \
-             distributed renders (--workers, --processes) do not support them yet"
+            "--preview, --display-server, --time-limit and --noise apply to the \
+             single-process renderer; distributed renders (--workers, --processes) do not \
+             support them yet"
         );
     }
     if let Some(n) = args.workers {
@@ -457,15 +467,32 @@ fn render_watched(
 ) -> Result<Rendered> {
     let mut preview_error: Option<anyhow::Error> = None;
     let mut last_preview: Option<Instant> = None;
+    let size = scene.film.bounds.size();
+    let mut display = match &args.display_server {
+        Some(addr) => {
+            let name = Path::new(&args.scene)
+                .file_name()
+                .map_or_else(|| args.scene.clone(), |n| n.to_string_lossy().into_owned());
+            let title = format!("{name} ({})", std::process::id());
+            Some(display::DisplayServer::new(addr, &title, size.x, size.y)?)
+        }
+        None => None,
+    };
     let mut on_chunk = |film: &rayfarm_render::progressive::Film| {
-        let (Some(path), None) = (&args.preview, &preview_error) else {
+        if preview_error.is_some() || (args.preview.is_none() && display.is_none()) {
             return;
-        };
+        }
         if last_preview.is_some_and(|t| t.elapsed().as_secs_f64() < args.preview_interval) {
             return;
         }
         last_preview = Some(Instant::now());
-        if let Err(e) = write_preview(path, &film.image()) {
+        let image = film.image();
+        if let Some(d) = &mut display {
+            d.show(&image);
+        }
+        if let Some(path) = &args.preview
+            && let Err(e) = write_preview(path, &image)
+        {
             preview_error = Some(e);
         }
     };
@@ -484,6 +511,9 @@ fn render_watched(
     if let Some(path) = &args.preview {
         // The last preview is the final image.
         write_preview(path, &out.image)?;
+    }
+    if let Some(d) = &mut display {
+        d.show(&out.image);
     }
     Ok(Rendered {
         image: out.image,
