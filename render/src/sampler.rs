@@ -16,7 +16,9 @@ use glam::{UVec2, Vec2};
 #[derive(Clone, Debug)]
 pub struct Sampler {
     pixel_seed: u64,
-    index: u32,
+    /// The sample index, bit-reversed (the form the scrambling of every dimension
+    /// starts from).
+    index_rev: u32,
     dim: u32,
 }
 
@@ -32,24 +34,54 @@ fn laine_karras(mut x: u32, seed: u32) -> u32 {
     x
 }
 
-#[inline]
-fn nested_uniform_scramble(x: u32, seed: u32) -> u32 {
-    laine_karras(x.reverse_bits(), seed).reverse_bits()
+/// Column `j` of the generator matrix of the second Sobol' dimension: `v_0 = 2^31`,
+/// `v_{j+1} = v_j ^ (v_j >> 1)`.
+const fn sobol_dim1_column(j: u32) -> u32 {
+    let mut v = 1u32 << 31;
+    let mut k = 0;
+    while k < j {
+        v ^= v >> 1;
+        k += 1;
+    }
+    v
 }
 
-/// The second Sobol' dimension (the first is the bit-reversed index).
-#[inline]
-fn sobol_dim1(mut i: u32) -> u32 {
-    let mut r = 0u32;
-    let mut v = 1u32 << 31;
-    while i != 0 {
-        if i & 1 != 0 {
-            r ^= v;
+/// The second dimension's value, bit-reversed (the form its scramble starts from), of
+/// every byte at each of the index's four byte positions: the dimension is linear over
+/// GF(2) (the XOR of the columns of the index's set bits), so the value of an index is
+/// the XOR of its four bytes' entries.
+const SOBOL_DIM1_BYTES: [[u32; 256]; 4] = {
+    let mut t = [[0u32; 256]; 4];
+    let mut pos = 0;
+    while pos < 4 {
+        let mut b = 0;
+        while b < 256 {
+            let mut r = 0u32;
+            let mut j = 0;
+            while j < 8 {
+                if b & (1 << j) != 0 {
+                    r ^= sobol_dim1_column(pos as u32 * 8 + j).reverse_bits();
+                }
+                j += 1;
+            }
+            t[pos][b] = r;
+            b += 1;
         }
-        i >>= 1;
-        v ^= v >> 1;
+        pos += 1;
     }
-    r
+    t
+};
+
+/// The second Sobol' dimension (the first is the bit-reversed index), bit-reversed:
+/// four table lookups. (A loop over the index's bits took about 32 data-dependent
+/// branches a call, a scrambled index having about half its bits set.)
+#[inline]
+fn sobol_dim1_reversed(i: u32) -> u32 {
+    let t = &SOBOL_DIM1_BYTES;
+    t[0][(i & 0xff) as usize]
+        ^ t[1][((i >> 8) & 0xff) as usize]
+        ^ t[2][((i >> 16) & 0xff) as usize]
+        ^ t[3][(i >> 24) as usize]
 }
 
 #[inline]
@@ -62,7 +94,7 @@ impl Sampler {
     pub fn new(pixel: UVec2, index: u32, seed: u64, dim: u32) -> Sampler {
         Sampler {
             pixel_seed: hash_words(&[pixel.x as u64, pixel.y as u64, seed]),
-            index,
+            index_rev: index.reverse_bits(),
             dim,
         }
     }
@@ -78,25 +110,31 @@ impl Sampler {
         s
     }
 
+    /// The sample index shuffled for the dimension of seed `s` (a nested uniform
+    /// scramble of the index, starting from its reversed bits).
+    #[inline(always)]
+    fn shuffled_index(&self, s: u64) -> u32 {
+        laine_karras(self.index_rev, s as u32).reverse_bits()
+    }
+
     /// One value in [0, 1).
     #[inline]
     pub fn get_1d(&mut self) -> f32 {
         let s = self.dim_seed();
-        let idx = nested_uniform_scramble(self.index, s as u32);
-        to_unit(nested_uniform_scramble(
-            idx.reverse_bits(),
-            (s >> 32) as u32,
-        ))
+        let idx = self.shuffled_index(s);
+        // The first Sobol' dimension is the reversed index; its nested uniform scramble
+        // reverses it back, scrambles and reverses again.
+        to_unit(laine_karras(idx, (s >> 32) as u32).reverse_bits())
     }
 
     /// Two values in [0, 1)², stratified together.
     #[inline]
     pub fn get_2d(&mut self) -> Vec2 {
         let s = self.dim_seed();
-        let idx = nested_uniform_scramble(self.index, s as u32);
+        let idx = self.shuffled_index(s);
         let s2 = mix64(s);
-        let x = nested_uniform_scramble(idx.reverse_bits(), s2 as u32);
-        let y = nested_uniform_scramble(sobol_dim1(idx), (s2 >> 32) as u32);
+        let x = laine_karras(idx, s2 as u32).reverse_bits();
+        let y = laine_karras(sobol_dim1_reversed(idx), (s2 >> 32) as u32).reverse_bits();
         Vec2::new(to_unit(x), to_unit(y))
     }
 }
@@ -104,6 +142,70 @@ impl Sampler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The second dimension by its definition, bit by bit.
+    fn sobol_dim1_by_bits(mut i: u32) -> u32 {
+        let mut r = 0u32;
+        let mut v = 1u32 << 31;
+        while i != 0 {
+            if i & 1 != 0 {
+                r ^= v;
+            }
+            i >>= 1;
+            v ^= v >> 1;
+        }
+        r
+    }
+
+    fn nested_uniform_scramble(x: u32, seed: u32) -> u32 {
+        laine_karras(x.reverse_bits(), seed).reverse_bits()
+    }
+
+    /// Burley's construction as written in the paper: scramble the index, take Sobol'
+    /// dimensions 0 and 1 of it, scramble each.
+    fn by_definition(pixel: UVec2, index: u32, seed: u64, dim: u32) -> (f32, Vec2) {
+        let mut s = Sampler::new(pixel, index, seed, dim);
+        let d = s.dim_seed();
+        let idx = nested_uniform_scramble(index, d as u32);
+        let one = to_unit(nested_uniform_scramble(
+            idx.reverse_bits(),
+            (d >> 32) as u32,
+        ));
+        let d2 = mix64(d);
+        let x = nested_uniform_scramble(idx.reverse_bits(), d2 as u32);
+        let y = nested_uniform_scramble(sobol_dim1_by_bits(idx), (d2 >> 32) as u32);
+        (one, Vec2::new(to_unit(x), to_unit(y)))
+    }
+
+    #[test]
+    fn values_are_those_of_the_construction_bit_for_bit() {
+        for i in 0..4096u32 {
+            let (p, dim) = (UVec2::new(i % 37, i / 37), i % 11);
+            let index = i.wrapping_mul(2_654_435_761) >> (i % 32);
+            let (one, two) = by_definition(p, index, 5, dim);
+            assert_eq!(
+                Sampler::new(p, index, 5, dim).get_1d().to_bits(),
+                one.to_bits()
+            );
+            let got = Sampler::new(p, index, 5, dim).get_2d();
+            assert_eq!(
+                (got.x.to_bits(), got.y.to_bits()),
+                (two.x.to_bits(), two.y.to_bits())
+            );
+        }
+    }
+
+    #[test]
+    fn the_table_driven_second_dimension_is_the_sobol_dimension() {
+        let mut x = 0x1234_5678u32;
+        for i in (0..70_000u32).chain([u32::MAX, 1 << 31, 0x8000_0001]) {
+            let by_bits = sobol_dim1_by_bits(i).reverse_bits();
+            assert_eq!(sobol_dim1_reversed(i), by_bits, "index {i}");
+            x = x.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
+            let by_bits = sobol_dim1_by_bits(x).reverse_bits();
+            assert_eq!(sobol_dim1_reversed(x), by_bits, "index {x}");
+        }
+    }
 
     #[test]
     fn deterministic_and_in_range() {

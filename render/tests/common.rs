@@ -54,6 +54,17 @@ pub fn scene_from_file(path: &Path, ov: &Overrides) -> Scene {
     scene
 }
 
+/// Whether two images are bit for bit the same: size and every channel value.
+pub fn same_bits(a: &Image, b: &Image) -> bool {
+    a.width == b.width
+        && a.height == b.height
+        && a.rgb.len() == b.rgb.len()
+        && a.rgb
+            .iter()
+            .zip(&b.rgb)
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
 /// Render on `threads` threads (0: all).
 pub fn render_scene(scene: &Scene, threads: usize) -> (Image, RenderStats) {
     render(scene, threads, &Progress::default()).expect("thread pool")

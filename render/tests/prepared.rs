@@ -4,7 +4,8 @@
 mod common;
 
 use common::{
-    desc_from_str, prepare_mem, prepare_streamed, render_scene, scene_from_str, scene_from_str_with,
+    desc_from_str, prepare_mem, prepare_streamed, render_scene, same_bits, scene_from_str,
+    scene_from_str_with,
 };
 use rayfarm_render::prepared::{AlignedBuf, BlobBytes, Manifest, load_prepared};
 use rayfarm_render::scene::Scene;
@@ -119,23 +120,15 @@ fn prepared_render_is_bit_identical() {
     }
     let loaded = load_mem(&m, &blobs).unwrap();
     let (img, _) = render_scene(&loaded, 2);
-    assert_eq!(img.width, direct.width);
-    let same = img
-        .rgb
-        .iter()
-        .zip(&direct.rgb)
-        .all(|(a, b)| a.to_bits() == b.to_bits());
-    assert!(same, "prepared render differs from the direct render");
+    assert!(
+        same_bits(&img, &direct),
+        "prepared render differs from the direct render"
+    );
     // Round trip of the manifest through JSON changes nothing either.
     let json = serde_json::to_vec(&m).unwrap();
     let m2: Manifest = serde_json::from_slice(&json).unwrap();
     let (img2, _) = render_scene(&load_mem(&m2, &blobs).unwrap(), 1);
-    assert!(
-        img2.rgb
-            .iter()
-            .zip(&direct.rgb)
-            .all(|(a, b)| a.to_bits() == b.to_bits())
-    );
+    assert!(same_bits(&img2, &direct));
 }
 
 /// A prepared scene loaded from files renders from its mapped treelets in place: every
@@ -189,10 +182,7 @@ fn a_prepared_scene_renders_in_place_from_its_mapped_treelets() {
     );
     let (img, _) = render_scene(&loaded, 2);
     assert!(
-        img.rgb
-            .iter()
-            .zip(&direct.rgb)
-            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        same_bits(&img, &direct),
         "the render from mapped treelets differs from the direct render"
     );
 }
@@ -306,13 +296,7 @@ fn instance_policies() {
     assert_eq!(m.treelets.len(), 1);
     let (b, _) = render_scene(&load_mem(&m, &blobs).unwrap(), 0);
     for img in [&a, &b] {
-        assert!(
-            img.rgb
-                .iter()
-                .zip(&direct.rgb)
-                .all(|(x, y)| x.to_bits() == y.to_bits()),
-            "images agree"
-        );
+        assert!(same_bits(img, &direct), "images agree");
     }
 }
 
@@ -366,10 +350,7 @@ fn bmw_m6_at_4_mib() {
     loaded.apply_overrides(&ov);
     let (img, _) = render_scene(&loaded, 2);
     assert!(
-        img.rgb
-            .iter()
-            .zip(&direct.rgb)
-            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        same_bits(&img, &direct),
         "prepared bmw-m6 renders differently"
     );
 }
