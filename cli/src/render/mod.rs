@@ -3,8 +3,8 @@
 //! ([`workers`]); `--processes N` the orchestrator, Redis shards and worker processes
 //! ([`processes`], with the `processes` feature).
 
-#[cfg(feature = "processes")]
 mod display;
+#[cfg(feature = "processes")]
 pub mod processes;
 pub mod workers;
 
