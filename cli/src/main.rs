@@ -3,6 +3,7 @@
 mod bench;
 mod compare;
 mod generate;
+mod plan;
 mod prepare;
 mod render;
 mod size;
@@ -23,6 +24,9 @@ enum Command {
     Render(render::RenderArgs),
     /// Cut a scene into treelets and store it (local directory or S3) for distribution.
     Prepare(prepare::PrepareArgs),
+    /// Run a distributed render's profiling pass only and print what the render would
+    /// cost: allocation, memory, time, CPU-hours, ray transfers and bandwidth.
+    Plan(plan::PlanArgs),
     /// Show the treelets of a prepared scene.
     Inspect(prepare::InspectArgs),
     /// Measure the render core: ray throughput and path-tracing speed.
@@ -51,6 +55,7 @@ fn main() {
     }
     let result = match cli.command {
         Command::Render(a) => render::run(a),
+        Command::Plan(a) => plan::run(a),
         Command::Prepare(a) => prepare::run_prepare(a),
         Command::Inspect(a) => prepare::run_inspect(a),
         Command::Bench(a) => bench::run(a),

@@ -144,7 +144,7 @@ impl RenderArgs {
     }
 }
 
-fn parse_resolution(s: &str) -> Result<UVec2, String> {
+pub(crate) fn parse_resolution(s: &str) -> Result<UVec2, String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("resolution '{s}' must be WxH, e.g. 640x480"))?;

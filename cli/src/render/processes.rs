@@ -110,7 +110,13 @@ pub fn run(args: RenderArgs, p: ProcessArgs) -> Result<()> {
             .with_context(|| format!("reading the manifest of {}", args.scene))?;
         (base, bytes.as_slice().to_vec())
     } else {
-        let (scene, budget) = load_to_cut(&args, &ov, p.processes)?;
+        let (scene, budget) = load_to_cut(
+            &args.scene,
+            &ov,
+            p.processes,
+            args.treelet_bytes.as_deref(),
+            args.worker_memory,
+        )?;
         let dir = std::env::temp_dir().join(format!("rayfarm-scene-{}", std::process::id()));
         let store = LocalStore::new(&dir);
         let m = prepare(

@@ -10,7 +10,8 @@ use rayfarm_render::builder::{Overrides, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::distributed::allocate::{Allocation, ServiceLoad};
 use rayfarm_render::distributed::bag::Codec;
-use rayfarm_render::distributed::embedded::{DistOptions, render_embedded};
+use rayfarm_render::distributed::embedded::{DistOptions, paging, render_embedded};
+use rayfarm_render::distributed::forecast::{Forecast, Forecaster, ProfileRun, Runtime};
 use rayfarm_render::distributed::job::{RunStats, apply_overrides};
 use rayfarm_render::distributed::queue::MemQueue;
 use rayfarm_render::prepared::BlobIoError;
@@ -18,6 +19,7 @@ use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::write::MIN_TREELET_BYTES;
 use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
 use rayfarm_render::scene::Scene;
+use rayfarm_store::BlobStore;
 use rayfarm_telemetry::cpu::process_cpu_seconds;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -47,6 +49,9 @@ struct DistStats<'a> {
     bag_bytes: usize,
     allocation: &'a Allocation,
     allocation_summary: String,
+    /// What `rayfarm plan --embedded` predicts for this render's allocation from this
+    /// render's profiling pass (none without one).
+    forecast: Option<Forecast>,
     profile: Option<&'a RunStats>,
     profile_loads: Option<&'a Vec<ServiceLoad>>,
     render: &'a RunStats,
@@ -62,19 +67,101 @@ struct DistStats<'a> {
 }
 
 /// Load the scene file of a distributed render (printing its warnings) and the treelet
-/// budget to cut it with: `--treelet-bytes`, or about one treelet per worker.
-pub(crate) fn load_to_cut(args: &RenderArgs, ov: &Overrides, workers: u32) -> Result<(Scene, u64)> {
+/// budget to cut it with: `treelet_bytes` (`--treelet-bytes`), or about one treelet per
+/// worker.
+pub(crate) fn load_to_cut(
+    scene: &str,
+    ov: &Overrides,
+    workers: u32,
+    treelet_bytes: Option<&str>,
+    worker_memory: Option<u64>,
+) -> Result<(Scene, u64)> {
     let mut diag = Diagnostics::default();
-    let loaded = load_scene(std::path::Path::new(&args.scene), ov, &mut diag);
+    let loaded = load_scene(std::path::Path::new(scene), ov, &mut diag);
     for w in diag.warnings() {
         eprintln!("warning: {w}");
     }
     let (scene, _) = loaded.map_err(anyhow::Error::from)?;
-    let budget = match &args.treelet_bytes {
+    let budget = match treelet_bytes {
         Some(s) => parse_size(s).map_err(|e| anyhow!("--treelet-bytes: {e}"))?,
-        None => default_budget(&scene, workers, args.worker_memory),
+        None => default_budget(&scene, workers, worker_memory),
     };
     Ok((scene, budget))
+}
+
+/// The prepared scene a distributed render (or its plan) reads: a store's, or a scene
+/// file cut into treelets in memory.
+pub(crate) struct Source {
+    /// The manifest, the job's overrides applied.
+    pub manifest: Manifest,
+    store: Option<Box<dyn BlobStore>>,
+    mem: HashMap<String, Vec<u8>>,
+}
+
+impl Source {
+    /// Open `scene` (a prepared scene's URL, or a scene file to cut with
+    /// `treelet_bytes`, default about one treelet per worker) with overrides `ov`.
+    pub(crate) fn open(
+        scene: &str,
+        ov: &Overrides,
+        workers: u32,
+        treelet_bytes: Option<&str>,
+        worker_memory: Option<u64>,
+        quiet: bool,
+    ) -> Result<Source> {
+        if is_prepared(scene) {
+            if treelet_bytes.is_some() {
+                bail!("--treelet-bytes applies to scene files; {scene} is already prepared");
+            }
+            let (s, mut m) = open_prepared(scene)?;
+            apply_overrides(&mut m, ov);
+            return Ok(Source {
+                manifest: m,
+                store: Some(s),
+                mem: HashMap::new(),
+            });
+        }
+        let (loaded, budget) = load_to_cut(scene, ov, workers, treelet_bytes, worker_memory)?;
+        let mut blobs = HashMap::new();
+        let m = prepare(
+            &loaded,
+            scene,
+            &PrepareOptions {
+                treelet_bytes: budget,
+            },
+            &mut |name, data| {
+                blobs.insert(name.to_string(), data.to_vec());
+                Ok(())
+            },
+        )?;
+        if !quiet {
+            eprintln!(
+                "{scene}: cut into {} treelets of at most {}",
+                m.treelets.len(),
+                show_size(budget)
+            );
+        }
+        Ok(Source {
+            manifest: m,
+            store: None,
+            mem: blobs,
+        })
+    }
+
+    /// A blob of the scene, by name.
+    pub(crate) fn fetch(&self, name: &str) -> Result<BlobBytes, BlobIoError> {
+        match &self.store {
+            Some(s) => s
+                .get(name)
+                .map(|b| BlobBytes::Owned(Box::new(b)))
+                .map_err(BlobIoError::from),
+            None => self
+                .mem
+                .get(name)
+                .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
+                .ok_or_else(|| format!("blob {name} is not in the prepared scene").into()),
+        }
+    }
 }
 
 /// A byte budget large enough that the scene cuts into about one treelet per worker,
@@ -125,66 +212,24 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
         )
     })?;
     let t_prep = Instant::now();
-    let mem: HashMap<String, Vec<u8>>;
-    let store;
-    let mut m: Manifest;
-    if is_prepared(&args.scene) {
-        if args.treelet_bytes.is_some() {
-            bail!(
-                "--treelet-bytes applies to scene files; {} is already prepared",
-                args.scene
-            );
-        }
-        let (s, man) = open_prepared(&args.scene)?;
-        store = Some(s);
-        mem = HashMap::new();
-        m = man;
-        apply_overrides(&mut m, &ov);
-    } else {
-        let (scene, budget) = load_to_cut(&args, &ov, workers)?;
-        let mut blobs = HashMap::new();
-        m = prepare(
-            &scene,
-            &args.scene,
-            &PrepareOptions {
-                treelet_bytes: budget,
-            },
-            &mut |name, data| {
-                blobs.insert(name.to_string(), data.to_vec());
-                Ok(())
-            },
-        )?;
-        mem = blobs;
-        store = None;
-        if !args.quiet {
-            eprintln!(
-                "{}: cut into {} treelets of at most {}",
-                args.scene,
-                m.treelets.len(),
-                show_size(budget)
-            );
-        }
-    }
+    let src = Source::open(
+        &args.scene,
+        &ov,
+        workers,
+        args.treelet_bytes.as_deref(),
+        args.worker_memory,
+        args.quiet,
+    )?;
+    let m = &src.manifest;
     let prepare_seconds = t_prep.elapsed().as_secs_f64();
     // The Accum threads' films and the image, with the treelets, in this process.
     super::check_memory(
         m.film.bounds.size(),
         rayfarm_render::fits::ACCUM_PIXEL_BYTES + rayfarm_render::fits::SINGLE_PIXEL_BYTES,
-        super::treelet_bytes(&m),
+        super::treelet_bytes(m),
         "in its Accum threads and the image, with the scene's treelets",
     )?;
-    let fetch = |name: &str| -> Result<BlobBytes, BlobIoError> {
-        match &store {
-            Some(s) => s
-                .get(name)
-                .map(|b| BlobBytes::Owned(Box::new(b)))
-                .map_err(BlobIoError::from),
-            None => mem
-                .get(name)
-                .map(|b| BlobBytes::Owned(Box::new(AlignedBuf::from_slice(b))))
-                .ok_or_else(|| format!("blob {name} is not in the prepared scene").into()),
-        }
-    };
+    let fetch = |name: &str| src.fetch(name);
     let opts = DistOptions {
         workers,
         bag_bytes,
@@ -211,8 +256,22 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
     }
     let t = Instant::now();
     let out =
-        render_embedded(&m, &fetch, &opts, &MemQueue::default()).context("distributed render")?;
+        render_embedded(m, &fetch, &opts, &MemQueue::default()).context("distributed render")?;
     let render_seconds = t.elapsed().as_secs_f64();
+    let forecast = match &out.profile {
+        Some((run, loads)) => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
+            let profile = ProfileRun {
+                run,
+                loads,
+                depth: opts.profile_depth,
+                cores,
+            };
+            let fc = Forecaster::new(m, &profile, Runtime::Embedded { cores }, paging(m, &opts)?);
+            Some(fc.forecast(workers, out.allocation.clone()))
+        }
+        None => None,
+    };
     let img = &out.image;
     write_outputs(&exr_path, &png_path, img)?;
     let r = &out.run;
@@ -234,6 +293,14 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
             r.bags,
             exr_path.display(),
             png_path.display()
+        );
+    }
+    if !args.quiet
+        && let Some(f) = &forecast
+    {
+        eprintln!(
+            "the profile predicted {:.2}s, {:.0} ray transfers, {:.0} wire bytes (rayfarm plan --embedded)",
+            f.render_seconds, f.ray_transfers, f.wire_bytes
         );
     }
     if !args.quiet
@@ -271,6 +338,7 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
             bag_bytes,
             allocation: &out.allocation,
             allocation_summary: out.allocation.summary(),
+            forecast,
             profile: out.profile.as_ref().map(|p| &p.0),
             profile_loads: out.profile.as_ref().map(|p| &p.1),
             render: r,

@@ -15,6 +15,9 @@ use serde::{Serialize, Serializer};
 
 use super::service::Service;
 
+/// Rays sent to each service.
+pub type RayCounts = Vec<(Service, u64)>;
+
 /// Measured demand of one service during profiling; the input to [`allocate`].
 #[derive(Clone, Debug, Serialize)]
 pub struct ServiceLoad {
@@ -32,6 +35,18 @@ pub struct ServiceLoad {
     /// ([`allocate_with_everywhere`]).
     #[serde(serialize_with = "ser_pairs", skip_serializing_if = "Vec::is_empty")]
     pub rays_to: Vec<(Service, u64)>,
+    /// `rays_to` by the service whose bag the rays came out of (`None`: the camera's),
+    /// measured as `rays_to` is: which treelet a ray needs next given the one it left
+    /// ([`crate::distributed::forecast`]).
+    #[serde(skip)]
+    pub rays_by_origin: Vec<(Option<Service>, RayCounts)>,
+    /// Uncompressed bytes of the rays of `rays_to`, by destination.
+    #[serde(skip)]
+    pub ray_bytes_to: Vec<(Service, u64)>,
+    /// Uncompressed bytes of the other records it sent (samples, hits), measured as
+    /// `rays_to` is.
+    #[serde(skip)]
+    pub other_bytes_out: u64,
 }
 
 /// Machine parameters that turn measured bytes into time.
@@ -839,6 +854,9 @@ mod tests {
     fn load(s: Service, compute: f64, bytes: u64) -> ServiceLoad {
         ServiceLoad {
             rays_to: Vec::new(),
+            rays_by_origin: Vec::new(),
+            ray_bytes_to: Vec::new(),
+            other_bytes_out: 0,
             service: s,
             requests: 10,
             compute_seconds: compute,

@@ -83,10 +83,14 @@ pub struct DistOutput {
     /// The allocation used.
     pub allocation: Allocation,
     /// The profiling run, if any, and the loads it measured.
-    pub profile: Option<(RunStats, Vec<ServiceLoad>)>,
+    pub profile: Option<Profiled>,
     /// The final run.
     pub run: RunStats,
 }
+
+/// What a profiling pass measured: the run, and the per-service loads the allocation is
+/// made from.
+pub type Profiled = (RunStats, Vec<ServiceLoad>);
 
 /// Render `m` with the embedded runtime.
 pub fn render_embedded(
@@ -96,49 +100,18 @@ pub fn render_embedded(
     queue: &dyn RayQueue,
 ) -> Result<DistOutput, DistError> {
     let idx = Arc::new(SceneIndex::new(m)?);
-    let services = services_of(m);
     // Say now, before anything loads, if the budget cannot hold the scene, and whether
     // the workers must page their treelets.
-    let paging = match opts.worker_memory {
-        Some(b) => needs_paging(m, &services, opts.workers, &opts.cost, b, Sharing::Balanced)?,
-        None => false,
-    };
-    let bytes = |ss: &[Service]| fit_bytes(m, ss, paging);
-    let fit = opts.worker_memory.map(|b| Fit {
-        bytes: &bytes,
-        budget: data_budget(b),
-    });
+    let paging = paging(m, opts)?;
     // The profiling workers' treelets, for the render phase's workers to take.
     let kept = Kept::default();
     let profile = if opts.profile {
-        let pm = profile_manifest(m, opts);
-        let one: Vec<Vec<Service>> = services.iter().map(|s| vec![*s]).collect();
-        let run = run_job(&pm, &idx, fetch, &one, opts, (queue, &kept))?;
-        let loads = loads_of(&run.1);
-        Some((run.1, loads))
+        Some(run_profile(m, &idx, fetch, opts, (queue, &kept))?)
     } else {
         None
     };
     let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
-    let allocation = if opts.replicate_root {
-        allocate_with_everywhere(
-            loads,
-            &services,
-            opts.workers,
-            &opts.cost,
-            fit.as_ref(),
-            Service::Trace(m.root_treelet),
-        )?
-    } else {
-        allocate_within(
-            loads,
-            &services,
-            opts.workers,
-            &opts.cost,
-            fit.as_ref(),
-            Sharing::Balanced,
-        )?
-    };
+    let allocation = allocate_for(m, loads, opts, opts.workers, paging)?;
     let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, (queue, &kept))?;
     let size = m.film.bounds.size();
     let image = Image {
@@ -154,6 +127,85 @@ pub fn render_embedded(
         profile,
         run,
     })
+}
+
+/// Run only the profiling pass of a render of `m` with `opts` (what `rayfarm plan`
+/// measures before any worker pool exists), each service on a worker of its own as in
+/// [`render_embedded`].
+pub fn profile_embedded(
+    m: &Manifest,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+) -> Result<Profiled, DistError> {
+    let idx = Arc::new(SceneIndex::new(m)?);
+    run_profile(m, &idx, fetch, opts, (queue, &Kept::default()))
+}
+
+/// Whether `opts.workers` workers of `opts.worker_memory` must page `m`'s treelets; an
+/// error when not even paging fits.
+pub fn paging(m: &Manifest, opts: &DistOptions) -> Result<bool, DistError> {
+    match opts.worker_memory {
+        Some(b) => Ok(needs_paging(
+            m,
+            &services_of(m),
+            opts.workers,
+            &opts.cost,
+            b,
+            Sharing::Balanced,
+        )?),
+        None => Ok(false),
+    }
+}
+
+/// The allocation of `workers` workers a render of `m` with `opts` makes from the
+/// profiled `loads` (empty: an even split), within the workers' memory budget.
+pub fn allocate_for(
+    m: &Manifest,
+    loads: &[ServiceLoad],
+    opts: &DistOptions,
+    workers: u32,
+    paging: bool,
+) -> Result<Allocation, DistError> {
+    let services = services_of(m);
+    let bytes = |ss: &[Service]| fit_bytes(m, ss, paging);
+    let fit = opts.worker_memory.map(|b| Fit {
+        bytes: &bytes,
+        budget: data_budget(b),
+    });
+    Ok(if opts.replicate_root {
+        allocate_with_everywhere(
+            loads,
+            &services,
+            workers,
+            &opts.cost,
+            fit.as_ref(),
+            Service::Trace(m.root_treelet),
+        )?
+    } else {
+        allocate_within(
+            loads,
+            &services,
+            workers,
+            &opts.cost,
+            fit.as_ref(),
+            Sharing::Balanced,
+        )?
+    })
+}
+
+fn run_profile(
+    m: &Manifest,
+    idx: &Arc<SceneIndex>,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    (queue, kept): (&dyn RayQueue, &Kept),
+) -> Result<Profiled, DistError> {
+    let pm = profile_manifest(m, opts);
+    let one: Vec<Vec<Service>> = services_of(m).iter().map(|s| vec![*s]).collect();
+    let run = run_job(&pm, idx, fetch, &one, opts, (queue, kept))?;
+    let loads = loads_of(&run.1);
+    Ok((run.1, loads))
 }
 
 /// The profiling job: low resolution in the scene's aspect, 1 spp, limited depth.

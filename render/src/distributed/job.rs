@@ -9,11 +9,12 @@ use super::records::{CameraTask, Record};
 use super::scheduler::SchedulerStats;
 use super::service::Service;
 use super::shading::{light_images, material_image_sets};
-use super::worker::{CAMERA_TILE, WorkerStats};
+use super::worker::{CAMERA_SENDER, CAMERA_TILE, WorkerStats};
 use crate::builder::Overrides;
 use crate::prepared::spec::{Manifest, film_from_spec, film_spec};
 use glam::UVec2;
 use serde::Serialize;
+use std::collections::BTreeMap;
 
 /// One worker's account of a run.
 #[derive(Clone, Debug, Serialize, serde::Deserialize)]
@@ -236,7 +237,8 @@ impl ProfilePass {
     }
 }
 
-/// The overrides that turn a job into its profiling pass `p`.
+/// The overrides that turn a job into its profiling pass `p` (its depth at most the
+/// job's).
 pub fn profile_overrides(m: &Manifest, p: &ProfilePass) -> Overrides {
     let res = m.film.resolution;
     let w = p.width.min(res.x).max(1);
@@ -247,29 +249,57 @@ pub fn profile_overrides(m: &Manifest, p: &ProfilePass) -> Overrides {
     Overrides {
         spp: Some(p.spp.max(1)),
         resolution: Some(UVec2::new(w, h)),
-        max_depth: Some(p.depth),
+        // No deeper than the render: a shallow scene's profile measures its own work.
+        max_depth: Some(p.depth.min(m.settings.max_depth)),
         seed: None,
     }
 }
 
 /// Per-service loads measured by a profiling run (one service per worker).
 pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
+    // The service of each worker hosting one (as in profiling), by worker id.
+    let alone: BTreeMap<u32, Service> = run
+        .workers
+        .iter()
+        .filter(|w| w.stats.work.len() == 1)
+        .filter_map(|w| Some((w.id, Service::parse(w.stats.work.keys().next()?)?)))
+        .collect();
+    let pairs = |counts: &[u64]| -> Vec<(Service, u64)> {
+        counts
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| **n > 0)
+            .map(|(t, n)| (Service::Trace(t as u32), *n))
+            .collect()
+    };
     let mut out = Vec::new();
     for w in &run.workers {
         // The rays a worker sent are its service's when it hosts one (as in profiling).
-        let alone = w.stats.work.len() == 1;
+        let alone_here = w.stats.work.len() == 1;
         for (name, work) in &w.stats.work {
             if let Some(s) = Service::parse(name) {
-                let rays_to = if alone {
-                    w.stats
-                        .rays_to
+                let (rays_to, rays_by_origin, ray_bytes_to, other_bytes_out) = if alone_here {
+                    let by = w
+                        .stats
+                        .rays_to_from
                         .iter()
-                        .enumerate()
-                        .filter(|(_, n)| **n > 0)
-                        .map(|(t, n)| (Service::Trace(t as u32), *n))
-                        .collect()
+                        .filter_map(|(from, counts)| {
+                            let origin = if *from == CAMERA_SENDER {
+                                None
+                            } else {
+                                Some(*alone.get(from)?)
+                            };
+                            Some((origin, pairs(counts)))
+                        })
+                        .collect();
+                    (
+                        pairs(&w.stats.rays_to),
+                        by,
+                        pairs(&w.stats.ray_bytes_to),
+                        w.stats.other_raw_bytes_out,
+                    )
                 } else {
-                    Vec::new()
+                    (Vec::new(), Vec::new(), Vec::new(), 0)
                 };
                 out.push(ServiceLoad {
                     service: s,
@@ -277,6 +307,9 @@ pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
                     compute_seconds: work.compute_seconds,
                     bytes: work.bytes,
                     rays_to,
+                    rays_by_origin,
+                    ray_bytes_to,
+                    other_bytes_out,
                 });
             }
         }

@@ -9,6 +9,7 @@ pub mod allocate;
 pub mod bag;
 pub mod embedded;
 pub mod film_bytes;
+pub mod forecast;
 pub mod job;
 pub mod memory;
 pub mod queue;

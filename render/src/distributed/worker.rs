@@ -29,6 +29,19 @@ use std::sync::Arc;
 /// filter weights are summed in the single-process order).
 pub const CAMERA_TILE: u32 = 16;
 
+/// The sender of the orchestrator's camera bags in [`WorkerStats::rays_to_from`].
+pub const CAMERA_SENDER: u32 = u32::MAX;
+
+/// The worker that sealed bag `id` (workers number their bags `worker << 40 | n`), or
+/// [`CAMERA_SENDER`] for the orchestrator's (`1 << 63 | n`).
+pub fn bag_sender(id: u64) -> u32 {
+    if id >> 63 == 1 {
+        CAMERA_SENDER
+    } else {
+        (id >> 40) as u32
+    }
+}
+
 /// Per-service work measured by a worker (what profiling allocates by).
 #[derive(Clone, Debug, Default, Serialize, serde::Deserialize)]
 pub struct ServiceWork {
@@ -84,6 +97,19 @@ pub struct WorkerStats {
     /// the allocation keeps on one worker where it can.
     #[serde(default)]
     pub rays_to: Vec<u64>,
+    /// `rays_to` by the worker that sent the bag the rays came out of
+    /// ([`CAMERA_SENDER`] for the orchestrator's camera bags): in profiling, which
+    /// treelet a ray needs next given the one it left, the correlation that keeps a
+    /// bounce near its hit ([`crate::distributed::forecast`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub rays_to_from: BTreeMap<u32, Vec<u64>>,
+    /// Uncompressed bytes of the rays in `rays_to`, by destination treelet.
+    #[serde(default)]
+    pub ray_bytes_to: Vec<u64>,
+    /// Uncompressed bytes of the records sent that are not rays (samples and weights for
+    /// Accum, hits for Shade).
+    #[serde(default)]
+    pub other_raw_bytes_out: u64,
     /// Rays sent by kind: new (not yet started), mid-traversal, finished (to be shaded).
     pub rays_out_kind: [u64; 3],
     /// Uncompressed bytes of those rays by kind.
@@ -151,6 +177,8 @@ pub struct Worker {
     /// Partial bags by destination slot.
     builders: Vec<Option<BagBuilder>>,
     misrouted: u64,
+    /// The sender of the bag in hand ([`bag_sender`]).
+    sender: u32,
     durable_accum: bool,
     bag_bytes: usize,
     codec: Codec,
@@ -260,6 +288,7 @@ impl Worker {
         out: &mut dyn FnMut(SealedBag),
     ) -> Result<BagOutcome, DistError> {
         let (dest, records) = open_bag_reusing(bytes, id, self.width, &mut self.spares)?;
+        self.sender = bag_sender(id);
         if let Service::Trace(t) = dest {
             self.in_hand_dests.insert(t);
         }
@@ -428,13 +457,24 @@ impl Worker {
         let b = self.builders[slot].get_or_insert_with(|| BagBuilder::new(dest, width));
         let before = b.len();
         b.push(&r);
+        let bytes = (b.len() - before) as u64;
         if let Record::Ray(ray) = r {
             if let Service::Trace(t) = dest {
                 let t = t as usize;
-                if self.stats.rays_to.len() <= t {
-                    self.stats.rays_to.resize(t + 1, 0);
+                let s = &mut self.stats;
+                if s.rays_to.len() <= t {
+                    s.rays_to.resize(t + 1, 0);
                 }
-                self.stats.rays_to[t] += 1;
+                if s.ray_bytes_to.len() <= t {
+                    s.ray_bytes_to.resize(t + 1, 0);
+                }
+                s.rays_to[t] += 1;
+                s.ray_bytes_to[t] += bytes;
+                let by = s.rays_to_from.entry(self.sender).or_default();
+                if by.len() <= t {
+                    by.resize(t + 1, 0);
+                }
+                by[t] += 1;
             }
             let k = if ray.done {
                 2
@@ -444,8 +484,10 @@ impl Worker {
                 0
             };
             self.stats.rays_out_kind[k] += 1;
-            self.stats.ray_bytes_kind[k] += (b.len() - before) as u64;
+            self.stats.ray_bytes_kind[k] += bytes;
             self.spares.keep(ray);
+        } else {
+            self.stats.other_raw_bytes_out += bytes;
         }
         if b.len() >= self.bag_bytes {
             self.seal(slot, out);

@@ -292,6 +292,7 @@ impl Worker {
             width: m.film.resolution.x,
             builders: (0..n + 2).map(|_| None).collect(),
             misrouted: 0,
+            sender: super::CAMERA_SENDER,
             bag_bytes: bag_bytes.max(64),
             codec,
             next_bag: 0,

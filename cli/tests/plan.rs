@@ -1,0 +1,186 @@
+//! `rayfarm plan`: the profiling pass alone, and what it predicts against what a render
+//! then measures.
+
+mod common;
+
+use common::{rayfarm, tmpdir};
+use serde_json::Value;
+use std::path::Path;
+
+/// The runtime's reserve in every worker's memory (`distributed::memory::RESERVE_BYTES`).
+const RESERVE: f64 = (128u64 << 20) as f64;
+
+fn terrain(dir: &Path) -> String {
+    let out = rayfarm(
+        &[
+            "generate",
+            "terrain",
+            "--triangles",
+            "300k",
+            "--tile-triangles",
+            "100k",
+            "--instances",
+            "200",
+            "--unique",
+            "20",
+            "--rock-level",
+            "3",
+            "-o",
+            "terrain",
+        ],
+        dir,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir.join("terrain/scene.pbrt").display().to_string()
+}
+
+const JOB: [&str; 6] = [
+    "--spp",
+    "4",
+    "--resolution",
+    "160x90",
+    "--treelet-bytes",
+    "2MiB",
+];
+
+fn json(bytes: &[u8]) -> Value {
+    serde_json::from_slice(bytes).unwrap_or_else(|e| {
+        panic!("not JSON ({e}): {}", String::from_utf8_lossy(bytes));
+    })
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+#[test]
+fn a_plan_predicts_the_render_it_profiles() {
+    let dir = tmpdir("plan");
+    let scene = terrain(&dir);
+    let mut args = vec![
+        "plan",
+        scene.as_str(),
+        "--workers",
+        "2",
+        "--embedded",
+        "--json",
+    ];
+    args.extend(JOB);
+    let out = rayfarm(&args, &dir);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let plan = json(&out.stdout);
+    assert_eq!(plan["paths"].as_u64(), Some(160 * 90 * 4));
+    assert!(plan["profile"]["paths"].as_u64().unwrap() > 0);
+    let asked = &plan["asked"];
+    assert_eq!(asked["workers"].as_u64(), Some(2));
+    let hosts = asked["allocation"]["workers"].as_array().unwrap();
+    assert_eq!(hosts.len(), 2);
+    let mem = asked["worker_memory_bytes"].as_array().unwrap();
+    assert_eq!(mem.len(), 2);
+    assert!(mem.iter().all(|b| b.as_f64().unwrap() > RESERVE));
+    assert!(f(asked, "render_seconds") > 0.0);
+    assert!(
+        f(asked, "ray_transfers") > 0.0,
+        "the terrain's treelets send rays"
+    );
+    assert!(f(asked, "wire_bytes") > f(asked, "ray_wire_bytes"));
+    let best = &plan["fastest_at_same_cost"];
+    assert!(f(best, "cpu_hours") <= f(asked, "cpu_hours") * (1.0 + 1e-9));
+    assert!(f(best, "render_seconds") <= f(asked, "render_seconds"));
+
+    // The render makes its own profile and records what it predicts for its allocation.
+    let mut args = vec![
+        "render",
+        scene.as_str(),
+        "--workers",
+        "2",
+        "--quiet",
+        "--stats",
+        "stats.json",
+        "-o",
+        "t.exr",
+    ];
+    args.extend(JOB);
+    let out = rayfarm(&args, &dir);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stats = json(&std::fs::read(dir.join("stats.json")).unwrap());
+    let fc = &stats["forecast"];
+    let run = &stats["render"];
+    // Each worker holds no more than the memory predicted for it.
+    for (w, m) in run["workers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(fc["worker_memory_bytes"].as_array().unwrap())
+    {
+        assert!(
+            f(w, "resident_bytes") + RESERVE <= m.as_f64().unwrap(),
+            "{w} over {m}"
+        );
+    }
+    // Ray transfers from the profile's hops: measured 7–32 % high on terrains
+    // (docs/benchmarks.md, "Planning a render"); wall time is not compared here.
+    let (pred, meas) = (f(fc, "ray_transfers"), f(run, "ray_transfers"));
+    assert!(meas > 0.0);
+    assert!(
+        (pred / meas - 1.0).abs() <= 0.4,
+        "predicted {pred} ray transfers, measured {meas}"
+    );
+}
+
+#[test]
+fn a_scene_in_one_treelet_is_planned_without_transfers() {
+    let dir = tmpdir("plan-one");
+    let out = rayfarm(
+        &[
+            "plan",
+            &common::gallery(),
+            "--workers",
+            "3",
+            "--treelet-bytes",
+            "1GiB",
+            "--spp",
+            "2",
+            "--resolution",
+            "64x48",
+        ],
+        &dir,
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("on a cluster, a core for every worker"),
+        "{text}"
+    );
+    assert!(text.contains("asked: 3 workers"), "{text}");
+    assert!(text.contains(" 0 ray transfers"), "{text}");
+}
+
+#[test]
+fn bad_plans_are_refused_by_name() {
+    let dir = tmpdir("plan-bad");
+    let out = rayfarm(&["plan", &common::gallery(), "--workers", "0"], &dir);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--workers"));
+    let out = rayfarm(&["plan", "nowhere.pbrt", "--workers", "2"], &dir);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere.pbrt"));
+}
