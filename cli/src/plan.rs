@@ -2,7 +2,9 @@
 //! render would cost before any worker pool is provisioned: the allocation, each
 //! worker's memory, wall time and CPU-hours, ray transfers, wire bytes and Redis
 //! bandwidth, at the workers asked for and at the count that would be fastest for no
-//! more CPU-hours ([`rayfarm_render::distributed::forecast`]).
+//! more CPU-hours ([`rayfarm_render::distributed::forecast`]). The traffic of each of
+//! the two allocations is measured on the profiling pass's job run again on it (a
+//! trial, as cheap as the profile: its treelets are the profile's), then scaled.
 
 use crate::render::parse_resolution;
 use crate::render::workers::Source;
@@ -11,9 +13,12 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use glam::UVec2;
 use rayfarm_render::builder::Overrides;
-use rayfarm_render::distributed::embedded::{DistOptions, allocate_for, paging, profile_embedded};
+use rayfarm_render::distributed::embedded::{
+    DistOptions, allocate_for, paging, profile_embedded, trial_embedded,
+};
 use rayfarm_render::distributed::forecast::{Forecast, Forecaster, Plan, ProfileRun, Runtime};
 use rayfarm_render::distributed::queue::MemQueue;
+use rayfarm_render::distributed::worker::Kept;
 
 /// Arguments of `rayfarm plan`.
 #[derive(Args, Debug)]
@@ -76,8 +81,9 @@ pub fn run(args: PlanArgs) -> Result<()> {
     };
     let paging = paging(m, &opts).context("the workers' memory")?;
     let fetch = |name: &str| src.fetch(name);
-    let profiled =
-        profile_embedded(m, &fetch, &opts, &MemQueue::default()).context("profiling pass")?;
+    let queue = MemQueue::default();
+    let kept = Kept::default();
+    let profiled = profile_embedded(m, &fetch, &opts, &queue, &kept).context("profiling pass")?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
     let runtime = if args.embedded {
         Runtime::Embedded { cores }
@@ -90,11 +96,29 @@ pub fn run(args: PlanArgs) -> Result<()> {
         depth: opts.profile_depth,
         cores,
     };
-    let p = Forecaster::new(m, &profile, runtime, paging)
+    let fc = Forecaster::new(m, &profile, runtime, paging);
+    let mut p = fc
         .plan(args.workers, &|n| {
             allocate_for(m, &profiled.1, &opts, n, paging)
         })
         .context("forecasting the render")?;
+    // The traffic and work of each allocation planned, measured on a trial.
+    let other = p.fastest_at_same_cost.workers != p.asked.workers;
+    let mut planned = vec![&mut p.asked];
+    if other {
+        planned.push(&mut p.fastest_at_same_cost);
+    }
+    for f in planned {
+        let trial = trial_embedded(m, &fetch, &opts, &queue, &kept, &f.allocation)
+            .with_context(|| format!("trial of the allocation on {} workers", f.workers))?;
+        fc.with_trial(f, &trial);
+    }
+    // The model chose the other count; if its trial says otherwise, none is better.
+    let (a, b) = (&p.asked, &p.fastest_at_same_cost);
+    if !(other && b.cpu_hours <= a.cpu_hours * (1.0 + 1e-9) && b.render_seconds < a.render_seconds)
+    {
+        p.fastest_at_same_cost = p.asked.clone();
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&p)?);
     } else {
@@ -144,7 +168,7 @@ fn forecast(what: &str, f: &Forecast) -> String {
         "  {what}: {} workers: {}\n    \
          memory: {} the most a worker needs ({})\n    \
          time: {:.2} s ({:.2} s loading), {:.4} CPU-hours\n    \
-         traffic: {:.0} ray transfers, {} on the wire, Redis {}/s\n",
+         traffic{}: {:.0} ray transfers, {} on the wire, Redis {}/s\n",
         f.workers,
         f.allocation_summary,
         show_size(most),
@@ -156,6 +180,11 @@ fn forecast(what: &str, f: &Forecast) -> String {
         f.render_seconds,
         f.load_seconds,
         f.cpu_hours,
+        if f.traffic_from_trial {
+            " (from a trial of this allocation)"
+        } else {
+            ""
+        },
         f.ray_transfers,
         show_size(f.wire_bytes as u64),
         show_size(f.redis_bytes_per_second as u64),

@@ -132,14 +132,23 @@ fn a_plan_predicts_the_render_it_profiles() {
             "{w} over {m}"
         );
     }
-    // Ray transfers from the profile's hops: measured 7–32 % high on terrains
-    // (docs/benchmarks.md, "Planning a render"); wall time is not compared here.
-    let (pred, meas) = (f(fc, "ray_transfers"), f(run, "ray_transfers"));
-    assert!(meas > 0.0);
-    assert!(
-        (pred / meas - 1.0).abs() <= 0.4,
-        "predicted {pred} ray transfers, measured {meas}"
-    );
+    // The plan's traffic, from a trial of its allocation at the profile's size, against
+    // the render's (measured within 11 %; the two allocations come from two profiles).
+    // The render's own forecast is the model's alone, without a trial. Wall time is not
+    // compared here: docs/benchmarks.md, "Planning a render".
+    assert_eq!(asked["traffic_from_trial"].as_bool(), Some(true));
+    assert_eq!(fc["traffic_from_trial"].as_bool(), Some(false));
+    for (p, m) in [
+        ("ray_transfers", "ray_transfers"),
+        ("wire_bytes", "bytes_compressed"),
+    ] {
+        let (pred, meas) = (f(asked, p), f(run, m));
+        assert!(meas > 0.0);
+        assert!(
+            (pred / meas - 1.0).abs() <= 0.25,
+            "predicted {pred} {p}, measured {meas}"
+        );
+    }
 }
 
 #[test]

@@ -15,7 +15,7 @@ use super::queue::RayQueue;
 use super::scheduler::{BagMeta, BagScheduler, JobStatus};
 use super::service::Service;
 use super::treelet::SceneIndex;
-use super::worker::{Kept, Worker, thread_cpu_seconds};
+use super::worker::{CAMERA_TILE, Kept, Worker, thread_cpu_seconds};
 use super::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::prepared::spec::Manifest;
@@ -131,15 +131,60 @@ pub fn render_embedded(
 
 /// Run only the profiling pass of a render of `m` with `opts` (what `rayfarm plan`
 /// measures before any worker pool exists), each service on a worker of its own as in
-/// [`render_embedded`].
+/// [`render_embedded`]; its treelets stay in `kept` for [`trial_embedded`].
 pub fn profile_embedded(
     m: &Manifest,
     fetch: &Fetch<'_>,
     opts: &DistOptions,
     queue: &dyn RayQueue,
+    kept: &Kept,
 ) -> Result<Profiled, DistError> {
     let idx = Arc::new(SceneIndex::new(m)?);
-    run_profile(m, &idx, fetch, opts, (queue, &Kept::default()))
+    run_profile(m, &idx, fetch, opts, (queue, kept))
+}
+
+/// Run a trial of `allocation`: as many paths as the profiling pass traces (or four
+/// camera tiles a worker, if more), but as the
+/// render traces them (its samples per pixel and depth, on a smaller image in its
+/// aspect), on the allocation's workers. Its traffic is what `rayfarm plan` scales the
+/// render's ray transfers and bytes from: what a crossing ray carries depends on how much
+/// of its traversal stayed on one worker, and how well bags compress on how many samples
+/// of a pixel they hold, neither of which the profile shows. Treelets come from `kept`
+/// where the profile left them.
+pub fn trial_embedded(
+    m: &Manifest,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+    kept: &Kept,
+    allocation: &Allocation,
+) -> Result<RunStats, DistError> {
+    let idx = Arc::new(SceneIndex::new(m)?);
+    let mut tm = m.clone();
+    apply_overrides(&mut tm, &trial_overrides(m, opts, allocation.workers.len()));
+    Ok(run_job(&tm, &idx, fetch, &allocation.workers, opts, (queue, kept))?.1)
+}
+
+/// The job of [`trial_embedded`]: the profile's paths at the render's samples per pixel,
+/// on at least four camera tiles a worker (so that every worker has its share of work).
+fn trial_overrides(m: &Manifest, opts: &DistOptions, workers: usize) -> crate::builder::Overrides {
+    let p = profile_overrides(m, &ProfilePass::new(opts.profile_width, opts.profile_depth));
+    let res = m.film.resolution;
+    let profile = p.resolution.unwrap_or(res);
+    let spp = m.settings.spp.max(1);
+    let tiles = (4 * workers.max(1) * (CAMERA_TILE * CAMERA_TILE) as usize) as f64;
+    let pixels = (profile.x as f64 * profile.y as f64 / spp as f64)
+        .max(tiles)
+        .min(res.x as f64 * res.y as f64);
+    let aspect = res.x as f64 / res.y.max(1) as f64;
+    let w = ((pixels * aspect).sqrt().round() as u32).clamp(1, res.x.max(1));
+    let h = ((pixels / w as f64).round() as u32).clamp(1, res.y.max(1));
+    crate::builder::Overrides {
+        spp: None,
+        resolution: Some(glam::UVec2::new(w, h)),
+        max_depth: None,
+        seed: None,
+    }
 }
 
 /// Whether `opts.workers` workers of `opts.worker_memory` must page `m`'s treelets; an

@@ -127,6 +127,10 @@ pub struct Forecast {
     pub ray_wire_bytes: f64,
     /// Bytes a second through the Redis shards (each bag written once and read once).
     pub redis_bytes_per_second: f64,
+    /// Whether the ray transfers, bytes and workers' work are scaled from a trial of this
+    /// allocation at the profile's size ([`Forecaster::with_trial`]); else they are
+    /// modelled from the profile's per-service work and hops alone.
+    pub traffic_from_trial: bool,
 }
 
 /// A plan: the render at the workers asked for, and at the count that would be fastest
@@ -412,6 +416,50 @@ impl Forecaster<'_> {
         total
     }
 
+    /// Take `f`'s ray transfers, bytes and each worker's work from `trial`, a run of `f`'s allocation on as
+    /// many paths as the profile traced, at the render's samples per pixel and depth
+    /// ([`super::embedded::trial_embedded`]), scaled by paths. What rays carry when they
+    /// cross depends on how much of their traversal stayed on one worker, which the
+    /// profile (every treelet alone) cannot show: on a terrain the rays crossing in the
+    /// render carried 29 B where the profile's hops averaged 36 B. On a cluster the
+    /// samples are the model's (there they always travel; in the trial a worker hosting
+    /// Accum keeps its own).
+    pub fn with_trial(&self, f: &mut Forecast, trial: &RunStats) {
+        let s = self.paths as f64 / trial.paths.max(1) as f64;
+        f.ray_transfers = trial.ray_transfers as f64 * s;
+        let other = match self.runtime {
+            Runtime::Embedded { .. } => {
+                trial.bytes_compressed.saturating_sub(trial.ray_bag_bytes) as f64 * s
+            }
+            Runtime::Cluster => f.wire_bytes - f.ray_wire_bytes,
+        };
+        f.ray_wire_bytes = trial.ray_bag_bytes as f64 * s;
+        f.wire_bytes = f.ray_wire_bytes + other;
+        // Each worker busy for its CPU seconds in the trial, scaled.
+        let busy: Vec<f64> = trial.workers.iter().map(|w| w.cpu_seconds * s).collect();
+        if busy.iter().any(|b| *b > 0.0) {
+            f.render_seconds = f.load_seconds + self.bound(&busy, f.workers);
+            f.cpu_hours = self.cores(f.workers) as f64 * f.render_seconds / 3600.0;
+        }
+        f.redis_bytes_per_second = redis_rate(f.wire_bytes, f.render_seconds);
+        f.traffic_from_trial = true;
+    }
+
+    /// The cores `n` workers run on.
+    fn cores(&self, n: u32) -> u32 {
+        match self.runtime {
+            Runtime::Cluster => n.max(1),
+            Runtime::Embedded { cores } => cores.clamp(1, n.max(1)),
+        }
+    }
+
+    /// The wall time of work `busy` a worker on `n` workers: the busiest one's, or all of
+    /// it over the cores they share.
+    fn bound(&self, busy: &[f64], n: u32) -> f64 {
+        let most = busy.iter().copied().fold(0.0, f64::max);
+        most.max(busy.iter().sum::<f64>() / self.cores(n) as f64)
+    }
+
     /// The render on the `n` workers of allocation `a`.
     pub fn forecast(&self, n: u32, a: Allocation) -> Forecast {
         let hosts = |s: Service| a.per_service.iter().find(|p| p.0 == s).map_or(1, |p| p.1);
@@ -460,16 +508,8 @@ impl Forecaster<'_> {
                 })
                 .collect(),
         };
-        let cores = match self.runtime {
-            Runtime::Cluster => n,
-            Runtime::Embedded { cores } => cores.clamp(1, n.max(1)),
-        };
-        let bound = |xs: &[f64]| {
-            let most = xs.iter().copied().fold(0.0, f64::max);
-            most.max(xs.iter().sum::<f64>() / cores as f64)
-        };
-        let load_seconds = bound(&loading);
-        let render_seconds = load_seconds + bound(&busy);
+        let load_seconds = self.bound(&loading, n);
+        let render_seconds = load_seconds + self.bound(&busy, n);
         let traffic = self.traffic(&a, n, &root_share);
         let ray_wire_bytes = traffic.ray_bytes * self.figures.ray_compression;
         let wire_bytes = ray_wire_bytes + traffic.other_bytes * self.figures.other_compression;
@@ -485,16 +525,23 @@ impl Forecaster<'_> {
             worker_memory_bytes,
             load_seconds,
             render_seconds,
-            cpu_hours: cores as f64 * render_seconds / 3600.0,
+            cpu_hours: self.cores(n) as f64 * render_seconds / 3600.0,
             ray_transfers: traffic.rays,
             wire_bytes,
             ray_wire_bytes,
-            redis_bytes_per_second: if render_seconds > 0.0 {
-                2.0 * wire_bytes / render_seconds
-            } else {
-                0.0
-            },
+            redis_bytes_per_second: redis_rate(wire_bytes, render_seconds),
+            traffic_from_trial: false,
         }
+    }
+}
+
+/// Bytes a second through Redis for `wire` bytes in `seconds`: each bag is written once
+/// and read once.
+fn redis_rate(wire: f64, seconds: f64) -> f64 {
+    if seconds > 0.0 {
+        2.0 * wire / seconds
+    } else {
+        0.0
     }
 }
 
