@@ -1,7 +1,8 @@
 //! A render that is watched (`--preview`) or stopped on a budget (`--noise`,
-//! `--time-limit`) in the single process: the preview is a real PNG while the render
-//! runs, previewing changes nothing, and a stopped render is exactly the render of the
-//! samples it reached, its error within the target.
+//! `--time-limit`) in the single process and distributed (`--workers`): the preview is a
+//! real PNG while the render runs, previewing changes nothing, and a stopped render is
+//! the render of the samples it reached (exactly, in one process), its error within the
+//! target.
 
 mod common;
 
@@ -197,6 +198,158 @@ fn a_time_limited_render_is_the_render_of_the_samples_it_reached() {
     assert!(same_bytes(&d.join("limited.exr"), &d.join("fixed.exr")));
 }
 
+/// `rayfarm compare A B` (values within 1e-5 relative): distributed renders sum their
+/// film in the order bags arrive.
+fn matches(d: &Path, a: &str, b: &str) {
+    ok(&["compare", a, b], d);
+}
+
+#[test]
+fn a_distributed_noise_stopped_render_is_within_its_target_against_a_16x_longer_render() {
+    let d = tmpdir("noise-workers");
+    let s = scene();
+    let target = 0.1;
+    ok(
+        &[
+            "render",
+            &s,
+            "--workers",
+            "2",
+            "--resolution",
+            "32x32",
+            "--spp",
+            "100000",
+            "--noise",
+            "0.1",
+            "-o",
+            "noise.exr",
+            "--stats",
+            "noise.json",
+            "--quiet",
+        ],
+        &d,
+    );
+    let st = json(&d.join("noise.json"));
+    assert_eq!(st["stopped"], "noise", "{st}");
+    let spp = st["spp_reached"].as_u64().unwrap();
+    assert!(spp > 1 && spp < 100000, "{st}");
+    let estimated = st["estimated_error"].as_f64().unwrap();
+    assert!(estimated <= target, "{st}");
+    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
+    // The render of the samples it reached, as one process renders them.
+    render_fixed(&d, spp, "fixed.exr");
+    matches(&d, "noise.exr", "fixed.exr");
+    // Its error against a render of 16 times the samples is within the target, and of
+    // the target's order.
+    render_fixed(&d, 16 * spp, "long.exr");
+    let measured = measured_error(&d, "noise.exr", "long.exr");
+    eprintln!(
+        "distributed, noise target {target}: estimated {estimated:.4}, measured {measured:.4} at {spp} spp"
+    );
+    assert!(
+        measured <= target,
+        "measured {measured} above the target {target}"
+    );
+    assert!(measured > target / 3.0, "measured {measured}");
+}
+
+#[test]
+fn a_distributed_render_previews_its_accum_film_and_stops_on_time() {
+    let d = tmpdir("preview-workers");
+    let s = scene();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_rayfarm"))
+        .args([
+            "render",
+            &s,
+            "--workers",
+            "2",
+            "--resolution",
+            "48x40",
+            "--spp",
+            "512",
+            "--preview",
+            "watch/preview.png",
+            "--preview-interval",
+            "0.05",
+            "-o",
+            "previewed.exr",
+            "--quiet",
+        ])
+        .current_dir(&*d)
+        .spawn()
+        .unwrap();
+    let preview = d.join("watch/preview.png");
+    let start = Instant::now();
+    let mid = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the render ended ({status}) before a preview was read");
+        }
+        if let Ok(bytes) = std::fs::read(&preview)
+            && child.try_wait().unwrap().is_none()
+        {
+            break bytes;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "no preview appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let img = image::load_from_memory_with_format(&mid, image::ImageFormat::Png)
+        .expect("a mid-render preview is a whole PNG");
+    assert_eq!((img.width(), img.height()), (48, 40));
+    assert!(child.wait().unwrap().success());
+    assert!(same_bytes(&preview, &d.join("previewed.png")));
+    // Previewing changes nothing: the render without it.
+    ok(
+        &[
+            "render",
+            &s,
+            "--workers",
+            "2",
+            "--resolution",
+            "48x40",
+            "--spp",
+            "512",
+            "-o",
+            "plain.exr",
+            "--quiet",
+        ],
+        &d,
+    );
+    matches(&d, "previewed.exr", "plain.exr");
+    // A time limit stops it at the samples it reached, every pixel alike.
+    ok(
+        &[
+            "render",
+            &s,
+            "--workers",
+            "2",
+            "--resolution",
+            "32x32",
+            "--spp",
+            "1000000",
+            "--time-limit",
+            "2s",
+            "--preview-interval",
+            "0.2",
+            "-o",
+            "limited.exr",
+            "--stats",
+            "limited.json",
+            "--quiet",
+        ],
+        &d,
+    );
+    let st = json(&d.join("limited.json"));
+    assert_eq!(st["stopped"], "time-limit", "{st}");
+    let spp = st["spp_reached"].as_u64().unwrap();
+    assert!((1..1000000).contains(&spp), "{st}");
+    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
+    render_fixed(&d, spp, "fixed.exr");
+    matches(&d, "limited.exr", "fixed.exr");
+}
+
 #[test]
 fn budgets_are_checked_before_rendering() {
     let d = tmpdir("budget-errors");
@@ -206,7 +359,10 @@ fn budgets_are_checked_before_rendering() {
         (vec!["--noise=-1"], "--noise -1"),
         (vec!["--time-limit", "soon"], "--time-limit"),
         (vec!["--preview-interval", "0"], "--preview-interval 0"),
-        (vec!["--noise", "0.1", "--workers", "2"], "distributed"),
+        (
+            vec!["--noise", "0.1", "--processes", "2"],
+            "--processes does not support",
+        ),
     ] {
         let mut all = vec!["render", s.as_str(), "--quiet"];
         all.extend(&args);

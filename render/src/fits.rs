@@ -14,6 +14,11 @@ pub const SINGLE_PIXEL_BYTES: u64 = 40;
 pub const PROGRESSIVE_PIXEL_BYTES: u64 = 76;
 /// Bytes per pixel of an Accum worker's film: four f64 sums and a u32 count.
 pub const ACCUM_PIXEL_BYTES: u64 = 4 * 8 + 4;
+
+/// Bytes a pixel of a distributed render in passes holds beside its Accum threads' films:
+/// the sums of every pass so far and the batch statistics of the noise estimate
+/// ([`crate::progressive::BatchNoise`]).
+pub const PASSES_PIXEL_BYTES: u64 = 4 * 8 + 3 * 8;
 /// Bytes per pixel an orchestrator holds while it assembles and writes the image: the
 /// image and each pixel's count (12 + 4), the encoded EXR and PNG (about 8 + 1, at most
 /// 16), besides one band (`bench/film-memory.sh` measured 29 at 8K).

@@ -127,24 +127,40 @@ fn estimate_error(tiles: &[Tile], spp: u32, ratio: f32) -> Option<f64> {
     }
     let n = spp as f64;
     let k = ratio as f64;
-    let (mut sum, mut pixels) = (0.0f64, 0u64);
-    for t in tiles {
-        for (s, m) in t.buf.sums.iter().zip(&t.moments) {
-            pixels += 1;
+    // Per pixel: the mean and the variance of the mean (NaN: no weight).
+    let pixels: Vec<(f64, f64)> = tiles
+        .iter()
+        .flat_map(|t| t.buf.sums.iter().zip(&t.moments))
+        .map(|(s, m)| {
             let w = s[3] / n;
             if w <= 0.0 {
-                continue;
+                return (f64::NAN, 0.0);
             }
             let mean_x = m[0] / n;
             let var_x = ((m[1] / n - mean_x * mean_x) * n / (n - 1.0)).max(0.0);
             // The pixel's value is Σx / Σw (scaled by the imaging ratio); its variance is
             // that of the mean of x over the mean weight squared.
-            let mean = k * mean_x / w;
-            let var_mean = k * k * var_x / n / (w * w);
-            sum += var_mean / (mean * mean + REL_EPSILON);
-        }
-    }
-    Some((sum / pixels.max(1) as f64).sqrt())
+            (k * mean_x / w, k * k * var_x / n / (w * w))
+        })
+        .collect();
+    Some(relative_error(&pixels))
+}
+
+/// `sqrt(mean over pixels of Var[mean] / (mean² + ε))` for `pixels` (mean, variance of
+/// the mean; a NaN mean: a pixel without weight, counted as error-free).
+///
+/// Where noise is heavy-tailed (rare very bright paths, as killeroo-simple's: two 64-spp
+/// renders differ by a relative RMS of 6.5, two 1024-spp ones by 0.40), no estimate from
+/// the samples so far sees the paths not yet taken, and a target is reached before the
+/// error against a longer render is that low; a 3×3 mean or median of the means in the
+/// denominator did not change that.
+pub fn relative_error(pixels: &[(f64, f64)]) -> f64 {
+    let sum: f64 = pixels
+        .iter()
+        .filter(|(m, v)| !m.is_nan() && *v > 0.0)
+        .map(|(m, v)| v / (m * m + REL_EPSILON))
+        .sum();
+    (sum / pixels.len().max(1) as f64).sqrt()
 }
 
 fn assemble(tiles: &[Tile], size: UVec2, ratio: f32) -> Image {
@@ -195,7 +211,7 @@ fn render_chunk(scene: &Scene, t: &mut Tile, from: u32, to: u32, progress: &Prog
 /// Samples of the next noise pass: what the estimate says the target needs (the error
 /// falls as one over the square root of the samples), at least one sample and at most
 /// as many as were taken (a first estimate is rough), within what is left.
-fn next_pass(spp_done: u32, error: Option<f64>, target: Option<f64>, spp_total: u32) -> u32 {
+pub fn next_pass(spp_done: u32, error: Option<f64>, target: Option<f64>, spp_total: u32) -> u32 {
     let left = spp_total - spp_done;
     let (Some(e), Some(t)) = (error, target) else {
         // Before a noise estimate (two samples): one sample at a time; without a target,
@@ -207,6 +223,66 @@ fn next_pass(spp_done: u32, error: Option<f64>, target: Option<f64>, spp_total: 
         .saturating_sub(spp_done as u64)
         .clamp(1, spp_done.max(1) as u64);
     (more as u32).min(left)
+}
+
+/// The noise estimate of a render made in passes whose samples are not seen one by one
+/// (a distributed render's film is the sum of its Accum workers' sums): the batch-means
+/// estimator. Each pass `b` of `n_b` samples gives a pixel mean `m_b`; with `N = Σ n_b`
+/// and `m = Σ n_b m_b / N`, `Σ n_b (m_b − m)² / (B − 1)` estimates a sample's variance
+/// without bias, so `Var[m]` is that over `N`. A pixel's estimate has few degrees of
+/// freedom, but the image's error is their mean over every pixel, as in [`Film::error`].
+pub struct BatchNoise {
+    /// Per pixel: Σ n_b·m_b, Σ n_b·m_b², Σ n_b over the passes where it had weight.
+    sums: Vec<[f64; 3]>,
+    batches: u32,
+}
+
+impl BatchNoise {
+    /// No passes yet, for a film of `size`.
+    pub fn new(size: UVec2) -> BatchNoise {
+        BatchNoise {
+            sums: vec![[0.0; 3]; size.x as usize * size.y as usize],
+            batches: 0,
+        }
+    }
+
+    /// Add a pass of `n` samples a pixel whose film sums are `pass`.
+    pub fn add(&mut self, pass: &PixelBuffer, n: u32, imaging_ratio: f32) {
+        let n = n as f64;
+        for (acc, s) in self.sums.iter_mut().zip(&pass.sums) {
+            if s[3] <= 0.0 {
+                continue;
+            }
+            let rgb = crate::film::resolve_pixel(s, imaging_ratio);
+            let m = luminance(Vec3::new(rgb[0], rgb[1], rgb[2])) as f64;
+            acc[0] += n * m;
+            acc[1] += n * m * m;
+            acc[2] += n;
+        }
+        self.batches += 1;
+    }
+
+    /// The estimated relative RMS error of the image of the passes so far (as
+    /// [`Film::error`], [`relative_error`]); `None` before two passes.
+    pub fn error(&self) -> Option<f64> {
+        if self.batches < 2 {
+            return None;
+        }
+        let b = self.batches as f64;
+        let pixels: Vec<(f64, f64)> = self
+            .sums
+            .iter()
+            .map(|s| {
+                if s[2] <= 0.0 {
+                    return (f64::NAN, 0.0);
+                }
+                let m = s[0] / s[2];
+                let spread = (s[1] - s[2] * m * m).max(0.0);
+                (m, spread / (b - 1.0) / s[2])
+            })
+            .collect();
+        Some(relative_error(&pixels))
+    }
 }
 
 /// Render `scene` on `threads` threads (0: all cores) in passes until its samples are
@@ -344,6 +420,25 @@ mod tests {
         assert_eq!(next_pass(100, Some(0.11), Some(0.1), 1000), 21);
         // Never beyond the scene's samples.
         assert_eq!(next_pass(60, Some(0.2), Some(0.1), 64), 4);
+    }
+
+    #[test]
+    fn batch_means_estimate_the_variance_of_the_mean() {
+        // One pixel, passes of 1, 1 and 2 samples with means 1, 3 and 2 (weight 1):
+        // m = 2, Σ n_b (m_b − m)² = 1 + 1 + 0 = 2, over B − 1 = 2 passes: σ² = 1,
+        // Var[m] = 1/4, relative to m² + ε.
+        let mut noise = BatchNoise::new(UVec2::new(1, 1));
+        let pass = |y: f64, n: f64| PixelBuffer {
+            size: UVec2::new(1, 1),
+            sums: vec![[y * n, y * n, y * n, n]],
+        };
+        noise.add(&pass(1.0, 1.0), 1, 1.0);
+        assert_eq!(noise.error(), None, "one pass says nothing");
+        noise.add(&pass(3.0, 1.0), 1, 1.0);
+        noise.add(&pass(2.0, 2.0), 2, 1.0);
+        let want = (0.25 / (4.0 + REL_EPSILON)).sqrt();
+        let got = noise.error().unwrap();
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
     }
 
     #[test]

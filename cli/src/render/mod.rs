@@ -237,11 +237,11 @@ pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
 /// Run `rayfarm render`.
 pub fn run(args: RenderArgs) -> Result<()> {
     let budget = args.budget()?;
-    if args.progressive() && (args.workers.is_some() || args.processes.is_some()) {
+    if args.progressive() && args.processes.is_some() {
         bail!(
             "--preview, --display-server, --time-limit and --noise apply to the \
-             single-process renderer; distributed renders (--workers, --processes) do not \
-             support them yet"
+             single-process renderer and to --workers; --processes does not support them \
+             yet"
         );
     }
     if let Some(n) = args.workers {
@@ -372,21 +372,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
         error,
     } = result?;
     write_outputs(&exr_path, &png_path, &image)?;
-    if !args.quiet && stopped != Stopped::Samples {
-        let why = match stopped {
-            Stopped::TimeLimit => "the time limit".to_string(),
-            Stopped::Noise => format!(
-                "the noise target (estimated relative error {:.4} <= {})",
-                error.unwrap_or(0.0),
-                args.noise.unwrap_or(0.0)
-            ),
-            Stopped::Cancelled => "cancellation".to_string(),
-            Stopped::Samples => unreachable!("checked above"),
-        };
-        eprintln!(
-            "stopped by {why} at {spp_reached} of {} samples per pixel (every pixel has {spp_reached})",
-            scene.settings.spp
-        );
+    if !args.quiet {
+        say_stopped(&args, stopped, error, spp_reached, scene.settings.spp);
     }
     let rays = st.rays.closest + st.rays.shadow;
     if !args.quiet {
@@ -448,6 +435,29 @@ pub fn run(args: RenderArgs) -> Result<()> {
     Ok(())
 }
 
+/// Say why a render stopped before its samples were all taken, if it did.
+pub(crate) fn say_stopped(
+    args: &RenderArgs,
+    stopped: Stopped,
+    error: Option<f64>,
+    spp_reached: u32,
+    spp: u32,
+) {
+    let why = match stopped {
+        Stopped::Samples => return,
+        Stopped::TimeLimit => "the time limit".to_string(),
+        Stopped::Noise => format!(
+            "the noise target (estimated relative error {:.4} <= {})",
+            error.unwrap_or(0.0),
+            args.noise.unwrap_or(0.0)
+        ),
+        Stopped::Cancelled => "cancellation".to_string(),
+    };
+    eprintln!(
+        "stopped by {why} at {spp_reached} of {spp} samples per pixel (every pixel has {spp_reached})"
+    );
+}
+
 /// A finished single-process render.
 struct Rendered {
     image: Image,
@@ -458,6 +468,75 @@ struct Rendered {
     error: Option<f64>,
 }
 
+/// Who watches a render in passes: the preview PNG and the tev viewer, each shown the
+/// image so far at most every `--preview-interval`, and the final image last.
+pub(crate) struct Watch<'a> {
+    args: &'a RenderArgs,
+    display: Option<display::DisplayServer>,
+    last: Option<Instant>,
+    error: Option<anyhow::Error>,
+}
+
+impl<'a> Watch<'a> {
+    /// The watchers `args` ask for, of an image of `size`.
+    pub(crate) fn new(args: &'a RenderArgs, size: UVec2) -> Result<Watch<'a>> {
+        let display = match &args.display_server {
+            Some(addr) => {
+                let name = Path::new(&args.scene)
+                    .file_name()
+                    .map_or_else(|| args.scene.clone(), |n| n.to_string_lossy().into_owned());
+                let title = format!("{name} ({})", std::process::id());
+                Some(display::DisplayServer::new(addr, &title, size.x, size.y)?)
+            }
+            None => None,
+        };
+        Ok(Watch {
+            args,
+            display,
+            last: None,
+            error: None,
+        })
+    }
+
+    /// Show the image `image()` makes, if a watcher wants one and the interval passed.
+    pub(crate) fn chunk(&mut self, image: &dyn Fn() -> Image) {
+        if self.error.is_some() || (self.args.preview.is_none() && self.display.is_none()) {
+            return;
+        }
+        if self
+            .last
+            .is_some_and(|t| t.elapsed().as_secs_f64() < self.args.preview_interval)
+        {
+            return;
+        }
+        self.last = Some(Instant::now());
+        let image = image();
+        if let Some(d) = &mut self.display {
+            d.show(&image);
+        }
+        if let Some(path) = &self.args.preview
+            && let Err(e) = write_preview(path, &image)
+        {
+            self.error = Some(e);
+        }
+    }
+
+    /// Show the final image (the last preview is it); a preview that failed to write
+    /// fails the render here.
+    pub(crate) fn finish(mut self, image: &Image) -> Result<()> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        if let Some(path) = &self.args.preview {
+            write_preview(path, image)?;
+        }
+        if let Some(d) = &mut self.display {
+            d.show(image);
+        }
+        Ok(())
+    }
+}
+
 /// The render in passes: previews written as it goes, stopped on the budget.
 fn render_watched(
     args: &RenderArgs,
@@ -465,37 +544,8 @@ fn render_watched(
     progress: &Progress,
     budget: &Budget,
 ) -> Result<Rendered> {
-    let mut preview_error: Option<anyhow::Error> = None;
-    let mut last_preview: Option<Instant> = None;
-    let size = scene.film.bounds.size();
-    let mut display = match &args.display_server {
-        Some(addr) => {
-            let name = Path::new(&args.scene)
-                .file_name()
-                .map_or_else(|| args.scene.clone(), |n| n.to_string_lossy().into_owned());
-            let title = format!("{name} ({})", std::process::id());
-            Some(display::DisplayServer::new(addr, &title, size.x, size.y)?)
-        }
-        None => None,
-    };
-    let mut on_chunk = |film: &rayfarm_render::progressive::Film| {
-        if preview_error.is_some() || (args.preview.is_none() && display.is_none()) {
-            return;
-        }
-        if last_preview.is_some_and(|t| t.elapsed().as_secs_f64() < args.preview_interval) {
-            return;
-        }
-        last_preview = Some(Instant::now());
-        let image = film.image();
-        if let Some(d) = &mut display {
-            d.show(&image);
-        }
-        if let Some(path) = &args.preview
-            && let Err(e) = write_preview(path, &image)
-        {
-            preview_error = Some(e);
-        }
-    };
+    let mut watch = Watch::new(args, scene.film.bounds.size())?;
+    let mut on_chunk = |film: &rayfarm_render::progressive::Film| watch.chunk(&|| film.image());
     let out = render_progressive(
         scene,
         args.threads,
@@ -505,16 +555,7 @@ fn render_watched(
         &mut on_chunk,
     )
     .context("cannot start the render threads")?;
-    if let Some(e) = preview_error {
-        return Err(e);
-    }
-    if let Some(path) = &args.preview {
-        // The last preview is the final image.
-        write_preview(path, &out.image)?;
-    }
-    if let Some(d) = &mut display {
-        d.show(&out.image);
-    }
+    watch.finish(&out.image)?;
     Ok(Rendered {
         image: out.image,
         stats: out.stats,

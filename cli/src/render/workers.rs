@@ -3,27 +3,39 @@
 //! worker threads that each hold only their treelets and pass rays in bags.
 
 use crate::prepare::{is_prepared, open_prepared};
-use crate::render::{RenderArgs, output_paths, write_outputs};
+use crate::render::{RenderArgs, Watch, output_paths, say_stopped, write_outputs};
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result, anyhow, bail};
 use rayfarm_render::builder::{Overrides, load_scene};
 use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::distributed::allocate::{Allocation, ServiceLoad};
 use rayfarm_render::distributed::bag::Codec;
-use rayfarm_render::distributed::embedded::{DistOptions, paging, render_embedded};
+use rayfarm_render::distributed::embedded::{
+    DistOptions, paging, render_embedded, render_embedded_budgeted,
+};
 use rayfarm_render::distributed::forecast::{Forecast, Forecaster, ProfileRun, Runtime};
 use rayfarm_render::distributed::job::{RunStats, apply_overrides};
 use rayfarm_render::distributed::queue::MemQueue;
+use rayfarm_render::film::PixelBuffer;
 use rayfarm_render::prepared::BlobIoError;
 use rayfarm_render::prepared::blob::BlobBytes;
 use rayfarm_render::prepared::write::MIN_TREELET_BYTES;
 use rayfarm_render::prepared::{AlignedBuf, Manifest, PrepareOptions, prepare};
+use rayfarm_render::progressive::Stopped;
+use rayfarm_render::render::Image;
 use rayfarm_render::scene::Scene;
 use rayfarm_store::BlobStore;
 use rayfarm_telemetry::cpu::process_cpu_seconds;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::time::Instant;
+
+/// How far a render went.
+struct Reached {
+    spp: u32,
+    stopped: Stopped,
+    error: Option<f64>,
+}
 
 /// The statistics file of a distributed render.
 #[derive(Serialize)]
@@ -49,6 +61,13 @@ struct DistStats<'a> {
     bag_bytes: usize,
     allocation: &'a Allocation,
     allocation_summary: String,
+    /// Samples every pixel got (less than `spp` when a budget stopped the render).
+    spp_reached: u32,
+    /// Why the render stopped: samples, time-limit, noise or cancelled.
+    stopped: Stopped,
+    /// The estimated relative RMS error at the end (with `--noise`; from the passes'
+    /// batch means).
+    estimated_error: Option<f64>,
     /// What `rayfarm plan --embedded` predicts for this render's allocation from this
     /// render's profiling pass (none without one).
     forecast: Option<Forecast>,
@@ -223,9 +242,15 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
     let m = &src.manifest;
     let prepare_seconds = t_prep.elapsed().as_secs_f64();
     // The Accum threads' films and the image, with the treelets, in this process.
+    // (In passes, also every pass's sums and the noise estimate's.)
+    let passes = if args.progressive() {
+        rayfarm_render::fits::PASSES_PIXEL_BYTES
+    } else {
+        0
+    };
     super::check_memory(
         m.film.bounds.size(),
-        rayfarm_render::fits::ACCUM_PIXEL_BYTES + rayfarm_render::fits::SINGLE_PIXEL_BYTES,
+        rayfarm_render::fits::ACCUM_PIXEL_BYTES + rayfarm_render::fits::SINGLE_PIXEL_BYTES + passes,
         super::treelet_bytes(m),
         "in its Accum threads and the image, with the scene's treelets",
     )?;
@@ -255,11 +280,58 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
         );
     }
     let t = Instant::now();
-    let out =
-        render_embedded(m, &fetch, &opts, &MemQueue::default()).context("distributed render")?;
+    let budgeted = if args.progressive() {
+        let budget = args.budget()?;
+        let mut watch = Watch::new(&args, size)?;
+        let ratio = m.film.imaging_ratio;
+        let mut on_chunk = |film: &PixelBuffer, _spp: u32| {
+            watch.chunk(&|| Image {
+                width: size.x,
+                height: size.y,
+                rgb: film.resolve(ratio),
+            })
+        };
+        let b = render_embedded_budgeted(
+            m,
+            &fetch,
+            &opts,
+            &MemQueue::default(),
+            &budget,
+            args.preview_interval,
+            &mut on_chunk,
+        )
+        .context("distributed render")?;
+        watch.finish(&b.out.image)?;
+        if !args.quiet {
+            say_stopped(&args, b.stopped, b.error, b.spp, m.settings.spp);
+        }
+        Some(b)
+    } else {
+        None
+    };
+    let (out, reached) = match budgeted {
+        Some(b) => (
+            b.out,
+            Reached {
+                spp: b.spp,
+                stopped: b.stopped,
+                error: b.error,
+            },
+        ),
+        None => (
+            render_embedded(m, &fetch, &opts, &MemQueue::default())
+                .context("distributed render")?,
+            Reached {
+                spp: m.settings.spp,
+                stopped: Stopped::Samples,
+                error: None,
+            },
+        ),
+    };
     let render_seconds = t.elapsed().as_secs_f64();
+    // (A render stopped on a budget is not the render its profile scales to.)
     let forecast = match &out.profile {
-        Some((run, loads)) => {
+        Some((run, loads)) if !args.progressive() => {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
             let profile = ProfileRun {
                 run,
@@ -270,7 +342,7 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
             let fc = Forecaster::new(m, &profile, Runtime::Embedded { cores }, paging(m, &opts)?);
             Some(fc.forecast(workers, out.allocation.clone()))
         }
-        None => None,
+        _ => None,
     };
     let img = &out.image;
     write_outputs(&exr_path, &png_path, img)?;
@@ -338,6 +410,9 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
             bag_bytes,
             allocation: &out.allocation,
             allocation_summary: out.allocation.summary(),
+            spp_reached: reached.spp,
+            stopped: reached.stopped,
+            estimated_error: reached.error,
             forecast,
             profile: out.profile.as_ref().map(|p| &p.0),
             profile_loads: out.profile.as_ref().map(|p| &p.1),

@@ -7,8 +7,8 @@ use super::allocate::{
 };
 use super::bag::{Codec, SealedBag};
 use super::job::{
-    ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides,
-    services_of,
+    ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags_for, loads_of,
+    profile_overrides, services_of,
 };
 use super::memory::{data_budget, fit_bytes, load_within, needs_paging};
 use super::queue::RayQueue;
@@ -19,6 +19,7 @@ use super::worker::{CAMERA_TILE, Kept, Worker, thread_cpu_seconds};
 use super::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::prepared::spec::Manifest;
+use crate::progressive::{BatchNoise, Budget, Stopped, next_pass};
 use crate::render::Image;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
@@ -112,7 +113,15 @@ pub fn render_embedded(
     };
     let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
     let allocation = allocate_for(m, loads, opts, opts.workers, paging)?;
-    let (film, run, counts) = run_job(m, &idx, fetch, &allocation.workers, opts, (queue, &kept))?;
+    let (film, run, counts) = run_job(
+        m,
+        &idx,
+        fetch,
+        &allocation.workers,
+        opts,
+        (queue, &kept),
+        0..m.settings.spp,
+    )?;
     let size = m.film.bounds.size();
     let image = Image {
         width: size.x,
@@ -126,6 +135,129 @@ pub fn render_embedded(
         allocation,
         profile,
         run,
+    })
+}
+
+/// A distributed render stopped on a budget ([`render_embedded_budgeted`]).
+pub struct Budgeted {
+    /// The render (its `run` sums every pass).
+    pub out: DistOutput,
+    /// Samples every pixel got.
+    pub spp: u32,
+    /// Why it stopped.
+    pub stopped: Stopped,
+    /// The estimated relative RMS error at the end (`None` before two passes).
+    pub error: Option<f64>,
+    /// Noise passes run.
+    pub passes: u32,
+}
+
+/// Render `m` with the embedded runtime in passes, as the single process does with a
+/// budget ([`crate::progressive`]): each chunk of samples (sized to last about
+/// `chunk_seconds`, within the time limit) is a job of its own on the same workers and
+/// treelets (the switch loads nothing), its film summed into the image, and `on_chunk`
+/// sees the sums and the samples so far (a preview) while the workers wait for the
+/// next. Noise passes are sized from the estimate as the single process's
+/// ([`next_pass`]), and the estimate is the chunks' batch means ([`BatchNoise`]): the
+/// Accum workers see a path's contributions, not its samples. Every pixel gets samples
+/// `0..spp`, so the image is a render with `spp` set to what was reached.
+pub fn render_embedded_budgeted(
+    m: &Manifest,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+    budget: &Budget,
+    chunk_seconds: f64,
+    on_chunk: &mut dyn FnMut(&PixelBuffer, u32),
+) -> Result<Budgeted, DistError> {
+    let start = Instant::now();
+    let idx = Arc::new(SceneIndex::new(m)?);
+    let paging = paging(m, opts)?;
+    let kept = Kept::default();
+    let profile = if opts.profile {
+        Some(run_profile(m, &idx, fetch, opts, (queue, &kept))?)
+    } else {
+        None
+    };
+    let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
+    let allocation = allocate_for(m, loads, opts, opts.workers, paging)?;
+    let size = m.film.bounds.size();
+    let ratio = m.film.imaging_ratio;
+    let spp_total = m.settings.spp;
+    let mut film = PixelBuffer::new(size);
+    let mut counts = vec![0u32; m.film.bounds.area() as usize];
+    let mut noise = BatchNoise::new(size);
+    let mut run: Option<RunStats> = None;
+    let (mut done, mut passes, mut error) = (0u32, 0u32, None);
+    // Seconds a sample per pixel takes, from the chunks so far.
+    let mut per_spp: Option<f64> = None;
+    let stopped = 'render: loop {
+        if done >= spp_total {
+            break Stopped::Samples;
+        }
+        let pass_end = done + next_pass(done, error, budget.noise, spp_total);
+        while done < pass_end {
+            let elapsed = start.elapsed().as_secs_f64();
+            let mut chunk = per_spp.map_or(1, |p| (chunk_seconds / p).floor().max(1.0) as u32);
+            if let (Some(limit), Some(p)) = (budget.time_limit, per_spp) {
+                let fits = ((limit.as_secs_f64() - elapsed) / p).floor();
+                if fits < 1.0 {
+                    break 'render Stopped::TimeLimit;
+                }
+                chunk = chunk.min(fits as u32);
+            }
+            let to = (done + chunk).min(pass_end);
+            let t0 = Instant::now();
+            let (f, r, c) = run_job(
+                m,
+                &idx,
+                fetch,
+                &allocation.workers,
+                opts,
+                (queue, &kept),
+                done..to,
+            )?;
+            per_spp = Some(t0.elapsed().as_secs_f64() / (to - done) as f64);
+            noise.add(&f, to - done, ratio);
+            film.merge(&f);
+            for (a, b) in counts.iter_mut().zip(&c) {
+                *a += b;
+            }
+            match &mut run {
+                Some(all) => all.absorb(&r),
+                None => run = Some(r),
+            }
+            done = to;
+            on_chunk(&film, done);
+        }
+        passes += 1;
+        error = noise.error();
+        if let (Some(e), Some(t)) = (error, budget.noise)
+            && e <= t
+        {
+            break Stopped::Noise;
+        }
+    };
+    let mut run = run.ok_or_else(|| DistError::Job("no samples were rendered".into()))?;
+    run.spp = done;
+    let image = Image {
+        width: size.x,
+        height: size.y,
+        rgb: film.resolve(ratio),
+    };
+    Ok(Budgeted {
+        out: DistOutput {
+            image,
+            film,
+            sample_counts: counts,
+            allocation,
+            profile,
+            run,
+        },
+        spp: done,
+        stopped,
+        error,
+        passes,
     })
 }
 
@@ -162,7 +294,17 @@ pub fn trial_embedded(
     let idx = Arc::new(SceneIndex::new(m)?);
     let mut tm = m.clone();
     apply_overrides(&mut tm, &trial_overrides(m, opts, allocation.workers.len()));
-    Ok(run_job(&tm, &idx, fetch, &allocation.workers, opts, (queue, kept))?.1)
+    let samples = 0..tm.settings.spp;
+    Ok(run_job(
+        &tm,
+        &idx,
+        fetch,
+        &allocation.workers,
+        opts,
+        (queue, kept),
+        samples,
+    )?
+    .1)
 }
 
 /// The job of [`trial_embedded`]: the profile's paths at the render's samples per pixel,
@@ -248,7 +390,15 @@ fn run_profile(
 ) -> Result<Profiled, DistError> {
     let pm = profile_manifest(m, opts);
     let one: Vec<Vec<Service>> = services_of(m).iter().map(|s| vec![*s]).collect();
-    let run = run_job(&pm, idx, fetch, &one, opts, (queue, kept))?;
+    let run = run_job(
+        &pm,
+        idx,
+        fetch,
+        &one,
+        opts,
+        (queue, kept),
+        0..pm.settings.spp,
+    )?;
     let loads = loads_of(&run.1);
     Ok((run.1, loads))
 }
@@ -358,6 +508,7 @@ fn run_job(
     workers: &[Vec<Service>],
     opts: &DistOptions,
     (queue, kept): (&dyn RayQueue, &Kept),
+    samples: std::ops::Range<u32>,
 ) -> Result<JobResult, DistError> {
     let start = Instant::now();
     let mut orch = BagScheduler::new(opts.inbox_depth.max(1));
@@ -378,7 +529,7 @@ fn run_job(
         kept,
         abort: Mutex::new(None),
     };
-    for bag in camera_bags(m) {
+    for bag in camera_bags_for(m, samples) {
         shared.submit(None, bag);
     }
     let b = m.film.bounds;

@@ -121,6 +121,41 @@ impl RunStats {
         ))
     }
 
+    /// Add `o`, a later run of the same job on the same workers (a pass of a render
+    /// stopped on a budget), to this one: its counts and seconds, and each worker's
+    /// (`spp` stays: the caller knows the samples the passes reached).
+    pub fn absorb(&mut self, o: &RunStats) {
+        self.seconds += o.seconds;
+        self.load_seconds = self.load_seconds.max(o.load_seconds);
+        self.cpu_seconds += o.cpu_seconds;
+        self.ray_transfers += o.ray_transfers;
+        self.bags += o.bags;
+        self.bytes_uncompressed += o.bytes_uncompressed;
+        self.bytes_compressed += o.bytes_compressed;
+        self.ray_bag_bytes += o.ray_bag_bytes;
+        self.ray_bag_bytes_uncompressed += o.ray_bag_bytes_uncompressed;
+        self.closest_rays += o.closest_rays;
+        self.shadow_rays += o.shadow_rays;
+        self.paths += o.paths;
+        self.film_samples += o.film_samples;
+        self.bad_contributions += o.bad_contributions;
+        self.compress_seconds += o.compress_seconds;
+        for w in &o.workers {
+            match self.workers.iter_mut().find(|x| x.id == w.id) {
+                Some(x) => {
+                    x.cpu_seconds += w.cpu_seconds;
+                    x.load_seconds += w.load_seconds;
+                    x.resident_bytes = x.resident_bytes.max(w.resident_bytes);
+                    x.peak_rss_bytes = x.peak_rss_bytes.max(w.peak_rss_bytes);
+                    x.stats.absorb(&w.stats);
+                }
+                None => self.workers.push(w.clone()),
+            }
+        }
+        let cpu: Vec<f64> = self.workers.iter().map(|w| w.cpu_seconds).collect();
+        self.worker_cpu_spread = super::allocate::spread(&cpu);
+    }
+
     /// Sum the workers' accounts of a run of `m` that took `seconds`.
     pub fn from_reports(
         m: &Manifest,
@@ -320,6 +355,11 @@ pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
 /// The job's input: one bag per camera tile (all of its samples) for the root treelet,
 /// with ids `1 << 63 | n` (workers number their bags below that).
 pub fn camera_bags(m: &Manifest) -> Vec<SealedBag> {
+    camera_bags_for(m, 0..m.settings.spp)
+}
+
+/// As [`camera_bags`], for the samples `samples` of every pixel (a pass).
+pub fn camera_bags_for(m: &Manifest, samples: std::ops::Range<u32>) -> Vec<SealedBag> {
     let b = m.film.bounds;
     let root = Service::Trace(m.root_treelet);
     let mut out = Vec::new();
@@ -331,8 +371,8 @@ pub fn camera_bags(m: &Manifest) -> Vec<SealedBag> {
                 y0,
                 w: CAMERA_TILE.min(b.max.x - x0),
                 h: CAMERA_TILE.min(b.max.y - y0),
-                s0: 0,
-                s1: m.settings.spp,
+                s0: samples.start,
+                s1: samples.end,
             }));
             out.push(bb.seal((1 << 63) | out.len() as u64, Codec::None));
         }

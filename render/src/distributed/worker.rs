@@ -132,6 +132,59 @@ pub struct WorkerStats {
     pub work: BTreeMap<String, ServiceWork>,
 }
 
+impl WorkerStats {
+    /// Add `o`'s counts to these: one worker's account of several runs of the same job
+    /// (the passes of a render stopped on a budget).
+    pub fn absorb(&mut self, o: &WorkerStats) {
+        fn add(a: &mut Vec<u64>, b: &[u64]) {
+            if a.len() < b.len() {
+                a.resize(b.len(), 0);
+            }
+            for (x, y) in a.iter_mut().zip(b) {
+                *x += y;
+            }
+        }
+        self.bags_in += o.bags_in;
+        self.records += o.records;
+        self.closest_rays += o.closest_rays;
+        self.shadow_rays += o.shadow_rays;
+        self.treelet_visits += o.treelet_visits;
+        self.entries_deferred += o.entries_deferred;
+        self.paths_generated += o.paths_generated;
+        self.paths_finished += o.paths_finished;
+        self.film_samples += o.film_samples;
+        self.bad_contributions += o.bad_contributions;
+        self.bags_out += o.bags_out;
+        self.rays_out += o.rays_out;
+        self.records_out += o.records_out;
+        self.raw_bytes_out += o.raw_bytes_out;
+        self.bytes_out += o.bytes_out;
+        self.ray_bag_bytes_out += o.ray_bag_bytes_out;
+        self.ray_bag_raw_bytes_out += o.ray_bag_raw_bytes_out;
+        add(&mut self.rays_to, &o.rays_to);
+        for (from, counts) in &o.rays_to_from {
+            add(self.rays_to_from.entry(*from).or_default(), counts);
+        }
+        add(&mut self.ray_bytes_to, &o.ray_bytes_to);
+        self.other_raw_bytes_out += o.other_raw_bytes_out;
+        for k in 0..3 {
+            self.rays_out_kind[k] += o.rays_out_kind[k];
+            self.ray_bytes_kind[k] += o.ray_bytes_kind[k];
+        }
+        self.compress_seconds += o.compress_seconds;
+        self.treelets_paged_in += o.treelets_paged_in;
+        self.treelets_paged_out += o.treelets_paged_out;
+        self.page_in_bytes += o.page_in_bytes;
+        self.page_in_seconds += o.page_in_seconds;
+        for (name, w) in &o.work {
+            let e = self.work.entry(name.clone()).or_default();
+            e.requests += w.requests;
+            e.compute_seconds += w.compute_seconds;
+            e.bytes += w.bytes;
+        }
+    }
+}
+
 /// Counters of one bag's processing, reported with its acknowledgement.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct BagOutcome {
