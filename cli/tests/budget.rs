@@ -52,52 +52,63 @@ fn measured_error(d: &Path, a: &str, reference: &str) -> f64 {
     figure.parse().unwrap()
 }
 
-#[test]
-fn a_noise_stopped_render_is_within_its_target_against_a_16x_longer_render() {
-    let d = tmpdir("noise");
+/// Render the scene at 32x32 with `--noise 0.1` (and `extra` arguments) and check that
+/// it stopped on the target, that `same` holds between it and the one-process render of
+/// the samples it reached, and that its error against a render of 16 times those samples
+/// is within the target and of its order.
+fn noise_stopped(name: &str, extra: &[&str], same: fn(&Path, &str, &str)) {
+    let d = tmpdir(name);
     let s = scene();
     let target = 0.1;
-    ok(
-        &[
-            "render",
-            &s,
-            "--resolution",
-            "32x32",
-            "--spp",
-            "100000",
-            "--noise",
-            "0.1",
-            "-o",
-            "noise.exr",
-            "--stats",
-            "noise.json",
-            "--quiet",
-        ],
-        &d,
-    );
+    let mut args = vec![
+        "render",
+        &s,
+        "--resolution",
+        "32x32",
+        "--spp",
+        "100000",
+        "--noise",
+        "0.1",
+        "-o",
+        "noise.exr",
+        "--stats",
+        "noise.json",
+        "--quiet",
+    ];
+    args.extend(extra);
+    ok(&args, &d);
     let st = json(&d.join("noise.json"));
     assert_eq!(st["stopped"], "noise", "{st}");
     let spp = st["spp_reached"].as_u64().unwrap();
     assert!(spp > 1 && spp < 100000, "{st}");
     let estimated = st["estimated_error"].as_f64().unwrap();
     assert!(estimated <= target, "{st}");
-    assert_eq!(st["samples"].as_u64(), Some(32 * 32 * spp), "{st}");
-    // Exactly the render of the samples it reached.
+    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
     render_fixed(&d, spp, "fixed.exr");
-    assert!(same_bytes(&d.join("noise.exr"), &d.join("fixed.exr")));
-    // Its error against a render of 16 times the samples is within the target.
+    same(&d, "noise.exr", "fixed.exr");
     render_fixed(&d, 16 * spp, "long.exr");
     let measured = measured_error(&d, "noise.exr", "long.exr");
     eprintln!(
-        "noise target {target}: estimated {estimated:.4}, measured {measured:.4} at {spp} spp"
+        "{extra:?} noise target {target}: estimated {estimated:.4}, measured {measured:.4} at {spp} spp"
     );
     assert!(
         measured <= target,
         "measured {measured} above the target {target}"
     );
-    // And it is not trivially so: the error is of the target's order (the 16x render
-    // has a quarter of it).
+    // Not trivially so: the error is of the target's order (the 16x render has a
+    // quarter of it).
     assert!(measured > target / 3.0, "measured {measured}");
+}
+
+/// The two images are the same bytes.
+fn identical(d: &Path, a: &str, b: &str) {
+    assert!(same_bytes(&d.join(a), &d.join(b)), "{a} and {b} differ");
+}
+
+#[test]
+fn a_noise_stopped_render_is_within_its_target_against_a_16x_longer_render() {
+    // Exactly the render of the samples it reached.
+    noise_stopped("noise", &[], identical);
 }
 
 #[test]
@@ -206,51 +217,8 @@ fn matches(d: &Path, a: &str, b: &str) {
 
 #[test]
 fn a_distributed_noise_stopped_render_is_within_its_target_against_a_16x_longer_render() {
-    let d = tmpdir("noise-workers");
-    let s = scene();
-    let target = 0.1;
-    ok(
-        &[
-            "render",
-            &s,
-            "--workers",
-            "2",
-            "--resolution",
-            "32x32",
-            "--spp",
-            "100000",
-            "--noise",
-            "0.1",
-            "-o",
-            "noise.exr",
-            "--stats",
-            "noise.json",
-            "--quiet",
-        ],
-        &d,
-    );
-    let st = json(&d.join("noise.json"));
-    assert_eq!(st["stopped"], "noise", "{st}");
-    let spp = st["spp_reached"].as_u64().unwrap();
-    assert!(spp > 1 && spp < 100000, "{st}");
-    let estimated = st["estimated_error"].as_f64().unwrap();
-    assert!(estimated <= target, "{st}");
-    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
     // The render of the samples it reached, as one process renders them.
-    render_fixed(&d, spp, "fixed.exr");
-    matches(&d, "noise.exr", "fixed.exr");
-    // Its error against a render of 16 times the samples is within the target, and of
-    // the target's order.
-    render_fixed(&d, 16 * spp, "long.exr");
-    let measured = measured_error(&d, "noise.exr", "long.exr");
-    eprintln!(
-        "distributed, noise target {target}: estimated {estimated:.4}, measured {measured:.4} at {spp} spp"
-    );
-    assert!(
-        measured <= target,
-        "measured {measured} above the target {target}"
-    );
-    assert!(measured > target / 3.0, "measured {measured}");
+    noise_stopped("noise-workers", &["--workers", "2"], matches);
 }
 
 #[test]

@@ -285,6 +285,26 @@ impl BatchNoise {
     }
 }
 
+/// Samples a pixel of the next chunk: about `chunk_seconds` at `per_spp` seconds a sample
+/// per pixel (one while that is not known), no more than fit in what is left of
+/// `time_limit` after `elapsed` seconds; `None` once not one more fits.
+pub fn next_chunk(
+    per_spp: Option<f64>,
+    chunk_seconds: f64,
+    time_limit: Option<Duration>,
+    elapsed: f64,
+) -> Option<u32> {
+    let mut chunk = per_spp.map_or(1, |p| (chunk_seconds / p).floor().max(1.0) as u32);
+    if let (Some(limit), Some(p)) = (time_limit, per_spp) {
+        let fits = ((limit.as_secs_f64() - elapsed) / p).floor();
+        if fits < 1.0 {
+            return None;
+        }
+        chunk = chunk.min(fits as u32);
+    }
+    Some(chunk)
+}
+
 /// Render `scene` on `threads` threads (0: all cores) in passes until its samples are
 /// taken or `budget` says stop. `on_chunk` sees the film after every chunk of about
 /// `chunk_seconds` (a preview writer resolves it there); it does not change the image.
@@ -348,14 +368,9 @@ fn run(
         let pass_end = done + next_pass(done, error, budget.noise, spp_total);
         while done < pass_end {
             let elapsed = start.elapsed().as_secs_f64();
-            let mut chunk = per_spp.map_or(1, |p| (chunk_seconds / p).floor().max(1.0) as u32);
-            if let (Some(limit), Some(p)) = (budget.time_limit, per_spp) {
-                let fits = ((limit.as_secs_f64() - elapsed) / p).floor();
-                if fits < 1.0 {
-                    break 'render Stopped::TimeLimit;
-                }
-                chunk = chunk.min(fits as u32);
-            }
+            let Some(chunk) = next_chunk(per_spp, chunk_seconds, budget.time_limit, elapsed) else {
+                break 'render Stopped::TimeLimit;
+            };
             let to = (done + chunk).min(pass_end);
             let t0 = Instant::now();
             tiles
@@ -420,6 +435,20 @@ mod tests {
         assert_eq!(next_pass(100, Some(0.11), Some(0.1), 1000), 21);
         // Never beyond the scene's samples.
         assert_eq!(next_pass(60, Some(0.2), Some(0.1), 64), 4);
+    }
+
+    #[test]
+    fn chunks_last_the_interval_within_the_time_left() {
+        // Before a time per sample: one sample.
+        assert_eq!(next_chunk(None, 5.0, None, 0.0), Some(1));
+        // 0.1 s a sample: 50 samples in 5 s, 10 in the 1 s left of a limit.
+        assert_eq!(next_chunk(Some(0.1), 5.0, None, 0.0), Some(50));
+        let limit = Some(Duration::from_secs(10));
+        assert_eq!(next_chunk(Some(0.1), 5.0, limit, 9.0), Some(10));
+        // Not one more sample fits.
+        assert_eq!(next_chunk(Some(0.1), 5.0, limit, 9.95), None);
+        // A sample longer than the interval still makes a chunk of one.
+        assert_eq!(next_chunk(Some(9.0), 5.0, None, 0.0), Some(1));
     }
 
     #[test]

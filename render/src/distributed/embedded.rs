@@ -19,7 +19,7 @@ use super::worker::{CAMERA_TILE, Kept, Worker, thread_cpu_seconds};
 use super::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::prepared::spec::Manifest;
-use crate::progressive::{BatchNoise, Budget, Stopped, next_pass};
+use crate::progressive::{BatchNoise, Budget, Stopped, next_chunk, next_pass};
 use crate::render::Image;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
@@ -100,19 +100,8 @@ pub fn render_embedded(
     opts: &DistOptions,
     queue: &dyn RayQueue,
 ) -> Result<DistOutput, DistError> {
-    let idx = Arc::new(SceneIndex::new(m)?);
-    // Say now, before anything loads, if the budget cannot hold the scene, and whether
-    // the workers must page their treelets.
-    let paging = paging(m, opts)?;
-    // The profiling workers' treelets, for the render phase's workers to take.
     let kept = Kept::default();
-    let profile = if opts.profile {
-        Some(run_profile(m, &idx, fetch, opts, (queue, &kept))?)
-    } else {
-        None
-    };
-    let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
-    let allocation = allocate_for(m, loads, opts, opts.workers, paging)?;
+    let (idx, profile, allocation) = profile_and_allocate(m, fetch, opts, queue, &kept)?;
     let (film, run, counts) = run_job(
         m,
         &idx,
@@ -171,16 +160,8 @@ pub fn render_embedded_budgeted(
     on_chunk: &mut dyn FnMut(&PixelBuffer, u32),
 ) -> Result<Budgeted, DistError> {
     let start = Instant::now();
-    let idx = Arc::new(SceneIndex::new(m)?);
-    let paging = paging(m, opts)?;
     let kept = Kept::default();
-    let profile = if opts.profile {
-        Some(run_profile(m, &idx, fetch, opts, (queue, &kept))?)
-    } else {
-        None
-    };
-    let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
-    let allocation = allocate_for(m, loads, opts, opts.workers, paging)?;
+    let (idx, profile, allocation) = profile_and_allocate(m, fetch, opts, queue, &kept)?;
     let size = m.film.bounds.size();
     let ratio = m.film.imaging_ratio;
     let spp_total = m.settings.spp;
@@ -198,14 +179,9 @@ pub fn render_embedded_budgeted(
         let pass_end = done + next_pass(done, error, budget.noise, spp_total);
         while done < pass_end {
             let elapsed = start.elapsed().as_secs_f64();
-            let mut chunk = per_spp.map_or(1, |p| (chunk_seconds / p).floor().max(1.0) as u32);
-            if let (Some(limit), Some(p)) = (budget.time_limit, per_spp) {
-                let fits = ((limit.as_secs_f64() - elapsed) / p).floor();
-                if fits < 1.0 {
-                    break 'render Stopped::TimeLimit;
-                }
-                chunk = chunk.min(fits as u32);
-            }
+            let Some(chunk) = next_chunk(per_spp, chunk_seconds, budget.time_limit, elapsed) else {
+                break 'render Stopped::TimeLimit;
+            };
             let to = (done + chunk).min(pass_end);
             let t0 = Instant::now();
             let (f, r, c) = run_job(
@@ -259,6 +235,28 @@ pub fn render_embedded_budgeted(
         error,
         passes,
     })
+}
+
+/// The start of every embedded render: the scene's index, the profiling pass (its
+/// treelets left in `kept` for the render's workers) and the allocation made from it.
+/// Says first, before anything loads, if the memory budget cannot hold the scene.
+fn profile_and_allocate(
+    m: &Manifest,
+    fetch: &Fetch<'_>,
+    opts: &DistOptions,
+    queue: &dyn RayQueue,
+    kept: &Kept,
+) -> Result<(Arc<SceneIndex>, Option<Profiled>, Allocation), DistError> {
+    let idx = Arc::new(SceneIndex::new(m)?);
+    let paging = paging(m, opts)?;
+    let profile = if opts.profile {
+        Some(run_profile(m, &idx, fetch, opts, (queue, kept))?)
+    } else {
+        None
+    };
+    let loads = profile.as_ref().map_or(&[][..], |p| p.1.as_slice());
+    let allocation = allocate_for(m, loads, opts, opts.workers, paging)?;
+    Ok((idx, profile, allocation))
 }
 
 /// Run only the profiling pass of a render of `m` with `opts` (what `rayfarm plan`
