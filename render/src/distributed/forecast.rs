@@ -1,21 +1,25 @@
 //! What a render will cost, predicted from its profiling pass before any worker pool is
-//! provisioned (`rayfarm plan`, a RenderJob with `spec.plan`).
+//! provisioned (`rayfarm plan`).
 //!
 //! The profiling pass runs each service on a worker of its own at a low resolution and
 //! measures, per service, the compute seconds of its bags and the rays it sent to each
-//! treelet. The render is that pass scaled: by its paths (pixels × samples over the
-//! profile's paths) and, when the render traces deeper than the profile, by how many
-//! more segments a path has (a geometric continuation of the survival the profile
-//! measured, [`depth_factor`]). Under an allocation of `n` workers:
+//! treelet, by the treelet the ray left. The render is that pass scaled: by its paths
+//! (pixels × samples over the profile's paths) and, when the render traces deeper than
+//! the profile, by how many more segments a path has (a geometric continuation of the
+//! survival the profile measured, [`depth_factor`]). Under an allocation of `n` workers:
 //!
 //! * a worker is busy for the sum of its services' scaled work, each divided among the
-//!   workers hosting it; the busiest worker, or the cores the workers share, bounds the
-//!   wall time, and the treelets' load time (at the rate the profile loaded them) comes
-//!   first;
-//! * a ray from service `s` to treelet `t` crosses the network when the worker that made
-//!   it does not hold `t`: the fraction of `s`'s hosts without `t`;
-//! * ray bags weigh what the profile's did per ray; the other bags (samples for the
-//!   film) what they did per path, unless the worker that made them hosts Accum.
+//!   workers hosting it, the root treelet's filling the least busy first; the busiest
+//!   worker, or the cores the workers share, bounds the wall time, and the treelets' load
+//!   time (at the rate the profile loaded them) comes first;
+//! * a ray crosses the network where the worker holding it lacks the treelet it needs
+//!   next, a ray being held where it arrived;
+//! * ray bags weigh what the profile's hops did; the other records (samples) cross unless
+//!   the worker that made them hosts Accum.
+//!
+//! What crossing rays carry, and how full bags compress, the profile cannot show: `plan`
+//! measures them, with each worker's work, on a trial of the allocation
+//! ([`Forecaster::with_trial`]).
 
 use super::DistError;
 use super::allocate::{Allocation, ServiceLoad};
