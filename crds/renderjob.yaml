@@ -67,6 +67,14 @@ spec:
                 x-kubernetes-validations:
                 - message: output must be an s3:// prefix
                   rule: self.startsWith('s3://')
+              plan:
+                description: |-
+                  Plan only: run the profiling pass, then stop (phase `Planned`) with the forecast
+                  of the render in `status.plan` (the allocation, each worker's memory, the wall
+                  time and CPU-hours, ray transfers, wire bytes and Redis bandwidth, for `workers`
+                  and for the count that would be fastest at no more CPU-hours). Nothing is
+                  rendered or written.
+                type: boolean
               prepare:
                 description: "How a `.pbrt` scene is prepared: the treelet budget and the Job's resources."
                 nullable: true
@@ -309,9 +317,158 @@ spec:
                 nullable: true
                 type: string
               phase:
-                description: Preparing, Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
+                description: |-
+                  Preparing, Pending, Profiling, Rendering, Succeeded, Planned (`spec.plan`),
+                  Failed or Suspended.
                 nullable: true
                 type: string
+              plan:
+                description: The forecast of the render, when `spec.plan` is set.
+                nullable: true
+                properties:
+                  asked:
+                    description: At `spec.workers`.
+                    properties:
+                      allocation:
+                        description: The allocation the render would make (`trace[0]×3 … on N workers`).
+                        type: string
+                      cpuHours:
+                        description: CPU-hours the workers are held for (a core each).
+                        format: double
+                        type: number
+                      loadSeconds:
+                        description: The part of it loading treelets.
+                        format: double
+                        type: number
+                      rayTransfers:
+                        description: Rays sent from one worker to another.
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      redisBytesPerSecond:
+                        description: Bytes a second through the Redis shards (each bag written and read once).
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      renderSeconds:
+                        description: Wall seconds of the render phase, loading the treelets included.
+                        format: double
+                        type: number
+                      wireBytes:
+                        description: Bytes of bags sent, as sent.
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      workerMemory:
+                        description: |-
+                          The most memory any worker needs (its scene data while loading and the runtime's
+                          reserve), as a quantity: what `workerResources.memory` should be at least.
+                        type: string
+                      workerMemoryBytes:
+                        description: The same in bytes.
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      workers:
+                        description: Workers.
+                        format: int32
+                        minimum: 0.0
+                        type: integer
+                    required:
+                    - allocation
+                    - cpuHours
+                    - loadSeconds
+                    - rayTransfers
+                    - redisBytesPerSecond
+                    - renderSeconds
+                    - wireBytes
+                    - workerMemory
+                    - workerMemoryBytes
+                    - workers
+                    type: object
+                  fastestAtSameCost:
+                    description: |-
+                      The fewest seconds among 1 to 4× `spec.workers` at no more CPU-hours than `asked`
+                      (`asked` itself when no other count is).
+                    properties:
+                      allocation:
+                        description: The allocation the render would make (`trace[0]×3 … on N workers`).
+                        type: string
+                      cpuHours:
+                        description: CPU-hours the workers are held for (a core each).
+                        format: double
+                        type: number
+                      loadSeconds:
+                        description: The part of it loading treelets.
+                        format: double
+                        type: number
+                      rayTransfers:
+                        description: Rays sent from one worker to another.
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      redisBytesPerSecond:
+                        description: Bytes a second through the Redis shards (each bag written and read once).
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      renderSeconds:
+                        description: Wall seconds of the render phase, loading the treelets included.
+                        format: double
+                        type: number
+                      wireBytes:
+                        description: Bytes of bags sent, as sent.
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      workerMemory:
+                        description: |-
+                          The most memory any worker needs (its scene data while loading and the runtime's
+                          reserve), as a quantity: what `workerResources.memory` should be at least.
+                        type: string
+                      workerMemoryBytes:
+                        description: The same in bytes.
+                        format: int64
+                        minimum: 0.0
+                        type: integer
+                      workers:
+                        description: Workers.
+                        format: int32
+                        minimum: 0.0
+                        type: integer
+                    required:
+                    - allocation
+                    - cpuHours
+                    - loadSeconds
+                    - rayTransfers
+                    - redisBytesPerSecond
+                    - renderSeconds
+                    - wireBytes
+                    - workerMemory
+                    - workerMemoryBytes
+                    - workers
+                    type: object
+                  paths:
+                    description: Paths the render traces (pixels × samples per pixel).
+                    format: int64
+                    minimum: 0.0
+                    type: integer
+                  profileSeconds:
+                    description: Wall seconds of the profiling pass.
+                    format: double
+                    type: number
+                  profiledPaths:
+                    description: Paths the profiling pass traced.
+                    format: int64
+                    minimum: 0.0
+                    type: integer
+                required:
+                - asked
+                - fastestAtSameCost
+                - paths
+                - profileSeconds
+                - profiledPaths
+                type: object
               preparedScene:
                 description: The prepared scene rendered, when `spec.scene` is a `.pbrt` file.
                 nullable: true

@@ -26,7 +26,11 @@
 #  11. a RenderJob on an unprepared scene in S3 (a generated terrain: scene.pbrt with its
 #      PLYs beside it): Preparing while the operator's prepare Job runs, then the render,
 #      its image equal to the local render of the scene file; a second RenderJob on the
-#      same scene reuses the prepared scene (a PreparedSceneReused Event, no Job).
+#      same scene reuses the prepared scene (a PreparedSceneReused Event, no Job);
+#  12. a RenderJob with `spec.plan: true`: Planned after profiling with the forecast in
+#      status.plan (the allocation, worker memory within the pods' limit, time, CPU-hours,
+#      traffic), nothing left running and nothing written; `spec.plan` then unset: the
+#      same job renders, its EXR equal to the single-process render, the plan kept.
 # Also: the peak memory of every pod against its limit (e2e/out/local/memory.md).
 #
 # Usage: bash e2e/local.sh [--keep] [--only 1,3,...]
@@ -532,6 +536,60 @@ if want 11; then
     ! grep -q Preparing "$out/prep-again.watch" || die "renderjob prep-again was Preparing: the scene was prepared again"
     echo "   prep-again reused $prepared (a PreparedSceneReused Event, never Preparing)"
     check_image "$ns" prep-again 320x180 16 "$src/scene.pbrt"
+fi
+
+if want 12; then
+    step "check 12: a RenderJob with spec.plan: true stops after profiling with the plan in its status"
+    apply_job "$ns" plan "$RES" "$SPP" 4 "" "plan: true"
+    wait_job "$ns" plan Planned 300
+    plan=$(jp "$ns" plan '{.status.plan}')
+    echo "   status.plan: $plan"
+    /usr/bin/python3 - "$plan" "$RES" "$SPP" <<'PY' || die "renderjob plan: status.plan is not the forecast of the job"
+import json, sys
+p, res, spp = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+w, h = map(int, res.split("x"))
+a, f = p["asked"], p["fastestAtSameCost"]
+bad = []
+def want(ok, what):
+    if not ok:
+        bad.append(what)
+want(p["paths"] == w * h * spp, f"paths {p['paths']} != {w}x{h}x{spp}")
+want(p["profiledPaths"] == 120 * 75, f"profiledPaths {p['profiledPaths']} != the 120x75 pass")
+want(a["workers"] == 4 and "on 4 workers" in a["allocation"], f"asked: {a['workers']} workers, {a['allocation']}")
+# The pods' limit is 768Mi: the allocation keeps every worker within it.
+want(0 < a["workerMemoryBytes"] <= 768 << 20, f"workerMemoryBytes {a['workerMemoryBytes']}")
+want(a["renderSeconds"] > 0 and a["cpuHours"] > 0, f"renderSeconds {a['renderSeconds']}, cpuHours {a['cpuHours']}")
+# One treelet (every worker holds it): no ray crosses; samples go to Accum.
+want(a["rayTransfers"] == 0, f"rayTransfers {a['rayTransfers']} with one treelet")
+want(a["wireBytes"] > 0 and a["redisBytesPerSecond"] > 0, f"wireBytes {a['wireBytes']}")
+want(f["cpuHours"] <= a["cpuHours"] * (1 + 1e-9) and f["renderSeconds"] <= a["renderSeconds"],
+     f"fastestAtSameCost {f} is not at most asked's cost and time")
+for b in bad:
+    print("   " + b)
+sys.exit(1 if bad else 0)
+PY
+    [ "$(jp "$ns" plan '{.status.conditions[?(@.type=="Ready")].reason}')" = Planned ] ||
+        die "renderjob plan: the Ready condition's reason is not Planned"
+    [ -z "$(jp "$ns" plan '{.status.outputUrl}')" ] || die "renderjob plan: a plan has an outputUrl"
+    events_of "$ns" plan | grep -q '^Planned: planned: 4 workers' ||
+        die "renderjob plan: no Planned Event ($(events_of "$ns" plan | tr '\n' ';'))"
+    echo "   $(events_of "$ns" plan | grep '^Planned: ')"
+    deadline=$((SECONDS + 60))
+    while k get pods,deployments,statefulsets -l rayfarm.dev/job=plan -o name | grep -q .; do
+        [ $SECONDS -lt $deadline ] || die "renderjob plan: still running 60 s after Planned: $(k get pods,deployments,statefulsets -l rayfarm.dev/job=plan -o name | tr '\n' ' ')"
+        sleep 1
+    done
+    ! curl -sf --aws-sigv4 "aws:amz:$AWS_REGION:s3" --user "$AWS_ACCESS_KEY_ID:$AWS_SECRET_ACCESS_KEY" \
+        -H "x-amz-content-sha256: e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855" \
+        "$AWS_ENDPOINT_URL/renders/$ns/plan/plan.exr" -o /dev/null || die "renderjob plan wrote an image"
+    echo "   no pod, Deployment or StatefulSet of the job left; no image written"
+    step "check 12: spec.plan unset: the same RenderJob renders"
+    k patch rj plan --type merge -p '{"spec":{"plan":false}}' >/dev/null
+    wait_job "$ns" plan succeeded 600
+    check_image "$ns" plan
+    [ "$(jp "$ns" plan '{.status.plan.asked.workers}')" = 4 ] || die "renderjob plan: the plan is gone from the status"
+    echo "   planned: $(jp "$ns" plan '{.status.plan.asked.renderSeconds}') s, $(jp "$ns" plan '{.status.plan.asked.wireBytes}') bytes on the wire (render phase);" \
+        "rendered: $(events_of "$ns" plan | sed -n 's/^Rendered: //p' | sed -n 1p) (profiling and render)"
 fi
 
 kill "$sampler" 2>/dev/null; sampler=""

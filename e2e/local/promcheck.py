@@ -819,6 +819,19 @@ def integrate(prometheus, query, start, end, step):
     return step * sum(v for v in points if math.isfinite(v)), len(data["result"])
 
 
+def first_values(prometheus, selector, start, end, step):
+    """Σ over the selector's series of each one's first sample in [start, end]: what a
+    counter created at zero had counted before Prometheus first scraped it, which no
+    rate() over it can show (a worker that starts sending before it is discovered)."""
+    data = api(prometheus, "/api/v1/query_range", {"query": selector, "start": start, "end": end, "step": step})
+    total = 0.0
+    for s in data["result"]:
+        vs = [float(v) for _, v in s["values"] if math.isfinite(float(v))]
+        if vs:
+            total += vs[0]
+    return total
+
+
 def scalar(prometheus, query, at):
     r = instant(prometheus, query, at)
     return sum(float(s["value"][1]) for s in r) if r else None
@@ -857,6 +870,13 @@ def cmd_agree(args):
       batches are long (one treelet: every path stays in the worker) can lose a large
       last step. "last scraped" below the job's own figure shows the latter;
       `increase()` well below "last scraped" the former.
+
+    The first of those is measured: each series' first sample is what its counter held
+    when Prometheus first saw it ("before first scrape"). A panel short of the job's
+    figure by more than the tolerance still agrees when that shortfall is within what
+    was counted before the first scrapes (the profiling pass sends hard from its first
+    second: one run lost 13 % of the bytes sent that way). A panel above the job's
+    figure by more than the tolerance, or short of it by more than was unseen, fails.
 
     Prometheus must hold no older series of the same renderjob label in the range (a
     job of the same name run before, within 75 s of START).
@@ -898,12 +918,16 @@ def cmd_agree(args):
                 span = f"{int(math.ceil(end - args.start))}s"
                 inc = scalar(args.prometheus, f"sum(increase({sel}[{span}]))", end)
                 last = scalar(args.prometheus, f"sum(max_over_time({sel}[{span}]))", end)
+                unseen = first_values(args.prometheus, sel, args.start, end, step)
             except RuntimeError as e:
                 bad.append(f"{title}: {q}: {e}")
                 continue
             mine = own[metric]
             ratio = panel / mine if mine else (math.inf if panel else 1.0)
-            ok = n > 0 and mine > 0 and abs(ratio - 1) <= args.tolerance
+            # Within the tolerance, or short of it by no more than was counted before the
+            # series were first scraped.
+            low = 1 - args.tolerance - (unseen / mine if mine else 0.0)
+            ok = n > 0 and mine > 0 and low <= ratio <= 1 + args.tolerance
             rows.append(
                 [
                     f"{title}: {what}",
@@ -912,11 +936,14 @@ def cmd_agree(args):
                     f"{ratio:.3f}",
                     "-" if inc is None else f"{inc:.0f} ({inc / mine:.3f})" if mine else f"{inc:.0f}",
                     "-" if last is None else f"{last:.0f} ({last / mine:.3f})" if mine else f"{last:.0f}",
+                    f"{unseen:.0f} ({unseen / mine:.3f})" if mine else f"{unseen:.0f}",
                     "ok" if ok else "FAIL",
                 ]
             )
             if not ok:
                 why = "no series" if n == 0 else "the job reported 0" if not mine else f"ratio {ratio:.3f}"
+                if n > 0 and mine > 0 and ratio < 1:
+                    why += f", below {low:.3f}: the tolerance less {unseen:.0f} counted before the first scrapes"
                 bad.append(f"{title}: {what}: panel {panel:.0f} vs the job's {mine:.0f} ({why}): {expr}")
     print(
         f"renderjob {args.renderjob}: panels integrated over [{args.start:.0f}, {end:.0f}] "
@@ -925,7 +952,8 @@ def cmd_agree(args):
     if rows:
         table(
             rows,
-            ["panel", "job's own", "∫ panel dt", "ratio", "increase() (ratio)", "last scraped (ratio)", ""],
+            ["panel", "job's own", "∫ panel dt", "ratio", "increase() (ratio)", "last scraped (ratio)",
+             "before first scrape (ratio)", ""],
         )
     if bad:
         print("\nFAIL:")

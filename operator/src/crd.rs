@@ -83,6 +83,13 @@ pub struct RenderJobSpec {
     /// Scale the job to zero workers (it resumes when unset).
     #[serde(default)]
     pub suspend: bool,
+    /// Plan only: run the profiling pass, then stop (phase `Planned`) with the forecast
+    /// of the render in `status.plan` (the allocation, each worker's memory, the wall
+    /// time and CPU-hours, ray transfers, wire bytes and Redis bandwidth, for `workers`
+    /// and for the count that would be fastest at no more CPU-hours). Nothing is
+    /// rendered or written.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub plan: bool,
 }
 
 /// Width and height in pixels.
@@ -231,7 +238,8 @@ pub struct SecretRef {
 #[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
 #[serde(rename_all = "camelCase")]
 pub struct RenderJobStatus {
-    /// Preparing, Pending, Profiling, Rendering, Succeeded, Failed or Suspended.
+    /// Preparing, Pending, Profiling, Rendering, Succeeded, Planned (`spec.plan`),
+    /// Failed or Suspended.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub phase: Option<String>,
     /// Conditions (Ready, Progressing, Failed).
@@ -258,6 +266,55 @@ pub struct RenderJobStatus {
     /// The prepared scene rendered, when `spec.scene` is a `.pbrt` file.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prepared_scene: Option<String>,
+    /// The forecast of the render, when `spec.plan` is set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan: Option<PlanStatus>,
+}
+
+/// What a render would cost, forecast from its profiling pass before any render runs
+/// (`spec.plan`; the same forecast as `rayfarm plan`, for a cluster with a core for every
+/// worker, its traffic from the model of the profile's hops).
+#[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct PlanStatus {
+    /// Paths the render traces (pixels × samples per pixel).
+    pub paths: u64,
+    /// Paths the profiling pass traced.
+    pub profiled_paths: u64,
+    /// Wall seconds of the profiling pass.
+    pub profile_seconds: f64,
+    /// At `spec.workers`.
+    pub asked: ForecastStatus,
+    /// The fewest seconds among 1 to 4× `spec.workers` at no more CPU-hours than `asked`
+    /// (`asked` itself when no other count is).
+    pub fastest_at_same_cost: ForecastStatus,
+}
+
+/// The forecast of the render on one worker count.
+#[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct ForecastStatus {
+    /// Workers.
+    pub workers: u32,
+    /// The allocation the render would make (`trace[0]×3 … on N workers`).
+    pub allocation: String,
+    /// The most memory any worker needs (its scene data while loading and the runtime's
+    /// reserve), as a quantity: what `workerResources.memory` should be at least.
+    pub worker_memory: String,
+    /// The same in bytes.
+    pub worker_memory_bytes: u64,
+    /// Wall seconds of the render phase, loading the treelets included.
+    pub render_seconds: f64,
+    /// The part of it loading treelets.
+    pub load_seconds: f64,
+    /// CPU-hours the workers are held for (a core each).
+    pub cpu_hours: f64,
+    /// Rays sent from one worker to another.
+    pub ray_transfers: u64,
+    /// Bytes of bags sent, as sent.
+    pub wire_bytes: u64,
+    /// Bytes a second through the Redis shards (each bag written and read once).
+    pub redis_bytes_per_second: u64,
 }
 
 /// A status condition, as Kubernetes conventions define it.

@@ -3,7 +3,8 @@
 //! mode drive the same code through [`Platform`]; the orchestrators run in this process.
 
 use crate::crd::{
-    AllocationStatus, Condition, JobProgress, RenderJob, RenderJobSpec, RenderJobStatus,
+    AllocationStatus, Condition, ForecastStatus, JobProgress, PlanStatus, RenderJob, RenderJobSpec,
+    RenderJobStatus,
 };
 use crate::platform::{
     JobRef, JobRuntime, Orchestrators, OutputFiles, Platform, PlatformError, Pool, WorkerSetup,
@@ -430,7 +431,8 @@ pub(crate) async fn set_phase<P: Platform, O: Orchestrators>(
     st.phase = Some(phase.into());
     st.observed_generation = Some(job.generation);
     let (ready, progressing, failed) = match phase {
-        "Succeeded" => (true, false, false),
+        // A plan is the job's end as a render is.
+        "Succeeded" | "Planned" => (true, false, false),
         "Failed" => (false, false, true),
         "Suspended" => (false, false, false),
         _ => (false, true, false),
@@ -445,7 +447,7 @@ pub(crate) async fn set_phase<P: Platform, O: Orchestrators>(
         job.generation,
     );
     set_condition(st, "Failed", failed, phase, message, job.generation);
-    if phase == "Succeeded" || phase == "Failed" {
+    if phase == "Succeeded" || phase == "Planned" || phase == "Failed" {
         st.completion_time.get_or_insert_with(now);
     }
     write_status(ctx, job, st).await?;
@@ -492,7 +494,18 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
     }
     let mut st = rj.status.clone().unwrap_or_default();
     let phase = st.phase.clone().unwrap_or_default();
-    if phase == "Succeeded" || phase == "Failed" || ctx.has_ended(&job.uid) {
+    // A plan, then the render: `spec.plan` unset on a Planned job renders it (the plan
+    // stays in the status beside the render's progress).
+    let go = phase == "Planned" && !rj.spec.plan && ctx.job(&job.uid).is_none();
+    if go {
+        ctx.forget(&job.uid);
+        st.start_time = None;
+        st.completion_time = None;
+    } else if phase == "Succeeded"
+        || phase == "Planned"
+        || phase == "Failed"
+        || ctx.has_ended(&job.uid)
+    {
         return Ok(Next::AwaitChange);
     }
     if let Err((field, msg)) = validate(rj) {
@@ -511,6 +524,9 @@ pub async fn reconcile<P: Platform, O: Orchestrators>(
     report_departures(ctx, &job, &mut run).await;
     if let Some(err) = pr.error.clone() {
         return failed(&job, ctx, &mut st, &run, &err).await;
+    }
+    if pr.phase == "planned" {
+        return planned(&job, ctx, &mut st, &run).await;
     }
     if pr.phase == "succeeded" {
         if run.allocation.is_none() && run.rt.allocation().is_some() {
@@ -612,7 +628,7 @@ async fn start<P: Platform, O: Orchestrators>(
     } else {
         spec.scene.clone()
     };
-    if st.phase.is_none() || phase == "Suspended" || phase == "Preparing" {
+    if st.phase.is_none() || phase == "Suspended" || phase == "Preparing" || phase == "Planned" {
         st.start_time.get_or_insert_with(now);
         st.allocation = None;
         set_phase(ctx, job, st, "Pending", "creating the ray-queue shards").await?;
@@ -680,6 +696,7 @@ async fn start<P: Platform, O: Orchestrators>(
         adopt: false,
         replicate_root: true,
         durable: true,
+        plan_only: spec.plan,
     };
     let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
     // Continued from a journal, the render phase has its allocation already.
@@ -907,6 +924,79 @@ async fn succeeded<P: Platform, O: Orchestrators>(
     Ok(Next::AwaitChange)
 }
 
+/// A plan-only job profiled: its forecast in the status, nothing left running, Planned.
+async fn planned<P: Platform, O: Orchestrators>(
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    run: &Running,
+) -> Result<Next, ReconcileError> {
+    let Some(plan) = run.rt.forecast() else {
+        return Ok(Next::Requeue(ctx.config.poll));
+    };
+    let status = plan_status(&plan);
+    let a = &status.asked;
+    let f = &status.fastest_at_same_cost;
+    let mut msg = format!(
+        "planned: {} workers ({}), {:.1} s, {:.4} CPU-hours, {} a worker, {} ray transfers, {} bytes on the wire",
+        a.workers,
+        a.allocation,
+        a.render_seconds,
+        a.cpu_hours,
+        a.worker_memory,
+        a.ray_transfers,
+        a.wire_bytes
+    );
+    if f.workers != a.workers {
+        msg += &format!(
+            "; fastest at no more CPU-hours: {} workers, {:.1} s",
+            f.workers, f.render_seconds
+        );
+    }
+    st.plan = Some(status);
+    st.progress = None;
+    ctx.platform.cleanup(job).await?;
+    set_phase(ctx, job, st, "Planned", &msg).await?;
+    ctx.end_job(&job.uid);
+    Ok(Next::AwaitChange)
+}
+
+/// A forecast as the status shows it.
+fn plan_status(p: &rayfarm_render::distributed::forecast::Plan) -> PlanStatus {
+    let one = |f: &rayfarm_render::distributed::forecast::Forecast| {
+        let memory = f.worker_memory_bytes.iter().copied().max().unwrap_or(0);
+        ForecastStatus {
+            workers: f.workers,
+            allocation: f.allocation_summary.clone(),
+            worker_memory: quantity_mi(memory),
+            worker_memory_bytes: memory,
+            render_seconds: round3(f.render_seconds),
+            load_seconds: round3(f.load_seconds),
+            cpu_hours: (f.cpu_hours * 1e6).round() / 1e6,
+            ray_transfers: f.ray_transfers.round() as u64,
+            wire_bytes: f.wire_bytes.round() as u64,
+            redis_bytes_per_second: f.redis_bytes_per_second.round() as u64,
+        }
+    };
+    PlanStatus {
+        paths: p.paths,
+        profiled_paths: p.profile.paths,
+        profile_seconds: round3(p.profile.seconds),
+        asked: one(&p.asked),
+        fastest_at_same_cost: one(&p.fastest_at_same_cost),
+    }
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1e3).round() / 1e3
+}
+
+/// `bytes` as a Kubernetes quantity in whole MiB, rounded up (`412Mi`): a memory limit
+/// of at least it holds the worker.
+pub fn quantity_mi(bytes: u64) -> String {
+    format!("{}Mi", bytes.div_ceil(1 << 20))
+}
+
 /// The note of the `Rendered` event: the job's own totals over its phases (profiling,
 /// then render), as `paths=N seconds=S bytesSent=B bytesReceived=R rays=N
 /// phases=profiling+render`. The first three are what the dashboard's rate panels
@@ -1125,6 +1215,9 @@ impl JobRuntime for Live {
     }
     fn take_result(&self) -> Option<rayfarm_orchestrator::plan::JobResult> {
         self.0.take_result()
+    }
+    fn forecast(&self) -> Option<rayfarm_render::distributed::forecast::Plan> {
+        self.0.forecast()
     }
     fn stop(&self, why: &str) {
         self.0.fail(why.to_string());

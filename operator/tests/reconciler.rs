@@ -12,6 +12,7 @@ use rayfarm_operator::reconcile::{Ctx, FINALIZER, Next, OperatorConfig, reconcil
 use rayfarm_orchestrator::grpc::Departure;
 use rayfarm_orchestrator::plan::{JobPlan, JobResult, PhaseResult, Progress};
 use rayfarm_render::distributed::allocate::Allocation;
+use rayfarm_render::distributed::forecast::{Forecast, Plan, ProfileFigures, Runtime};
 use rayfarm_render::distributed::job::RunStats;
 use rayfarm_render::distributed::scheduler::BagScheduler;
 use rayfarm_render::distributed::service::Service;
@@ -166,6 +167,7 @@ struct Script {
     progress: Mutex<Option<Progress>>,
     allocation: Mutex<Option<Allocation>>,
     result: Mutex<Option<JobResult>>,
+    forecast: Mutex<Option<Plan>>,
     plans: Mutex<Vec<JobPlan>>,
     stopped: Mutex<Vec<String>>,
     /// The workers gone so far.
@@ -190,6 +192,9 @@ impl JobRuntime for Fake {
     }
     fn take_result(&self) -> Option<JobResult> {
         self.0.result.lock().unwrap().take()
+    }
+    fn forecast(&self) -> Option<Plan> {
+        self.0.forecast.lock().unwrap().clone()
     }
     fn stop(&self, why: &str) {
         self.0.stopped.lock().unwrap().push(why.into());
@@ -369,7 +374,12 @@ const JOBS: &str = "/apis/batch/v1/namespaces/renders/jobs";
 /// First reconcile: shards, orchestrator Service, the worker Deployment with the whole
 /// budget (`workers: 4`) and no service of its own, status Profiling.
 async fn start(e: &Env) -> RenderJob {
-    let rj = job(e, json!({}));
+    start_with(e, json!({})).await
+}
+
+/// [`start`] for a job with more of a spec.
+async fn start_with(e: &Env, spec: Value) -> RenderJob {
+    let rj = job(e, spec);
     let next = reconcile(&rj, &e.ctx).await.unwrap();
     assert_eq!(next, Next::Requeue(OperatorConfig::default().poll));
     let log = take_log(e);
@@ -631,6 +641,144 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     let rj = with_status(&e, rj);
     assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
     assert!(take_log(&e).is_empty());
+}
+
+/// A forecast on `workers` workers (the allocation's summary names them).
+fn forecast(workers: u32, seconds: f64, cpu_hours: f64) -> Forecast {
+    Forecast {
+        workers,
+        allocation: allocation(),
+        allocation_summary: format!("trace[0]×3 accum×1 on {workers} workers"),
+        worker_memory_bytes: vec![300 << 20, (412 << 20) + 1, 200 << 20],
+        load_seconds: 1.5,
+        render_seconds: seconds,
+        cpu_hours,
+        ray_transfers: 12_345.4,
+        wire_bytes: 6_789_012.6,
+        ray_wire_bytes: 5_000_000.0,
+        redis_bytes_per_second: 123_456.7,
+        traffic_from_trial: false,
+    }
+}
+
+#[tokio::test]
+async fn a_plan_job_stops_after_profiling_with_the_plan_in_its_status_and_renders_once_unset() {
+    let e = env();
+    let rj = start_with(&e, json!({"plan": true})).await;
+    assert!(e.script.plans.lock().unwrap()[0].plan_only);
+    *e.script.forecast.lock().unwrap() = Some(Plan {
+        runtime: Runtime::Cluster,
+        paths: 256,
+        depth: 2,
+        depth_factor: 1.0,
+        profile: ProfileFigures {
+            paths: 64,
+            depth: 2,
+            segments_per_path: 1.5,
+            ray_compression: 0.5,
+            other_compression: 0.5,
+            load_seconds_per_byte: 1e-9,
+            seconds: 0.4567,
+        },
+        asked: forecast(4, 10.0, 0.0111),
+        fastest_at_same_cost: forecast(6, 7.25, 0.0110),
+    });
+    *e.script.progress.lock().unwrap() = Some(progress("planned", 1));
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    // Nothing is left running, nothing is written to the output.
+    assert_eq!(
+        calls(&log),
+        vec![
+            format!("GET {NS}/pods"),
+            format!("DELETE {APPS}/deployments"),
+            format!("DELETE {APPS}/statefulsets"),
+            format!("DELETE {NETPOL}"),
+            format!("DELETE {JOBS}"),
+            format!("DELETE {NS}/services/gallery-redis"),
+            format!("DELETE {NS}/services/gallery-orchestrator"),
+            format!("PATCH {RJ}/status"),
+            format!("POST {EVENTS}"),
+        ]
+    );
+    assert!(std::fs::read_dir(&e.out).unwrap().next().is_none());
+    let st = &log[7].body["status"];
+    assert_eq!(st["phase"], "Planned");
+    assert!(
+        st.get("outputUrl").is_none() && st.get("progress").is_none(),
+        "{st}"
+    );
+    assert!(st["completionTime"].is_string());
+    let plan = &st["plan"];
+    assert_eq!(plan["paths"], 256);
+    assert_eq!(plan["profiledPaths"], 64);
+    assert_eq!(plan["profileSeconds"], 0.457);
+    let asked = &plan["asked"];
+    assert_eq!(asked["workers"], 4);
+    assert_eq!(asked["allocation"], "trace[0]×3 accum×1 on 4 workers");
+    // The most any worker needs, rounded up to whole MiB.
+    assert_eq!(asked["workerMemory"], "413Mi");
+    assert_eq!(asked["workerMemoryBytes"], (412u64 << 20) + 1);
+    assert_eq!(asked["renderSeconds"], 10.0);
+    assert_eq!(asked["loadSeconds"], 1.5);
+    assert_eq!(asked["cpuHours"], 0.0111);
+    assert_eq!(asked["rayTransfers"], 12_345);
+    assert_eq!(asked["wireBytes"], 6_789_013);
+    assert_eq!(asked["redisBytesPerSecond"], 123_457);
+    assert_eq!(plan["fastestAtSameCost"]["workers"], 6);
+    let cond = |t: &str| {
+        st["conditions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["type"] == t)
+            .cloned()
+            .unwrap()
+    };
+    assert_eq!(cond("Ready")["status"], "True");
+    assert_eq!(cond("Ready")["reason"], "Planned");
+    assert_eq!(cond("Progressing")["status"], "False");
+    assert_eq!(cond("Failed")["status"], "False");
+    let ev = &log[8].body;
+    assert_eq!(ev["reason"], "Planned");
+    let note = ev["note"].as_str().unwrap();
+    assert!(
+        note.starts_with("planned: 4 workers (trace[0]×3 accum×1 on 4 workers), 10.0 s"),
+        "{note}"
+    );
+    assert!(
+        note.contains("fastest at no more CPU-hours: 6 workers, 7.2 s"),
+        "{note}"
+    );
+    // Left alone while the spec still asks for a plan.
+    let mut rj = with_status(&e, rj);
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    assert!(take_log(&e).is_empty());
+    // `spec.plan` unset: the render starts, the plan stays beside it.
+    rj.spec.plan = false;
+    rj.metadata.generation = Some(4);
+    *e.script.progress.lock().unwrap() = None;
+    *e.script.forecast.lock().unwrap() = None;
+    assert!(matches!(
+        reconcile(&rj, &e.ctx).await.unwrap(),
+        Next::Requeue(_)
+    ));
+    let plans = e.script.plans.lock().unwrap().clone();
+    assert_eq!(plans.len(), 2, "a second orchestrator, for the render");
+    assert!(!plans[1].plan_only);
+    // The last status applied (server-side apply: a field left out is removed).
+    let log = take_log(&e);
+    let last = log
+        .iter()
+        .rev()
+        .find(|r| r.path == format!("{RJ}/status"))
+        .expect("a status");
+    let st = &last.body["status"];
+    assert_eq!(st["phase"], "Profiling");
+    assert_eq!(st["observedGeneration"], 4);
+    assert_eq!(st["plan"]["asked"]["workers"], 4, "{st}");
+    assert!(st.get("completionTime").is_none(), "{st}");
+    assert!(st["startTime"].is_string());
 }
 
 #[tokio::test]

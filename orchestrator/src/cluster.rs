@@ -422,6 +422,7 @@ impl Cluster {
             adopt: true,
             replicate_root: true,
             durable: false,
+            plan_only: false,
         };
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let (handle, shards) = rt.block_on(async {

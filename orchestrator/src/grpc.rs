@@ -197,6 +197,10 @@ pub enum OrchestratorError {
         #[source]
         source: std::io::Error,
     },
+    /// The job was a plan ([`crate::plan::JobPlan::plan_only`]): it ended after
+    /// profiling with a forecast ([`Handle::forecast`]) and no image.
+    #[error("the job was a plan: it ended after profiling with a forecast, and rendered nothing")]
+    Planned,
     /// The job failed; the message says why (a worker's error, a stall, a lost shard).
     #[error("{0}")]
     JobFailed(String),
@@ -457,6 +461,11 @@ impl Handle {
         self.state.lock().ok().and_then(|s| s.allocation())
     }
 
+    /// A plan-only job's forecast, once its profiling pass ended (phase `planned`).
+    pub fn forecast(&self) -> Option<rayfarm_render::distributed::forecast::Plan> {
+        self.state.lock().ok().and_then(|s| s.forecast())
+    }
+
     /// The `/metrics` addresses of the registered workers.
     pub fn worker_metrics(&self) -> Vec<String> {
         self.state
@@ -500,6 +509,9 @@ impl Handle {
         loop {
             let p = self.progress();
             tick(&p);
+            if p.phase == "planned" {
+                return Err(OrchestratorError::Planned);
+            }
             if p.phase == "succeeded" {
                 let mut s = self.state.lock().map_err(|_| OrchestratorError::Poisoned)?;
                 return s.take_result().ok_or(OrchestratorError::ResultTaken);

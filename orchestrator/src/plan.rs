@@ -54,6 +54,9 @@ pub struct JobPlan {
     /// orchestrator started again on the same shards continues it (the operator's jobs;
     /// a `--processes` render's shards end with it).
     pub durable: bool,
+    /// Stop after the profiling pass with a forecast of the render instead of rendering
+    /// (a RenderJob's `spec.plan`): [`crate::job::State::forecast`].
+    pub plan_only: bool,
 }
 
 /// What one phase (profiling or final) produced.
@@ -96,7 +99,8 @@ pub struct Departure {
 /// Where a job stands.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Progress {
-    /// `waiting`, `profiling`, `rendering`, `succeeded` or `failed`.
+    /// `waiting`, `profiling`, `rendering`, `succeeded`, `planned` (a plan-only job's
+    /// profiling done, its forecast made) or `failed`.
     pub phase: String,
     /// Paths completed in the current phase.
     pub paths_done: u64,

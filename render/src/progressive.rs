@@ -305,6 +305,114 @@ pub fn next_chunk(
     Some(chunk)
 }
 
+/// A render made in passes and chunks ([`run_passes`] drives it): the single process's
+/// tiles, or a distributed render's jobs of samples.
+pub trait Passes {
+    /// Why rendering a chunk failed.
+    type Error;
+    /// Render samples `from..to` of every pixel (the next chunk); `false`: cancelled.
+    fn chunk(&mut self, from: u32, to: u32) -> Result<bool, Self::Error>;
+    /// The estimated relative RMS error with `spp` samples a pixel, after a pass.
+    fn error(&self, spp: u32) -> Option<f64>;
+}
+
+/// Where a pass schedule stopped.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Schedule {
+    /// Samples every pixel got.
+    pub spp: u32,
+    /// Why it stopped.
+    pub stopped: Stopped,
+    /// The last pass's error estimate.
+    pub error: Option<f64>,
+    /// Noise passes run.
+    pub passes: u32,
+}
+
+/// Render `r` in passes ([`next_pass`]) of chunks ([`next_chunk`]) until `spp_total`
+/// samples a pixel are taken or `budget` says stop, its time limit counted from `start`:
+/// the schedule shared by the single process and `render --workers N`, so that the same
+/// budget stops both at the same samples.
+pub fn run_passes<P: Passes>(
+    r: &mut P,
+    spp_total: u32,
+    budget: &Budget,
+    chunk_seconds: f64,
+    start: Instant,
+) -> Result<Schedule, P::Error> {
+    let (mut done, mut passes, mut error) = (0u32, 0u32, None);
+    // Seconds a sample per pixel takes, from the chunks so far.
+    let mut per_spp: Option<f64> = None;
+    let stopped = 'render: loop {
+        if done >= spp_total {
+            break Stopped::Samples;
+        }
+        let pass_end = done + next_pass(done, error, budget.noise, spp_total);
+        while done < pass_end {
+            let elapsed = start.elapsed().as_secs_f64();
+            let Some(chunk) = next_chunk(per_spp, chunk_seconds, budget.time_limit, elapsed) else {
+                break 'render Stopped::TimeLimit;
+            };
+            let to = done.saturating_add(chunk).min(pass_end);
+            let t0 = Instant::now();
+            let went_on = r.chunk(done, to)?;
+            per_spp = Some(t0.elapsed().as_secs_f64() / (to - done) as f64);
+            done = to;
+            if !went_on {
+                break 'render Stopped::Cancelled;
+            }
+        }
+        passes += 1;
+        error = r.error(done);
+        if let (Some(e), Some(t)) = (error, budget.noise)
+            && e <= t
+        {
+            break Stopped::Noise;
+        }
+    };
+    Ok(Schedule {
+        spp: done,
+        stopped,
+        error,
+        passes,
+    })
+}
+
+/// The single process's film in passes: its tiles, rendered on the current rayon pool.
+struct TilePasses<'a, 'f> {
+    scene: &'a Scene,
+    tiles: Vec<Tile>,
+    progress: &'a Progress,
+    start: Instant,
+    on_chunk: &'a mut (dyn FnMut(&Film) + Send + 'f),
+}
+
+impl Passes for TilePasses<'_, '_> {
+    type Error = std::convert::Infallible;
+
+    fn chunk(&mut self, from: u32, to: u32) -> Result<bool, Self::Error> {
+        let (scene, progress) = (self.scene, self.progress);
+        self.tiles
+            .par_iter_mut()
+            .for_each(|t| render_chunk(scene, t, from, to, progress));
+        if progress.cancel.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        (self.on_chunk)(&Film {
+            tiles: &self.tiles,
+            size: scene.film.bounds.size(),
+            imaging_ratio: scene.film.imaging_ratio,
+            spp: to,
+            seconds: self.start.elapsed().as_secs_f64(),
+        });
+        Ok(true)
+    }
+
+    fn error(&self, spp: u32) -> Option<f64> {
+        estimate_error(&self.tiles, spp, self.scene.film.imaging_ratio)
+    }
+}
+
 /// Render `scene` on `threads` threads (0: all cores) in passes until its samples are
 /// taken or `budget` says stop. `on_chunk` sees the film after every chunk of about
 /// `chunk_seconds` (a preview writer resolves it there); it does not change the image.
@@ -356,49 +464,17 @@ fn run(
             });
         }
     }
-    let mut done = 0u32;
-    let mut passes = 0u32;
-    let mut error = None;
-    // Seconds a sample per pixel takes, from the chunks so far.
-    let mut per_spp: Option<f64> = None;
-    let stopped = 'render: loop {
-        if done >= spp_total {
-            break Stopped::Samples;
-        }
-        let pass_end = done + next_pass(done, error, budget.noise, spp_total);
-        while done < pass_end {
-            let elapsed = start.elapsed().as_secs_f64();
-            let Some(chunk) = next_chunk(per_spp, chunk_seconds, budget.time_limit, elapsed) else {
-                break 'render Stopped::TimeLimit;
-            };
-            let to = (done + chunk).min(pass_end);
-            let t0 = Instant::now();
-            tiles
-                .par_iter_mut()
-                .for_each(|t| render_chunk(scene, t, done, to, progress));
-            per_spp = Some(t0.elapsed().as_secs_f64() / (to - done) as f64);
-            done = to;
-            if progress.cancel.load(Ordering::Relaxed) {
-                break 'render Stopped::Cancelled;
-            }
-            on_chunk(&Film {
-                tiles: &tiles,
-                size,
-                imaging_ratio: ratio,
-                spp: done,
-                seconds: start.elapsed().as_secs_f64(),
-            });
-        }
-        passes += 1;
-        error = estimate_error(&tiles, done, ratio);
-        if let (Some(e), Some(t)) = (error, budget.noise)
-            && e <= t
-        {
-            break Stopped::Noise;
-        }
+    let mut r = TilePasses {
+        scene,
+        tiles,
+        progress,
+        start,
+        on_chunk,
     };
-    if budget.noise.is_some() && error.is_none() {
-        error = estimate_error(&tiles, done, ratio);
+    let Ok(mut sched) = run_passes(&mut r, spp_total, budget, chunk_seconds, start);
+    let tiles = r.tiles;
+    if budget.noise.is_some() && sched.error.is_none() {
+        sched.error = estimate_error(&tiles, sched.spp, ratio);
     }
     let mut stats = RenderStats::default();
     for t in &tiles {
@@ -411,16 +487,98 @@ fn run(
     Outcome {
         image: assemble(&tiles, size, ratio),
         stats,
-        spp: done,
-        stopped,
-        error,
-        passes,
+        spp: sched.spp,
+        stopped: sched.stopped,
+        error: sched.error,
+        passes: sched.passes,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A render whose error after `n` samples is `1/sqrt(n)`, recording its chunks.
+    struct Fake {
+        chunks: Vec<(u32, u32)>,
+        cancel_at: Option<u32>,
+    }
+
+    impl Passes for Fake {
+        type Error = String;
+        fn chunk(&mut self, from: u32, to: u32) -> Result<bool, String> {
+            self.chunks.push((from, to));
+            Ok(self.cancel_at.is_none_or(|c| to < c))
+        }
+        fn error(&self, spp: u32) -> Option<f64> {
+            (spp >= 2).then(|| 1.0 / (spp as f64).sqrt())
+        }
+    }
+
+    fn fake(cancel_at: Option<u32>) -> Fake {
+        Fake {
+            chunks: Vec::new(),
+            cancel_at,
+        }
+    }
+
+    /// Chunks follow one another from sample 0 to `spp` without gap or overlap.
+    fn contiguous(chunks: &[(u32, u32)], spp: u32) {
+        let mut at = 0;
+        for &(a, b) in chunks {
+            assert_eq!(a, at, "{chunks:?}");
+            assert!(b > a, "{chunks:?}");
+            at = b;
+        }
+        assert_eq!(at, spp, "{chunks:?}");
+    }
+
+    #[test]
+    fn the_pass_schedule_stops_on_samples_noise_time_or_cancel() {
+        let t0 = Instant::now();
+        // No budget: every sample, one pass.
+        let mut r = fake(None);
+        let s = run_passes(&mut r, 64, &Budget::default(), 10.0, t0).unwrap();
+        assert_eq!((s.spp, s.stopped, s.passes), (64, Stopped::Samples, 1));
+        contiguous(&r.chunks, 64);
+        // A noise target of 0.1 needs 100 samples: the passes stop at the first
+        // estimate at or below it, having at most doubled the samples each pass.
+        let mut r = fake(None);
+        let noise = Budget {
+            noise: Some(0.1),
+            ..Budget::default()
+        };
+        let s = run_passes(&mut r, 1024, &noise, 10.0, t0).unwrap();
+        assert_eq!(s.stopped, Stopped::Noise);
+        assert!((100..=200).contains(&s.spp), "{s:?}");
+        assert!(s.error.is_some_and(|e| e <= 0.1), "{s:?}");
+        contiguous(&r.chunks, s.spp);
+        // The same target is never reached within 50 samples: all of them.
+        let mut r = fake(None);
+        let s = run_passes(&mut r, 50, &noise, 10.0, t0).unwrap();
+        assert_eq!((s.spp, s.stopped), (50, Stopped::Samples));
+        // A time limit already spent: the first sample is still taken (the first chunk
+        // is one sample while its time is unknown), then nothing more fits.
+        let mut r = fake(None);
+        let spent = Budget {
+            time_limit: Some(Duration::ZERO),
+            ..Budget::default()
+        };
+        let s = run_passes(&mut r, 64, &spent, 10.0, t0).unwrap();
+        assert_eq!(
+            (s.spp, s.stopped),
+            (1, Stopped::TimeLimit),
+            "{:?}",
+            r.chunks
+        );
+        // Cancelled in a chunk: it stops after that chunk.
+        let mut r = fake(Some(3));
+        let s = run_passes(&mut r, 64, &noise, 10.0, t0).unwrap();
+        assert_eq!(s.stopped, Stopped::Cancelled);
+        assert_eq!(s.spp, r.chunks.last().unwrap().1);
+        assert!(s.spp >= 3);
+        contiguous(&r.chunks, s.spp);
+    }
 
     #[test]
     fn noise_passes_grow_with_the_estimate_and_stay_within_the_samples() {

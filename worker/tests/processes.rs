@@ -77,6 +77,7 @@ fn a_shut_down_orchestrator_releases_its_port_for_the_next_job() {
         adopt: true,
         replicate_root: true,
         durable: false,
+        plan_only: false,
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
     let any: SocketAddr = "127.0.0.1:0".parse().unwrap();

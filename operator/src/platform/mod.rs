@@ -241,6 +241,8 @@ pub trait JobRuntime: Send + Sync {
     fn allocation(&self) -> Option<Allocation>;
     /// The result, once (after success).
     fn take_result(&self) -> Option<JobResult>;
+    /// A plan-only job's forecast, once its profiling pass ended (phase `planned`).
+    fn forecast(&self) -> Option<rayfarm_render::distributed::forecast::Plan>;
     /// Stop the job (deletion, suspension).
     fn stop(&self, why: &str);
     /// The workers gone from the job (declared dead, or left), after the first `seen`.

@@ -18,8 +18,10 @@ use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Progress};
 pub use film::FilmRef;
 use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, FilmPart, Job, Stop, assignment};
 use rayfarm_render::distributed::allocate::{
-    Allocation, Fit, ServiceLoad, Sharing, allocate_with_everywhere, allocate_within, keep_resident,
+    AllocError, Allocation, Fit, ServiceLoad, Sharing, allocate_with_everywhere, allocate_within,
+    keep_resident,
 };
+use rayfarm_render::distributed::forecast::Plan;
 use rayfarm_render::distributed::job::{
     RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides, services_of,
 };
@@ -131,6 +133,8 @@ pub struct State {
     allocation: Option<Allocation>,
     profile: Option<(PhaseResult, Vec<ServiceLoad>)>,
     result: Option<JobResult>,
+    /// A plan-only job's forecast of the render, once profiling made it.
+    forecast: Option<Plan>,
     /// The render phase is over and its films are being assembled.
     finishing: Option<Finishing>,
     /// What happened.
@@ -172,6 +176,7 @@ impl State {
             allocation: None,
             profile: None,
             result: None,
+            forecast: None,
             finishing: None,
             events: Vec::new(),
             departures: Vec::new(),
@@ -221,6 +226,12 @@ impl State {
         }
     }
 
+    /// A plan-only job's forecast ([`JobPlan::plan_only`]), once its profiling pass
+    /// ended: the job is then over (`planned`), nothing rendered.
+    pub fn forecast(&self) -> Option<Plan> {
+        self.forecast.clone()
+    }
+
     /// Take the result once the job succeeded.
     pub fn take_result(&mut self) -> Option<JobResult> {
         self.result.take()
@@ -250,6 +261,7 @@ impl State {
                 ("rendering", f.paths, f.paths)
             }
             (Stage::Running, None) => ("rendering", 0, 0),
+            (Stage::Succeeded, _) if self.forecast.is_some() => ("planned", 1, 1),
             (Stage::Succeeded, _) => ("succeeded", 1, 1),
             (Stage::Failed(_), _) => ("failed", 0, 0),
         };

@@ -2,6 +2,18 @@
 //! handing queued bags to workers, the watchdog's checks, and the end of a phase.
 
 use super::*;
+use rayfarm_render::distributed::DistError;
+use rayfarm_render::distributed::forecast::{Forecaster, ProfileRun, Runtime};
+
+/// A pod started for its service hosts that one; workers given their services by the
+/// orchestrator may host several, heavy services replicated.
+fn sharing(fixed: bool) -> Sharing {
+    if fixed {
+        Sharing::OnePerWorker
+    } else {
+        Sharing::Balanced
+    }
+}
 
 impl State {
     pub(super) fn start_phase(&mut self, kind: Kind) {
@@ -9,7 +21,6 @@ impl State {
         if let (Kind::Profile, Some(pass)) = (kind, &self.plan.profile) {
             apply_overrides(&mut manifest, &profile_overrides(&self.plan.manifest, pass));
         }
-        let services = services_of(&self.plan.manifest);
         let live: Vec<u32> = self
             .conns
             .iter()
@@ -19,31 +30,26 @@ impl State {
         let fixed = live
             .iter()
             .any(|id| self.conns.get(id).is_some_and(|c| !c.fixed.is_empty()));
-        // With fixed services the allocation sizes the Deployments (the whole budget);
-        // otherwise it assigns services to the live workers.
-        let n = if fixed {
-            self.plan.workers.max(services.len() as u32)
-        } else {
-            live.len() as u32
+        let n = self.workers_to_allocate(fixed, live.len() as u32);
+        let loads = match (kind, &self.profile) {
+            (Kind::Render, Some((_, loads))) => loads.clone(),
+            _ => Vec::new(),
         };
-        // A pod started for its service hosts that one; workers given their services
-        // here may host several, heavy services replicated.
-        let sharing = if fixed {
-            Sharing::OnePerWorker
-        } else {
-            Sharing::Balanced
+        // A render phase continued from its journal keeps its allocation (its bags are
+        // on the shards for those services).
+        let resume = match kind {
+            Kind::Render => self.resume.take(),
+            Kind::Profile => None,
         };
-        // Workers whose budgets cannot hold the treelets page them (load each when rays
-        // need it); the allocation then packs by what paging needs.
-        let paging = match self.plan.worker_memory {
-            Some(b) => {
-                let cost = &self.plan.cost;
-                match needs_paging(&self.plan.manifest, &services, n, cost, b, sharing) {
-                    Ok(p) => p,
-                    Err(e) => return self.fail(format!("allocation: {e}")),
-                }
-            }
-            None => false,
+        let alloc = match &resume {
+            Some(r) => self
+                .paging(n, fixed)
+                .map(|paging| (allocation_of(r.workers()), paging)),
+            None => self.allocate(n, fixed, &loads),
+        };
+        let (alloc, paging) = match alloc {
+            Ok(a) => a,
+            Err(e) => return self.fail(format!("allocation: {e}")),
         };
         if paging {
             self.event(format!(
@@ -57,35 +63,6 @@ impl State {
             ));
         }
         let m = &self.plan.manifest;
-        let bytes = |ss: &[Service]| fit_bytes(m, ss, paging);
-        let fit = self.plan.worker_memory.map(|b| Fit {
-            bytes: &bytes,
-            budget: data_budget(b),
-        });
-        let loads = match (kind, &self.profile) {
-            (Kind::Render, Some((_, loads))) => loads.as_slice(),
-            _ => &[],
-        };
-        // Workers given their services here also hold the root treelet where the budget
-        // allows, so that rays start where they are made.
-        let root = Service::Trace(self.plan.manifest.root_treelet);
-        // A render phase continued from its journal keeps its allocation (its bags are
-        // on the shards for those services).
-        let resume = match kind {
-            Kind::Render => self.resume.take(),
-            Kind::Profile => None,
-        };
-        let alloc = if let Some(r) = &resume {
-            Ok(allocation_of(r.workers()))
-        } else if fixed || !self.plan.replicate_root {
-            allocate_within(loads, &services, n, &self.plan.cost, fit.as_ref(), sharing)
-        } else {
-            allocate_with_everywhere(loads, &services, n, &self.plan.cost, fit.as_ref(), root)
-        };
-        let alloc = match alloc {
-            Ok(a) => a,
-            Err(e) => return self.fail(format!("allocation: {e}")),
-        };
         let cams = camera_bags(&manifest);
         let (bags, paths) = match &resume {
             None => (cams.iter().map(BagMeta::from).collect::<Vec<_>>(), (0, 0)),
@@ -197,6 +174,92 @@ impl State {
             self.snapshot();
         }
         self.pump();
+    }
+
+    /// Workers the allocation is made for: with fixed services (pods started for one)
+    /// it sizes the Deployments, the whole budget; otherwise it assigns services to the
+    /// `live` workers.
+    fn workers_to_allocate(&self, fixed: bool, live: u32) -> u32 {
+        if fixed {
+            self.plan
+                .workers
+                .max(services_of(&self.plan.manifest).len() as u32)
+        } else {
+            live
+        }
+    }
+
+    /// Whether `n` workers page their treelets (load each when rays need it): their
+    /// budgets cannot hold them all.
+    fn paging(&self, n: u32, fixed: bool) -> Result<bool, AllocError> {
+        match self.plan.worker_memory {
+            Some(b) => needs_paging(
+                &self.plan.manifest,
+                &services_of(&self.plan.manifest),
+                n,
+                &self.plan.cost,
+                b,
+                sharing(fixed),
+            ),
+            None => Ok(false),
+        }
+    }
+
+    /// The allocation of `n` workers from the profiled `loads` (empty: an even split),
+    /// within the workers' budgets, and whether they page: what the render phase runs,
+    /// and what a plan forecasts for each worker count.
+    pub(super) fn allocate(
+        &self,
+        n: u32,
+        fixed: bool,
+        loads: &[ServiceLoad],
+    ) -> Result<(Allocation, bool), AllocError> {
+        let m = &self.plan.manifest;
+        let services = services_of(m);
+        let paging = self.paging(n, fixed)?;
+        let bytes = |ss: &[Service]| fit_bytes(m, ss, paging);
+        let fit = self.plan.worker_memory.map(|b| Fit {
+            bytes: &bytes,
+            budget: data_budget(b),
+        });
+        let cost = &self.plan.cost;
+        // Workers given their services here also hold the root treelet where the budget
+        // allows, so that rays start where they are made.
+        let alloc = if fixed || !self.plan.replicate_root {
+            allocate_within(loads, &services, n, cost, fit.as_ref(), sharing(fixed))?
+        } else {
+            let root = Service::Trace(m.root_treelet);
+            allocate_with_everywhere(loads, &services, n, cost, fit.as_ref(), root)?
+        };
+        Ok((alloc, paging))
+    }
+
+    /// The plan of a plan-only job from its profiling pass: the render as the render
+    /// phase would allocate it, on a cluster (a core for every worker), at the job's
+    /// workers and at the count that would be fastest for no more CPU-hours. The traffic
+    /// is the model's (`rayfarm plan` also measures it on a trial of the allocation).
+    fn plan_of(&self, run: &RunStats, loads: &[ServiceLoad]) -> Result<Plan, DistError> {
+        let m = &self.plan.manifest;
+        let depth = self
+            .plan
+            .profile
+            .as_ref()
+            .and_then(|p| profile_overrides(m, p).max_depth)
+            .unwrap_or(m.settings.max_depth);
+        // Pods started for one service each size the Deployments; otherwise the job's
+        // workers are given their services.
+        let fixed = self.conns.values().any(|c| !c.fixed.is_empty());
+        let n = self.workers_to_allocate(fixed, self.plan.workers);
+        let profile = ProfileRun {
+            run,
+            loads,
+            depth,
+            // Each profiling worker ran on a core of its own.
+            cores: run.workers.len().max(1) as u32,
+        };
+        let paging = self.paging(n, fixed)?;
+        let fc = Forecaster::new(m, &profile, Runtime::Cluster, paging);
+        fc.plan(n, &|k| Ok(self.allocate(k, fixed, loads)?.0))
     }
 
     /// Journal the render phase's whole state (it replaces the journal): at its start,
@@ -341,8 +404,30 @@ impl State {
                 // Its films are not read: profiling measures loads, its image is not output.
                 let loads = loads_of(&result.run);
                 self.event(format!("profiling done in {seconds:.2}s"));
+                let forecast = self
+                    .plan
+                    .plan_only
+                    .then(|| self.plan_of(&result.run, &loads));
                 self.profile = Some((result, loads));
-                self.start_phase(Kind::Render);
+                match forecast {
+                    None => self.start_phase(Kind::Render),
+                    Some(Ok(plan)) => {
+                        let a = &plan.asked;
+                        self.event(format!(
+                            "planned: {} workers ({}), {:.1} s, {:.4} CPU-hours, {:.0} ray transfers, {:.0} bytes on the wire",
+                            a.workers,
+                            a.allocation_summary,
+                            a.render_seconds,
+                            a.cpu_hours,
+                            a.ray_transfers,
+                            a.wire_bytes
+                        ));
+                        self.forecast = Some(plan);
+                        self.stage = Stage::Succeeded;
+                        self.stop_all("the job was a plan: nothing is rendered");
+                    }
+                    Some(Err(e)) => self.fail(format!("forecasting the render: {e}")),
+                }
             }
             Kind::Render => {
                 let size = p.manifest.film.bounds.size();

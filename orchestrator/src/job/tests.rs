@@ -101,6 +101,7 @@ fn plan(treelets: usize, workers: u32) -> JobPlan {
         adopt: true,
         replicate_root: false,
         durable: false,
+        plan_only: false,
     }
 }
 
@@ -782,6 +783,79 @@ fn with_the_root_replicated_every_worker_holds_it_and_the_job_completes() {
     assert_film(&r);
     assert_eq!(r.render.deaths, 0);
     assert_eq!(r.render.run.film_samples, PATHS);
+}
+
+#[test]
+fn a_plan_only_job_ends_after_profiling_with_its_forecast_and_renders_nothing() {
+    let mut p = plan(3, 2);
+    p.profile = Some(ProfilePass::new(24, 2));
+    p.replicate_root = true;
+    p.plan_only = true;
+    let mut sim = Sim::new(p);
+    let ids = [sim.join(), sim.join()];
+    assert_eq!(sim.phase(), "profiling");
+    let profile_job = sim.s.job_id();
+    sim.run();
+    assert_eq!(sim.s.stage, Stage::Succeeded, "{:#?}", sim.s.events);
+    assert_eq!(sim.phase(), "planned");
+    assert!(
+        sim.s.allocation().is_none(),
+        "no render phase was allocated"
+    );
+    assert!(sim.s.take_result().is_none(), "no image");
+    let plan = sim.s.forecast().expect("the forecast");
+    assert_eq!(plan.paths, PATHS);
+    assert_eq!(plan.depth, 3, "the scene's depth");
+    assert_eq!(plan.profile.depth, 2, "the profiling pass's");
+    assert_eq!(plan.profile.paths, 24 * 14);
+    let a = &plan.asked;
+    assert_eq!(a.workers, 2);
+    assert_eq!(a.allocation.workers.len(), 2, "{}", a.allocation_summary);
+    for s in [
+        Service::Trace(0),
+        Service::Trace(1),
+        Service::Trace(2),
+        Service::Accum,
+    ] {
+        assert!(
+            !a.allocation.hosts(s).is_empty(),
+            "{s} in {}",
+            a.allocation_summary
+        );
+    }
+    // The simulated workers measured 1 ms a trace bag: the render is scaled from it.
+    assert!(a.render_seconds > 0.0 && a.cpu_hours > 0.0, "{a:?}");
+    assert!(!a.traffic_from_trial, "the cluster's plan is the model's");
+    assert_eq!(a.worker_memory_bytes.len(), 2);
+    let f = &plan.fastest_at_same_cost;
+    assert!(f.cpu_hours <= a.cpu_hours * (1.0 + 1e-9), "{f:?}");
+    assert!(f.render_seconds <= a.render_seconds, "{f:?}");
+    // Every worker took part in profiling only, committed it, and was stopped.
+    for id in ids {
+        let log = &sim.w(id).log;
+        let phases: Vec<&str> = log
+            .iter()
+            .filter_map(|m| match m {
+                Msg::Reconfigure { phase, .. } => Some(phase.as_str()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(phases, vec!["profile"], "worker {id}");
+        assert!(log.contains(&Msg::Commit(profile_job)), "worker {id}");
+        assert_eq!(
+            log.last(),
+            Some(&Msg::Stop("the job was a plan: nothing is rendered".into())),
+            "worker {id}"
+        );
+    }
+    assert!(
+        sim.s
+            .events
+            .iter()
+            .any(|e| e.starts_with("planned: 2 workers")),
+        "{:#?}",
+        sim.s.events
+    );
 }
 
 #[test]

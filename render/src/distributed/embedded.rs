@@ -19,7 +19,7 @@ use super::worker::{CAMERA_TILE, Kept, Worker, thread_cpu_seconds};
 use super::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::prepared::spec::Manifest;
-use crate::progressive::{BatchNoise, Budget, Stopped, next_chunk, next_pass};
+use crate::progressive::{BatchNoise, Budget, Passes, Stopped, run_passes};
 use crate::render::Image;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
@@ -163,57 +163,24 @@ pub fn render_embedded_budgeted(
     let kept = Kept::default();
     let (idx, profile, allocation) = profile_and_allocate(m, fetch, opts, queue, &kept)?;
     let size = m.film.bounds.size();
-    let ratio = m.film.imaging_ratio;
-    let spp_total = m.settings.spp;
-    let mut film = PixelBuffer::new(size);
-    let mut counts = vec![0u32; m.film.bounds.area() as usize];
-    let mut noise = BatchNoise::new(size);
-    let mut run: Option<RunStats> = None;
-    let (mut done, mut passes, mut error) = (0u32, 0u32, None);
-    // Seconds a sample per pixel takes, from the chunks so far.
-    let mut per_spp: Option<f64> = None;
-    let stopped = 'render: loop {
-        if done >= spp_total {
-            break Stopped::Samples;
-        }
-        let pass_end = done + next_pass(done, error, budget.noise, spp_total);
-        while done < pass_end {
-            let elapsed = start.elapsed().as_secs_f64();
-            let Some(chunk) = next_chunk(per_spp, chunk_seconds, budget.time_limit, elapsed) else {
-                break 'render Stopped::TimeLimit;
-            };
-            let to = (done + chunk).min(pass_end);
-            let t0 = Instant::now();
-            let (f, r, c) = run_job(
-                m,
-                &idx,
-                fetch,
-                &allocation.workers,
-                opts,
-                (queue, &kept),
-                done..to,
-            )?;
-            per_spp = Some(t0.elapsed().as_secs_f64() / (to - done) as f64);
-            noise.add(&f, to - done, ratio);
-            film.merge(&f);
-            for (a, b) in counts.iter_mut().zip(&c) {
-                *a += b;
-            }
-            match &mut run {
-                Some(all) => all.absorb(&r),
-                None => run = Some(r),
-            }
-            done = to;
-            on_chunk(&film, done);
-        }
-        passes += 1;
-        error = noise.error();
-        if let (Some(e), Some(t)) = (error, budget.noise)
-            && e <= t
-        {
-            break Stopped::Noise;
-        }
+    let mut r = JobPasses {
+        m,
+        idx: &idx,
+        fetch,
+        opts,
+        queue,
+        kept: &kept,
+        allocation: &allocation,
+        film: PixelBuffer::new(size),
+        counts: vec![0u32; m.film.bounds.area() as usize],
+        noise: BatchNoise::new(size),
+        run: None,
+        on_chunk,
     };
+    let sched = run_passes(&mut r, m.settings.spp, budget, chunk_seconds, start)?;
+    let (film, counts, run) = (r.film, r.counts, r.run);
+    let ratio = m.film.imaging_ratio;
+    let done = sched.spp;
     let mut run = run.ok_or_else(|| DistError::Job("no samples were rendered".into()))?;
     run.spp = done;
     let image = Image {
@@ -231,10 +198,58 @@ pub fn render_embedded_budgeted(
             run,
         },
         spp: done,
-        stopped,
-        error,
-        passes,
+        stopped: sched.stopped,
+        error: sched.error,
+        passes: sched.passes,
     })
+}
+
+/// A distributed render in passes: each chunk a job of its samples on the same
+/// allocation and treelets, its film summed into the image.
+struct JobPasses<'a, 'f> {
+    m: &'a Manifest,
+    idx: &'a Arc<SceneIndex>,
+    fetch: &'a Fetch<'f>,
+    opts: &'a DistOptions,
+    queue: &'a dyn RayQueue,
+    kept: &'a Kept,
+    allocation: &'a Allocation,
+    film: PixelBuffer,
+    counts: Vec<u32>,
+    noise: BatchNoise,
+    run: Option<RunStats>,
+    on_chunk: &'a mut dyn FnMut(&PixelBuffer, u32),
+}
+
+impl Passes for JobPasses<'_, '_> {
+    type Error = DistError;
+
+    fn chunk(&mut self, from: u32, to: u32) -> Result<bool, DistError> {
+        let (f, r, c) = run_job(
+            self.m,
+            self.idx,
+            self.fetch,
+            &self.allocation.workers,
+            self.opts,
+            (self.queue, self.kept),
+            from..to,
+        )?;
+        self.noise.add(&f, to - from, self.m.film.imaging_ratio);
+        self.film.merge(&f);
+        for (a, b) in self.counts.iter_mut().zip(&c) {
+            *a += b;
+        }
+        match &mut self.run {
+            Some(all) => all.absorb(&r),
+            None => self.run = Some(r),
+        }
+        (self.on_chunk)(&self.film, to);
+        Ok(true)
+    }
+
+    fn error(&self, _spp: u32) -> Option<f64> {
+        self.noise.error()
+    }
 }
 
 /// The start of every embedded render: the scene's index, the profiling pass (its
