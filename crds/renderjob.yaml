@@ -116,6 +116,23 @@ spec:
                       ^(\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))(([KMGTPE]i)|[numkMGTPE]|([eE](\+|-)?(([0-9]+(\.[0-9]*)?)|(\.[0-9]+))))?$
                     x-kubernetes-int-or-string: true
                 type: object
+              preview:
+                description: |-
+                  Write the image so far as `preview.png` under `output` while the render goes
+                  (`status.previewUrl`): the render goes in chunks of samples, a preview after each.
+                nullable: true
+                properties:
+                  every:
+                    description: |-
+                      About this often (a duration, default `30s`): each chunk of samples lasts about
+                      this long, and every chunk ends with the workers committing their films (a
+                      moment the pipeline drains).
+                    nullable: true
+                    type: string
+                    x-kubernetes-validations:
+                    - message: every must be a duration such as 30s or 2m
+                      rule: self.matches('^([0-9]+ *(ms|s|m|h|d) *)+$')
+                type: object
               profiling:
                 description: The profiling pass that sizes the allocation.
                 nullable: true
@@ -193,6 +210,24 @@ spec:
                 x-kubernetes-validations:
                 - message: scene must be an s3:// URL of a prepared scene or of a .pbrt scene file
                   rule: self.startsWith('s3://')
+              stop:
+                description: |-
+                  When to stop before every sample is taken: the render goes in chunks of samples
+                  and ends with the image of the samples reached (`status.samplesPerPixel`), equal
+                  to the render with that many.
+                nullable: true
+                properties:
+                  timeLimit:
+                    description: |-
+                      Stop once the next chunk of samples would not end within this much rendering
+                      (`10m`, `90s`; from the render phase's start: the pods' start and the profiling
+                      pass are not counted). Every pixel gets at least one sample.
+                    nullable: true
+                    type: string
+                    x-kubernetes-validations:
+                    - message: timeLimit must be a duration such as 90s, 10m or 1h 30m
+                      rule: self.matches('^([0-9]+ *(ms|s|m|h|d) *)+$')
+                type: object
               storageSecretRef:
                 description: |-
                   Secret holding `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY` and optionally
@@ -473,6 +508,16 @@ spec:
                 description: The prepared scene rendered, when `spec.scene` is a `.pbrt` file.
                 nullable: true
                 type: string
+              previewSamplesPerPixel:
+                description: Samples a pixel in that preview.
+                format: int32
+                minimum: 0.0
+                nullable: true
+                type: integer
+              previewUrl:
+                description: "The latest preview (`spec.preview`): `preview.png` under `spec.output`."
+                nullable: true
+                type: string
               progress:
                 description: Paths done.
                 nullable: true
@@ -500,8 +545,18 @@ spec:
                 - pathsTotal
                 - percent
                 type: object
+              samplesPerPixel:
+                description: Samples every pixel got (fewer than asked where `spec.stop` stopped the render).
+                format: int32
+                minimum: 0.0
+                nullable: true
+                type: integer
               startTime:
                 description: When the job started (RFC 3339).
+                nullable: true
+                type: string
+              stoppedBy:
+                description: "Why a render in chunks stopped: `Samples` (every one taken) or `TimeLimit`."
                 nullable: true
                 type: string
             type: object

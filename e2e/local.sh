@@ -30,7 +30,11 @@
 #  12. a RenderJob with `spec.plan: true`: Planned after profiling with the forecast in
 #      status.plan (the allocation, worker memory within the pods' limit, time, CPU-hours,
 #      traffic), nothing left running and nothing written; `spec.plan` then unset: the
-#      same job renders, its EXR equal to the single-process render, the plan kept.
+#      same job renders, its EXR equal to the single-process render, the plan kept;
+#  13. a RenderJob with `stop: {timeLimit: 15s}` and `preview: {every: 4s}`: a whole
+#      preview.png of the film's size under the output mid-render (status.previewUrl),
+#      then Succeeded, stopped by the time limit short of its samples, its EXR equal to
+#      the single-process render at the samples reached (status.samplesPerPixel).
 # Also: the peak memory of every pod against its limit (e2e/out/local/memory.md).
 #
 # Usage: bash e2e/local.sh [--keep] [--only 1,3,...]
@@ -590,6 +594,54 @@ PY
     [ "$(jp "$ns" plan '{.status.plan.asked.workers}')" = 4 ] || die "renderjob plan: the plan is gone from the status"
     echo "   planned: $(jp "$ns" plan '{.status.plan.asked.renderSeconds}') s, $(jp "$ns" plan '{.status.plan.asked.wireBytes}') bytes on the wire (render phase);" \
         "rendered: $(events_of "$ns" plan | sed -n 's/^Rendered: //p' | sed -n 1p) (profiling and render)"
+fi
+
+if want 13; then
+    step "check 13: a RenderJob with stop.timeLimit 15s and preview every 4s"
+    apply_job "$ns" budget "$RES" "$SPP" 4 "" "stop: {timeLimit: 15s}
+  preview: {every: 4s}"
+    # A preview mid-render: preview.png under the output, a whole PNG of the film's size.
+    deadline=$((SECONDS + 300))
+    until [ -n "$(jp "$ns" budget '{.status.previewUrl}')" ]; do
+        [ "$(jp "$ns" budget '{.status.phase}')" != Failed ] || die "renderjob budget failed: $(jp "$ns" budget '{.status.conditions[?(@.type=="Failed")].message}')"
+        [ $SECONDS -lt $deadline ] || die "renderjob budget: no status.previewUrl within 300 s"
+        sleep 1
+    done
+    pv_spp=$(jp "$ns" budget '{.status.previewSamplesPerPixel}')
+    curl -sf --aws-sigv4 "aws:amz:$AWS_REGION:s3" --user "$AWS_ACCESS_KEY_ID:$AWS_SECRET_ACCESS_KEY" \
+        -H "x-amz-content-sha256: e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855" \
+        "$AWS_ENDPOINT_URL/renders/$ns/budget/preview.png" -o "$out/budget-preview.png" ||
+        die "cannot fetch s3://renders/$ns/budget/preview.png ($(jp "$ns" budget '{.status.previewUrl}'))"
+    /usr/bin/python3 - "$out/budget-preview.png" "$RES" <<'PY' || die "renderjob budget: preview.png is not a whole PNG of $RES"
+import struct, sys, zlib
+data, (w, h) = open(sys.argv[1], "rb").read(), map(int, sys.argv[2].split("x"))
+assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
+pos, size, idat, end = 8, None, b"", False
+while pos < len(data):
+    n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+    body = data[pos + 8:pos + 8 + n]
+    assert zlib.crc32(kind + body) == struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0], f"{kind} CRC"
+    if kind == b"IHDR":
+        size = struct.unpack(">II", body[:8])
+    elif kind == b"IDAT":
+        idat += body
+    elif kind == b"IEND":
+        end = True
+    pos += 12 + n
+assert size == (w, h), f"{size} is not {w}x{h}"
+assert end, "no IEND: cut short"
+zlib.decompress(idat)
+print(f"   preview.png: a whole {w}x{h} PNG")
+PY
+    echo "   preview at $pv_spp samples a pixel, while $(jp "$ns" budget '{.status.phase}')"
+    wait_job "$ns" budget succeeded 600
+    reached=$(jp "$ns" budget '{.status.samplesPerPixel}')
+    [ "$(jp "$ns" budget '{.status.stoppedBy}')" = TimeLimit ] ||
+        die "renderjob budget: stoppedBy is '$(jp "$ns" budget '{.status.stoppedBy}')', not TimeLimit (reached $reached of $SPP)"
+    [ -n "$reached" ] && [ "$reached" -ge 1 ] && [ "$reached" -lt "$SPP" ] ||
+        die "renderjob budget: samplesPerPixel '$reached' is not within 1..$SPP"
+    echo "   stopped by the time limit at $reached of $SPP samples a pixel"
+    check_image "$ns" budget "$RES" "$reached"
 fi
 
 kill "$sampler" 2>/dev/null; sampler=""

@@ -37,6 +37,10 @@ spec:
     width: 160
     height: 100
     samplesPerPixel: 1
+  # Optional: stop early, watch it render, or only plan it.
+  #   stop: {timeLimit: 10m}     # the image of the samples reached (status.samplesPerPixel)
+  #   preview: {every: 30s}      # preview.png under output (status.previewUrl)
+  #   plan: true                 # profile, then the forecast in status.plan; nothing rendered
   # Secret with the S3 credentials (AWS_* keys), in the RenderJob's namespace.
   storageSecretRef:
     name: rayfarm-s3

@@ -319,6 +319,45 @@ fn a_distributed_render_previews_its_accum_film_and_stops_on_time() {
 }
 
 #[test]
+fn a_multi_process_render_stops_on_time_and_previews_between_its_chunks() {
+    let d = tmpdir("processes-budget");
+    let s = scene();
+    ok(
+        &[
+            "render",
+            &s,
+            "--resolution",
+            "32x32",
+            "--spp",
+            "100000",
+            "--processes",
+            "2",
+            "--time-limit",
+            "4s",
+            "--preview",
+            "preview.png",
+            "--preview-interval",
+            "0.5",
+            "-o",
+            "limited.exr",
+            "--stats",
+            "limited.json",
+            "--quiet",
+        ],
+        &d,
+    );
+    let st = json(&d.join("limited.json"));
+    assert_eq!(st["stopped"], "time-limit", "{st}");
+    let spp = st["spp_reached"].as_u64().unwrap();
+    assert!((1..100000).contains(&spp), "{st}");
+    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
+    // The image of the samples reached, and the last preview is the final image.
+    render_fixed(&d, spp, "fixed.exr");
+    matches(&d, "limited.exr", "fixed.exr");
+    assert!(same_bytes(&d.join("preview.png"), &d.join("limited.png")));
+}
+
+#[test]
 fn budgets_are_checked_before_rendering() {
     let d = tmpdir("budget-errors");
     let s = scene();
@@ -329,7 +368,7 @@ fn budgets_are_checked_before_rendering() {
         (vec!["--preview-interval", "0"], "--preview-interval 0"),
         (
             vec!["--noise", "0.1", "--processes", "2"],
-            "--processes does not support",
+            "--processes does not support it",
         ),
     ] {
         let mut all = vec!["render", s.as_str(), "--quiet"];

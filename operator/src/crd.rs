@@ -83,6 +83,15 @@ pub struct RenderJobSpec {
     /// Scale the job to zero workers (it resumes when unset).
     #[serde(default)]
     pub suspend: bool,
+    /// When to stop before every sample is taken: the render goes in chunks of samples
+    /// and ends with the image of the samples reached (`status.samplesPerPixel`), equal
+    /// to the render with that many.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop: Option<StopSpec>,
+    /// Write the image so far as `preview.png` under `output` while the render goes
+    /// (`status.previewUrl`): the render goes in chunks of samples, a preview after each.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preview: Option<PreviewSpec>,
     /// Plan only: run the profiling pass, then stop (phase `Planned`) with the forecast
     /// of the render in `status.plan` (the allocation, each worker's memory, the wall
     /// time and CPU-hours, ray transfers, wire bytes and Redis bandwidth, for `workers`
@@ -90,6 +99,33 @@ pub struct RenderJobSpec {
     /// rendered or written.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub plan: bool,
+}
+
+/// A duration as people write it (`90s`, `10m`, `1h 30m`; humantime's syntax).
+const DURATION_RULE: &str = "self.matches('^([0-9]+ *(ms|s|m|h|d) *)+$')";
+
+/// When a render stops before every sample is taken.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct StopSpec {
+    /// Stop once the next chunk of samples would not end within this much rendering
+    /// (`10m`, `90s`; from the render phase's start: the pods' start and the profiling
+    /// pass are not counted). Every pixel gets at least one sample.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[x_kube(validation = Rule::new(DURATION_RULE).message("timeLimit must be a duration such as 90s, 10m or 1h 30m"))]
+    pub time_limit: Option<String>,
+}
+
+/// How often the preview is written.
+#[derive(Deserialize, Serialize, Clone, Debug, PartialEq, KubeSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct PreviewSpec {
+    /// About this often (a duration, default `30s`): each chunk of samples lasts about
+    /// this long, and every chunk ends with the workers committing their films (a
+    /// moment the pipeline drains).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[x_kube(validation = Rule::new(DURATION_RULE).message("every must be a duration such as 30s or 2m"))]
+    pub every: Option<String>,
 }
 
 /// Width and height in pixels.
@@ -266,6 +302,18 @@ pub struct RenderJobStatus {
     /// The prepared scene rendered, when `spec.scene` is a `.pbrt` file.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prepared_scene: Option<String>,
+    /// Samples every pixel got (fewer than asked where `spec.stop` stopped the render).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub samples_per_pixel: Option<u32>,
+    /// Why a render in chunks stopped: `Samples` (every one taken) or `TimeLimit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_by: Option<String>,
+    /// The latest preview (`spec.preview`): `preview.png` under `spec.output`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preview_url: Option<String>,
+    /// Samples a pixel in that preview.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preview_samples_per_pixel: Option<u32>,
     /// The forecast of the render, when `spec.plan` is set.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plan: Option<PlanStatus>,

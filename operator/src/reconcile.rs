@@ -9,7 +9,7 @@ use crate::crd::{
 use crate::platform::{
     JobRef, JobRuntime, Orchestrators, OutputFiles, Platform, PlatformError, Pool, WorkerSetup,
 };
-use rayfarm_orchestrator::plan::{JobPlan, JobResult, Progress};
+use rayfarm_orchestrator::plan::{ChunkPlan, JobPlan, JobResult, Progress};
 use rayfarm_render::distributed::allocate::CostModel;
 use rayfarm_render::distributed::job::{ProfilePass, RunStats, apply_overrides, services_of};
 use rayfarm_render::prepared::{Manifest, parse_manifest};
@@ -108,6 +108,10 @@ struct Running {
     output_failures: u32,
     /// Workers gone so far that have an Event.
     departures_reported: usize,
+    /// The last preview written (its number), and the failed attempt's error.
+    preview_seq: u64,
+    /// Samples a pixel reached and why the render stopped, once it ended.
+    outcome: Option<(u32, Option<String>)>,
 }
 
 /// The reconciler's context: the platform, the orchestrators and the running jobs.
@@ -256,6 +260,31 @@ pub fn validate(rj: &RenderJob) -> Result<(), (String, String)> {
             ),
         );
     }
+    for (field, d) in [
+        (
+            "spec.stop.timeLimit",
+            spec.stop.as_ref().and_then(|s| s.time_limit.as_deref()),
+        ),
+        (
+            "spec.preview.every",
+            spec.preview.as_ref().and_then(|p| p.every.as_deref()),
+        ),
+    ] {
+        if let Some(d) = d {
+            match humantime::parse_duration(d) {
+                Ok(t) if field == "spec.preview.every" && t.is_zero() => {
+                    return bad(field, "must be longer than 0s".into());
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    return bad(
+                        field,
+                        format!("'{d}' is not a duration such as 90s, 10m or 1h 30m ({e})"),
+                    );
+                }
+            }
+        }
+    }
     if let Some(m) = spec
         .worker_resources
         .as_ref()
@@ -388,6 +417,27 @@ pub fn set_condition(
         observed_generation: Some(generation),
     });
     st.conditions.sort_by(|a, b| a.type_.cmp(&b.type_));
+}
+
+/// How long a chunk of samples lasts when `spec.preview` does not say.
+pub const PREVIEW_EVERY: Duration = Duration::from_secs(30);
+
+/// The chunks a render goes in (`spec.stop`, `spec.preview`; none: one batch of every
+/// sample). Durations were validated ([`validate`]).
+pub fn chunk_plan(spec: &RenderJobSpec) -> Option<ChunkPlan> {
+    let parse = |d: Option<&str>| d.and_then(|d| humantime::parse_duration(d).ok());
+    let time_limit = parse(spec.stop.as_ref().and_then(|s| s.time_limit.as_deref()));
+    let every = spec
+        .preview
+        .as_ref()
+        .map(|p| parse(p.every.as_deref()).unwrap_or(PREVIEW_EVERY));
+    if time_limit.is_none() && every.is_none() {
+        return None;
+    }
+    Some(ChunkPlan {
+        time_limit,
+        chunk_seconds: every.unwrap_or(PREVIEW_EVERY).as_secs_f64(),
+    })
 }
 
 /// Number of shards for a job.
@@ -697,6 +747,7 @@ async fn start<P: Platform, O: Orchestrators>(
         replicate_root: true,
         durable: true,
         plan_only: spec.plan,
+        chunks: chunk_plan(spec),
     };
     let (rt, port) = ctx.orchestrators.start(plan, ctx.free_port()).await?;
     // Continued from a journal, the render phase has its allocation already.
@@ -717,6 +768,8 @@ async fn start<P: Platform, O: Orchestrators>(
         output: None,
         output_failures: 0,
         departures_reported: 0,
+        preview_seq: 0,
+        outcome: None,
     };
     // From here the job is running: a failed call below is retried by the next
     // reconcile, with this orchestrator.
@@ -877,6 +930,7 @@ async fn succeeded<P: Platform, O: Orchestrators>(
             // Handed over once: the job's own totals are reported now, once.
             p.event(job, false, "Rendered", &rendered_note(&result))
                 .await;
+            run.outcome = Some((result.spp, result.stopped.map(|s| format!("{s:?}"))));
             let files =
                 Arc::new(encode_outputs(&job.name, &result.image).map_err(PlatformError::from)?);
             run.output = Some(files.clone());
@@ -890,6 +944,10 @@ async fn succeeded<P: Platform, O: Orchestrators>(
     {
         Ok(url) => {
             st.output_url = Some(url.clone());
+            if let Some((spp, stopped)) = run.outcome.clone() {
+                st.samples_per_pixel = Some(spp);
+                st.stopped_by = stopped;
+            }
             let total = st.progress.as_ref().map_or(0, |x| x.paths_total);
             st.progress = Some(JobProgress {
                 paths_done: total,
@@ -1057,6 +1115,7 @@ async fn running<P: Platform, O: Orchestrators>(
     if !run.applied || ctx.platform.pool_missing(job, &run.pool) {
         apply_pool(rj, job, ctx, &mut run).await?;
     }
+    let previewed = write_preview(rj, job, ctx, st, &mut run).await;
     let phase = if run.allocation.is_some() {
         "Rendering"
     } else {
@@ -1064,7 +1123,7 @@ async fn running<P: Platform, O: Orchestrators>(
     };
     let changed = st.phase.as_deref() != Some(phase);
     let dt = run.last.0.elapsed();
-    if !changed && dt < ctx.config.status_every {
+    if !changed && !previewed && dt < ctx.config.status_every {
         return Ok(Next::Requeue(ctx.config.poll));
     }
     if dt.as_secs_f64() > 0.0 && pr.paths_done >= run.last.1 {
@@ -1095,6 +1154,59 @@ async fn running<P: Platform, O: Orchestrators>(
     }
     Ok(Next::Requeue(ctx.config.poll))
 }
+
+/// Write the orchestrator's newest preview as `preview.png` under `spec.output`, and
+/// record it in the status (true: a new one was written). A store that fails is reported
+/// (a Warning Event) and tried again with the next preview: the render goes on.
+async fn write_preview<P: Platform, O: Orchestrators>(
+    rj: &RenderJob,
+    job: &JobRef,
+    ctx: &Ctx<P, O>,
+    st: &mut RenderJobStatus,
+    run: &mut Running,
+) -> bool {
+    let Some(pv) = run.rt.preview().filter(|p| p.seq > run.preview_seq) else {
+        return false;
+    };
+    run.preview_seq = pv.seq;
+    ctx.put_job(&job.uid, run.clone());
+    let img = &pv.image;
+    let png = match rayfarm_render::imageio::encode_png_srgb(
+        std::path::Path::new(PREVIEW_FILE),
+        img.width,
+        img.height,
+        &img.rgb,
+    ) {
+        Ok(b) => b,
+        Err(e) => {
+            let msg = format!("encoding the preview: {e}");
+            ctx.platform.event(job, true, "PreviewFailed", &msg).await;
+            return false;
+        }
+    };
+    let files = Arc::new(vec![(PREVIEW_FILE.to_string(), png)]);
+    match ctx
+        .platform
+        .write_output(job, &rj.spec.output, secret(&rj.spec), files)
+        .await
+    {
+        Ok(url) => {
+            st.preview_url = Some(url);
+            st.preview_samples_per_pixel = Some(pv.spp);
+            true
+        }
+        Err(e) => {
+            let msg = format!(
+                "spec.output: writing {PREVIEW_FILE}: {e} (tried again with the next preview)"
+            );
+            ctx.platform.event(job, true, "PreviewFailed", &msg).await;
+            false
+        }
+    }
+}
+
+/// The preview's name under `spec.output`.
+pub const PREVIEW_FILE: &str = "preview.png";
 
 /// An allocation as the status shows it.
 fn allocation_status(a: &rayfarm_render::distributed::allocate::Allocation) -> AllocationStatus {
@@ -1218,6 +1330,9 @@ impl JobRuntime for Live {
     }
     fn forecast(&self) -> Option<rayfarm_render::distributed::forecast::Plan> {
         self.0.forecast()
+    }
+    fn preview(&self) -> Option<rayfarm_orchestrator::plan::Preview> {
+        self.0.preview()
     }
     fn stop(&self, why: &str) {
         self.0.fail(why.to_string());

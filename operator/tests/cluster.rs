@@ -483,6 +483,24 @@ fn the_crd_accepts_valid_renderjobs_and_rejects_invalid_ones_naming_the_field() 
             None,
         ),
         (
+            "plan: true, stop {timeLimit: 1h 30m}, preview {every: 30s}",
+            renderjob_yaml(
+                "budgeted",
+                &with("plan: true\nstop: {timeLimit: 1h 30m}\npreview: {every: 30s}"),
+            ),
+            None,
+        ),
+        (
+            "stop {timeLimit: ten minutes}",
+            renderjob_yaml("bad", &with("stop: {timeLimit: ten minutes}")),
+            Some("spec.stop.timeLimit"),
+        ),
+        (
+            "preview {every: 30}",
+            renderjob_yaml("bad", &with("preview: {every: \"30\"}")),
+            Some("spec.preview.every"),
+        ),
+        (
             "scene http://…",
             renderjob_yaml(
                 "bad",

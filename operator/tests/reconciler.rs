@@ -10,7 +10,7 @@ use rayfarm_operator::platform::kubernetes::Kube;
 use rayfarm_operator::platform::{JobRuntime, Orchestrators, PlatformError};
 use rayfarm_operator::reconcile::{Ctx, FINALIZER, Next, OperatorConfig, reconcile};
 use rayfarm_orchestrator::grpc::Departure;
-use rayfarm_orchestrator::plan::{JobPlan, JobResult, PhaseResult, Progress};
+use rayfarm_orchestrator::plan::{JobPlan, JobResult, PhaseResult, Preview, Progress};
 use rayfarm_render::distributed::allocate::Allocation;
 use rayfarm_render::distributed::forecast::{Forecast, Plan, ProfileFigures, Runtime};
 use rayfarm_render::distributed::job::RunStats;
@@ -168,6 +168,7 @@ struct Script {
     allocation: Mutex<Option<Allocation>>,
     result: Mutex<Option<JobResult>>,
     forecast: Mutex<Option<Plan>>,
+    preview: Mutex<Option<Preview>>,
     plans: Mutex<Vec<JobPlan>>,
     stopped: Mutex<Vec<String>>,
     /// The workers gone so far.
@@ -195,6 +196,9 @@ impl JobRuntime for Fake {
     }
     fn forecast(&self) -> Option<Plan> {
         self.0.forecast.lock().unwrap().clone()
+    }
+    fn preview(&self) -> Option<Preview> {
+        self.0.preview.lock().unwrap().clone()
     }
     fn stop(&self, why: &str) {
         self.0.stopped.lock().unwrap().push(why.into());
@@ -585,6 +589,8 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     *e.script.result.lock().unwrap() = Some(JobResult {
         image: img,
         sample_counts: vec![1, 1],
+        spp: 1,
+        stopped: None,
         allocation: allocation(),
         profile: Some((phase(600, 0.5, 1000, 1100, 900, 300), Vec::new())),
         render: phase(256_000, 12.25, 40_000, 42_000, 500_000, 200_000),
@@ -999,6 +1005,95 @@ async fn an_invalid_spec_fails_with_a_condition_naming_the_field() {
     );
 }
 
+#[tokio::test]
+async fn a_duration_that_is_not_one_fails_naming_its_field() {
+    for (spec, field) in [
+        (
+            json!({"stop": {"timeLimit": "ten minutes"}}),
+            "spec.stop.timeLimit",
+        ),
+        (json!({"preview": {"every": "0s"}}), "spec.preview.every"),
+    ] {
+        let e = env();
+        let rj = job(&e, spec);
+        assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+        let log = take_log(&e);
+        assert_eq!(log[0].body["status"]["phase"], "Failed");
+        let msg = failed_message(&log);
+        assert!(msg.contains(field), "{msg}");
+        assert!(e.script.plans.lock().unwrap().is_empty());
+    }
+}
+
+#[tokio::test]
+async fn a_render_in_chunks_writes_its_previews_and_the_samples_it_reached() {
+    let e = env();
+    let rj = start_with(
+        &e,
+        json!({"stop": {"timeLimit": "1m 30s"}, "preview": {"every": "10s"}}),
+    )
+    .await;
+    assert_eq!(
+        e.script.plans.lock().unwrap()[0].chunks,
+        Some(rayfarm_orchestrator::plan::ChunkPlan {
+            time_limit: Some(std::time::Duration::from_secs(90)),
+            chunk_seconds: 10.0,
+        })
+    );
+    let rj = to_rendering(&e, rj).await;
+    // A preview: preview.png under the output, its URL and samples in the status.
+    let img = rayfarm_render::render::Image {
+        width: 2,
+        height: 1,
+        rgb: vec![0.25, 0.5, 1.0, 2.0, 0.0, 0.125],
+    };
+    *e.script.preview.lock().unwrap() = Some(Preview {
+        spp: 3,
+        image: Arc::new(img.clone()),
+        seq: 1,
+    });
+    *e.script.progress.lock().unwrap() = Some(progress("rendering", 300));
+    reconcile(&rj, &e.ctx).await.unwrap();
+    let log = take_log(&e);
+    let st = &log.last().unwrap().body["status"];
+    assert_eq!(st["phase"], "Rendering");
+    let url = st["previewUrl"].as_str().unwrap();
+    assert!(url.ends_with("/preview.png"), "{url}");
+    assert_eq!(st["previewSamplesPerPixel"], 3);
+    let png = e.out.join("preview.png");
+    let pv =
+        rayfarm_render::imageio::read_image(&png, rayfarm_render::imageio::ColorEncoding::Srgb)
+            .unwrap();
+    assert_eq!((pv.width, pv.height), (2, 1));
+    // The same preview is not written again.
+    std::fs::remove_file(&png).unwrap();
+    let rj = with_status(&e, rj);
+    reconcile(&rj, &e.ctx).await.unwrap();
+    take_log(&e);
+    assert!(!png.exists(), "written once");
+    // The time limit ended the render: the status says how many samples it has.
+    let mut r = result(&e);
+    r.spp = 5;
+    r.stopped = Some(rayfarm_render::progressive::Stopped::TimeLimit);
+    *e.script.result.lock().unwrap() = Some(r);
+    *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
+    assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
+    let log = take_log(&e);
+    let st = &log
+        .iter()
+        .rev()
+        .find(|r| r.path == format!("{RJ}/status"))
+        .unwrap()
+        .body["status"];
+    assert_eq!(st["phase"], "Succeeded");
+    assert_eq!(st["samplesPerPixel"], 5);
+    assert_eq!(st["stoppedBy"], "TimeLimit");
+    assert_eq!(
+        st["previewSamplesPerPixel"], 3,
+        "the last preview stays recorded"
+    );
+}
+
 /// The Failed condition's message of the job's last status patch in `log`.
 fn failed_message(log: &[Req]) -> String {
     let st = &log
@@ -1189,6 +1284,8 @@ fn result(e: &Env) -> JobResult {
     JobResult {
         image: img,
         sample_counts: vec![1, 1],
+        spp: 1,
+        stopped: None,
         allocation: allocation(),
         profile: None,
         render: PhaseResult { run, deaths: 0 },

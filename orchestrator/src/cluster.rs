@@ -67,6 +67,9 @@ pub struct LocalOptions {
     pub log_dir: Option<PathBuf>,
     /// Memory budget of one worker process in bytes.
     pub worker_memory: Option<u64>,
+    /// Render in chunks of samples within a time limit, a preview after each
+    /// ([`crate::plan::JobPlan::chunks`]).
+    pub chunks: Option<crate::plan::ChunkPlan>,
 }
 
 impl Default for LocalOptions {
@@ -86,6 +89,7 @@ impl Default for LocalOptions {
             stall_after: Duration::from_secs(120),
             log_dir: None,
             worker_memory: None,
+            chunks: None,
         }
     }
 }
@@ -423,6 +427,7 @@ impl Cluster {
             replicate_root: true,
             durable: false,
             plan_only: false,
+            chunks: opts.chunks,
         };
         let loopback = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
         let (handle, shards) = rt.block_on(async {

@@ -461,6 +461,11 @@ impl Handle {
         self.state.lock().ok().and_then(|s| s.allocation())
     }
 
+    /// The latest preview of a render in chunks ([`crate::plan::JobPlan::chunks`]).
+    pub fn preview(&self) -> Option<crate::plan::Preview> {
+        self.state.lock().ok().and_then(|s| s.preview())
+    }
+
     /// A plan-only job's forecast, once its profiling pass ended (phase `planned`).
     pub fn forecast(&self) -> Option<rayfarm_render::distributed::forecast::Plan> {
         self.state.lock().ok().and_then(|s| s.forecast())

@@ -54,9 +54,36 @@ pub struct JobPlan {
     /// orchestrator started again on the same shards continues it (the operator's jobs;
     /// a `--processes` render's shards end with it).
     pub durable: bool,
+    /// Render in chunks of samples, each ending with a preview, within a time limit
+    /// (`None`: one batch of every sample, no preview).
+    pub chunks: Option<ChunkPlan>,
     /// Stop after the profiling pass with a forecast of the render instead of rendering
     /// (a RenderJob's `spec.plan`): [`crate::job::State::forecast`].
     pub plan_only: bool,
+}
+
+/// A render phase in chunks of samples ([`rayfarm_render::progressive::PassSchedule`]):
+/// after each, the Accum workers commit, the image so far is assembled (the preview),
+/// and the next chunk's camera bags go out unless the time limit says stop. The image
+/// of `S` samples a pixel equals the one-shot render at `spp = S`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChunkPlan {
+    /// Stop once the next chunk would not end within this much rendering (counted from
+    /// the render phase's start; the first sample a pixel is always taken).
+    pub time_limit: Option<Duration>,
+    /// Seconds of rendering a chunk should last: how often the preview is new.
+    pub chunk_seconds: f64,
+}
+
+/// The image of a render in chunks so far.
+#[derive(Clone, Debug)]
+pub struct Preview {
+    /// Samples every pixel has in it.
+    pub spp: u32,
+    /// The image.
+    pub image: std::sync::Arc<Image>,
+    /// Counts the previews of the job (1 for the first): a new one has a larger number.
+    pub seq: u64,
 }
 
 /// What one phase (profiling or final) produced.
@@ -72,8 +99,13 @@ pub struct PhaseResult {
 pub struct JobResult {
     /// The image.
     pub image: Image,
-    /// Samples counted per pixel (each is spp: the job fails otherwise).
+    /// Samples counted per pixel (each is `spp`: the job fails otherwise).
     pub sample_counts: Vec<u32>,
+    /// Samples every pixel got: the manifest's, or fewer where a time limit stopped a
+    /// render in chunks.
+    pub spp: u32,
+    /// Why the render stopped (a render in chunks; `None`: one batch of every sample).
+    pub stopped: Option<rayfarm_render::progressive::Stopped>,
     /// The allocation of the final phase.
     pub allocation: Allocation,
     /// The profiling phase and the loads it measured.

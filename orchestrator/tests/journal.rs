@@ -37,6 +37,10 @@ async fn a_journal_is_read_back_as_written_and_fenced_by_the_next_epoch() {
             bags: vec![meta(1 << 63, "trace[0]"), meta((1 << 63) | 1, "trace[0]")],
             paths_generated: 0,
             paths_finished: 0,
+            // A render in chunks: the chunk in the system and the seconds rendered.
+            chunk_start: 2,
+            chunk_end: 3,
+            render_seconds: 12.5,
         }),
         Record::Ack(AckRequest {
             worker_id: 16384,

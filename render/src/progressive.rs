@@ -285,18 +285,56 @@ impl BatchNoise {
     }
 }
 
-/// Samples a pixel of the next chunk: about `chunk_seconds` at `per_spp` seconds a sample
-/// per pixel (one while that is not known), no more than fit in what is left of
-/// `time_limit` after `elapsed` seconds; `None` once not one more fits.
+/// What a chunk costs: `overhead + n · per_spp` seconds for `n` samples a pixel. The
+/// overhead is what a chunk pays whatever its size (a distributed render's pipeline
+/// filling and draining, the films committed and assembled; about nothing in one
+/// process).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChunkCost {
+    /// Seconds a chunk takes besides its samples.
+    pub overhead: f64,
+    /// Seconds a sample per pixel takes.
+    pub per_spp: f64,
+}
+
+impl ChunkCost {
+    /// The cost fitted to chunks rendered, `(samples a pixel, seconds)` in order: a line
+    /// through the last two of different sizes, or, before there are two, all of the
+    /// last one's time taken as its samples'. `None` before any chunk.
+    pub fn fit(seen: &[(u32, f64)]) -> Option<ChunkCost> {
+        let &(n2, t2) = seen.last()?;
+        let flat = ChunkCost {
+            overhead: 0.0,
+            per_spp: t2 / n2.max(1) as f64,
+        };
+        let Some(&(n1, t1)) = seen.iter().rev().find(|(n, _)| *n != n2) else {
+            return Some(flat);
+        };
+        let per_spp = (t2 - t1) / (n2 as f64 - n1 as f64);
+        if per_spp.is_nan() || per_spp <= 0.0 {
+            return Some(flat);
+        }
+        Some(ChunkCost {
+            overhead: (t2 - per_spp * n2 as f64).max(0.0),
+            per_spp,
+        })
+    }
+}
+
+/// Samples a pixel of the next chunk: about `chunk_seconds` at `cost` (one sample while
+/// that is not known), no more than fit in what is left of `time_limit` after `elapsed`
+/// seconds; `None` once not one more fits.
 pub fn next_chunk(
-    per_spp: Option<f64>,
+    cost: Option<ChunkCost>,
     chunk_seconds: f64,
     time_limit: Option<Duration>,
     elapsed: f64,
 ) -> Option<u32> {
-    let mut chunk = per_spp.map_or(1, |p| (chunk_seconds / p).floor().max(1.0) as u32);
-    if let (Some(limit), Some(p)) = (time_limit, per_spp) {
-        let fits = ((limit.as_secs_f64() - elapsed) / p).floor();
+    let Some(c) = cost else { return Some(1) };
+    let samples = |seconds: f64| ((seconds - c.overhead) / c.per_spp).floor();
+    let mut chunk = samples(chunk_seconds).max(1.0) as u32;
+    if let Some(limit) = time_limit {
+        let fits = samples(limit.as_secs_f64() - elapsed);
         if fits < 1.0 {
             return None;
         }
@@ -329,10 +367,122 @@ pub struct Schedule {
     pub passes: u32,
 }
 
+/// The pass and chunk schedule of a render made in passes, one step at a time: which
+/// samples to render next, or why to stop. [`run_passes`] drives it in a loop; the
+/// orchestrator, which hears of a chunk's end from its workers, calls it then.
+#[derive(Clone, Debug)]
+pub struct PassSchedule {
+    spp_total: u32,
+    budget: Budget,
+    chunk_seconds: f64,
+    done: u32,
+    pass_end: u32,
+    passes: u32,
+    error: Option<f64>,
+    /// The chunks rendered: samples a pixel and seconds.
+    seen: Vec<(u32, f64)>,
+    stopped: Option<Stopped>,
+}
+
+impl PassSchedule {
+    /// A render of `spp_total` samples a pixel within `budget`, in chunks of about
+    /// `chunk_seconds`.
+    pub fn new(spp_total: u32, budget: Budget, chunk_seconds: f64) -> PassSchedule {
+        PassSchedule::resumed(spp_total, budget, chunk_seconds, 0)
+    }
+
+    /// [`PassSchedule::new`] with `done` samples a pixel already taken (a render
+    /// continued from its journal: the noise estimate starts again).
+    pub fn resumed(spp_total: u32, budget: Budget, chunk_seconds: f64, done: u32) -> PassSchedule {
+        PassSchedule {
+            spp_total,
+            budget,
+            chunk_seconds,
+            done: done.min(spp_total),
+            pass_end: done.min(spp_total),
+            passes: 0,
+            error: None,
+            seen: Vec::new(),
+            stopped: None,
+        }
+    }
+
+    /// The samples of the next chunk, or why the render stops, `elapsed` seconds after
+    /// the budget's start; at a pass's end `error(spp)` estimates the noise.
+    pub fn next(
+        &mut self,
+        elapsed: f64,
+        error: &mut dyn FnMut(u32) -> Option<f64>,
+    ) -> Result<std::ops::Range<u32>, Stopped> {
+        if let Some(s) = self.stopped {
+            return Err(s);
+        }
+        if self.done >= self.pass_end {
+            if self.passes > 0 || self.done > 0 {
+                // A pass ended.
+                self.passes += 1;
+                self.error = error(self.done);
+                if let (Some(e), Some(t)) = (self.error, self.budget.noise)
+                    && e <= t
+                {
+                    return self.stop(Stopped::Noise);
+                }
+            }
+            if self.done >= self.spp_total {
+                return self.stop(Stopped::Samples);
+            }
+            self.pass_end =
+                self.done + next_pass(self.done, self.error, self.budget.noise, self.spp_total);
+        }
+        let cost = ChunkCost::fit(&self.seen);
+        let Some(mut chunk) = next_chunk(cost, self.chunk_seconds, self.budget.time_limit, elapsed)
+        else {
+            return self.stop(Stopped::TimeLimit);
+        };
+        // Until two chunks of different sizes tell the overhead from the samples' time,
+        // the next is twice the last where the time left allows: a chunk whose time is
+        // mostly overhead would otherwise look like slow samples, and stay one sample.
+        let one_size = self.seen.windows(2).all(|w| w[0].0 == w[1].0);
+        if let (Some(&(last, _)), true) = (self.seen.last(), one_size) {
+            let fits = next_chunk(cost, f64::INFINITY, self.budget.time_limit, elapsed);
+            chunk = chunk.max(last.saturating_mul(2)).min(fits.unwrap_or(chunk));
+        }
+        Ok(self.done..self.done.saturating_add(chunk).min(self.pass_end))
+    }
+
+    /// The chunk `samples` was rendered in `seconds`.
+    pub fn finished(&mut self, samples: std::ops::Range<u32>, seconds: f64) {
+        let n = samples.end.saturating_sub(samples.start).max(1);
+        self.seen.push((n, seconds));
+        self.done = samples.end;
+    }
+
+    /// Stop at the next step (the render was cancelled).
+    pub fn cancel(&mut self) {
+        self.stopped = Some(Stopped::Cancelled);
+    }
+
+    fn stop(&mut self, why: Stopped) -> Result<std::ops::Range<u32>, Stopped> {
+        self.stopped = Some(why);
+        Err(why)
+    }
+
+    /// Where it stands: samples a pixel taken, why it stopped (once it did), the last
+    /// error estimate and the passes run.
+    pub fn state(&self) -> Schedule {
+        Schedule {
+            spp: self.done,
+            stopped: self.stopped.unwrap_or(Stopped::Samples),
+            error: self.error,
+            passes: self.passes,
+        }
+    }
+}
+
 /// Render `r` in passes ([`next_pass`]) of chunks ([`next_chunk`]) until `spp_total`
 /// samples a pixel are taken or `budget` says stop, its time limit counted from `start`:
-/// the schedule shared by the single process and `render --workers N`, so that the same
-/// budget stops both at the same samples.
+/// the schedule ([`PassSchedule`]) shared by the single process, `render --workers N`
+/// and the orchestrator, so that the same budget stops each at the same samples.
 pub fn run_passes<P: Passes>(
     r: &mut P,
     spp_total: u32,
@@ -340,42 +490,19 @@ pub fn run_passes<P: Passes>(
     chunk_seconds: f64,
     start: Instant,
 ) -> Result<Schedule, P::Error> {
-    let (mut done, mut passes, mut error) = (0u32, 0u32, None);
-    // Seconds a sample per pixel takes, from the chunks so far.
-    let mut per_spp: Option<f64> = None;
-    let stopped = 'render: loop {
-        if done >= spp_total {
-            break Stopped::Samples;
+    let mut s = PassSchedule::new(spp_total, *budget, chunk_seconds);
+    loop {
+        let next = s.next(start.elapsed().as_secs_f64(), &mut |spp| r.error(spp));
+        let Ok(chunk) = next else {
+            return Ok(s.state());
+        };
+        let t0 = Instant::now();
+        let went_on = r.chunk(chunk.start, chunk.end)?;
+        s.finished(chunk, t0.elapsed().as_secs_f64());
+        if !went_on {
+            s.cancel();
         }
-        let pass_end = done + next_pass(done, error, budget.noise, spp_total);
-        while done < pass_end {
-            let elapsed = start.elapsed().as_secs_f64();
-            let Some(chunk) = next_chunk(per_spp, chunk_seconds, budget.time_limit, elapsed) else {
-                break 'render Stopped::TimeLimit;
-            };
-            let to = done.saturating_add(chunk).min(pass_end);
-            let t0 = Instant::now();
-            let went_on = r.chunk(done, to)?;
-            per_spp = Some(t0.elapsed().as_secs_f64() / (to - done) as f64);
-            done = to;
-            if !went_on {
-                break 'render Stopped::Cancelled;
-            }
-        }
-        passes += 1;
-        error = r.error(done);
-        if let (Some(e), Some(t)) = (error, budget.noise)
-            && e <= t
-        {
-            break Stopped::Noise;
-        }
-    };
-    Ok(Schedule {
-        spp: done,
-        stopped,
-        error,
-        passes,
-    })
+    }
 }
 
 /// The single process's film in passes: its tiles, rendered on the current rayon pool.
@@ -597,16 +724,43 @@ mod tests {
 
     #[test]
     fn chunks_last_the_interval_within_the_time_left() {
+        let cost = |overhead, per_spp| Some(ChunkCost { overhead, per_spp });
         // Before a time per sample: one sample.
         assert_eq!(next_chunk(None, 5.0, None, 0.0), Some(1));
         // 0.1 s a sample: 50 samples in 5 s, 10 in the 1 s left of a limit.
-        assert_eq!(next_chunk(Some(0.1), 5.0, None, 0.0), Some(50));
+        assert_eq!(next_chunk(cost(0.0, 0.1), 5.0, None, 0.0), Some(50));
         let limit = Some(Duration::from_secs(10));
-        assert_eq!(next_chunk(Some(0.1), 5.0, limit, 9.0), Some(10));
+        assert_eq!(next_chunk(cost(0.0, 0.1), 5.0, limit, 9.0), Some(10));
         // Not one more sample fits.
-        assert_eq!(next_chunk(Some(0.1), 5.0, limit, 9.95), None);
+        assert_eq!(next_chunk(cost(0.0, 0.1), 5.0, limit, 9.95), None);
         // A sample longer than the interval still makes a chunk of one.
-        assert_eq!(next_chunk(Some(9.0), 5.0, None, 0.0), Some(1));
+        assert_eq!(next_chunk(cost(0.0, 9.0), 5.0, None, 0.0), Some(1));
+        // 3 s of overhead a chunk: 20 samples in 5 s, and 2 s left hold none.
+        assert_eq!(next_chunk(cost(3.0, 0.1), 5.0, None, 0.0), Some(20));
+        assert_eq!(next_chunk(cost(3.0, 0.1), 5.0, limit, 8.0), None);
+    }
+
+    #[test]
+    fn a_chunks_overhead_is_told_from_its_samples_time() {
+        assert_eq!(ChunkCost::fit(&[]), None);
+        // One chunk: all of its time is its samples'.
+        let one = ChunkCost::fit(&[(1, 3.4)]).unwrap();
+        assert_eq!((one.overhead, one.per_spp), (0.0, 3.4));
+        // 1 sample in 3.4 s and 2 in 3.8 s: 3 s a chunk, 0.4 s a sample.
+        let two = ChunkCost::fit(&[(1, 3.4), (2, 3.8), (2, 3.8)]).unwrap();
+        assert!((two.overhead - 3.0).abs() < 1e-9 && (two.per_spp - 0.4).abs() < 1e-9);
+        // A larger chunk that took less time (noise): no line, the last chunk's rate.
+        let noisy = ChunkCost::fit(&[(1, 3.4), (2, 3.0)]).unwrap();
+        assert_eq!((noisy.overhead, noisy.per_spp), (0.0, 1.5));
+        // The schedule: a first chunk of one sample that took 3.4 s would make the next
+        // one sample again; it doubles instead, within the time left.
+        let mut s = PassSchedule::new(96, Budget::default(), 4.0);
+        assert_eq!(s.next(0.0, &mut |_| None), Ok(0..1));
+        s.finished(0..1, 3.4);
+        assert_eq!(s.next(3.4, &mut |_| None), Ok(1..3));
+        s.finished(1..3, 3.8);
+        // Now 3 s a chunk and 0.4 s a sample: (4 - 3) / 0.4 = 2 samples.
+        assert_eq!(s.next(7.2, &mut |_| None), Ok(3..5));
     }
 
     #[test]

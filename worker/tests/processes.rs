@@ -78,6 +78,7 @@ fn a_shut_down_orchestrator_releases_its_port_for_the_next_job() {
         replicate_root: true,
         durable: false,
         plan_only: false,
+        chunks: None,
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
     let any: SocketAddr = "127.0.0.1:0".parse().unwrap();

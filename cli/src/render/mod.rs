@@ -237,11 +237,11 @@ pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
 /// Run `rayfarm render`.
 pub fn run(args: RenderArgs) -> Result<()> {
     let budget = args.budget()?;
-    if args.progressive() && args.processes.is_some() {
+    if args.noise.is_some() && args.processes.is_some() {
         bail!(
-            "--preview, --display-server, --time-limit and --noise apply to the \
-             single-process renderer and to --workers; --processes does not support them \
-             yet"
+            "--noise applies to the single-process renderer and to --workers; --processes \
+             does not support it yet (its orchestrator reads the films one band at a time, \
+             keeping no per-chunk film to estimate the noise from)"
         );
     }
     if let Some(n) = args.workers {

@@ -5,7 +5,7 @@
 
 use crate::prepare::is_prepared;
 use crate::render::workers::load_to_cut;
-use crate::render::{RenderArgs, output_paths, write_outputs};
+use crate::render::{RenderArgs, Watch, output_paths, say_stopped, write_outputs};
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -29,6 +29,10 @@ struct ProcessStats<'a> {
     width: u32,
     height: u32,
     spp: u32,
+    /// Samples every pixel got (less than `spp` when the time limit stopped the render).
+    spp_reached: u32,
+    /// Why the render stopped: samples or time-limit.
+    stopped: rayfarm_render::progressive::Stopped,
     processes: u32,
     redis_shards: usize,
     treelets: usize,
@@ -171,6 +175,15 @@ fn render(
             .then_some(rayfarm_render::distributed::job::ProfilePass::new(960, 5)),
         dead_after: Duration::from_secs(5),
         worker_memory: args.worker_memory,
+        // A time limit or a preview: chunks of samples of about the preview interval,
+        // the image so far after each.
+        chunks: (args.time_limit.is_some()
+            || args.preview.is_some()
+            || args.display_server.is_some())
+        .then_some(rayfarm_orchestrator::plan::ChunkPlan {
+            time_limit: args.time_limit,
+            chunk_seconds: args.preview_interval,
+        }),
         ..Default::default()
     };
     let size = m.film.bounds.size();
@@ -215,6 +228,10 @@ fn render(
             .progress_chars("=> "),
     );
     let mut phase = String::new();
+    // The orchestrator's previews (a render in chunks), to the preview file and tev.
+    let handle = cluster.handle().clone();
+    let mut watch = Watch::new(args, m.film.bounds.size())?;
+    let mut seen = 0;
     let out = cluster
         .wait(|pr| {
             if pr.phase != phase {
@@ -224,10 +241,21 @@ fn render(
             }
             pb.set_length(pr.paths_total.max(1));
             pb.set_position(pr.paths_done);
+            if let Some(pv) = handle.preview().filter(|p| p.seq > seen) {
+                seen = pv.seq;
+                watch.chunk(&|| (*pv.image).clone());
+            }
         })
         .context("multi-process render")?;
     pb.finish_and_clear();
     let r = &out.result;
+    watch.finish(&r.image)?;
+    let stopped = r
+        .stopped
+        .unwrap_or(rayfarm_render::progressive::Stopped::Samples);
+    if !args.quiet {
+        say_stopped(args, stopped, None, r.spp, m.settings.spp);
+    }
     let (exr_path, png_path) = output_paths(args, &m.film.filename);
     write_outputs(&exr_path, &png_path, &r.image)?;
     let run = &r.render.run;
@@ -263,6 +291,8 @@ fn render(
             width: r.image.width,
             height: r.image.height,
             spp,
+            spp_reached: r.spp,
+            stopped,
             processes: p.processes,
             redis_shards: out.cpu.redis.len(),
             treelets,

@@ -241,6 +241,8 @@ pub trait JobRuntime: Send + Sync {
     fn allocation(&self) -> Option<Allocation>;
     /// The result, once (after success).
     fn take_result(&self) -> Option<JobResult>;
+    /// The newest preview of a render in chunks (`spec.stop`, `spec.preview`).
+    fn preview(&self) -> Option<rayfarm_orchestrator::plan::Preview>;
     /// A plan-only job's forecast, once its profiling pass ended (phase `planned`).
     fn forecast(&self) -> Option<rayfarm_render::distributed::forecast::Plan>;
     /// Stop the job (deletion, suspension).

@@ -31,17 +31,25 @@ impl State {
 
     /// The films to assemble once the render phase is over (taken once, by whoever reads
     /// the parts: the server's watchdog, or the tests).
+    /// A render in chunks has one between chunks too: its preview.
     pub fn take_assembly(&mut self) -> Option<Assembly> {
-        self.finishing.as_mut().and_then(|f| f.assembly.take())
+        match self.finishing.as_mut() {
+            Some(f) => f.assembly.take(),
+            None => self.take_preview_assembly(),
+        }
     }
 
-    /// Whether the films of the finished render are being assembled.
+    /// Whether films are being assembled (the finished render's, or a preview's).
     pub fn assembling(&self) -> bool {
-        self.finishing.is_some()
+        self.finishing.is_some() || self.previewing.is_some() || self.preview_pending
     }
 
-    /// The assembly's outcome: the job succeeds with the image, or fails saying why.
+    /// The assembly's outcome: the job succeeds with the image (or, between chunks, the
+    /// preview is new and the next chunk goes out), or fails saying why.
     pub fn assembled(&mut self, r: Result<Assembled, AssembleError>) {
+        if self.preview_pending {
+            return self.preview_assembled(r);
+        }
         let Some(Finishing { render, .. }) = self.finishing.take() else {
             return;
         };
@@ -54,9 +62,18 @@ impl State {
                     "image assembled ({}x{})",
                     a.image.width, a.image.height
                 ));
+                let (spp, stopped) = match &self.chunks {
+                    Some(c) => {
+                        let (spp, why) = c.outcome();
+                        (spp, Some(why))
+                    }
+                    None => (self.plan.manifest.settings.spp, None),
+                };
                 self.result = Some(JobResult {
                     image: a.image,
                     sample_counts: a.sample_counts,
+                    spp,
+                    stopped,
                     allocation: self.allocation.clone().unwrap_or_else(|| Allocation {
                         workers: Vec::new(),
                         per_service: Vec::new(),

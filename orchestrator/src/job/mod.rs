@@ -10,11 +10,12 @@
 //! The state is one [`State`]; its methods are grouped by what they decide:
 //! `workers` (registry and streams), `phase` (phase start and end, assignment, the
 //! watchdog), `ledger` (acknowledgements), `faults` (deaths, departures, adoption,
-//! failure) and `film` (commits). `tests` drives it with simulated workers.
+//! failure), `film` (commits) and `chunks` (a render in chunks of samples: previews, a
+//! time limit). `tests` drives it with simulated workers.
 
 use crate::assemble::{AssembleError, Assembled, Assembly};
 use crate::journal::{self, EPOCH_SHIFT, Record, Resume};
-use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Progress};
+use crate::plan::{Departure, JobPlan, JobResult, PhaseResult, Preview, Progress};
 pub use film::FilmRef;
 use rayfarm_proto::v1::{AckRequest, Assignment, Bag, CommitFilm, FilmPart, Job, Stop, assignment};
 use rayfarm_render::distributed::allocate::{
@@ -23,7 +24,8 @@ use rayfarm_render::distributed::allocate::{
 };
 use rayfarm_render::distributed::forecast::Plan;
 use rayfarm_render::distributed::job::{
-    RunStats, WorkerReport, apply_overrides, camera_bags, loads_of, profile_overrides, services_of,
+    RunStats, WorkerReport, apply_overrides, camera_bags, camera_bags_for, loads_of,
+    profile_overrides, services_of,
 };
 use rayfarm_render::distributed::memory::{data_budget, fit_bytes, needs_paging};
 use rayfarm_render::distributed::scheduler::{BagMeta, BagScheduler, JobStatus};
@@ -135,6 +137,14 @@ pub struct State {
     result: Option<JobResult>,
     /// A plan-only job's forecast of the render, once profiling made it.
     forecast: Option<Plan>,
+    /// A render phase in chunks: where its schedule stands ([`JobPlan::chunks`]).
+    chunks: Option<chunks::Chunks>,
+    /// The latest preview of a render in chunks.
+    preview: Option<Preview>,
+    /// A preview's films to assemble (taken by the watchdog), and whether one is being
+    /// assembled.
+    previewing: Option<Assembly>,
+    preview_pending: bool,
     /// The render phase is over and its films are being assembled.
     finishing: Option<Finishing>,
     /// What happened.
@@ -177,6 +187,10 @@ impl State {
             profile: None,
             result: None,
             forecast: None,
+            chunks: None,
+            preview: None,
+            previewing: None,
+            preview_pending: false,
             finishing: None,
             events: Vec::new(),
             departures: Vec::new(),
@@ -332,6 +346,7 @@ fn names(s: &[Service]) -> String {
         .join(", ")
 }
 
+mod chunks;
 mod faults;
 mod film;
 mod ledger;

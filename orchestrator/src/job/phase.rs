@@ -5,6 +5,11 @@ use super::*;
 use rayfarm_render::distributed::DistError;
 use rayfarm_render::distributed::forecast::{Forecaster, ProfileRun, Runtime};
 
+/// Whether the phase is a render phase (the one a render in chunks chunks).
+fn p_kind_render(p: &Option<Phase>) -> bool {
+    p.as_ref().is_some_and(|p| p.kind == Kind::Render)
+}
+
 /// A pod started for its service hosts that one; workers given their services by the
 /// orchestrator may host several, heavy services replicated.
 fn sharing(fixed: bool) -> Sharing {
@@ -62,8 +67,24 @@ impl State {
                 }
             ));
         }
+        // A render in chunks sends one chunk's camera bags at a time (continued from a
+        // journal: the chunk it recorded).
+        self.chunks = match (kind, &self.plan.chunks) {
+            (Kind::Render, Some(plan)) => {
+                let recorded = resume
+                    .as_ref()
+                    .map(|r| &r.snapshot)
+                    .filter(|s| s.chunk_end > s.chunk_start)
+                    .map(|s| (s.chunk_start..s.chunk_end, s.render_seconds));
+                Some(chunks::Chunks::new(plan, manifest.settings.spp, recorded))
+            }
+            _ => None,
+        };
         let m = &self.plan.manifest;
-        let cams = camera_bags(&manifest);
+        let cams = match &self.chunks {
+            Some(c) => camera_bags_for(&manifest, c.current()),
+            None => camera_bags(&manifest),
+        };
         let (bags, paths) = match &resume {
             None => (cams.iter().map(BagMeta::from).collect::<Vec<_>>(), (0, 0)),
             Some(r) => {
@@ -296,6 +317,9 @@ impl State {
             bags,
             paths_generated: p.paths_generated,
             paths_finished: p.paths_done,
+            chunk_start: self.chunks.as_ref().map_or(0, |c| c.current().start),
+            chunk_end: self.chunks.as_ref().map_or(0, |c| c.current().end),
+            render_seconds: self.chunks.as_ref().map_or(0.0, |c| c.seconds()),
         }));
     }
 
@@ -371,7 +395,9 @@ impl State {
                         && (c.accum.is_empty()
                             || c.film.as_ref().is_some_and(|f| f.bags == c.accum.len()))
                 });
-                if all {
+                // A render in chunks goes on with the next chunk, unless its schedule
+                // says stop.
+                if all && !(p_kind_render(&self.phase) && self.chunk_done()) {
                     self.end_phase();
                 }
             }
@@ -394,7 +420,10 @@ impl State {
             }
         }
         let seconds = p.start.elapsed().as_secs_f64();
-        let run = RunStats::from_reports(&p.manifest, seconds, reports, p.orch.stats());
+        let mut run = RunStats::from_reports(&p.manifest, seconds, reports, p.orch.stats());
+        if let (Kind::Render, Some(c)) = (p.kind, &self.chunks) {
+            run.spp = c.outcome().0;
+        }
         let result = PhaseResult {
             run,
             deaths: p.deaths,
@@ -434,9 +463,13 @@ impl State {
                 self.event(format!("render done in {seconds:.2}s"));
                 // Every sample counted once is checked as the films are read: a film that
                 // says otherwise is never output.
+                let spp = self
+                    .chunks
+                    .as_ref()
+                    .map_or(p.manifest.settings.spp, |c| c.outcome().0);
                 let assembly = Assembly {
                     size: (size.x, size.y),
-                    spp: p.manifest.settings.spp,
+                    spp,
                     imaging_ratio: p.manifest.film.imaging_ratio,
                     films,
                 };

@@ -102,6 +102,7 @@ fn plan(treelets: usize, workers: u32) -> JobPlan {
         replicate_root: false,
         durable: false,
         plan_only: false,
+        chunks: None,
     }
 }
 
@@ -856,6 +857,139 @@ fn a_plan_only_job_ends_after_profiling_with_its_forecast_and_renders_nothing() 
         "{:#?}",
         sim.s.events
     );
+}
+
+/// A render in chunks as short as they come (10⁻¹² s asked for) within `time_limit`:
+/// samples 0..1 (a first chunk is one sample), 1..3 (twice the last, until two sizes
+/// tell a chunk's overhead from its samples' time), then one at a time.
+fn chunked(time_limit: Option<Duration>) -> JobPlan {
+    let mut p = plan(2, 2);
+    p.chunks = Some(crate::plan::ChunkPlan {
+        time_limit,
+        chunk_seconds: 1e-12,
+    });
+    p
+}
+
+/// Camera bag ids the workers of `sim` received, in order.
+fn cameras_received(sim: &Sim) -> Vec<u64> {
+    sim.wk
+        .values()
+        .flat_map(|w| bag_ids(&w.log))
+        .filter(|id| id >> 63 == 1)
+        .collect()
+}
+
+#[test]
+fn a_render_in_chunks_previews_between_them_and_ends_with_every_sample() {
+    let mut sim = Sim::new(chunked(None));
+    let ids = [sim.join(), sim.join()];
+    assert_eq!(sim.phase(), "rendering");
+    let job = sim.s.job_id();
+    // Each chunk's camera bags go out once the last one is committed and previewed.
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.spp, SPP);
+    assert_eq!(
+        r.stopped,
+        Some(rayfarm_render::progressive::Stopped::Samples)
+    );
+    assert_eq!(r.render.run.spp, SPP);
+    assert_eq!(r.render.run.film_samples, PATHS, "every sample once");
+    // Three chunks (0..1, 1..3, 3..4) of six camera bags, no id twice.
+    let cams = cameras_received(&sim);
+    assert_eq!(cams.len(), 3 * TILES, "{cams:?}");
+    assert_eq!(cams.iter().collect::<BTreeSet<_>>().len(), cams.len());
+    // A preview after each chunk but the last, with the samples so far.
+    let pv = sim.s.preview().expect("previews");
+    assert_eq!((pv.seq, pv.spp), (2, 3));
+    assert_eq!((pv.image.width, pv.image.height), (W, H));
+    let ratio = manifest(1).film.imaging_ratio;
+    for (i, px) in pv.image.rgb.chunks(3).enumerate() {
+        assert!((px[0] - ratio * value(i)).abs() < 1e-4, "pixel {i}: {px:?}");
+    }
+    // Every worker committed after each chunk, in the one render phase.
+    for id in ids {
+        let commits = sim
+            .w(id)
+            .log
+            .iter()
+            .filter(|m| **m == Msg::Commit(job))
+            .count();
+        assert_eq!(commits, 3, "worker {id}");
+    }
+    let previews = sim
+        .s
+        .events
+        .iter()
+        .filter(|e| e.starts_with("preview "))
+        .count();
+    assert_eq!(previews, 2, "{:#?}", sim.s.events);
+}
+
+#[test]
+fn a_time_limit_ends_a_render_in_chunks_with_the_samples_reached() {
+    // No time at all: the first chunk (a sample a pixel) is always rendered, then the
+    // render stops.
+    let mut sim = Sim::new(chunked(Some(Duration::ZERO)));
+    sim.join();
+    sim.join();
+    let r = sim.finish();
+    assert_eq!(r.spp, 1);
+    assert_eq!(
+        r.stopped,
+        Some(rayfarm_render::progressive::Stopped::TimeLimit)
+    );
+    assert!(
+        r.sample_counts.iter().all(|&c| c == 1),
+        "every pixel one sample"
+    );
+    let ratio = manifest(1).film.imaging_ratio;
+    for (i, px) in r.image.rgb.chunks(3).enumerate() {
+        assert!((px[0] - ratio * value(i)).abs() < 1e-4, "pixel {i}: {px:?}");
+    }
+    assert_eq!(r.render.run.film_samples, (W * H) as u64);
+    assert!(sim.s.preview().is_none(), "no chunk before the last");
+    assert_eq!(cameras_received(&sim).len(), TILES);
+    assert!(
+        sim.s
+            .events
+            .iter()
+            .any(|e| e.contains("render stopped at 1 samples a pixel (TimeLimit")),
+        "{:#?}",
+        sim.s.events
+    );
+}
+
+#[test]
+fn a_render_in_chunks_continues_from_its_journal_with_the_chunk_it_recorded() {
+    let (mut a, mut rx) = journaled(chunked(None), 1, None);
+    for _ in 0..3 {
+        a.join();
+    }
+    // Into the second chunk: its snapshot records it.
+    a.run_until(|s| s.s.preview().is_some());
+    a.deliver_all();
+    let mut records = Vec::new();
+    drain(&mut rx, &mut records);
+    let last = records
+        .iter()
+        .rev()
+        .find_map(|r| match r {
+            Entry::Snapshot(s) => Some(s.clone()),
+            _ => None,
+        })
+        .expect("a snapshot");
+    assert_eq!((last.chunk_start, last.chunk_end), (1, 3), "{last:?}");
+    assert!(last.render_seconds >= 0.0);
+    // A second orchestrator takes it from there: the chunk in the system, then the rest.
+    let (b, r) = resume_from(&a, &records, chunked(None));
+    assert_film(&r);
+    assert_eq!(r.spp, SPP);
+    let cams = cameras_received(&b);
+    // The camera bags of chunk 1..3, still in the system (from the journal, their bytes
+    // made again), then those of chunk 3..4.
+    assert_eq!(cams.len(), 2 * TILES, "{cams:?}");
 }
 
 #[test]

@@ -358,7 +358,9 @@ pub fn camera_bags(m: &Manifest) -> Vec<SealedBag> {
     camera_bags_for(m, 0..m.settings.spp)
 }
 
-/// As [`camera_bags`], for the samples `samples` of every pixel (a pass).
+/// As [`camera_bags`], for the samples `samples` of every pixel (a chunk of a render in
+/// passes), with ids `1 << 63 | samples.start << 24 | n`: the chunks of one phase never
+/// share an id (a film has fewer than 2²⁴ camera tiles).
 pub fn camera_bags_for(m: &Manifest, samples: std::ops::Range<u32>) -> Vec<SealedBag> {
     let b = m.film.bounds;
     let root = Service::Trace(m.root_treelet);
@@ -374,7 +376,8 @@ pub fn camera_bags_for(m: &Manifest, samples: std::ops::Range<u32>) -> Vec<Seale
                 s0: samples.start,
                 s1: samples.end,
             }));
-            out.push(bb.seal((1 << 63) | out.len() as u64, Codec::None));
+            let id = (1 << 63) | ((samples.start as u64) << 24) | out.len() as u64;
+            out.push(bb.seal(id, Codec::None));
         }
     }
     out
