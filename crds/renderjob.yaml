@@ -217,6 +217,17 @@ spec:
                   to the render with that many.
                 nullable: true
                 properties:
+                  noise:
+                    description: |-
+                      Stop once the estimated relative RMS error of the image is at most this (e.g.
+                      `0.02`; from the chunks' batch means: a noisier scene takes more samples). The
+                      operator holds 40 bytes a pixel more for the estimate.
+                    format: double
+                    nullable: true
+                    type: number
+                    x-kubernetes-validations:
+                    - message: noise must be a relative error above 0, e.g. 0.02
+                      rule: self > 0.0 && self < 1000.0
                   timeLimit:
                     description: |-
                       Stop once the next chunk of samples would not end within this much rendering
@@ -342,6 +353,11 @@ spec:
                   - type
                   type: object
                 type: array
+              estimatedError:
+                description: The estimated relative RMS error of the image at the end (`spec.stop.noise`).
+                format: double
+                nullable: true
+                type: number
               observedGeneration:
                 description: The spec generation this status describes.
                 format: int64
@@ -556,7 +572,9 @@ spec:
                 nullable: true
                 type: string
               stoppedBy:
-                description: "Why a render in chunks stopped: `Samples` (every one taken) or `TimeLimit`."
+                description: |-
+                  Why a render in chunks stopped: `Samples` (every one taken), `TimeLimit` or
+                  `Noise`.
                 nullable: true
                 type: string
             type: object

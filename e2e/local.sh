@@ -34,7 +34,9 @@
 #  13. a RenderJob with `stop: {timeLimit: 15s}` and `preview: {every: 4s}`: a whole
 #      preview.png of the film's size under the output mid-render (status.previewUrl),
 #      then Succeeded, stopped by the time limit short of its samples, its EXR equal to
-#      the single-process render at the samples reached (status.samplesPerPixel).
+#      the single-process render at the samples reached (status.samplesPerPixel); and one
+#      with `stop: {noise: 0.05}`: stopped by the noise target, its estimated error at
+#      most 0.05, its EXR the single-process render at the samples reached.
 # Also: the peak memory of every pod against its limit (e2e/out/local/memory.md).
 #
 # Usage: bash e2e/local.sh [--keep] [--only 1,3,...]
@@ -642,6 +644,19 @@ PY
         die "renderjob budget: samplesPerPixel '$reached' is not within 1..$SPP"
     echo "   stopped by the time limit at $reached of $SPP samples a pixel"
     check_image "$ns" budget "$RES" "$reached"
+    step "check 13: a RenderJob with stop.noise 0.05"
+    apply_job "$ns" noisy "$RES" "$SPP" 4 "" "stop: {noise: 0.05}"
+    wait_job "$ns" noisy succeeded 600
+    reached=$(jp "$ns" noisy '{.status.samplesPerPixel}')
+    estimated=$(jp "$ns" noisy '{.status.estimatedError}')
+    [ "$(jp "$ns" noisy '{.status.stoppedBy}')" = Noise ] ||
+        die "renderjob noisy: stoppedBy is '$(jp "$ns" noisy '{.status.stoppedBy}')', not Noise (reached $reached of $SPP)"
+    [ -n "$reached" ] && [ "$reached" -ge 2 ] && [ "$reached" -lt "$SPP" ] ||
+        die "renderjob noisy: samplesPerPixel '$reached' is not within 2..$SPP"
+    /usr/bin/python3 -c "import sys; sys.exit(not 0 < float('$estimated') <= 0.05)" ||
+        die "renderjob noisy: estimatedError '$estimated' is not within (0, 0.05]"
+    echo "   stopped by the noise target at $reached of $SPP samples a pixel (estimated error $estimated)"
+    check_image "$ns" noisy "$RES" "$reached"
 fi
 
 kill "$sampler" 2>/dev/null; sampler=""

@@ -222,6 +222,13 @@ fn a_distributed_noise_stopped_render_is_within_its_target_against_a_16x_longer_
 }
 
 #[test]
+fn a_multi_process_noise_stopped_render_is_within_its_target_against_a_16x_longer_render() {
+    // The orchestrator's chunks, their films committed by worker processes through
+    // Redis: the render of the samples it reached, as one process renders them.
+    noise_stopped("noise-processes", &["--processes", "2"], matches);
+}
+
+#[test]
 fn a_distributed_render_previews_its_accum_film_and_stops_on_time() {
     let d = tmpdir("preview-workers");
     let s = scene();
@@ -366,10 +373,6 @@ fn budgets_are_checked_before_rendering() {
         (vec!["--noise=-1"], "--noise -1"),
         (vec!["--time-limit", "soon"], "--time-limit"),
         (vec!["--preview-interval", "0"], "--preview-interval 0"),
-        (
-            vec!["--noise", "0.1", "--processes", "2"],
-            "--processes does not support it",
-        ),
     ] {
         let mut all = vec!["render", s.as_str(), "--quiet"];
         all.extend(&args);

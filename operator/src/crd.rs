@@ -114,6 +114,12 @@ pub struct StopSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[x_kube(validation = Rule::new(DURATION_RULE).message("timeLimit must be a duration such as 90s, 10m or 1h 30m"))]
     pub time_limit: Option<String>,
+    /// Stop once the estimated relative RMS error of the image is at most this (e.g.
+    /// `0.02`; from the chunks' batch means: a noisier scene takes more samples). The
+    /// operator holds 40 bytes a pixel more for the estimate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[x_kube(validation = Rule::new("self > 0.0 && self < 1000.0").message("noise must be a relative error above 0, e.g. 0.02"))]
+    pub noise: Option<f64>,
 }
 
 /// How often the preview is written.
@@ -305,9 +311,13 @@ pub struct RenderJobStatus {
     /// Samples every pixel got (fewer than asked where `spec.stop` stopped the render).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub samples_per_pixel: Option<u32>,
-    /// Why a render in chunks stopped: `Samples` (every one taken) or `TimeLimit`.
+    /// Why a render in chunks stopped: `Samples` (every one taken), `TimeLimit` or
+    /// `Noise`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stopped_by: Option<String>,
+    /// The estimated relative RMS error of the image at the end (`spec.stop.noise`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimated_error: Option<f64>,
     /// The latest preview (`spec.preview`): `preview.png` under `spec.output`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preview_url: Option<String>,

@@ -110,8 +110,9 @@ struct Running {
     departures_reported: usize,
     /// The last preview written (its number), and the failed attempt's error.
     preview_seq: u64,
-    /// Samples a pixel reached and why the render stopped, once it ended.
-    outcome: Option<(u32, Option<String>)>,
+    /// Samples a pixel reached, why the render stopped and its estimated error, once it
+    /// ended.
+    outcome: Option<(u32, Option<String>, Option<f64>)>,
 }
 
 /// The reconciler's context: the platform, the orchestrators and the running jobs.
@@ -260,6 +261,14 @@ pub fn validate(rj: &RenderJob) -> Result<(), (String, String)> {
             ),
         );
     }
+    if let Some(n) = spec.stop.as_ref().and_then(|s| s.noise)
+        && !(n.is_finite() && n > 0.0)
+    {
+        return bad(
+            "spec.stop.noise",
+            format!("{n}: must be a relative error above 0, e.g. 0.02"),
+        );
+    }
     for (field, d) in [
         (
             "spec.stop.timeLimit",
@@ -317,14 +326,19 @@ pub fn fits_limits(
     };
     let what = format!("a {}x{} film", size.x, size.y);
     let err = |e| (field.to_string(), e);
+    // A noise target: the estimate's sums beside the image.
+    let noise = spec.stop.as_ref().is_some_and(|s| s.noise.is_some());
     if let Some(limit) = memory_limit {
         check(
             &what,
             &format!(
-                "in the operator when its image is assembled ({ASSEMBLY_PIXEL_BYTES} bytes per pixel and {})",
+                "in the operator when its image is assembled ({} bytes per pixel and {})",
+                ASSEMBLY_PIXEL_BYTES + if noise { NOISE_PIXEL_BYTES } else { 0 },
                 gib(ORCHESTRATOR_BASE_BYTES)
             ),
-            pixels(size.x, size.y) * ASSEMBLY_PIXEL_BYTES + ORCHESTRATOR_BASE_BYTES,
+            pixels(size.x, size.y)
+                * (ASSEMBLY_PIXEL_BYTES + if noise { NOISE_PIXEL_BYTES } else { 0 })
+                + ORCHESTRATOR_BASE_BYTES,
             limit,
             "the operator's memory limit (the chart's resources.limits.memory)",
         )
@@ -419,6 +433,10 @@ pub fn set_condition(
     st.conditions.sort_by(|a, b| a.type_.cmp(&b.type_));
 }
 
+/// What the noise estimate of a render in chunks holds per pixel in the operator: the
+/// batch sums (three f64) and the last image's Σw·Y and Σw (two f64).
+pub const NOISE_PIXEL_BYTES: u64 = 5 * 8;
+
 /// How long a chunk of samples lasts when `spec.preview` does not say.
 pub const PREVIEW_EVERY: Duration = Duration::from_secs(30);
 
@@ -427,15 +445,17 @@ pub const PREVIEW_EVERY: Duration = Duration::from_secs(30);
 pub fn chunk_plan(spec: &RenderJobSpec) -> Option<ChunkPlan> {
     let parse = |d: Option<&str>| d.and_then(|d| humantime::parse_duration(d).ok());
     let time_limit = parse(spec.stop.as_ref().and_then(|s| s.time_limit.as_deref()));
+    let noise = spec.stop.as_ref().and_then(|s| s.noise);
     let every = spec
         .preview
         .as_ref()
         .map(|p| parse(p.every.as_deref()).unwrap_or(PREVIEW_EVERY));
-    if time_limit.is_none() && every.is_none() {
+    if time_limit.is_none() && noise.is_none() && every.is_none() {
         return None;
     }
     Some(ChunkPlan {
         time_limit,
+        noise,
         chunk_seconds: every.unwrap_or(PREVIEW_EVERY).as_secs_f64(),
     })
 }
@@ -930,7 +950,11 @@ async fn succeeded<P: Platform, O: Orchestrators>(
             // Handed over once: the job's own totals are reported now, once.
             p.event(job, false, "Rendered", &rendered_note(&result))
                 .await;
-            run.outcome = Some((result.spp, result.stopped.map(|s| format!("{s:?}"))));
+            run.outcome = Some((
+                result.spp,
+                result.stopped.map(|s| format!("{s:?}")),
+                result.error,
+            ));
             let files =
                 Arc::new(encode_outputs(&job.name, &result.image).map_err(PlatformError::from)?);
             run.output = Some(files.clone());
@@ -944,9 +968,10 @@ async fn succeeded<P: Platform, O: Orchestrators>(
     {
         Ok(url) => {
             st.output_url = Some(url.clone());
-            if let Some((spp, stopped)) = run.outcome.clone() {
+            if let Some((spp, stopped, error)) = run.outcome.clone() {
                 st.samples_per_pixel = Some(spp);
                 st.stopped_by = stopped;
+                st.estimated_error = error.map(|e| (e * 1e5).round() / 1e5);
             }
             let total = st.progress.as_ref().map_or(0, |x| x.paths_total);
             st.progress = Some(JobProgress {

@@ -483,10 +483,10 @@ fn the_crd_accepts_valid_renderjobs_and_rejects_invalid_ones_naming_the_field() 
             None,
         ),
         (
-            "plan: true, stop {timeLimit: 1h 30m}, preview {every: 30s}",
+            "plan: true, stop {timeLimit: 1h 30m, noise: 0.02}, preview {every: 30s}",
             renderjob_yaml(
                 "budgeted",
-                &with("plan: true\nstop: {timeLimit: 1h 30m}\npreview: {every: 30s}"),
+                &with("plan: true\nstop: {timeLimit: 1h 30m, noise: 0.02}\npreview: {every: 30s}"),
             ),
             None,
         ),
@@ -494,6 +494,11 @@ fn the_crd_accepts_valid_renderjobs_and_rejects_invalid_ones_naming_the_field() 
             "stop {timeLimit: ten minutes}",
             renderjob_yaml("bad", &with("stop: {timeLimit: ten minutes}")),
             Some("spec.stop.timeLimit"),
+        ),
+        (
+            "stop {noise: 0}",
+            renderjob_yaml("bad", &with("stop: {noise: 0}")),
+            Some("spec.stop.noise"),
         ),
         (
             "preview {every: 30}",

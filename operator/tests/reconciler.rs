@@ -591,6 +591,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
         sample_counts: vec![1, 1],
         spp: 1,
         stopped: None,
+        error: None,
         allocation: allocation(),
         profile: Some((phase(600, 0.5, 1000, 1100, 900, 300), Vec::new())),
         render: phase(256_000, 12.25, 40_000, 42_000, 500_000, 200_000),
@@ -1013,6 +1014,7 @@ async fn a_duration_that_is_not_one_fails_naming_its_field() {
             "spec.stop.timeLimit",
         ),
         (json!({"preview": {"every": "0s"}}), "spec.preview.every"),
+        (json!({"stop": {"noise": 0.0}}), "spec.stop.noise"),
     ] {
         let e = env();
         let rj = job(&e, spec);
@@ -1030,13 +1032,14 @@ async fn a_render_in_chunks_writes_its_previews_and_the_samples_it_reached() {
     let e = env();
     let rj = start_with(
         &e,
-        json!({"stop": {"timeLimit": "1m 30s"}, "preview": {"every": "10s"}}),
+        json!({"stop": {"timeLimit": "1m 30s", "noise": 0.05}, "preview": {"every": "10s"}}),
     )
     .await;
     assert_eq!(
         e.script.plans.lock().unwrap()[0].chunks,
         Some(rayfarm_orchestrator::plan::ChunkPlan {
             time_limit: Some(std::time::Duration::from_secs(90)),
+            noise: Some(0.05),
             chunk_seconds: 10.0,
         })
     );
@@ -1075,6 +1078,7 @@ async fn a_render_in_chunks_writes_its_previews_and_the_samples_it_reached() {
     let mut r = result(&e);
     r.spp = 5;
     r.stopped = Some(rayfarm_render::progressive::Stopped::TimeLimit);
+    r.error = Some(0.0712345);
     *e.script.result.lock().unwrap() = Some(r);
     *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
     assert_eq!(reconcile(&rj, &e.ctx).await.unwrap(), Next::AwaitChange);
@@ -1088,6 +1092,7 @@ async fn a_render_in_chunks_writes_its_previews_and_the_samples_it_reached() {
     assert_eq!(st["phase"], "Succeeded");
     assert_eq!(st["samplesPerPixel"], 5);
     assert_eq!(st["stoppedBy"], "TimeLimit");
+    assert_eq!(st["estimatedError"], 0.07123);
     assert_eq!(
         st["previewSamplesPerPixel"], 3,
         "the last preview stays recorded"
@@ -1286,6 +1291,7 @@ fn result(e: &Env) -> JobResult {
         sample_counts: vec![1, 1],
         spp: 1,
         stopped: None,
+        error: None,
         allocation: allocation(),
         profile: None,
         render: PhaseResult { run, deaths: 0 },

@@ -25,6 +25,9 @@ pub struct Assembly {
     pub imaging_ratio: f32,
     /// The committed films, each as its parts.
     pub films: Vec<Vec<FilmPart>>,
+    /// Keep each pixel's sum of filter weights ([`Assembled::weights`]): what the noise
+    /// estimate of a render in chunks needs besides the image.
+    pub weights: bool,
 }
 
 /// The assembled image and each pixel's sample count.
@@ -33,6 +36,9 @@ pub struct Assembled {
     pub image: Image,
     /// Samples counted per pixel (row-major).
     pub sample_counts: Vec<u32>,
+    /// Each pixel's sum of filter weights (row-major), when the assembly asked for them
+    /// (empty otherwise).
+    pub weights: Vec<f32>,
 }
 
 /// Why the films could not become the image.
@@ -148,6 +154,7 @@ impl Assembly {
         let px = w as usize * h as usize;
         let mut rgb = Vec::with_capacity(px * 3);
         let mut sample_counts = Vec::with_capacity(px);
+        let mut weights = Vec::with_capacity(if self.weights { px } else { 0 });
         let rows = band_rows(w);
         let mut sums = vec![[0.0f64; 4]; rows as usize * w as usize];
         let mut counts = vec![0u32; rows as usize * w as usize];
@@ -199,6 +206,9 @@ impl Assembly {
                     });
                 }
                 rgb.extend_from_slice(&resolve_pixel(&sums[i], self.imaging_ratio));
+                if self.weights {
+                    weights.push(sums[i][3] as f32);
+                }
             }
             sample_counts.extend_from_slice(&counts[..n]);
         }
@@ -209,6 +219,7 @@ impl Assembly {
                 rgb,
             },
             sample_counts,
+            weights,
         })
     }
 
@@ -319,6 +330,7 @@ pub(crate) mod tests {
             spp: 2,
             imaging_ratio: 0.5,
             films,
+            weights: false,
         };
         (parts, a)
     }

@@ -71,6 +71,9 @@ pub struct ChunkPlan {
     /// Stop once the next chunk would not end within this much rendering (counted from
     /// the render phase's start; the first sample a pixel is always taken).
     pub time_limit: Option<Duration>,
+    /// Stop once the estimated relative RMS error of the image is at most this (the
+    /// chunks' batch means, [`rayfarm_render::progressive::BatchNoise`]).
+    pub noise: Option<f64>,
     /// Seconds of rendering a chunk should last: how often the preview is new.
     pub chunk_seconds: f64,
 }
@@ -106,6 +109,9 @@ pub struct JobResult {
     pub spp: u32,
     /// Why the render stopped (a render in chunks; `None`: one batch of every sample).
     pub stopped: Option<rayfarm_render::progressive::Stopped>,
+    /// The estimated relative RMS error at the end (a render in chunks with a noise
+    /// target, after two chunks).
+    pub error: Option<f64>,
     /// The allocation of the final phase.
     pub allocation: Allocation,
     /// The profiling phase and the loads it measured.

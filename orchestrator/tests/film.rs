@@ -66,6 +66,7 @@ async fn an_8k_wide_film_in_bands_over_two_shards_assembles_into_the_image() {
         spp: 1,
         imaging_ratio: 1.0,
         films,
+        weights: false,
     };
     let r = asm.run(&shards).await.expect("assembled");
     assert_eq!((r.image.width, r.image.height), (w, h));

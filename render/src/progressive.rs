@@ -248,13 +248,22 @@ impl BatchNoise {
 
     /// Add a pass of `n` samples a pixel whose film sums are `pass`.
     pub fn add(&mut self, pass: &PixelBuffer, n: u32, imaging_ratio: f32) {
+        let means = pass.sums.iter().map(|s| {
+            (s[3] > 0.0).then(|| {
+                let rgb = crate::film::resolve_pixel(s, imaging_ratio);
+                luminance(Vec3::new(rgb[0], rgb[1], rgb[2])) as f64
+            })
+        });
+        self.add_means(means, n);
+    }
+
+    /// Add a pass of `n` samples a pixel given as each pixel's mean luminance (`None`: no
+    /// weight in the pass), for a render that sees the image so far rather than each
+    /// pass's sums (the orchestrator: [`Self::add`]'s means from two images' difference).
+    pub fn add_means(&mut self, means: impl Iterator<Item = Option<f64>>, n: u32) {
         let n = n as f64;
-        for (acc, s) in self.sums.iter_mut().zip(&pass.sums) {
-            if s[3] <= 0.0 {
-                continue;
-            }
-            let rgb = crate::film::resolve_pixel(s, imaging_ratio);
-            let m = luminance(Vec3::new(rgb[0], rgb[1], rgb[2])) as f64;
+        for (acc, m) in self.sums.iter_mut().zip(means) {
+            let Some(m) = m else { continue };
             acc[0] += n * m;
             acc[1] += n * m * m;
             acc[2] += n;

@@ -136,7 +136,7 @@ impl RenderArgs {
     }
 
     /// Whether the render runs in passes (a preview or a budget asked for).
-    fn progressive(&self) -> bool {
+    pub(crate) fn progressive(&self) -> bool {
         self.preview.is_some()
             || self.display_server.is_some()
             || self.time_limit.is_some()
@@ -237,13 +237,6 @@ pub fn output_paths(args: &RenderArgs, film_name: &str) -> (PathBuf, PathBuf) {
 /// Run `rayfarm render`.
 pub fn run(args: RenderArgs) -> Result<()> {
     let budget = args.budget()?;
-    if args.noise.is_some() && args.processes.is_some() {
-        bail!(
-            "--noise applies to the single-process renderer and to --workers; --processes \
-             does not support it yet (its orchestrator reads the films one band at a time, \
-             keeping no per-chunk film to estimate the noise from)"
-        );
-    }
     if let Some(n) = args.workers {
         return workers::run(args, n);
     }

@@ -31,8 +31,10 @@ struct ProcessStats<'a> {
     spp: u32,
     /// Samples every pixel got (less than `spp` when the time limit stopped the render).
     spp_reached: u32,
-    /// Why the render stopped: samples or time-limit.
+    /// Why the render stopped: samples, time-limit or noise.
     stopped: rayfarm_render::progressive::Stopped,
+    /// The estimated relative error at the end (with `--noise`).
+    estimated_error: Option<f64>,
     processes: u32,
     redis_shards: usize,
     treelets: usize,
@@ -175,15 +177,15 @@ fn render(
             .then_some(rayfarm_render::distributed::job::ProfilePass::new(960, 5)),
         dead_after: Duration::from_secs(5),
         worker_memory: args.worker_memory,
-        // A time limit or a preview: chunks of samples of about the preview interval,
-        // the image so far after each.
-        chunks: (args.time_limit.is_some()
-            || args.preview.is_some()
-            || args.display_server.is_some())
-        .then_some(rayfarm_orchestrator::plan::ChunkPlan {
-            time_limit: args.time_limit,
-            chunk_seconds: args.preview_interval,
-        }),
+        // A budget or a preview: chunks of samples of about the preview interval, the
+        // image so far after each.
+        chunks: args
+            .progressive()
+            .then_some(rayfarm_orchestrator::plan::ChunkPlan {
+                time_limit: args.time_limit,
+                noise: args.noise,
+                chunk_seconds: args.preview_interval,
+            }),
         ..Default::default()
     };
     let size = m.film.bounds.size();
@@ -254,7 +256,7 @@ fn render(
         .stopped
         .unwrap_or(rayfarm_render::progressive::Stopped::Samples);
     if !args.quiet {
-        say_stopped(args, stopped, None, r.spp, m.settings.spp);
+        say_stopped(args, stopped, r.error, r.spp, m.settings.spp);
     }
     let (exr_path, png_path) = output_paths(args, &m.film.filename);
     write_outputs(&exr_path, &png_path, &r.image)?;
@@ -293,6 +295,7 @@ fn render(
             spp,
             spp_reached: r.spp,
             stopped,
+            estimated_error: r.error,
             processes: p.processes,
             redis_shards: out.cpu.redis.len(),
             treelets,

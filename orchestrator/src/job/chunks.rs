@@ -1,8 +1,10 @@
 //! A render phase in chunks of samples ([`JobPlan::chunks`]): the camera bags of one
 //! chunk at a time; when a chunk's work is done and the Accum workers committed, the
-//! films so far are assembled into the preview and the next chunk goes out, or, once the
-//! schedule says stop (every sample taken, or the time limit), the phase ends with the
-//! image of the samples reached. The schedule is the single process's
+//! films so far are assembled, and then either the next chunk goes out (the image is the
+//! preview) or, once the schedule says stop (every sample taken, the time limit, the
+//! noise target), the phase ends with that image, of the samples reached. The noise is
+//! the chunks' batch means, each chunk's pixel means the difference of two assembled
+//! images weighted by their filter weights. The schedule is the single process's
 //! ([`PassSchedule`]), so the same budget stops each at the same samples, and a render
 //! of `S` samples a pixel equals the one-shot render at `spp = S`.
 //!
@@ -13,8 +15,44 @@
 
 use super::*;
 use crate::plan::ChunkPlan;
-use rayfarm_render::progressive::{Budget, PassSchedule, Stopped};
+use rayfarm_render::progressive::{BatchNoise, Budget, PassSchedule, Stopped};
+use rayfarm_render::spectrum::luminance;
 use std::ops::Range;
+
+/// The noise estimate of a render in chunks, from the images its chunks end with.
+struct ChunkNoise {
+    noise: BatchNoise,
+    /// Per pixel, at the last chunk's end: Σw·Y (Y the resolved luminance) and Σw.
+    last: Vec<(f64, f64)>,
+}
+
+impl ChunkNoise {
+    fn new(pixels: usize) -> ChunkNoise {
+        ChunkNoise {
+            noise: BatchNoise::new(glam::UVec2::new(pixels as u32, 1)),
+            last: vec![(0.0, 0.0); pixels],
+        }
+    }
+
+    /// The chunk of `n` samples a pixel that `a` (the image so far, with its weights)
+    /// ends: its pixel means are what the image gained over the last one.
+    fn add(&mut self, a: &Assembled, n: u32) {
+        let means = a
+            .image
+            .rgb
+            .chunks_exact(3)
+            .zip(&a.weights)
+            .zip(self.last.iter_mut())
+            .map(|((rgb, &w), last)| {
+                let y = luminance(glam::Vec3::new(rgb[0], rgb[1], rgb[2])) as f64;
+                let now = (y * w as f64, w as f64);
+                let (dy, dw) = (now.0 - last.0, now.1 - last.1);
+                *last = now;
+                (dw > 0.0).then(|| dy / dw)
+            });
+        self.noise.add_means(means, n);
+    }
+}
 
 /// Where a render in chunks stands.
 pub(super) struct Chunks {
@@ -26,18 +64,25 @@ pub(super) struct Chunks {
     /// When the render phase started (earlier than this orchestrator when continued
     /// from a journal): what the time limit counts from.
     start: Instant,
-    /// The chunk after the one being previewed.
-    next: Option<Range<u32>>,
+    /// The noise estimate, with a noise target.
+    noise: Option<ChunkNoise>,
+    /// The schedule said stop: the phase ends.
+    ended: bool,
 }
 
 impl Chunks {
     /// The schedule of a render phase of `spp` samples a pixel: from its start, or
     /// continued from a journal whose chunk in the system is `current`, `seconds` into
     /// the render.
-    pub(super) fn new(plan: &ChunkPlan, spp: u32, resumed: Option<(Range<u32>, f64)>) -> Chunks {
+    pub(super) fn new(
+        plan: &ChunkPlan,
+        spp: u32,
+        pixels: usize,
+        resumed: Option<(Range<u32>, f64)>,
+    ) -> Chunks {
         let budget = Budget {
             time_limit: plan.time_limit,
-            noise: None,
+            noise: plan.noise,
         };
         let (mut sched, current, seconds) = match resumed {
             Some((current, seconds)) => (
@@ -63,7 +108,8 @@ impl Chunks {
             start: now
                 .checked_sub(std::time::Duration::from_secs_f64(seconds.max(0.0)))
                 .unwrap_or(now),
-            next: None,
+            noise: plan.noise.map(|_| ChunkNoise::new(pixels)),
+            ended: false,
         }
     }
 
@@ -77,17 +123,18 @@ impl Chunks {
         self.start.elapsed().as_secs_f64()
     }
 
-    /// Samples a pixel reached and why the render stopped, once the schedule said stop.
-    pub(super) fn outcome(&self) -> (u32, Stopped) {
+    /// Samples a pixel reached, why the render stopped and the last noise estimate, once
+    /// the schedule said stop.
+    pub(super) fn outcome(&self) -> (u32, Stopped, Option<f64>) {
         let s = self.sched.state();
-        (s.spp, s.stopped)
+        (s.spp, s.stopped, s.error)
     }
 }
 
 impl State {
-    /// The chunk in the system is done and every worker committed: assemble the preview
-    /// and keep the phase for the next chunk (true), or let the phase end (false: every
-    /// sample taken, or the time limit).
+    /// The chunk in the system is done and every worker committed: assemble the films
+    /// so far (true: the phase waits for that), or, once the schedule said stop, let the
+    /// phase end (false).
     pub(super) fn chunk_done(&mut self) -> bool {
         if self.previewing.is_some() || self.preview_pending {
             return true;
@@ -95,24 +142,13 @@ impl State {
         let Some(ch) = self.chunks.as_mut() else {
             return false;
         };
-        if ch.next.is_some() {
-            return true;
+        if ch.ended {
+            return false;
         }
         let current = ch.current.clone();
         ch.sched
             .finished(current.clone(), ch.t0.elapsed().as_secs_f64());
-        let seconds = ch.seconds();
-        let next = match ch.sched.next(seconds, &mut |_| None) {
-            Ok(next) => next,
-            Err(why) => {
-                self.event(format!(
-                    "render stopped at {} samples a pixel ({why:?}, {seconds:.1} s of rendering)",
-                    current.end
-                ));
-                return false;
-            }
-        };
-        ch.next = Some(next);
+        let weights = ch.noise.is_some();
         let Some(p) = self.phase.as_ref() else {
             return false;
         };
@@ -131,19 +167,21 @@ impl State {
             spp: current.end,
             imaging_ratio: p.manifest.film.imaging_ratio,
             films,
+            weights,
         });
         true
     }
 
-    /// A preview's assembly, if one is waiting (the watchdog reads it).
+    /// A chunk's films, if they wait to be assembled (the watchdog reads them).
     pub(super) fn take_preview_assembly(&mut self) -> Option<Assembly> {
         let a = self.previewing.take()?;
         self.preview_pending = true;
         Some(a)
     }
 
-    /// The preview's outcome: the image so far, and the next chunk goes out; a film that
-    /// cannot be read fails the job as at the phase's end.
+    /// A chunk's films assembled: the noise estimate takes the chunk, and the schedule
+    /// says what next: another chunk (the image is the preview), or the end of the phase
+    /// with this image. A film that cannot be read fails the job, as at a phase's end.
     pub(super) fn preview_assembled(&mut self, r: Result<Assembled, AssembleError>) {
         self.preview_pending = false;
         if self.stage != Stage::Running {
@@ -151,9 +189,45 @@ impl State {
         }
         let a = match r {
             Ok(a) => a,
-            Err(e) => return self.fail(format!("assembling the preview: {e}")),
+            Err(e) => return self.fail(format!("assembling the films of a chunk: {e}")),
         };
-        let spp = self.chunks.as_ref().map_or(0, |c| c.current.end);
+        let Some(seconds) = self.chunks.as_ref().map(Chunks::seconds) else {
+            return;
+        };
+        let Some(Chunks {
+            sched,
+            current,
+            noise,
+            ended,
+            ..
+        }) = self.chunks.as_mut()
+        else {
+            return;
+        };
+        let spp = current.end;
+        if let Some(n) = noise.as_mut() {
+            n.add(&a, current.len() as u32);
+        }
+        let next = sched.next(seconds, &mut |_| {
+            noise.as_ref().and_then(|n| n.noise.error())
+        });
+        let next = match next {
+            Ok(next) => next,
+            Err(why) => {
+                *ended = true;
+                let error = sched.state().error;
+                self.event(format!(
+                    "render stopped at {spp} samples a pixel ({why:?}, {seconds:.1} s of rendering{})",
+                    error.map_or(String::new(), |e| format!(", estimated error {e:.4}"))
+                ));
+                // The image is this one: the phase ends without reading the films again.
+                self.end_phase();
+                if let Some(f) = self.finishing.as_mut() {
+                    f.assembly = None;
+                }
+                return self.assembled(Ok(a));
+            }
+        };
         let seq = self.preview.as_ref().map_or(0, |p| p.seq) + 1;
         self.event(format!(
             "preview {seq} at {spp} samples a pixel ({}x{})",
@@ -164,9 +238,6 @@ impl State {
             image: std::sync::Arc::new(a.image),
             seq,
         });
-        let Some(next) = self.chunks.as_mut().and_then(|c| c.next.take()) else {
-            return;
-        };
         self.start_chunk(next);
     }
 

@@ -62,18 +62,19 @@ impl State {
                     "image assembled ({}x{})",
                     a.image.width, a.image.height
                 ));
-                let (spp, stopped) = match &self.chunks {
+                let (spp, stopped, error) = match &self.chunks {
                     Some(c) => {
-                        let (spp, why) = c.outcome();
-                        (spp, Some(why))
+                        let (spp, why, error) = c.outcome();
+                        (spp, Some(why), error)
                     }
-                    None => (self.plan.manifest.settings.spp, None),
+                    None => (self.plan.manifest.settings.spp, None, None),
                 };
                 self.result = Some(JobResult {
                     image: a.image,
                     sample_counts: a.sample_counts,
                     spp,
                     stopped,
+                    error,
                     allocation: self.allocation.clone().unwrap_or_else(|| Allocation {
                         workers: Vec::new(),
                         per_service: Vec::new(),

@@ -76,7 +76,12 @@ impl State {
                     .map(|r| &r.snapshot)
                     .filter(|s| s.chunk_end > s.chunk_start)
                     .map(|s| (s.chunk_start..s.chunk_end, s.render_seconds));
-                Some(chunks::Chunks::new(plan, manifest.settings.spp, recorded))
+                Some(chunks::Chunks::new(
+                    plan,
+                    manifest.settings.spp,
+                    manifest.film.bounds.area() as usize,
+                    recorded,
+                ))
             }
             _ => None,
         };
@@ -472,6 +477,7 @@ impl State {
                     spp,
                     imaging_ratio: p.manifest.film.imaging_ratio,
                     films,
+                    weights: false,
                 };
                 self.finishing = Some(Finishing {
                     render: result,

@@ -866,6 +866,7 @@ fn chunked(time_limit: Option<Duration>) -> JobPlan {
     let mut p = plan(2, 2);
     p.chunks = Some(crate::plan::ChunkPlan {
         time_limit,
+        noise: None,
         chunk_seconds: 1e-12,
     });
     p
@@ -959,6 +960,33 @@ fn a_time_limit_ends_a_render_in_chunks_with_the_samples_reached() {
         "{:#?}",
         sim.s.events
     );
+}
+
+#[test]
+fn a_noise_target_ends_a_render_in_chunks_once_the_batch_means_reach_it() {
+    // Every sample of a pixel has the same value: once two chunks tell the noise (the
+    // first is one sample), it is 0, at or below any target.
+    let mut p = chunked(None);
+    if let Some(c) = p.chunks.as_mut() {
+        c.noise = Some(0.01);
+    }
+    let mut sim = Sim::new(p);
+    sim.join();
+    sim.join();
+    let r = sim.finish();
+    assert_eq!(r.stopped, Some(rayfarm_render::progressive::Stopped::Noise));
+    assert_eq!(r.spp, 2);
+    assert_eq!(r.error, Some(0.0));
+    assert!(
+        r.sample_counts.iter().all(|&c| c == 2),
+        "every pixel two samples"
+    );
+    let ratio = manifest(1).film.imaging_ratio;
+    for (i, px) in r.image.rgb.chunks(3).enumerate() {
+        assert!((px[0] - ratio * value(i)).abs() < 1e-4, "pixel {i}: {px:?}");
+    }
+    // The first chunk's image was the one preview; the second's is the result.
+    assert_eq!(sim.s.preview().map(|p| (p.seq, p.spp)), Some((1, 1)));
 }
 
 #[test]
