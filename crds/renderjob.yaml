@@ -405,6 +405,12 @@ spec:
                         description: Wall seconds of the render phase, loading the treelets included.
                         format: double
                         type: number
+                      trafficFromTrial:
+                        default: false
+                        description: |-
+                          Whether the traffic and work were measured on a trial of this allocation (else
+                          they are the model's).
+                        type: boolean
                       wireBytes:
                         description: Bytes of bags sent, as sent.
                         format: int64
@@ -467,6 +473,12 @@ spec:
                         description: Wall seconds of the render phase, loading the treelets included.
                         format: double
                         type: number
+                      trafficFromTrial:
+                        default: false
+                        description: |-
+                          Whether the traffic and work were measured on a trial of this allocation (else
+                          they are the model's).
+                        type: boolean
                       wireBytes:
                         description: Bytes of bags sent, as sent.
                         format: int64

@@ -568,6 +568,7 @@ want(a["renderSeconds"] > 0 and a["cpuHours"] > 0, f"renderSeconds {a['renderSec
 # One treelet (every worker holds it): no ray crosses; samples go to Accum.
 want(a["rayTransfers"] == 0, f"rayTransfers {a['rayTransfers']} with one treelet")
 want(a["wireBytes"] > 0 and a["redisBytesPerSecond"] > 0, f"wireBytes {a['wireBytes']}")
+want(a["trafficFromTrial"], "asked's traffic is not from the trial")
 want(f["cpuHours"] <= a["cpuHours"] * (1 + 1e-9) and f["renderSeconds"] <= a["renderSeconds"],
      f"fastestAtSameCost {f} is not at most asked's cost and time")
 for b in bad:

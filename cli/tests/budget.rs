@@ -1,5 +1,6 @@
 //! A render that is watched (`--preview`) or stopped on a budget (`--noise`,
-//! `--time-limit`) in the single process and distributed (`--workers`): the preview is a
+//! `--time-limit`) in the single process and distributed (`--workers`, and `--processes`
+//! through the orchestrator's chunks): the preview is a
 //! real PNG while the render runs, previewing changes nothing, and a stopped render is
 //! the render of the samples it reached (exactly, in one process), its error within the
 //! target.
@@ -176,37 +177,51 @@ fn a_preview_is_a_png_of_the_film_while_it_renders_and_changes_nothing() {
     assert!(same_bytes(&d.join("previewed.exr"), &d.join("plain.exr")));
 }
 
-#[test]
-fn a_time_limited_render_is_the_render_of_the_samples_it_reached() {
-    let d = tmpdir("time-limit");
+/// A 32x32 render of a million samples a pixel in mode `extra` under a time limit of
+/// `limit`: stopped on time short of its samples, every pixel the samples reached, its
+/// image `same` as the one-process render of them. Returns its directory.
+fn time_limited(
+    name: &str,
+    limit: &str,
+    extra: &[&str],
+    same: fn(&Path, &str, &str),
+) -> common::TmpDir {
+    let d = tmpdir(name);
     let s = scene();
-    ok(
-        &[
-            "render",
-            &s,
-            "--resolution",
-            "32x32",
-            "--spp",
-            "1000000",
-            "--time-limit",
-            "2s",
-            "--preview-interval",
-            "0.2",
-            "-o",
-            "limited.exr",
-            "--stats",
-            "limited.json",
-            "--quiet",
-        ],
-        &d,
-    );
+    let mut args = vec![
+        "render",
+        &s,
+        "--resolution",
+        "32x32",
+        "--spp",
+        "1000000",
+        "--time-limit",
+        limit,
+        "--preview-interval",
+        "0.2",
+        "-o",
+        "limited.exr",
+        "--stats",
+        "limited.json",
+        "--quiet",
+    ];
+    args.extend(extra);
+    ok(&args, &d);
     let st = json(&d.join("limited.json"));
     assert_eq!(st["stopped"], "time-limit", "{st}");
     let spp = st["spp_reached"].as_u64().unwrap();
     assert!((1..1000000).contains(&spp), "{st}");
-    assert_eq!(st["samples"].as_u64(), Some(32 * 32 * spp), "{st}");
+    // The single process counts samples, the distributed modes paths (one a sample).
+    let counted = st.get("samples").unwrap_or(&st["paths"]).as_u64();
+    assert_eq!(counted, Some(32 * 32 * spp), "{st}");
     render_fixed(&d, spp, "fixed.exr");
-    assert!(same_bytes(&d.join("limited.exr"), &d.join("fixed.exr")));
+    same(&d, "limited.exr", "fixed.exr");
+    d
+}
+
+#[test]
+fn a_time_limited_render_is_the_render_of_the_samples_it_reached() {
+    time_limited("time-limit", "2s", &[], identical);
 }
 
 /// `rayfarm compare A B` (values within 1e-5 relative): distributed renders sum their
@@ -294,73 +309,14 @@ fn a_distributed_render_previews_its_accum_film_and_stops_on_time() {
     );
     matches(&d, "previewed.exr", "plain.exr");
     // A time limit stops it at the samples it reached, every pixel alike.
-    ok(
-        &[
-            "render",
-            &s,
-            "--workers",
-            "2",
-            "--resolution",
-            "32x32",
-            "--spp",
-            "1000000",
-            "--time-limit",
-            "2s",
-            "--preview-interval",
-            "0.2",
-            "-o",
-            "limited.exr",
-            "--stats",
-            "limited.json",
-            "--quiet",
-        ],
-        &d,
-    );
-    let st = json(&d.join("limited.json"));
-    assert_eq!(st["stopped"], "time-limit", "{st}");
-    let spp = st["spp_reached"].as_u64().unwrap();
-    assert!((1..1000000).contains(&spp), "{st}");
-    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
-    render_fixed(&d, spp, "fixed.exr");
-    matches(&d, "limited.exr", "fixed.exr");
+    time_limited("time-limit-workers", "2s", &["--workers", "2"], matches);
 }
 
 #[test]
 fn a_multi_process_render_stops_on_time_and_previews_between_its_chunks() {
-    let d = tmpdir("processes-budget");
-    let s = scene();
-    ok(
-        &[
-            "render",
-            &s,
-            "--resolution",
-            "32x32",
-            "--spp",
-            "100000",
-            "--processes",
-            "2",
-            "--time-limit",
-            "4s",
-            "--preview",
-            "preview.png",
-            "--preview-interval",
-            "0.5",
-            "-o",
-            "limited.exr",
-            "--stats",
-            "limited.json",
-            "--quiet",
-        ],
-        &d,
-    );
-    let st = json(&d.join("limited.json"));
-    assert_eq!(st["stopped"], "time-limit", "{st}");
-    let spp = st["spp_reached"].as_u64().unwrap();
-    assert!((1..100000).contains(&spp), "{st}");
-    assert_eq!(st["paths"].as_u64(), Some(32 * 32 * spp), "{st}");
-    // The image of the samples reached, and the last preview is the final image.
-    render_fixed(&d, spp, "fixed.exr");
-    matches(&d, "limited.exr", "fixed.exr");
+    let extra = ["--processes", "2", "--preview", "preview.png"];
+    let d = time_limited("processes-budget", "4s", &extra, matches);
+    // The last preview is the final image.
     assert!(same_bytes(&d.join("preview.png"), &d.join("limited.png")));
 }
 

@@ -331,7 +331,8 @@ pub struct RenderJobStatus {
 
 /// What a render would cost, forecast from its profiling pass before any render runs
 /// (`spec.plan`; the same forecast as `rayfarm plan`, for a cluster with a core for every
-/// worker, its traffic from the model of the profile's hops).
+/// worker: the traffic and work at `spec.workers` measured on a trial of the render's
+/// allocation, the other count's from the model of the profile's hops).
 #[derive(Deserialize, Serialize, Clone, Debug, Default, PartialEq, KubeSchema)]
 #[serde(rename_all = "camelCase")]
 pub struct PlanStatus {
@@ -373,6 +374,10 @@ pub struct ForecastStatus {
     pub wire_bytes: u64,
     /// Bytes a second through the Redis shards (each bag written and read once).
     pub redis_bytes_per_second: u64,
+    /// Whether the traffic and work were measured on a trial of this allocation (else
+    /// they are the model's).
+    #[serde(default)]
+    pub traffic_from_trial: bool,
 }
 
 /// A status condition, as Kubernetes conventions define it.

@@ -1059,6 +1059,7 @@ fn plan_status(p: &rayfarm_render::distributed::forecast::Plan) -> PlanStatus {
             ray_transfers: f.ray_transfers.round() as u64,
             wire_bytes: f.wire_bytes.round() as u64,
             redis_bytes_per_second: f.redis_bytes_per_second.round() as u64,
+            traffic_from_trial: f.traffic_from_trial,
         }
     };
     PlanStatus {

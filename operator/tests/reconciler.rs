@@ -375,6 +375,18 @@ const EVENTS: &str = "/apis/events.k8s.io/v1/namespaces/renders/events";
 const NETPOL: &str = "/apis/networking.k8s.io/v1/namespaces/renders/networkpolicies";
 const JOBS: &str = "/apis/batch/v1/namespaces/renders/jobs";
 
+/// The calls that remove a job's workers, shards and orchestrator Service, in order.
+fn cleanup() -> Vec<String> {
+    vec![
+        format!("DELETE {APPS}/deployments"),
+        format!("DELETE {APPS}/statefulsets"),
+        format!("DELETE {NETPOL}"),
+        format!("DELETE {JOBS}"),
+        format!("DELETE {NS}/services/gallery-redis"),
+        format!("DELETE {NS}/services/gallery-orchestrator"),
+    ]
+}
+
 /// First reconcile: shards, orchestrator Service, the worker Deployment with the whole
 /// budget (`workers: 4`) and no service of its own, status Profiling.
 async fn start(e: &Env) -> RenderJob {
@@ -602,18 +614,12 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     let log = take_log(&e);
     assert_eq!(
         calls(&log),
-        vec![
-            format!("GET {NS}/pods"),
-            format!("POST {EVENTS}"),
-            format!("DELETE {APPS}/deployments"),
-            format!("DELETE {APPS}/statefulsets"),
-            format!("DELETE {NETPOL}"),
-            format!("DELETE {JOBS}"),
-            format!("DELETE {NS}/services/gallery-redis"),
-            format!("DELETE {NS}/services/gallery-orchestrator"),
-            format!("PATCH {RJ}/status"),
-            format!("POST {EVENTS}"),
+        [
+            vec![format!("GET {NS}/pods"), format!("POST {EVENTS}")],
+            cleanup(),
+            vec![format!("PATCH {RJ}/status"), format!("POST {EVENTS}")],
         ]
+        .concat()
     );
     // The job's own totals, summed over both phases, before the job is Succeeded.
     let rendered = &log[1].body;
@@ -696,17 +702,12 @@ async fn a_plan_job_stops_after_profiling_with_the_plan_in_its_status_and_render
     // Nothing is left running, nothing is written to the output.
     assert_eq!(
         calls(&log),
-        vec![
-            format!("GET {NS}/pods"),
-            format!("DELETE {APPS}/deployments"),
-            format!("DELETE {APPS}/statefulsets"),
-            format!("DELETE {NETPOL}"),
-            format!("DELETE {JOBS}"),
-            format!("DELETE {NS}/services/gallery-redis"),
-            format!("DELETE {NS}/services/gallery-orchestrator"),
-            format!("PATCH {RJ}/status"),
-            format!("POST {EVENTS}"),
+        [
+            vec![format!("GET {NS}/pods")],
+            cleanup(),
+            vec![format!("PATCH {RJ}/status"), format!("POST {EVENTS}")],
         ]
+        .concat()
     );
     assert!(std::fs::read_dir(&e.out).unwrap().next().is_none());
     let st = &log[7].body["status"];
@@ -732,6 +733,7 @@ async fn a_plan_job_stops_after_profiling_with_the_plan_in_its_status_and_render
     assert_eq!(asked["rayTransfers"], 12_345);
     assert_eq!(asked["wireBytes"], 6_789_013);
     assert_eq!(asked["redisBytesPerSecond"], 123_457);
+    assert_eq!(asked["trafficFromTrial"], false);
     assert_eq!(plan["fastestAtSameCost"]["workers"], 6);
     let cond = |t: &str| {
         st["conditions"]
@@ -1187,15 +1189,7 @@ async fn deletion_stops_the_job_cleans_up_and_removes_the_finalizer() {
     let log = take_log(&e);
     assert_eq!(
         calls(&log),
-        vec![
-            format!("DELETE {APPS}/deployments"),
-            format!("DELETE {APPS}/statefulsets"),
-            format!("DELETE {NETPOL}"),
-            format!("DELETE {JOBS}"),
-            format!("DELETE {NS}/services/gallery-redis"),
-            format!("DELETE {NS}/services/gallery-orchestrator"),
-            format!("PATCH {RJ}"),
-        ]
+        [cleanup(), vec![format!("PATCH {RJ}")]].concat()
     );
     assert_eq!(log[6].body["metadata"]["finalizers"], json!([]));
     assert_eq!(e.script.stopped.lock().unwrap().len(), 1);

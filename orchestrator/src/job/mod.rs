@@ -69,7 +69,21 @@ pub struct Conn {
 #[derive(Clone, Copy, PartialEq, Debug)]
 enum Kind {
     Profile,
+    /// A plan-only job's trial of the render's allocation on the profile's paths (the
+    /// traffic the forecast takes).
+    Trial,
     Render,
+}
+
+impl Kind {
+    /// The phase's name in events and in the workers' jobs.
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Profile => "profiling",
+            Kind::Trial => "trial",
+            Kind::Render => "render",
+        }
+    }
 }
 
 struct Phase {
@@ -262,10 +276,11 @@ impl State {
             ),
             (Stage::Waiting, _) => ("waiting", 0, 0),
             (Stage::Running, Some(p)) => (
-                if p.kind == Kind::Profile {
-                    "profiling"
-                } else {
+                // A plan's trial is part of planning: the job never renders.
+                if p.kind == Kind::Render {
                     "rendering"
+                } else {
+                    "profiling"
                 },
                 p.paths_done,
                 p.paths_total,

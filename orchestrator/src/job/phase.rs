@@ -4,6 +4,7 @@
 use super::*;
 use rayfarm_render::distributed::DistError;
 use rayfarm_render::distributed::forecast::{Forecaster, ProfileRun, Runtime};
+use rayfarm_render::distributed::job::trial_overrides;
 
 /// Whether the phase is a render phase (the one a render in chunks chunks).
 fn p_kind_render(p: &Option<Phase>) -> bool {
@@ -23,8 +24,18 @@ fn sharing(fixed: bool) -> Sharing {
 impl State {
     pub(super) fn start_phase(&mut self, kind: Kind) {
         let mut manifest = self.plan.manifest.clone();
-        if let (Kind::Profile, Some(pass)) = (kind, &self.plan.profile) {
-            apply_overrides(&mut manifest, &profile_overrides(&self.plan.manifest, pass));
+        match (kind, &self.plan.profile) {
+            (Kind::Profile, Some(pass)) => {
+                apply_overrides(&mut manifest, &profile_overrides(&self.plan.manifest, pass));
+            }
+            (Kind::Trial, Some(pass)) => {
+                let n = self.plan.workers as usize;
+                apply_overrides(
+                    &mut manifest,
+                    &trial_overrides(&self.plan.manifest, pass, n),
+                );
+            }
+            _ => {}
         }
         let live: Vec<u32> = self
             .conns
@@ -36,15 +47,16 @@ impl State {
             .iter()
             .any(|id| self.conns.get(id).is_some_and(|c| !c.fixed.is_empty()));
         let n = self.workers_to_allocate(fixed, live.len() as u32);
+        // The render, and a plan's trial of it, allocate by the profile's loads.
         let loads = match (kind, &self.profile) {
-            (Kind::Render, Some((_, loads))) => loads.clone(),
+            (Kind::Render | Kind::Trial, Some((_, loads))) => loads.clone(),
             _ => Vec::new(),
         };
         // A render phase continued from its journal keeps its allocation (its bags are
         // on the shards for those services).
         let resume = match kind {
             Kind::Render => self.resume.take(),
-            Kind::Profile => None,
+            _ => None,
         };
         let alloc = match &resume {
             Some(r) => self
@@ -60,11 +72,7 @@ impl State {
             self.event(format!(
                 "{} phase: {n} workers cannot hold the scene's treelets within their budgets; \
                  they page them in as rays need them",
-                if kind == Kind::Profile {
-                    "profiling"
-                } else {
-                    "render"
-                }
+                kind.name()
             ));
         }
         // A render in chunks sends one chunk's camera bags at a time (continued from a
@@ -173,11 +181,7 @@ impl State {
         }
         self.event(format!(
             "{} phase: {} workers, {}",
-            if kind == Kind::Profile {
-                "profiling"
-            } else {
-                "render"
-            },
+            kind.name(),
             live.len(),
             alloc.summary()
         ));
@@ -260,11 +264,17 @@ impl State {
         Ok((alloc, paging))
     }
 
-    /// The plan of a plan-only job from its profiling pass: the render as the render
-    /// phase would allocate it, on a cluster (a core for every worker), at the job's
-    /// workers and at the count that would be fastest for no more CPU-hours. The traffic
-    /// is the model's (`rayfarm plan` also measures it on a trial of the allocation).
-    fn plan_of(&self, run: &RunStats, loads: &[ServiceLoad]) -> Result<Plan, DistError> {
+    /// The plan of a plan-only job from its profiling pass `run` and its trial: the
+    /// render as the render phase would allocate it, on a cluster (a core for every
+    /// worker), at the job's workers (its traffic and work from the trial, scaled) and at
+    /// the count that would be fastest for no more CPU-hours (the model's alone: the
+    /// trial ran on the job's workers; `asked` when the trial says no count is faster).
+    fn plan_of(
+        &self,
+        run: &RunStats,
+        loads: &[ServiceLoad],
+        trial: &RunStats,
+    ) -> Result<Plan, DistError> {
         let m = &self.plan.manifest;
         let depth = self
             .plan
@@ -285,7 +295,16 @@ impl State {
         };
         let paging = self.paging(n, fixed)?;
         let fc = Forecaster::new(m, &profile, Runtime::Cluster, paging);
-        fc.plan(n, &|k| Ok(self.allocate(k, fixed, loads)?.0))
+        let mut plan = fc.plan(n, &|k| Ok(self.allocate(k, fixed, loads)?.0))?;
+        fc.with_trial(&mut plan.asked, trial);
+        let (a, f) = (&plan.asked, &plan.fastest_at_same_cost);
+        if f.workers == a.workers
+            || f.cpu_hours > a.cpu_hours * (1.0 + 1e-9)
+            || f.render_seconds >= a.render_seconds
+        {
+            plan.fastest_at_same_cost = plan.asked.clone();
+        }
+        Ok(plan)
     }
 
     /// Journal the render phase's whole state (it replaces the journal): at its start,
@@ -438,14 +457,22 @@ impl State {
                 // Its films are not read: profiling measures loads, its image is not output.
                 let loads = loads_of(&result.run);
                 self.event(format!("profiling done in {seconds:.2}s"));
-                let forecast = self
-                    .plan
-                    .plan_only
-                    .then(|| self.plan_of(&result.run, &loads));
                 self.profile = Some((result, loads));
+                // A plan measures the render's allocation on a trial first.
+                self.start_phase(if self.plan.plan_only {
+                    Kind::Trial
+                } else {
+                    Kind::Render
+                });
+            }
+            Kind::Trial => {
+                self.event(format!("trial done in {seconds:.2}s"));
+                let forecast = match &self.profile {
+                    Some((profile, loads)) => self.plan_of(&profile.run, loads, &result.run),
+                    None => return self.fail("a plan's trial ran without a profile".into()),
+                };
                 match forecast {
-                    None => self.start_phase(Kind::Render),
-                    Some(Ok(plan)) => {
+                    Ok(plan) => {
                         let a = &plan.asked;
                         self.event(format!(
                             "planned: {} workers ({}), {:.1} s, {:.4} CPU-hours, {:.0} ray transfers, {:.0} bytes on the wire",
@@ -460,7 +487,7 @@ impl State {
                         self.stage = Stage::Succeeded;
                         self.stop_all("the job was a plan: nothing is rendered");
                     }
-                    Some(Err(e)) => self.fail(format!("forecasting the render: {e}")),
+                    Err(e) => self.fail(format!("forecasting the render: {e}")),
                 }
             }
             Kind::Render => {

@@ -826,23 +826,27 @@ fn a_plan_only_job_ends_after_profiling_with_its_forecast_and_renders_nothing() 
     }
     // The simulated workers measured 1 ms a trace bag: the render is scaled from it.
     assert!(a.render_seconds > 0.0 && a.cpu_hours > 0.0, "{a:?}");
-    assert!(!a.traffic_from_trial, "the cluster's plan is the model's");
+    assert!(a.traffic_from_trial, "measured on the trial");
     assert_eq!(a.worker_memory_bytes.len(), 2);
     let f = &plan.fastest_at_same_cost;
     assert!(f.cpu_hours <= a.cpu_hours * (1.0 + 1e-9), "{f:?}");
     assert!(f.render_seconds <= a.render_seconds, "{f:?}");
-    // Every worker took part in profiling only, committed it, and was stopped.
+    // Every worker took part in profiling and the trial only, committed both, and was
+    // stopped.
     for id in ids {
         let log = &sim.w(id).log;
-        let phases: Vec<&str> = log
+        let phases: Vec<(&str, u64)> = log
             .iter()
             .filter_map(|m| match m {
-                Msg::Reconfigure { phase, .. } => Some(phase.as_str()),
+                Msg::Reconfigure { phase, job_id, .. } => Some((phase.as_str(), *job_id)),
                 _ => None,
             })
             .collect();
-        assert_eq!(phases, vec!["profile"], "worker {id}");
+        assert_eq!(phases.len(), 2, "worker {id}: {phases:?}");
+        assert_eq!(phases[0], ("profile", profile_job), "worker {id}");
+        assert_eq!(phases[1].0, "trial", "worker {id}");
         assert!(log.contains(&Msg::Commit(profile_job)), "worker {id}");
+        assert!(log.contains(&Msg::Commit(phases[1].1)), "worker {id}");
         assert_eq!(
             log.last(),
             Some(&Msg::Stop("the job was a plan: nothing is rendered".into())),
@@ -854,6 +858,16 @@ fn a_plan_only_job_ends_after_profiling_with_its_forecast_and_renders_nothing() 
             .events
             .iter()
             .any(|e| e.starts_with("planned: 2 workers")),
+        "{:#?}",
+        sim.s.events
+    );
+    // The trial ran the render's allocation (on the profile's paths at the render's
+    // samples per pixel).
+    assert!(
+        sim.s
+            .events
+            .iter()
+            .any(|e| e.starts_with("trial phase: 2 workers")),
         "{:#?}",
         sim.s.events
     );

@@ -110,6 +110,7 @@ impl State {
             services: services.iter().map(|s| s.to_string()).collect(),
             phase: match p.map(|p| p.kind) {
                 Some(Kind::Profile) => "profile".into(),
+                Some(Kind::Trial) => "trial".into(),
                 _ => "render".into(),
             },
             worker_memory: self.plan.worker_memory.unwrap_or(0),

@@ -8,14 +8,14 @@ use super::allocate::{
 use super::bag::{Codec, SealedBag};
 use super::job::{
     ProfilePass, RunStats, WorkerReport, apply_overrides, camera_bags_for, loads_of,
-    profile_overrides, services_of,
+    profile_overrides, services_of, trial_overrides,
 };
 use super::memory::{data_budget, fit_bytes, load_within, needs_paging};
 use super::queue::RayQueue;
 use super::scheduler::{BagMeta, BagScheduler, JobStatus};
 use super::service::Service;
 use super::treelet::SceneIndex;
-use super::worker::{CAMERA_TILE, Kept, Worker, thread_cpu_seconds};
+use super::worker::{Kept, Worker, thread_cpu_seconds};
 use super::{DistError, Fetch};
 use crate::film::PixelBuffer;
 use crate::prepared::spec::Manifest;
@@ -306,7 +306,11 @@ pub fn trial_embedded(
 ) -> Result<RunStats, DistError> {
     let idx = Arc::new(SceneIndex::new(m)?);
     let mut tm = m.clone();
-    apply_overrides(&mut tm, &trial_overrides(m, opts, allocation.workers.len()));
+    let pass = ProfilePass::new(opts.profile_width, opts.profile_depth);
+    apply_overrides(
+        &mut tm,
+        &trial_overrides(m, &pass, allocation.workers.len()),
+    );
     let samples = 0..tm.settings.spp;
     Ok(run_job(
         &tm,
@@ -318,28 +322,6 @@ pub fn trial_embedded(
         samples,
     )?
     .1)
-}
-
-/// The job of [`trial_embedded`]: the profile's paths at the render's samples per pixel,
-/// on at least four camera tiles a worker (so that every worker has its share of work).
-fn trial_overrides(m: &Manifest, opts: &DistOptions, workers: usize) -> crate::builder::Overrides {
-    let p = profile_overrides(m, &ProfilePass::new(opts.profile_width, opts.profile_depth));
-    let res = m.film.resolution;
-    let profile = p.resolution.unwrap_or(res);
-    let spp = m.settings.spp.max(1);
-    let tiles = (4 * workers.max(1) * (CAMERA_TILE * CAMERA_TILE) as usize) as f64;
-    let pixels = (profile.x as f64 * profile.y as f64 / spp as f64)
-        .max(tiles)
-        .min(res.x as f64 * res.y as f64);
-    let aspect = res.x as f64 / res.y.max(1) as f64;
-    let w = ((pixels * aspect).sqrt().round() as u32).clamp(1, res.x.max(1));
-    let h = ((pixels / w as f64).round() as u32).clamp(1, res.y.max(1));
-    crate::builder::Overrides {
-        spp: None,
-        resolution: Some(glam::UVec2::new(w, h)),
-        max_depth: None,
-        seed: None,
-    }
 }
 
 /// Whether `opts.workers` workers of `opts.worker_memory` must page `m`'s treelets; an

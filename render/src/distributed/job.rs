@@ -290,6 +290,30 @@ pub fn profile_overrides(m: &Manifest, p: &ProfilePass) -> Overrides {
     }
 }
 
+/// The job of a forecast's trial ([`super::forecast::Forecaster::with_trial`]): the paths
+/// of the profiling pass `pass` at the render's samples per pixel and depth, on at least
+/// four camera tiles for each of `workers` workers (so that every worker has its share).
+pub fn trial_overrides(m: &Manifest, pass: &ProfilePass, workers: usize) -> Overrides {
+    let p = profile_overrides(m, pass);
+    let res = m.film.resolution;
+    let profile = p.resolution.unwrap_or(res);
+    let spp = m.settings.spp.max(1);
+    let tiles = (4 * workers.max(1) * (CAMERA_TILE * CAMERA_TILE) as usize) as f64;
+    let paths = profile.x as f64 * profile.y as f64 * p.spp.unwrap_or(1) as f64;
+    let pixels = (paths / spp as f64)
+        .max(tiles)
+        .min(res.x as f64 * res.y as f64);
+    let aspect = res.x as f64 / res.y.max(1) as f64;
+    let w = ((pixels * aspect).sqrt().round() as u32).clamp(1, res.x.max(1));
+    let h = ((pixels / w as f64).round() as u32).clamp(1, res.y.max(1));
+    Overrides {
+        spp: None,
+        resolution: Some(UVec2::new(w, h)),
+        max_depth: None,
+        seed: None,
+    }
+}
+
 /// Per-service loads measured by a profiling run (one service per worker).
 pub fn loads_of(run: &RunStats) -> Vec<ServiceLoad> {
     // The service of each worker hosting one (as in profiling), by worker id.
