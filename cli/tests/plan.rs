@@ -99,25 +99,38 @@ fn a_plan_predicts_the_render_it_profiles() {
     assert!(f(best, "render_seconds") <= f(asked, "render_seconds"));
 
     // The render makes its own profile and records what it predicts for its allocation.
-    let mut args = vec![
-        "render",
-        scene.as_str(),
-        "--workers",
-        "2",
-        "--quiet",
-        "--stats",
-        "stats.json",
-        "-o",
-        "t.exr",
-    ];
-    args.extend(JOB);
-    let out = rayfarm(&args, &dir);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stats = json(&std::fs::read(dir.join("stats.json")).unwrap());
+    // Its traffic varies from run to run (its profile's timings choose the allocation,
+    // and bags go to the least busy host of their treelet): three renders, their medians.
+    let runs: Vec<Value> = (0..3)
+        .map(|i| {
+            let stats_file = format!("stats{i}.json");
+            let mut args = vec![
+                "render",
+                scene.as_str(),
+                "--workers",
+                "2",
+                "--quiet",
+                "--stats",
+                &stats_file,
+                "-o",
+                "t.exr",
+            ];
+            args.extend(JOB);
+            let out = rayfarm(&args, &dir);
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            json(&std::fs::read(dir.join(&stats_file)).unwrap())
+        })
+        .collect();
+    let median = |key: &str| {
+        let mut v: Vec<f64> = runs.iter().map(|r| f(&r["render"], key)).collect();
+        v.sort_by(f64::total_cmp);
+        v[1]
+    };
+    let stats = &runs[0];
     let fc = &stats["forecast"];
     let run = &stats["render"];
     // Each worker holds no more than the memory predicted for it.
@@ -133,7 +146,8 @@ fn a_plan_predicts_the_render_it_profiles() {
         );
     }
     // The plan's traffic, from a trial of its allocation at the profile's size, against
-    // the render's (measured within 11 %; the two allocations come from two profiles).
+    // the renders' medians (single renders measured 7-11 % off, one 28 %: the
+    // allocations come from different profiles).
     // The render's own forecast is the model's alone, without a trial. Wall time is not
     // compared here: docs/benchmarks.md, "Planning a render".
     assert_eq!(asked["traffic_from_trial"].as_bool(), Some(true));
@@ -142,11 +156,12 @@ fn a_plan_predicts_the_render_it_profiles() {
         ("ray_transfers", "ray_transfers"),
         ("wire_bytes", "bytes_compressed"),
     ] {
-        let (pred, meas) = (f(asked, p), f(run, m));
+        let (pred, meas) = (f(asked, p), median(m));
         assert!(meas > 0.0);
+        let all: Vec<f64> = runs.iter().map(|r| f(&r["render"], m)).collect();
         assert!(
             (pred / meas - 1.0).abs() <= 0.25,
-            "predicted {pred} {p}, measured {meas}"
+            "predicted {pred} {p}, measured {meas} (the median of {all:?})"
         );
     }
 }

@@ -24,13 +24,17 @@ struct ChunkNoise {
     noise: BatchNoise,
     /// Per pixel, at the last chunk's end: Σw·Y (Y the resolved luminance) and Σw.
     last: Vec<(f64, f64)>,
+    /// The next image only sets `last`: a render continued from its journal, whose first
+    /// image holds the chunks before the restart too.
+    baseline: bool,
 }
 
 impl ChunkNoise {
-    fn new(pixels: usize) -> ChunkNoise {
+    fn new(pixels: usize, baseline: bool) -> ChunkNoise {
         ChunkNoise {
             noise: BatchNoise::new(glam::UVec2::new(pixels as u32, 1)),
             last: vec![(0.0, 0.0); pixels],
+            baseline,
         }
     }
 
@@ -50,7 +54,11 @@ impl ChunkNoise {
                 *last = now;
                 (dw > 0.0).then(|| dy / dw)
             });
-        self.noise.add_means(means, n);
+        if std::mem::take(&mut self.baseline) {
+            means.for_each(drop);
+        } else {
+            self.noise.add_means(means, n);
+        }
     }
 }
 
@@ -84,6 +92,8 @@ impl Chunks {
             time_limit: plan.time_limit,
             noise: plan.noise,
         };
+        // Continued past its first chunk: the first image holds earlier chunks too.
+        let continued = resumed.as_ref().is_some_and(|(c, _)| c.start > 0);
         let (mut sched, current, seconds) = match resumed {
             Some((current, seconds)) => (
                 PassSchedule::resumed(spp, budget, plan.chunk_seconds, current.start),
@@ -100,6 +110,7 @@ impl Chunks {
         if current.is_empty() {
             sched.cancel();
         }
+
         let now = Instant::now();
         Chunks {
             sched,
@@ -108,7 +119,7 @@ impl Chunks {
             start: now
                 .checked_sub(std::time::Duration::from_secs_f64(seconds.max(0.0)))
                 .unwrap_or(now),
-            noise: plan.noise.map(|_| ChunkNoise::new(pixels)),
+            noise: plan.noise.map(|_| ChunkNoise::new(pixels, continued)),
             ended: false,
         }
     }
