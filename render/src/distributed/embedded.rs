@@ -147,7 +147,7 @@ pub struct Budgeted {
 /// treelets (the switch loads nothing), its film summed into the image, and `on_chunk`
 /// sees the sums and the samples so far (a preview) while the workers wait for the
 /// next. Noise passes are sized from the estimate as the single process's
-/// ([`next_pass`]), and the estimate is the chunks' batch means ([`BatchNoise`]): the
+/// ([`run_passes`]), and the estimate is the chunks' batch means ([`BatchNoise`]): the
 /// Accum workers see a path's contributions, not its samples. Every pixel gets samples
 /// `0..spp`, so the image is a render with `spp` set to what was reached.
 pub fn render_embedded_budgeted(
