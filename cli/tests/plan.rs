@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{rayfarm, tmpdir};
+use common::{ok, rayfarm, tmpdir};
 use serde_json::Value;
 use std::path::Path;
 
@@ -72,13 +72,7 @@ fn a_plan_predicts_the_render_it_profiles() {
         "--json",
     ];
     args.extend(JOB);
-    let out = rayfarm(&args, &dir);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let plan = json(&out.stdout);
+    let plan = json(&ok(&args, &dir).stdout);
     assert_eq!(plan["paths"].as_u64(), Some(160 * 90 * 4));
     assert!(plan["profile"]["paths"].as_u64().unwrap() > 0);
     let asked = &plan["asked"];
@@ -116,12 +110,7 @@ fn a_plan_predicts_the_render_it_profiles() {
                 "t.exr",
             ];
             args.extend(JOB);
-            let out = rayfarm(&args, &dir);
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
+            ok(&args, &dir);
             json(&std::fs::read(dir.join(&stats_file)).unwrap())
         })
         .collect();
