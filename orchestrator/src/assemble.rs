@@ -248,7 +248,12 @@ impl Assembly {
         Ok(bytes)
     }
 
-    /// Every part's key and shard (to delete them once the image is out).
+    /// Every part's shard and key, owned (to delete them once no assembly reads them).
+    pub fn owned_keys(&self) -> impl Iterator<Item = (u32, String)> + '_ {
+        self.keys().map(|(s, k)| (s, k.to_string()))
+    }
+
+    /// The shard and key of every part it reads.
     pub fn keys(&self) -> impl Iterator<Item = (u32, &str)> {
         self.films
             .iter()

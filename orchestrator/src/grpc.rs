@@ -326,6 +326,10 @@ async fn watchdog(h: Handle, shards: Shards, journal: Option<Arc<Writer>>) {
             if let Some(a) = s.take_assembly() {
                 tokio::spawn(assemble(h.clone(), shards.clone(), a));
             }
+            let garbage = s.take_garbage();
+            if !garbage.is_empty() {
+                tokio::spawn(delete_parts(shards.clone(), garbage));
+            }
             let dead_after = s.plan.dead_after;
             let dead: Vec<(u32, String)> = s
                 .conns
@@ -371,8 +375,9 @@ async fn watchdog(h: Handle, shards: Shards, journal: Option<Arc<Writer>>) {
     }
 }
 
-/// Read the finished render's films into the image (outside the lock: this reads every
-/// band from the shards), then end the job with it; the parts are deleted once read.
+/// Read films into an image (outside the lock: this reads every band from the shards):
+/// the finished render's, which ends the job, or a preview's. Then delete the parts no
+/// assembly will read again (the image's, once it is made; those its commits replaced).
 async fn assemble(h: Handle, shards: Shards, a: Assembly) {
     let t = Instant::now();
     let r = a.run(&shards).await;
@@ -382,16 +387,25 @@ async fn assemble(h: Handle, shards: Shards, a: Assembly) {
             seconds = t.elapsed().as_secs_f64(),
             "film assembled"
         );
-        for (shard, key) in a.keys() {
-            if let Err(e) = shards.delete_keys(shard as usize, &[key]).await {
-                tracing::warn!(key, "deleting an assembled film part: {e}");
-            }
+    }
+    let garbage = match h.state.lock() {
+        Ok(mut s) => {
+            s.assembled(r);
+            s.take_garbage()
+        }
+        Err(_) => Vec::new(),
+    };
+    h.changed.notify_waiters();
+    delete_parts(shards, garbage).await;
+}
+
+/// Delete film parts from their shards.
+async fn delete_parts(shards: Shards, parts: Vec<(u32, String)>) {
+    for (shard, key) in parts {
+        if let Err(e) = shards.delete_keys(shard as usize, &[key.as_str()]).await {
+            tracing::warn!(key, "deleting a film part: {e}");
         }
     }
-    if let Ok(mut s) = h.state.lock() {
-        s.assembled(r);
-    }
-    h.changed.notify_waiters();
 }
 
 /// How the event of a worker's death reads (`worker 3 (NAME, pid P) declared dead: ...`).

@@ -459,6 +459,13 @@ impl PassSchedule {
         Ok(self.done..self.done.saturating_add(chunk).min(self.pass_end))
     }
 
+    /// Whether the next step reads the noise estimate (a noise pass ended): the caller
+    /// must have the image of the samples so far before it asks. Otherwise the next
+    /// chunk can go out while that image is still being made.
+    pub fn needs_image(&self) -> bool {
+        self.stopped.is_none() && self.budget.noise.is_some() && self.done >= self.pass_end
+    }
+
     /// The chunk `samples` was rendered in `seconds`.
     pub fn finished(&mut self, samples: std::ops::Range<u32>, seconds: f64) {
         let n = samples.end.saturating_sub(samples.start).max(1);
@@ -770,6 +777,38 @@ mod tests {
         s.finished(1..3, 3.8);
         // Now 3 s a chunk and 0.4 s a sample: (4 - 3) / 0.4 = 2 samples.
         assert_eq!(s.next(7.2, &mut |_| None), Ok(3..5));
+    }
+
+    #[test]
+    fn the_schedule_says_when_its_next_step_reads_the_image() {
+        // A noise target: the error is asked for at each pass's end, and only there; a
+        // chunk within a pass can go out before the image of the last one is made.
+        let budget = Budget {
+            time_limit: None,
+            noise: Some(1e-9),
+        };
+        let mut s = PassSchedule::new(64, budget, 1e-12);
+        let mut next = s.next(0.0, &mut |_| None);
+        let (mut asked_at, mut steps) = (0, 0);
+        while let Ok(chunk) = next {
+            s.finished(chunk, 0.01);
+            let needs = s.needs_image();
+            let mut asked = false;
+            next = s.next(0.0, &mut |_| {
+                asked = true;
+                Some(1.0)
+            });
+            assert_eq!(asked, needs, "after {} samples", s.state().spp);
+            asked_at += usize::from(asked);
+            steps += 1;
+        }
+        assert!(asked_at >= 2 && steps > asked_at, "{asked_at} of {steps}");
+        // No noise target: never.
+        let mut s = PassSchedule::new(8, Budget::default(), 1e-12);
+        while let Ok(chunk) = s.next(0.0, &mut |_| None) {
+            s.finished(chunk, 0.01);
+            assert!(!s.needs_image());
+        }
     }
 
     #[test]

@@ -18,7 +18,7 @@ use rayfarm_proto::v1::{
 };
 use rayfarm_render::distributed::bag::SealedBag;
 use rayfarm_render::distributed::film_bytes::{band_rows, bands, encode_band};
-use rayfarm_render::distributed::job::WorkerReport;
+use rayfarm_render::distributed::job::{WorkerReport, camera_paths};
 use rayfarm_render::distributed::service::Service;
 use rayfarm_render::distributed::worker::{Kept, Worker, thread_cpu_seconds};
 use rayfarm_telemetry::metrics::{Metrics, Scope};
@@ -76,9 +76,16 @@ type Client = OrchestratorClient<InterceptedService<Channel, Auth>>;
 const CALL_TIMEOUT: Duration = Duration::from_secs(30);
 /// Bags processed together (one acknowledgement).
 const BATCH_BAGS: usize = 256;
-/// Camera bags processed together: each starts a tile's paths at every sample (16×16
-/// pixels × spp), so this bounds the work of one batch — what a crash of this worker
-/// or of the orchestrator costs — and hands the tiles out in small steps.
+/// Camera paths processed together, at least (a batch takes camera bags until it holds
+/// this many paths, or [`BATCH_CAMERA`] bags if those hold more). This bounds the work
+/// of one batch (what a crash of this worker or of the orchestrator costs) and hands the
+/// tiles out in small steps; counted in paths, a render in one-sample chunks batches as
+/// many paths as a whole render does (its camera bags are a tile × one sample, and
+/// batches of four of them spent 85 % of a chunk's time on acknowledgements and output
+/// bags on the e2e cluster).
+const BATCH_CAMERA_PATHS: u64 = 4 * 16 * 16 * 64;
+/// Camera bags processed together, at least: each starts a tile's paths at every sample
+/// of a render (16×16 pixels × spp), or of a chunk.
 const BATCH_CAMERA: usize = 4;
 /// Payload bytes processed together.
 const BATCH_BYTES: u64 = 16 << 20;
@@ -430,12 +437,14 @@ async fn session(
         match next.kind {
             Some(assignment::Kind::Bag(first)) => {
                 let Some(p) = phase.as_mut() else { continue };
-                let mut cameras = usize::from(!first.inline.is_empty());
+                let width = p.scene.manifest.film.resolution.x;
+                let mut cameras = Cameras::default();
+                cameras.add(&first, width);
                 let mut batch = vec![first];
                 let mut bytes = batch[0].bytes;
                 // A small batch waits a moment for more: fewer, larger output bags.
                 let linger_until = tokio::time::Instant::now() + LINGER;
-                while batch.len() < BATCH_BAGS && bytes < BATCH_BYTES && cameras < BATCH_CAMERA {
+                while batch.len() < BATCH_BAGS && bytes < BATCH_BYTES && !cameras.full() {
                     let next = match rx.try_recv() {
                         Ok(a) => Some(a),
                         Err(_) if bytes < LINGER_BYTES => {
@@ -451,7 +460,7 @@ async fn session(
                             kind: Some(assignment::Kind::Bag(b)),
                         }) => {
                             bytes += b.bytes;
-                            cameras += usize::from(!b.inline.is_empty());
+                            cameras.add(&b, width);
                             batch.push(b);
                         }
                         Some(other) => {
@@ -482,6 +491,27 @@ async fn session(
             }
             None => {}
         }
+    }
+}
+
+/// The camera bags of a batch: how many, and the paths they start.
+#[derive(Default)]
+struct Cameras {
+    bags: usize,
+    paths: u64,
+}
+
+impl Cameras {
+    fn add(&mut self, b: &Bag, width: u32) {
+        if !b.inline.is_empty() {
+            self.bags += 1;
+            self.paths += camera_paths(&b.inline, b.id, width);
+        }
+    }
+
+    /// The batch takes no more camera bags.
+    fn full(&self) -> bool {
+        self.bags >= BATCH_CAMERA && self.paths >= BATCH_CAMERA_PATHS
     }
 }
 
@@ -802,4 +832,50 @@ async fn commit(client: &mut Client, id: u32, p: &mut Phase, why: &str) -> Resul
     }
     call("report", client.report(req)).await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rayfarm_render::distributed::bag::{BagBuilder, Codec};
+    use rayfarm_render::distributed::records::{CameraTask, Record};
+
+    /// A camera bag of one 16×16 tile at samples `0..spp`, as the orchestrator sends it.
+    fn camera(n: u64, spp: u32) -> Bag {
+        let mut b = BagBuilder::new(Service::Trace(0), 64);
+        b.push(&Record::Camera(CameraTask {
+            x0: 0,
+            y0: 0,
+            w: 16,
+            h: 16,
+            s0: 0,
+            s1: spp,
+        }));
+        let id = (1 << 63) | n;
+        let sealed = b.seal(id, Codec::None);
+        Bag {
+            id,
+            service: "trace[0]".into(),
+            bytes: sealed.bytes.len() as u64,
+            inline: sealed.bytes,
+        }
+    }
+
+    #[test]
+    fn a_batch_takes_camera_bags_by_their_paths() {
+        let full_after = |spp| {
+            let mut c = Cameras::default();
+            (0..)
+                .find(|&n| {
+                    c.add(&camera(n, spp), 64);
+                    c.full()
+                })
+                .map(|n| n + 1)
+        };
+        // Tiles of a whole render: four bags, as before paths were counted.
+        assert_eq!(full_after(96), Some(4));
+        // Tiles of a one-sample chunk: as many paths as four tiles of 64 samples.
+        assert_eq!(full_after(1), Some(256));
+        assert_eq!(full_after(16), Some(16));
+    }
 }

@@ -1,17 +1,20 @@
 //! A render phase in chunks of samples ([`JobPlan::chunks`]): the camera bags of one
-//! chunk at a time; when a chunk's work is done and the Accum workers committed, the
-//! films so far are assembled, and then either the next chunk goes out (the image is the
-//! preview) or, once the schedule says stop (every sample taken, the time limit, the
-//! noise target), the phase ends with that image, of the samples reached. The noise is
-//! the chunks' batch means, each chunk's pixel means the difference of two assembled
-//! images weighted by their filter weights. The schedule is the single process's
-//! ([`PassSchedule`]), so the same budget stops each at the same samples, and a render
-//! of `S` samples a pixel equals the one-shot render at `spp = S`.
+//! chunk at a time. When a chunk's work is done the schedule (the single process's,
+//! [`PassSchedule`]) says what next. Where its answer does not depend on the image (no
+//! noise target, or within a noise pass), the next chunk goes out at once, with a commit
+//! round ahead of it on every worker's stream: an Accum worker commits its film before
+//! it takes a sample of the next chunk, so the commit is exactly the chunks so far, and
+//! the films are assembled into the preview while the workers render on. At the end of
+//! a noise pass the phase waits for the image: the commit round and the assembly run
+//! first, and the chunks' batch means (each chunk's pixel means the difference of two
+//! assembled images weighted by their filter weights) say whether to stop. Either way a
+//! render of `S` samples a pixel equals the one-shot render at `spp = S`, and the same
+//! budget stops the single process and the orchestrator at the same samples.
 //!
 //! Workers keep their films between chunks (each commit covers every sample bag of the
 //! phase so far), so faults are handled as in a one-batch phase: an Accum worker's death
-//! replays its sample bags, and a render continued from its journal continues the chunk
-//! in the system.
+//! replays its sample bags (a preview whose commit round it was in is skipped), and a
+//! render continued from its journal continues the chunk in the system.
 
 use super::*;
 use crate::plan::ChunkPlan;
@@ -24,6 +27,8 @@ struct ChunkNoise {
     noise: BatchNoise,
     /// Per pixel, at the last chunk's end: Σw·Y (Y the resolved luminance) and Σw.
     last: Vec<(f64, f64)>,
+    /// Samples a pixel `last` holds.
+    spp: u32,
     /// The next image only sets `last`: a render continued from its journal, whose first
     /// image holds the chunks before the restart too.
     baseline: bool,
@@ -34,13 +39,16 @@ impl ChunkNoise {
         ChunkNoise {
             noise: BatchNoise::new(glam::UVec2::new(pixels as u32, 1)),
             last: vec![(0.0, 0.0); pixels],
+            spp: 0,
             baseline,
         }
     }
 
-    /// The chunk of `n` samples a pixel that `a` (the image so far, with its weights)
-    /// ends: its pixel means are what the image gained over the last one.
-    fn add(&mut self, a: &Assembled, n: u32) {
+    /// The image so far at `spp` samples a pixel, with its weights: the pixel means of
+    /// the samples since the last image are what it gained over that one (a skipped
+    /// preview makes one batch of two chunks).
+    fn add(&mut self, a: &Assembled, spp: u32) {
+        let n = spp.saturating_sub(std::mem::replace(&mut self.spp, spp));
         let means = a
             .image
             .rgb
@@ -74,8 +82,25 @@ pub(super) struct Chunks {
     start: Instant,
     /// The noise estimate, with a noise target.
     noise: Option<ChunkNoise>,
+    /// The schedule was told of the current chunk's end.
+    work_done: bool,
+    /// The commit round of a chunk before the one in the system, if not all in.
+    round: Option<Round>,
+    /// The chunk whose films are being assembled, and whether the schedule waits for the
+    /// image to say what next.
+    assembling: Option<(Range<u32>, bool)>,
     /// The schedule said stop: the phase ends.
     ended: bool,
+}
+
+/// A commit round that runs while the next chunk renders: every worker commits what it
+/// holds of `samples` (the chunks so far) before any bag of the next chunk.
+struct Round {
+    samples: Range<u32>,
+    /// The workers asked, and the sample bags each commit must cover.
+    targets: Vec<(u32, usize)>,
+    /// One of them left or died before committing: the preview is skipped.
+    broken: bool,
 }
 
 impl Chunks {
@@ -120,6 +145,9 @@ impl Chunks {
                 .checked_sub(std::time::Duration::from_secs_f64(seconds.max(0.0)))
                 .unwrap_or(now),
             noise: plan.noise.map(|_| ChunkNoise::new(pixels, continued)),
+            work_done: false,
+            round: None,
+            assembling: None,
             ended: false,
         }
     }
@@ -143,29 +171,134 @@ impl Chunks {
 }
 
 impl State {
-    /// The chunk in the system is done and every worker committed: assemble the films
-    /// so far (true: the phase waits for that), or, once the schedule said stop, let the
-    /// phase end (false).
-    pub(super) fn chunk_done(&mut self) -> bool {
-        if self.previewing.is_some() || self.preview_pending {
-            return true;
-        }
+    /// The work of the chunk in the system is done (every bag acknowledged). True when
+    /// the chunk takes it from here: the next chunk went out with a commit round ahead
+    /// of it, or the phase waits for the previous chunk's preview. False when the phase
+    /// goes on as a one-batch phase does, with a commit round: the schedule said stop
+    /// (the phase ends with the films), or it waits for this chunk's image
+    /// ([`State::chunk_done`] then assembles it).
+    pub(super) fn chunk_work_done(&mut self) -> bool {
         let Some(ch) = self.chunks.as_mut() else {
             return false;
         };
         if ch.ended {
             return false;
         }
-        let current = ch.current.clone();
-        ch.sched
-            .finished(current.clone(), ch.t0.elapsed().as_secs_f64());
-        let weights = ch.noise.is_some();
-        let Some(p) = self.phase.as_ref() else {
+        if !ch.work_done {
+            ch.work_done = true;
+            let seconds = ch.t0.elapsed().as_secs_f64();
+            ch.sched.finished(ch.current.clone(), seconds);
+            tracing::info!(samples = ?ch.current, seconds, "chunk rendered");
+        }
+        if ch.round.is_some() || self.previewing.is_some() || self.preview_pending {
+            return true;
+        }
+        if ch.sched.needs_image() || self.phase.as_ref().is_none_or(|p| p.committing.is_some()) {
+            return false;
+        }
+        let seconds = ch.seconds();
+        let done = ch.current.clone();
+        let next = match ch.sched.next(seconds, &mut |_| None) {
+            Ok(next) => next,
+            Err(why) => {
+                ch.ended = true;
+                self.event(format!(
+                    "render stopped at {} samples a pixel ({why:?}, {seconds:.1} s of rendering)",
+                    done.end
+                ));
+                return false;
+            }
+        };
+        // The commit round goes ahead of the next chunk's bags on every stream.
+        let Some(job_id) = self.phase.as_ref().map(|p| p.job_id) else {
             return false;
         };
+        let mut targets = Vec::new();
+        for (&id, c) in self.conns.iter_mut().filter(|(_, c)| c.core.is_some()) {
+            c.reported = false;
+            targets.push((id, c.accum.len()));
+        }
+        for &(id, _) in &targets {
+            self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
+        }
+        if let Some(ch) = self.chunks.as_mut() {
+            ch.round = Some(Round {
+                samples: done,
+                targets,
+                broken: false,
+            });
+        }
+        self.start_chunk(next);
+        true
+    }
+
+    /// A worker in a commit round that runs behind the next chunk left: the round's
+    /// films no longer hold its samples, so that preview is skipped.
+    pub(super) fn leaves_round(&mut self, id: u32) {
+        if let Some(r) = self.chunks.as_mut().and_then(|c| c.round.as_mut())
+            && r.targets.iter().any(|&(t, _)| t == id)
+        {
+            r.broken = true;
+        }
+    }
+
+    /// Whether the commit round behind the chunk in the system is all in: its films then
+    /// wait to be assembled into the preview.
+    pub(super) fn check_round(&mut self) {
+        let Some(r) = self.chunks.as_ref().and_then(|c| c.round.as_ref()) else {
+            return;
+        };
+        if r.broken {
+            let samples = r.samples.clone();
+            if let Some(ch) = self.chunks.as_mut() {
+                ch.round = None;
+            }
+            self.event(format!(
+                "no preview at {} samples a pixel: a worker left before committing",
+                samples.end
+            ));
+            return self.check();
+        }
+        let all = r.targets.iter().all(|&(id, bags)| {
+            self.conns.get(&id).is_some_and(|c| {
+                c.reported && (bags == 0 || c.film.as_ref().is_some_and(|f| f.bags == bags))
+            })
+        });
+        if !all {
+            return;
+        }
+        let samples = r.samples.clone();
+        if let Some(ch) = self.chunks.as_mut() {
+            ch.round = None;
+        }
+        self.assemble_preview(samples, false);
+    }
+
+    /// The chunk in the system is done and every worker committed, the phase waiting for
+    /// its image: assemble the films so far (true), or, once the schedule said stop, let
+    /// the phase end (false).
+    pub(super) fn chunk_done(&mut self) -> bool {
+        if self.previewing.is_some() || self.preview_pending {
+            return true;
+        }
+        let Some(ch) = self.chunks.as_ref() else {
+            return false;
+        };
+        if ch.ended {
+            return false;
+        }
+        let current = ch.current.clone();
+        self.assemble_preview(current, true);
+        true
+    }
+
+    /// The films so far, as the phase's end would read them (every pixel has the samples
+    /// `samples.end`), wait to be assembled; `decides`: the schedule waits for the image.
+    fn assemble_preview(&mut self, samples: Range<u32>, decides: bool) {
+        let (Some(p), Some(ch)) = (self.phase.as_ref(), self.chunks.as_mut()) else {
+            return;
+        };
         let size = p.manifest.film.bounds.size();
-        // The films so far, as the phase's end would read them; every pixel has the
-        // samples of the chunks done.
         let mut films = p.retired.clone();
         films.extend(
             self.conns
@@ -175,12 +308,12 @@ impl State {
         );
         self.previewing = Some(Assembly {
             size: (size.x, size.y),
-            spp: current.end,
+            spp: samples.end,
             imaging_ratio: p.manifest.film.imaging_ratio,
             films,
-            weights,
+            weights: ch.noise.is_some(),
         });
-        true
+        ch.assembling = Some((samples, decides));
     }
 
     /// A chunk's films, if they wait to be assembled (the watchdog reads them).
@@ -190,9 +323,10 @@ impl State {
         Some(a)
     }
 
-    /// A chunk's films assembled: the noise estimate takes the chunk, and the schedule
-    /// says what next: another chunk (the image is the preview), or the end of the phase
-    /// with this image. A film that cannot be read fails the job, as at a phase's end.
+    /// A chunk's films assembled: the noise estimate takes the chunk and the image is the
+    /// preview. Where the schedule waited for it, it says what next: another chunk, or
+    /// the end of the phase with this image. A film that cannot be read fails the job,
+    /// as at a phase's end.
     pub(super) fn preview_assembled(&mut self, r: Result<Assembled, AssembleError>) {
         self.preview_pending = false;
         if self.stage != Stage::Running {
@@ -202,23 +336,28 @@ impl State {
             Ok(a) => a,
             Err(e) => return self.fail(format!("assembling the films of a chunk: {e}")),
         };
-        let Some(seconds) = self.chunks.as_ref().map(Chunks::seconds) else {
+        let Some(ch) = self.chunks.as_mut() else {
             return;
         };
-        let Some(Chunks {
+        let Some((samples, decides)) = ch.assembling.take() else {
+            return;
+        };
+        let spp = samples.end;
+        if let Some(n) = ch.noise.as_mut() {
+            n.add(&a, spp);
+        }
+        if !decides {
+            self.show_preview(a, spp);
+            // The chunk in the system may have waited for this preview.
+            return self.check();
+        }
+        let seconds = ch.seconds();
+        let Chunks {
             sched,
-            current,
             noise,
             ended,
             ..
-        }) = self.chunks.as_mut()
-        else {
-            return;
-        };
-        let spp = current.end;
-        if let Some(n) = noise.as_mut() {
-            n.add(&a, current.len() as u32);
-        }
+        } = ch;
         let next = sched.next(seconds, &mut |_| {
             noise.as_ref().and_then(|n| n.noise.error())
         });
@@ -231,14 +370,21 @@ impl State {
                     "render stopped at {spp} samples a pixel ({why:?}, {seconds:.1} s of rendering{})",
                     error.map_or(String::new(), |e| format!(", estimated error {e:.4}"))
                 ));
-                // The image is this one: the phase ends without reading the films again.
+                // The image is this one: the phase ends without reading the films again
+                // (which are deleted once the job has its image).
                 self.end_phase();
-                if let Some(f) = self.finishing.as_mut() {
-                    f.assembly = None;
+                if let Some(a) = self.finishing.as_mut().and_then(|f| f.assembly.take()) {
+                    self.stale.extend(a.owned_keys());
                 }
                 return self.assembled(Ok(a));
             }
         };
+        self.show_preview(a, spp);
+        self.start_chunk(next);
+    }
+
+    /// `a`, of `spp` samples a pixel, is the latest preview.
+    fn show_preview(&mut self, a: Assembled, spp: u32) {
         let seq = self.preview.as_ref().map_or(0, |p| p.seq) + 1;
         self.event(format!(
             "preview {seq} at {spp} samples a pixel ({}x{})",
@@ -249,7 +395,6 @@ impl State {
             image: std::sync::Arc::new(a.image),
             seq,
         });
-        self.start_chunk(next);
     }
 
     /// Send out the camera bags of samples `samples`.
@@ -259,7 +404,8 @@ impl State {
         };
         ch.current = samples.clone();
         ch.t0 = Instant::now();
-        p.committing = false;
+        ch.work_done = false;
+        p.committing = None;
         for b in camera_bags_for(&p.manifest, samples) {
             let m = BagMeta::from(&b);
             p.inline.insert(b.id, b.bytes);

@@ -9,6 +9,7 @@ impl State {
         let Some(c) = self.conns.remove(&id) else {
             return;
         };
+        self.leaves_round(id);
         if !clean {
             self.deaths += 1;
         }
@@ -36,7 +37,13 @@ impl State {
         }
         match c.film {
             Some(f) if clean && f.bags == c.accum.len() => p.retired.push(f.parts),
-            _ => {
+            f => {
+                // Its samples are rendered again: its film is read by no assembly.
+                self.stale.extend(
+                    f.into_iter()
+                        .flat_map(|f| f.parts)
+                        .map(|p| (p.shard, p.key)),
+                );
                 if !c.accum.is_empty() {
                     let n = c.accum.len();
                     p.pending.extend(c.accum);

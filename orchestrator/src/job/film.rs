@@ -23,7 +23,21 @@ impl State {
         }
         c.report = Some(report);
         if let Some(f) = film {
-            c.film = Some(f);
+            // The film it replaces is read by no assembly to come.
+            if let Some(old) = c.film.replace(f) {
+                let kept: HashSet<(u32, &str)> = c
+                    .film
+                    .iter()
+                    .flat_map(|f| f.parts.iter().map(|p| (p.shard, p.key.as_str())))
+                    .collect();
+                let gone: Vec<(u32, String)> = old
+                    .parts
+                    .into_iter()
+                    .filter(|p| !kept.contains(&(p.shard, p.key.as_str())))
+                    .map(|p| (p.shard, p.key))
+                    .collect();
+                self.stale.extend(gone);
+            }
         }
         c.reported = true;
         self.check();
@@ -34,9 +48,22 @@ impl State {
     /// A render in chunks has one between chunks too: its preview.
     pub fn take_assembly(&mut self) -> Option<Assembly> {
         match self.finishing.as_mut() {
-            Some(f) => f.assembly.take(),
+            Some(f) => {
+                let a = f.assembly.take()?;
+                // Read into the image, they are deleted once it is made (or failed).
+                self.stale.extend(a.owned_keys());
+                Some(a)
+            }
             None => self.take_preview_assembly(),
         }
+    }
+
+    /// Film parts to delete from the shards: none while an assembly may read them.
+    pub fn take_garbage(&mut self) -> Vec<(u32, String)> {
+        if self.assembling() {
+            return Vec::new();
+        }
+        std::mem::take(&mut self.stale)
     }
 
     /// Whether films are being assembled (the finished render's, or a preview's).

@@ -98,7 +98,8 @@ struct Phase {
     paths_total: u64,
     paths_generated: u64,
     paths_done: u64,
-    committing: bool,
+    /// When the commit round of the phase's work (or a chunk's) went out.
+    committing: Option<Instant>,
     /// Bags to queue again once their service has a host.
     pending: Vec<BagMeta>,
     /// Films of Accum workers that left cleanly.
@@ -161,6 +162,10 @@ pub struct State {
     preview_pending: bool,
     /// The render phase is over and its films are being assembled.
     finishing: Option<Finishing>,
+    /// Film parts no assembly will read: superseded by a later commit, of a worker that
+    /// died or of a phase whose films are not read, or read into the image. Deleted from
+    /// the shards once no assembly runs ([`State::take_garbage`]).
+    stale: Vec<(u32, String)>,
     /// What happened.
     pub events: Vec<String>,
     /// The workers removed so far, in order.
@@ -206,6 +211,7 @@ impl State {
             previewing: None,
             preview_pending: false,
             finishing: None,
+            stale: Vec::new(),
             events: Vec::new(),
             departures: Vec::new(),
             last_progress: Instant::now(),

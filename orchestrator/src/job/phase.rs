@@ -131,7 +131,7 @@ impl State {
             paths_total,
             paths_generated: paths.0,
             paths_done: paths.1,
-            committing: false,
+            committing: None,
             pending: Vec::new(),
             retired: Vec::new(),
             departed: Vec::new(),
@@ -396,14 +396,24 @@ impl State {
     /// Advance the job: commit when the phase's work is done, end the phase when every
     /// worker reported.
     pub fn check(&mut self) {
+        self.check_round();
+        let render = p_kind_render(&self.phase);
+        let Some(p) = self.phase.as_ref() else { return };
+        let status = p.orch.status();
+        if matches!(status, JobStatus::Complete) && p.pending.is_empty() && render {
+            // A render in chunks goes on with the next chunk where it can.
+            if self.chunk_work_done() {
+                return;
+            }
+        }
         let Some(p) = self.phase.as_mut() else { return };
-        match p.orch.status() {
+        match status {
             JobStatus::Failed(msg) => self.fail(msg),
-            JobStatus::Running => p.committing = false,
-            JobStatus::Complete if !p.pending.is_empty() => p.committing = false,
+            JobStatus::Running => p.committing = None,
+            JobStatus::Complete if !p.pending.is_empty() => p.committing = None,
             JobStatus::Complete => {
-                if !p.committing {
-                    p.committing = true;
+                if p.committing.is_none() {
+                    p.committing = Some(Instant::now());
                     let job_id = p.job_id;
                     let ids: Vec<u32> = self.conns.keys().copied().collect();
                     for id in ids {
@@ -419,9 +429,9 @@ impl State {
                         && (c.accum.is_empty()
                             || c.film.as_ref().is_some_and(|f| f.bags == c.accum.len()))
                 });
-                // A render in chunks goes on with the next chunk, unless its schedule
-                // says stop.
-                if all && !(p_kind_render(&self.phase) && self.chunk_done()) {
+                // A render in chunks that waited for this chunk's image assembles it
+                // first, unless its schedule said stop.
+                if all && !(render && self.chunk_done()) {
                     self.end_phase();
                 }
             }
@@ -452,9 +462,14 @@ impl State {
             run,
             deaths: p.deaths,
         };
+        if p.kind != Kind::Render {
+            // Its films are not read (its image is not output).
+            let parts = films.drain(..).flatten().map(|p| (p.shard, p.key));
+            self.stale.extend(parts);
+        }
         match p.kind {
             Kind::Profile => {
-                // Its films are not read: profiling measures loads, its image is not output.
+                // Profiling measures loads.
                 let loads = loads_of(&result.run);
                 self.event(format!("profiling done in {seconds:.2}s"));
                 self.profile = Some((result, loads));

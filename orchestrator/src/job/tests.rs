@@ -151,6 +151,9 @@ struct Wk {
     job: Option<Job>,
     hand: Vec<Bag>,
     commits: u32,
+    /// For each commit asked and not made, the bags in hand delivered before it: the
+    /// worker processes its stream in order, so those first.
+    commit_after: Vec<usize>,
     /// Sums and counts of the samples it accumulated this phase.
     film: Option<(PixelBuffer, Vec<u32>)>,
     accumulated: Vec<u64>,
@@ -179,6 +182,8 @@ struct Sim {
     /// The shards' film parts.
     parts: Parts,
     commits: u32,
+    /// Assemblies wait until released (the watchdog is slow).
+    hold: bool,
 }
 
 use crate::assemble::tests::Parts;
@@ -197,6 +202,7 @@ impl Sim {
             registered: 0,
             parts: Parts::default(),
             commits: 0,
+            hold: false,
         }
     }
 
@@ -218,6 +224,7 @@ impl Sim {
                 job: None,
                 hand: Vec::new(),
                 commits: 0,
+                commit_after: Vec::new(),
                 film: None,
                 accumulated: Vec::new(),
                 stats: WorkerStats::default(),
@@ -268,6 +275,7 @@ impl Sim {
                         w.stats = WorkerStats::default();
                         w.hand.clear();
                         w.commits = 0;
+                        w.commit_after.clear();
                     }
                     if w.film.is_none() && job.services.iter().any(|s| s == "accum") {
                         let n = (job.width * job.height) as usize;
@@ -285,6 +293,7 @@ impl Sim {
                 Some(assignment::Kind::CommitFilm(c)) => {
                     w.log.push(Msg::Commit(c.job_id));
                     w.commits += 1;
+                    w.commit_after.push(w.hand.len());
                 }
                 Some(assignment::Kind::Stop(s)) => w.log.push(Msg::Stop(s.reason)),
                 None => {}
@@ -509,6 +518,9 @@ impl Sim {
         let report = self.report_of(id);
         let w = self.wk.get_mut(&id).expect("worker");
         w.commits = w.commits.saturating_sub(1);
+        if !w.commit_after.is_empty() {
+            w.commit_after.remove(0);
+        }
         let bags = w.accumulated.len();
         let job_id = w.job.as_ref().map_or(0, |j| j.job_id);
         let film = self.film_ref(id, bags);
@@ -537,8 +549,12 @@ impl Sim {
         Some(FilmRef { parts, bags })
     }
 
-    /// What the server's watchdog does: read a finished render's films into the image.
+    /// What the server's watchdog does: read films into an image (the finished render's,
+    /// or a preview's), and delete the parts no assembly will read.
     fn assemble(&mut self) {
+        if self.hold {
+            return;
+        }
         if let Some(a) = self.s.take_assembly() {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .build()
@@ -546,6 +562,15 @@ impl Sim {
             let r = rt.block_on(a.run(&self.parts));
             self.s.assembled(r);
         }
+        for part in self.s.take_garbage() {
+            self.parts.0.remove(&part);
+        }
+    }
+
+    /// Let held assemblies run.
+    fn release(&mut self) {
+        self.hold = false;
+        self.assemble();
     }
 
     /// Declared dead by the watchdog.
@@ -571,16 +596,23 @@ impl Sim {
         }
         let ids: Vec<u32> = self.wk.keys().copied().collect();
         for id in ids {
-            let (gone, holds, commits) = {
+            let (gone, holds, commits, before) = {
                 let w = self.w(id);
-                (w.gone, !w.hand.is_empty(), w.commits > 0)
+                let before = w.commit_after.first().copied().unwrap_or(w.hand.len());
+                (w.gone, !w.hand.is_empty(), w.commits > 0, before)
             };
             if gone {
                 continue;
             }
-            if holds {
-                let bags = self.hand(id);
+            // In stream order: the bags before a commit, the commit, then the rest.
+            if holds && (!commits || before > 0) {
+                let n = if commits { before } else { usize::MAX };
+                let bags: Vec<u64> = self.hand(id).into_iter().take(n).collect();
                 assert!(self.ack(id, &bags), "worker {id}'s ack of {bags:?} refused");
+                let w = self.wk.get_mut(&id).expect("worker");
+                for m in &mut w.commit_after {
+                    *m = m.saturating_sub(bags.len());
+                }
                 return true;
             }
             if commits {
@@ -621,6 +653,8 @@ impl Sim {
             self.s.events
         );
         let r = self.s.take_result().expect("a result");
+        let left: Vec<_> = self.parts.0.keys().collect();
+        assert!(left.is_empty(), "film parts left on the shards: {left:?}");
         for (id, w) in &self.wk {
             if !w.gone {
                 assert_eq!(
@@ -901,7 +935,8 @@ fn a_render_in_chunks_previews_between_them_and_ends_with_every_sample() {
     let ids = [sim.join(), sim.join()];
     assert_eq!(sim.phase(), "rendering");
     let job = sim.s.job_id();
-    // Each chunk's camera bags go out once the last one is committed and previewed.
+    // Each chunk's camera bags go out once the last one's work is done, behind its
+    // commit round.
     let r = sim.finish();
     assert_film(&r);
     assert_eq!(r.spp, SPP);
@@ -940,6 +975,95 @@ fn a_render_in_chunks_previews_between_them_and_ends_with_every_sample() {
         .filter(|e| e.starts_with("preview "))
         .count();
     assert_eq!(previews, 2, "{:#?}", sim.s.events);
+}
+
+/// The sample a chunk's camera bag starts at (see `camera_bags_for`).
+fn chunk_of(camera: u64) -> u64 {
+    (camera & !(1 << 63)) >> 24
+}
+
+#[test]
+fn the_next_chunk_renders_while_the_films_of_the_last_are_assembled() {
+    let mut sim = Sim::new(chunked(None));
+    sim.join();
+    sim.join();
+    let job = sim.s.job_id();
+    // The watchdog is slow: no preview is assembled until released.
+    sim.hold = true;
+    sim.run();
+    // The first chunk (0..1) was committed and the second (1..3) rendered meanwhile;
+    // the third waits for the preview.
+    assert!(sim.s.preview().is_none());
+    assert_eq!(sim.s.progress().paths_done, (W * H * 3) as u64);
+    let cams = cameras_received(&sim);
+    assert_eq!(cams.len(), 2 * TILES, "{cams:?}");
+    // On every stream the commit round comes before any camera bag of the second chunk.
+    for w in sim.wk.values() {
+        let commit = w.log.iter().position(|m| *m == Msg::Commit(job));
+        let second = w
+            .log
+            .iter()
+            .position(|m| matches!(m, Msg::Bag(b) if b >> 63 == 1 && chunk_of(*b) == 1));
+        if let Some(second) = second {
+            assert!(commit.is_some_and(|c| c < second), "{:?}", w.log);
+        }
+    }
+    sim.release();
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.spp, SPP);
+    assert_eq!(r.render.run.film_samples, PATHS, "every sample once");
+    let pv = sim.s.preview().expect("previews");
+    assert_eq!((pv.seq, pv.spp), (2, 3));
+}
+
+/// [`chunked`] on three workers and one treelet: one of them hosts Accum alone.
+fn chunked_on_three() -> JobPlan {
+    let mut p = plan(1, 3);
+    p.chunks = chunked(None).chunks;
+    p
+}
+
+#[test]
+fn an_accum_worker_leaving_between_chunks_keeps_its_film_in_the_image() {
+    let mut sim = Sim::new(chunked_on_three());
+    for _ in 0..3 {
+        sim.join();
+    }
+    sim.run_until(|s| s.s.preview().is_some());
+    // SIGTERM: its film of every sample it accumulated stays (a preview read it, and
+    // the image reads it again); another worker takes Accum over.
+    let a = sim.hosts("accum")[0];
+    sim.leave(a);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.spp, SPP);
+    assert_eq!(r.render.deaths, 0);
+}
+
+#[test]
+fn an_accum_death_in_a_commit_round_behind_the_next_chunk_skips_that_preview() {
+    let mut sim = Sim::new(chunked_on_three());
+    for _ in 0..3 {
+        sim.join();
+    }
+    // The first chunk's commit round is out, the second chunk behind it.
+    sim.run_until(|s| cameras_received(s).len() > TILES);
+    let a = sim.hosts("accum")[0];
+    sim.kill(a);
+    let r = sim.finish();
+    assert_film(&r);
+    assert_eq!(r.spp, SPP);
+    assert!(
+        r.events
+            .iter()
+            .any(|e| e == "no preview at 1 samples a pixel: a worker left before committing"),
+        "{:#?}",
+        r.events
+    );
+    // The previews after it hold every sample so far, the dead worker's replayed.
+    let pv = sim.s.preview().expect("a later preview");
+    assert_eq!(pv.spp, 3);
 }
 
 #[test]
@@ -1009,8 +1133,9 @@ fn a_render_in_chunks_continues_from_its_journal_with_the_chunk_it_recorded() {
     for _ in 0..3 {
         a.join();
     }
-    // Into the second chunk: its snapshot records it.
-    a.run_until(|s| s.s.preview().is_some());
+    // Into the second chunk (its camera bags out, the commit round of the first ahead of
+    // them): its snapshot records it.
+    a.run_until(|s| cameras_received(s).len() > TILES);
     a.deliver_all();
     let mut records = Vec::new();
     drain(&mut rx, &mut records);

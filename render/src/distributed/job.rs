@@ -382,6 +382,24 @@ pub fn camera_bags(m: &Manifest) -> Vec<SealedBag> {
     camera_bags_for(m, 0..m.settings.spp)
 }
 
+/// The camera paths a job-input bag starts (0 for any other bag, or one that does not
+/// open: its processing reports that). Workers bound a batch by these paths, not by its
+/// camera bags: a bag of a one-sample chunk starts a hundredth of the paths of a tile
+/// of a whole render, and batches of a few such bags cost more in acknowledgements and
+/// output bags than in tracing.
+pub fn camera_paths(bag: &[u8], id: u64, width: u32) -> u64 {
+    let Ok((_, records)) = super::bag::open_bag(bag, id, width) else {
+        return 0;
+    };
+    records
+        .iter()
+        .map(|r| match r {
+            Record::Camera(t) => t.w as u64 * t.h as u64 * t.s1.saturating_sub(t.s0) as u64,
+            _ => 0,
+        })
+        .sum()
+}
+
 /// As [`camera_bags`], for the samples `samples` of every pixel (a chunk of a render in
 /// passes), with ids `1 << 63 | samples.start << 24 | n`: the chunks of one phase never
 /// share an id (a film has fewer than 2²⁴ camera tiles).
@@ -405,4 +423,39 @@ pub fn camera_bags_for(m: &Manifest, samples: std::ops::Range<u32>) -> Vec<Seale
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::distributed::records::SampleMsg;
+
+    #[test]
+    fn a_camera_bag_counts_the_paths_of_its_tasks() {
+        let task = |x0, s0, s1| {
+            Record::Camera(CameraTask {
+                x0,
+                y0: 0,
+                w: 16,
+                h: 8,
+                s0,
+                s1,
+            })
+        };
+        let mut b = BagBuilder::new(Service::Trace(0), 40);
+        b.push(&task(0, 3, 5));
+        b.push(&task(16, 0, 1));
+        let bag = b.seal(1 << 63, Codec::None);
+        assert_eq!(camera_paths(&bag.bytes, 1 << 63, 40), 16 * 8 * 2 + 16 * 8);
+        // Other bags start no paths; bytes that do not open count none (the worker's
+        // processing reports them).
+        let mut s = BagBuilder::new(Service::Accum, 40);
+        s.push(&Record::Sample(SampleMsg {
+            pixel: 3,
+            rgb: glam::Vec3::ONE,
+        }));
+        assert_eq!(camera_paths(&s.seal(7, Codec::None).bytes, 7, 40), 0);
+        assert_eq!(camera_paths(b"not a bag", 7, 40), 0);
+        assert_eq!(camera_paths(&bag.bytes, 7, 40), 0, "another bag's id");
+    }
 }
