@@ -18,7 +18,8 @@ use rayfarm_render::diag::Diagnostics;
 use rayfarm_render::math::hash::{hash_to_unit, mix64};
 use rayfarm_render::math::warp::{uniform_sphere, uniform_triangle};
 use rayfarm_render::render::{Progress, render};
-use std::path::PathBuf;
+use rayfarm_telemetry::cpu::process_cpu_seconds;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Arguments of `rayfarm bench`.
@@ -52,10 +53,17 @@ pub struct BenchArgs {
     /// Redis shards for the multi-process benchmark.
     #[arg(long, default_value_t = 2)]
     pub redis_shards: u32,
-    /// Which benchmarks: rays, render, load, dist, processes, all, or suite (the scaling
-    /// matrix of docs/benchmarks.md, not part of all).
+    /// Which benchmarks: rays, render, scenes, load, dist, processes, all, or suite (the
+    /// scaling matrix of docs/benchmarks.md, not part of all).
     #[arg(long, default_value = "all")]
     pub only: String,
+    /// Rays: also write bmw-m6's triangles and both ray sets to this folder, as
+    /// `bench/anchors/embree_rays.c` reads them (the Embree side of the comparison).
+    #[arg(long)]
+    pub export_rays: Option<PathBuf>,
+    /// Scenes: samples per pixel of each scene's render (at its own resolution).
+    #[arg(long, default_value_t = 16)]
+    pub scenes_spp: u32,
     /// Suite: generated scene sizes in GB.
     #[arg(long, default_value = "0.5,1,2,4,8", value_delimiter = ',')]
     pub sizes: Vec<f64>,
@@ -219,6 +227,9 @@ fn bench_rays(a: &BenchArgs) -> Result<()> {
             rays_from_surfaces(a.rays, &tris, scale),
         ),
     ];
+    if let Some(dir) = &a.export_rays {
+        export_rays(dir, &tris, &sets)?;
+    }
     println!(
         "single thread, {} rays per set, best of {}:",
         a.rays, a.repeat
@@ -234,6 +245,85 @@ fn bench_rays(a: &BenchArgs) -> Result<()> {
             100.0 * hits as f64 / rays.len() as f64,
             rays.len() as f64 / to / 1e6,
             100.0 * occ as f64 / rays.len() as f64
+        );
+    }
+    Ok(())
+}
+
+/// Write the triangles and both ray sets as little-endian `f32` records:
+/// `triangles.f32` (three corners a triangle), `rays-a.f32` and `rays-b.f32` (origin and
+/// direction a ray; every ray spans `0..∞`).
+fn export_rays(dir: &Path, tris: &[[Vec3; 3]], sets: &[(&str, Vec<Ray>); 2]) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let write = |name: &str, floats: &mut dyn Iterator<Item = f32>| -> Result<()> {
+        let path = dir.join(name);
+        let bytes: Vec<u8> = floats.flat_map(f32::to_le_bytes).collect();
+        std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))
+    };
+    write(
+        "triangles.f32",
+        &mut tris.iter().flatten().flat_map(|v| v.to_array()),
+    )?;
+    for ((_, rays), name) in sets.iter().zip(["rays-a.f32", "rays-b.f32"]) {
+        write(
+            name,
+            &mut rays
+                .iter()
+                .flat_map(|r| r.origin.to_array().into_iter().chain(r.dir.to_array())),
+        )?;
+    }
+    println!(
+        "exported {} triangles and 2 × {} rays to {} (bench/anchors/embree_rays.c reads them)",
+        tris.len(),
+        sets[0].1.len(),
+        dir.display()
+    );
+    Ok(())
+}
+
+/// Every shared scene (each folder of `--scenes` with a `scene.pbrt`) at its own
+/// resolution and `--scenes-spp`: samples per second and rays per CPU-second, the
+/// single process's speed across scenes rather than on two.
+fn bench_scenes(a: &BenchArgs) -> Result<()> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&a.scenes)
+        .with_context(|| format!("reading {} (pass --scenes)", a.scenes.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|d| d.join("scene.pbrt").is_file())
+        .collect();
+    dirs.sort();
+    if dirs.is_empty() {
+        bail!("no folder of {} holds a scene.pbrt", a.scenes.display());
+    }
+    println!(
+        "{} spp, {} threads, each scene at its own resolution:",
+        a.scenes_spp, a.threads
+    );
+    println!(
+        "  {:<24} {:>10} {:>12} {:>14} {:>10}",
+        "scene", "size", "Msamples/s", "Mrays/CPU-s", "seconds"
+    );
+    for dir in dirs {
+        let name = dir
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into());
+        let ov = Overrides {
+            spp: Some(a.scenes_spp),
+            ..Default::default()
+        };
+        let mut diag = Diagnostics::default();
+        let (scene, _) = load_scene(&dir.join("scene.pbrt"), &ov, &mut diag)
+            .map_err(anyhow::Error::from)
+            .with_context(|| format!("loading {}", dir.display()))?;
+        let cpu0 = process_cpu_seconds();
+        let (img, st) = render(&scene, a.threads, &Progress::default())?;
+        let cpu = process_cpu_seconds() - cpu0;
+        let rays = (st.rays.closest + st.rays.shadow) as f64;
+        println!(
+            "  {name:<24} {:>10} {:>12.3} {:>14.3} {:>10.2}",
+            format!("{}x{}", img.width, img.height),
+            st.samples as f64 / st.seconds / 1e6,
+            rays / cpu.max(1e-9) / 1e6,
+            st.seconds
         );
     }
     Ok(())
@@ -376,6 +466,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     match a.only.as_str() {
         "rays" => bench_rays(&a),
         "render" => bench_render(&a),
+        "scenes" => bench_scenes(&a),
         "load" => bench_load(&a),
         "dist" => distributed::bench_dist(&a),
         "processes" => bench_processes(&a),
@@ -383,12 +474,15 @@ pub fn run(a: BenchArgs) -> Result<()> {
         "all" => {
             bench_rays(&a)?;
             bench_render(&a)?;
+            bench_scenes(&a)?;
             bench_load(&a)?;
             distributed::bench_dist(&a)?;
             bench_processes(&a)
         }
         other => {
-            bail!("--only must be rays, render, load, dist, processes, all or suite, not '{other}'")
+            bail!(
+                "--only must be rays, render, scenes, load, dist, processes, all or suite, not '{other}'"
+            )
         }
     }
 }
