@@ -193,7 +193,7 @@ impl State {
         if ch.round.is_some() || self.previewing.is_some() || self.preview_pending {
             return true;
         }
-        if ch.sched.needs_image() || self.phase.as_ref().is_none_or(|p| p.committing.is_some()) {
+        if ch.sched.needs_image() || self.phase.as_ref().is_none_or(|p| p.committing) {
             return false;
         }
         let seconds = ch.seconds();
@@ -210,17 +210,7 @@ impl State {
             }
         };
         // The commit round goes ahead of the next chunk's bags on every stream.
-        let Some(job_id) = self.phase.as_ref().map(|p| p.job_id) else {
-            return false;
-        };
-        let mut targets = Vec::new();
-        for (&id, c) in self.conns.iter_mut().filter(|(_, c)| c.core.is_some()) {
-            c.reported = false;
-            targets.push((id, c.accum.len()));
-        }
-        for &(id, _) in &targets {
-            self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
-        }
+        let targets = self.commit_round();
         if let Some(ch) = self.chunks.as_mut() {
             ch.round = Some(Round {
                 samples: done,
@@ -257,7 +247,7 @@ impl State {
                 "no preview at {} samples a pixel: a worker left before committing",
                 samples.end
             ));
-            return self.check();
+            return;
         }
         let all = r.targets.iter().all(|&(id, bags)| {
             self.conns.get(&id).is_some_and(|c| {
@@ -405,7 +395,7 @@ impl State {
         ch.current = samples.clone();
         ch.t0 = Instant::now();
         ch.work_done = false;
-        p.committing = None;
+        p.committing = false;
         for b in camera_bags_for(&p.manifest, samples) {
             let m = BagMeta::from(&b);
             p.inline.insert(b.id, b.bytes);

@@ -131,7 +131,7 @@ impl State {
             paths_total,
             paths_generated: paths.0,
             paths_done: paths.1,
-            committing: None,
+            committing: false,
             pending: Vec::new(),
             retired: Vec::new(),
             departed: Vec::new(),
@@ -409,19 +409,12 @@ impl State {
         let Some(p) = self.phase.as_mut() else { return };
         match status {
             JobStatus::Failed(msg) => self.fail(msg),
-            JobStatus::Running => p.committing = None,
-            JobStatus::Complete if !p.pending.is_empty() => p.committing = None,
+            JobStatus::Running => p.committing = false,
+            JobStatus::Complete if !p.pending.is_empty() => p.committing = false,
             JobStatus::Complete => {
-                if p.committing.is_none() {
-                    p.committing = Some(Instant::now());
-                    let job_id = p.job_id;
-                    let ids: Vec<u32> = self.conns.keys().copied().collect();
-                    for id in ids {
-                        if let Some(c) = self.conns.get_mut(&id) {
-                            c.reported = false;
-                        }
-                        self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
-                    }
+                if !p.committing {
+                    p.committing = true;
+                    self.commit_round();
                     return;
                 }
                 let all = self.conns.values().filter(|c| c.core.is_some()).all(|c| {
@@ -436,6 +429,26 @@ impl State {
                 }
             }
         }
+    }
+
+    /// Ask every worker to commit its film of the phase so far (each reports again);
+    /// the workers of the phase and the sample bags each commit must cover.
+    pub(super) fn commit_round(&mut self) -> Vec<(u32, usize)> {
+        let Some(job_id) = self.phase.as_ref().map(|p| p.job_id) else {
+            return Vec::new();
+        };
+        let mut targets = Vec::new();
+        let ids: Vec<u32> = self.conns.keys().copied().collect();
+        for id in ids {
+            if let Some(c) = self.conns.get_mut(&id) {
+                c.reported = false;
+                if c.core.is_some() {
+                    targets.push((id, c.accum.len()));
+                }
+            }
+            self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
+        }
+        targets
     }
 
     pub(super) fn end_phase(&mut self) {

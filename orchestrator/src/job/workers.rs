@@ -140,7 +140,7 @@ impl State {
         self.send(id, assignment::Kind::Reconfigure(job));
         // A worker joining during a commit round is asked too: the phase ends only when
         // every worker in it reported.
-        if let Some(p) = self.phase.as_ref().filter(|p| p.committing.is_some()) {
+        if let Some(p) = self.phase.as_ref().filter(|p| p.committing) {
             let job_id = p.job_id;
             self.send(id, assignment::Kind::CommitFilm(CommitFilm { job_id }));
         }
