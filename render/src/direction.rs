@@ -26,8 +26,17 @@ pub fn encode(d: Vec3) -> u32 {
     if d.z < 0.0 {
         (x, y) = ((1.0 - y.abs()) * sign(x), (1.0 - x.abs()) * sign(y));
     }
-    let q = |v: f32| ((v.clamp(-1.0, 1.0) * 0.5 + 0.5) * SCALE).round() as u32;
+    let q = |v: f32| round_grid((v.clamp(-1.0, 1.0) * 0.5 + 0.5) * SCALE);
     q(x) | (q(y) << 16)
+}
+
+/// `v.round() as u32` for `v` in `[0, 65535]` or NaN (which gives 0, as the cast does),
+/// without the call to `roundf` that the baseline x86-64 target makes for `round`:
+/// below 2^23 the fraction `v - trunc(v)` is exact, so the comparison is exact.
+#[inline(always)]
+fn round_grid(v: f32) -> u32 {
+    let i = v as u32;
+    i + u32::from(v - i as f32 >= 0.5)
 }
 
 /// The unit direction of grid code `c`.
@@ -130,6 +139,28 @@ mod tests {
         }
         assert!(worst < 6.5e-5, "grid error {worst} rad");
         assert_eq!(missing, 0);
+    }
+
+    #[test]
+    fn grid_rounding_equals_round_at_every_half_and_its_neighbours() {
+        let mut checked = 0;
+        for k in 0..=2 * 65535u32 {
+            let h = k as f32 * 0.5;
+            let mut v = h;
+            for _ in 0..3 {
+                v = v.next_down();
+            }
+            for _ in 0..7 {
+                if (0.0..=65535.0).contains(&v) {
+                    assert_eq!(round_grid(v), v.round() as u32, "{v}");
+                    checked += 1;
+                }
+                v = v.next_up();
+            }
+        }
+        assert!(checked > 900_000);
+        assert_eq!(round_grid(f32::NAN), f32::NAN.round() as u32);
+        assert_eq!(round_grid(-0.0), 0);
     }
 
     #[test]

@@ -48,10 +48,30 @@ pub enum FilterKind {
 pub struct Filter {
     kind: FilterKind,
     tables: Option<[PiecewiseConstant1D; 2]>,
+    /// A Gaussian's constants and its value at the radius per axis (what `eval`
+    /// subtracts), so that a camera sample evaluates one exponential per axis.
+    gauss: Option<(Gauss, [f32; 2])>,
 }
 
-fn gaussian(x: f32, sigma: f32) -> f32 {
-    (-(x * x) / (2.0 * sigma * sigma)).exp() / (2.0 * std::f32::consts::PI * sigma * sigma).sqrt()
+/// A Gaussian's constants, computed once per filter rather than per camera sample.
+#[derive(Clone, Copy, Debug)]
+struct Gauss {
+    two_var: f32,
+    norm: f32,
+}
+
+impl Gauss {
+    fn new(sigma: f32) -> Gauss {
+        Gauss {
+            two_var: 2.0 * sigma * sigma,
+            norm: (2.0 * std::f32::consts::PI * sigma * sigma).sqrt(),
+        }
+    }
+
+    #[inline]
+    fn eval(self, x: f32) -> f32 {
+        (-(x * x) / self.two_var).exp() / self.norm
+    }
 }
 
 fn mitchell_1d(x: f32, b: f32, c: f32) -> f32 {
@@ -84,7 +104,18 @@ fn sinc(x: f32) -> f32 {
 impl Filter {
     /// Prepare `kind` for sampling.
     pub fn new(kind: FilterKind) -> Filter {
-        let mut f = Filter { kind, tables: None };
+        let gauss = match &kind {
+            FilterKind::Gaussian { radius, sigma } => {
+                let g = Gauss::new(*sigma);
+                Some((g, [g.eval(radius.x), g.eval(radius.y)]))
+            }
+            _ => None,
+        };
+        let mut f = Filter {
+            kind,
+            tables: None,
+            gauss,
+        };
         if !matches!(f.kind, FilterKind::Box { .. }) {
             let r = f.radius();
             let tables = [0, 1].map(|axis| {
@@ -130,9 +161,11 @@ impl Filter {
         }
         match &self.kind {
             FilterKind::Box { .. } => 1.0,
-            FilterKind::Gaussian { sigma, .. } => {
-                (gaussian(x, *sigma) - gaussian(r, *sigma)).max(0.0)
-            }
+            // `new` sets `gauss` for every Gaussian filter.
+            FilterKind::Gaussian { .. } => match self.gauss {
+                Some((g, edge)) => (g.eval(x) - edge[axis]).max(0.0),
+                None => 0.0,
+            },
             FilterKind::Triangle { .. } => (r - x.abs()).max(0.0),
             FilterKind::Mitchell { b, c, .. } => mitchell_1d(2.0 * x / r, *b, *c),
             FilterKind::Lanczos { tau, .. } => {
@@ -288,6 +321,31 @@ pub fn resolve_pixel(s: &[f64; 4], imaging_ratio: f32) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaussian_values_are_pbrts_closed_form_bit_for_bit() {
+        // pbrt-v4's GaussianFilter: (g(x) - g(r)) (g(y) - g(r)), clamped at 0, with
+        // g(x) = exp(-x² / 2σ²) / sqrt(2πσ²); the constants are computed once per filter.
+        let g = |x: f32, s: f32| {
+            (-(x * x) / (2.0 * s * s)).exp() / (2.0 * std::f32::consts::PI * s * s).sqrt()
+        };
+        for (r, sigma) in [(Vec2::splat(1.5), 0.5), (Vec2::new(2.0, 1.0), 0.7)] {
+            let f = Filter::new(FilterKind::Gaussian { radius: r, sigma });
+            for i in 0..=40 {
+                for j in 0..=40 {
+                    let p = Vec2::new(-r.x + i as f32 * r.x / 20.0, -r.y + j as f32 * r.y / 20.0);
+                    let want = (g(p.x, sigma) - g(r.x, sigma)).max(0.0)
+                        * (g(p.y, sigma) - g(r.y, sigma)).max(0.0);
+                    assert_eq!(
+                        f.eval(p).to_bits(),
+                        want.to_bits(),
+                        "{p} r {r} sigma {sigma}"
+                    );
+                }
+            }
+            assert_eq!(f.eval(Vec2::new(r.x * 1.01, 0.0)), 0.0);
+        }
+    }
 
     #[test]
     fn gaussian_samples_follow_the_filter() {
