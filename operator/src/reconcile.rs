@@ -1083,7 +1083,7 @@ pub fn quantity_mi(bytes: u64) -> String {
 
 /// The note of the `Rendered` event: the job's own totals over its phases (profiling,
 /// then render), as `paths=N seconds=S bytesSent=B bytesReceived=R rays=N
-/// phases=profiling+render`. The first three are what the dashboard's rate panels
+/// rayTransfers=N phases=profiling+render`. The first three are what the dashboard's rate panels
 /// integrate to over the job:
 ///
 /// - `paths`: camera paths the workers generated ([`RunStats::paths`]; in a complete
@@ -1095,7 +1095,10 @@ pub fn quantity_mi(bytes: u64) -> String {
 ///   the workers' output (`orchestrator.total.bytes`; each bag is processed once), the
 ///   workers' `rayfarm_bytes_received_total`;
 /// - `seconds`: the phases' wall time; `rays`: closest-hit and shadow rays (as
-///   `rayfarm render --stats` counts them; not what `rayfarm_rays_traced_total` counts).
+///   `rayfarm render --stats` counts them; not what `rayfarm_rays_traced_total` counts);
+/// - `rayTransfers`: rays the workers sent to another service in bags
+///   ([`RunStats::ray_transfers`]), what a plan's `rayTransfers` predicts for the render
+///   phase (a one-treelet scene sends none).
 ///
 /// `paths` and `bytesSent` sum the workers' reports: exact when no worker died (a dead
 /// worker's report is lost, the counters it was scraped with are not).
@@ -1104,12 +1107,13 @@ fn rendered_note(result: &JobResult) -> String {
     let runs: Vec<_> = profile.into_iter().chain([&result.render.run]).collect();
     let sum = |f: fn(&RunStats) -> u64| runs.iter().copied().map(f).sum::<u64>();
     format!(
-        "paths={} seconds={:.2} bytesSent={} bytesReceived={} rays={} phases={}",
+        "paths={} seconds={:.2} bytesSent={} bytesReceived={} rays={} rayTransfers={} phases={}",
         sum(|r| r.paths),
         runs.iter().map(|r| r.seconds).sum::<f64>(),
         sum(|r| r.bytes_compressed),
         sum(|r| r.orchestrator.total.bytes),
         sum(|r| r.closest_rays + r.shadow_rays),
+        sum(|r| r.ray_transfers),
         if profile.is_some() {
             "profiling+render"
         } else {

@@ -589,9 +589,10 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     };
     let m = e.script.plans.lock().unwrap()[0].manifest.clone();
     // What the two phases measured (the figures the dashboards integrate to).
-    let phase = |paths, seconds, sent, received, closest, shadow| {
+    let phase = |paths, seconds, sent, received, closest, shadow, transfers| {
         let mut run = RunStats::from_reports(&m, seconds, Vec::new(), BagScheduler::new(1).stats());
         run.paths = paths;
+        run.ray_transfers = transfers;
         run.bytes_compressed = sent;
         run.orchestrator.total.bytes = received;
         run.closest_rays = closest;
@@ -605,8 +606,8 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
         stopped: None,
         error: None,
         allocation: allocation(),
-        profile: Some((phase(600, 0.5, 1000, 1100, 900, 300), Vec::new())),
-        render: phase(256_000, 12.25, 40_000, 42_000, 500_000, 200_000),
+        profile: Some((phase(600, 0.5, 1000, 1100, 900, 300, 70), Vec::new())),
+        render: phase(256_000, 12.25, 40_000, 42_000, 500_000, 200_000, 31_000),
         events: Vec::new(),
     });
     *e.script.progress.lock().unwrap() = Some(progress("succeeded", 1000));
@@ -628,7 +629,7 @@ async fn render_done_writes_the_output_succeeds_and_cleans_up() {
     assert_eq!(
         rendered["note"],
         "paths=256600 seconds=12.75 bytesSent=41000 bytesReceived=43100 rays=701200 \
-         phases=profiling+render"
+         rayTransfers=31070 phases=profiling+render"
     );
     assert_eq!(rendered["regarding"]["kind"], "RenderJob");
     assert_eq!(rendered["regarding"]["name"], "gallery");
