@@ -6,13 +6,11 @@
 //! the two allocations is measured on the profiling pass's job run again on it (a
 //! trial, as cheap as the profile: its treelets are the profile's), then scaled.
 
-use crate::render::parse_resolution;
+use crate::render::ImageArgs;
 use crate::render::workers::Source;
 use crate::size::{parse_size, show_size};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use glam::UVec2;
-use rayfarm_render::builder::Overrides;
 use rayfarm_render::distributed::embedded::{
     DistOptions, allocate_for, paging, profile_embedded, trial_embedded,
 };
@@ -32,15 +30,9 @@ pub struct PlanArgs {
     /// Memory budget of one worker (e.g. 1.5GiB), as the render's `--worker-memory`.
     #[arg(long, value_parser = parse_size)]
     pub worker_memory: Option<u64>,
-    /// Samples per pixel (overrides the scene's Sampler).
-    #[arg(long)]
-    pub spp: Option<u32>,
-    /// Image size as WxH (overrides the scene's Film).
-    #[arg(long, value_parser = parse_resolution)]
-    pub resolution: Option<UVec2>,
-    /// Maximum number of bounces (overrides the scene's Integrator).
-    #[arg(long)]
-    pub max_depth: Option<u32>,
+    /// Samples, image size and depth, as the render's.
+    #[command(flatten)]
+    pub image: ImageArgs,
     /// Treelet budget when cutting a scene file, as the render's `--treelet-bytes`.
     #[arg(long)]
     pub treelet_bytes: Option<String>,
@@ -58,12 +50,7 @@ pub fn run(args: PlanArgs) -> Result<()> {
     if args.workers == 0 {
         bail!("--workers must be at least 1");
     }
-    let ov = Overrides {
-        spp: args.spp,
-        resolution: args.resolution,
-        max_depth: args.max_depth,
-        seed: None,
-    };
+    let ov = args.image.overrides(None)?;
     let src = Source::open(
         &args.scene,
         &ov,

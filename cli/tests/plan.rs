@@ -196,4 +196,11 @@ fn bad_plans_are_refused_by_name() {
     let out = rayfarm(&["plan", "nowhere.pbrt", "--workers", "2"], &dir);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere.pbrt"));
+    // The image options are the render's, checked as the render checks them.
+    let out = rayfarm(
+        &["plan", &common::gallery(), "--workers", "2", "--spp", "0"],
+        &dir,
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--spp must be at least 1"));
 }

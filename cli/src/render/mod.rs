@@ -37,15 +37,9 @@ pub struct RenderArgs {
     /// Output EXR (default: the scene's Film filename, as .exr, in the current directory).
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-    /// Samples per pixel (overrides the scene's Sampler).
-    #[arg(long)]
-    pub spp: Option<u32>,
-    /// Image size as WxH (overrides the scene's Film).
-    #[arg(long, value_parser = parse_resolution)]
-    pub resolution: Option<UVec2>,
-    /// Maximum number of bounces (overrides the scene's Integrator).
-    #[arg(long)]
-    pub max_depth: Option<u32>,
+    /// Samples, image size and depth, if not the scene's.
+    #[command(flatten)]
+    pub image: ImageArgs,
     /// Sampler seed.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -113,6 +107,36 @@ pub struct RenderArgs {
     /// scene's samples per pixel are taken.
     #[arg(long)]
     pub noise: Option<f64>,
+}
+
+/// The options that override the image a scene file describes: shared by `render` and
+/// `plan`, so that a plan prices the very render these options would run.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ImageArgs {
+    /// Samples per pixel (overrides the scene's Sampler).
+    #[arg(long)]
+    pub spp: Option<u32>,
+    /// Image size as WxH (overrides the scene's Film).
+    #[arg(long, value_parser = parse_resolution)]
+    pub resolution: Option<UVec2>,
+    /// Maximum number of bounces (overrides the scene's Integrator).
+    #[arg(long)]
+    pub max_depth: Option<u32>,
+}
+
+impl ImageArgs {
+    /// The scene overrides these options ask for, with sampler seed `seed`, checked.
+    pub fn overrides(&self, seed: Option<u64>) -> Result<Overrides> {
+        if self.spp == Some(0) {
+            bail!("--spp must be at least 1");
+        }
+        Ok(Overrides {
+            spp: self.spp,
+            resolution: self.resolution,
+            max_depth: self.max_depth,
+            seed,
+        })
+    }
 }
 
 impl RenderArgs {
@@ -264,15 +288,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         );
     }
     let wall = Instant::now();
-    let ov = Overrides {
-        spp: args.spp,
-        resolution: args.resolution,
-        max_depth: args.max_depth,
-        seed: args.seed,
-    };
-    if args.spp == Some(0) {
-        bail!("--spp must be at least 1");
-    }
+    let ov = args.image.overrides(args.seed)?;
     let mut diag = Diagnostics::default();
     let (scene, info) = if is_prepared(&args.scene) {
         let t = Instant::now();
@@ -280,7 +296,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         // The treelets are kept (mapped, when they are local files) and traversed in
         // place: the scene is their bytes, plus each triangle's entry in the map from
         // primitives to fragments, plus a window of texture partitions as they load.
-        let size = args.resolution.unwrap_or(m.film.bounds.size());
+        let size = args.image.resolution.unwrap_or(m.film.bounds.size());
         let triangles: u64 = m.blases.iter().map(|b| b.triangles).sum();
         let largest = m
             .texture_partitions

@@ -79,12 +79,7 @@ pub fn run(args: RenderArgs, p: ProcessArgs) -> Result<()> {
     if p.redis.is_empty() && p.redis_shards == 0 {
         bail!("--redis-shards must be at least 1");
     }
-    let ov = Overrides {
-        spp: args.spp,
-        resolution: args.resolution,
-        max_depth: args.max_depth,
-        seed: args.seed,
-    };
+    let ov = args.image.overrides(args.seed)?;
     let bag_bytes = parse_size(&args.bag_bytes).map_err(|e| anyhow!("--bag-bytes: {e}"))?;
     if bag_bytes < 1024 {
         bail!("--bag-bytes must be at least 1KiB");

@@ -214,12 +214,7 @@ pub fn run(args: RenderArgs, workers: u32) -> Result<()> {
     if workers == 0 {
         bail!("--workers must be at least 1");
     }
-    let ov = Overrides {
-        spp: args.spp,
-        resolution: args.resolution,
-        max_depth: args.max_depth,
-        seed: args.seed,
-    };
+    let ov = args.image.overrides(args.seed)?;
     let bag_bytes = parse_size(&args.bag_bytes).map_err(|e| anyhow!("--bag-bytes: {e}"))? as usize;
     if bag_bytes < 1024 {
         bail!("--bag-bytes must be at least 1KiB");
