@@ -1336,7 +1336,7 @@ async fn a_failed_api_call_mid_render_keeps_the_render() {
     assert_eq!(
         rendered,
         vec![json!(
-            "paths=0 seconds=1.00 bytesSent=0 bytesReceived=0 rays=0 phases=render"
+            "paths=0 seconds=1.00 bytesSent=0 bytesReceived=0 rays=0 rayTransfers=0 phases=render"
         )]
     );
     let exr = rayfarm_render::imageio::read_image(

@@ -63,6 +63,8 @@ fn the_operator_runs_a_renderjob_locally_to_the_single_process_image() {
     assert!(figure("bytesSent") > 0.0, "{note}");
     // The workers received what they sent and the camera bags.
     assert!(figure("bytesReceived") > figure("bytesSent"), "{note}");
+    // The scene is in several treelets: rays went between their services.
+    assert!(figure("rayTransfers") > 0.0, "{note}");
     assert!(note.ends_with("phases=profiling+render"), "{note}");
     // `workers` is the budget: that many worker processes ran both phases (one log each,
     // none restarted), hosting every service between them.
