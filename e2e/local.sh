@@ -30,7 +30,8 @@
 #  12. a RenderJob with `spec.plan: true`: Planned after profiling with the forecast in
 #      status.plan (the allocation, worker memory within the pods' limit, time, CPU-hours,
 #      traffic), nothing left running and nothing written; `spec.plan` then unset: the
-#      same job renders, its EXR equal to the single-process render, the plan kept;
+#      same job renders, its EXR equal to the single-process render, the plan kept, its
+#      ray transfers those the Rendered Event counts;
 #  13. a RenderJob with `stop: {timeLimit: 15s}` and `preview: {every: 4s}`: a whole
 #      preview.png of the film's size under the output mid-render (status.previewUrl),
 #      then Succeeded, stopped by the time limit short of its samples, its EXR equal to
@@ -595,8 +596,19 @@ PY
     wait_job "$ns" plan succeeded 600
     check_image "$ns" plan
     [ "$(jp "$ns" plan '{.status.plan.asked.workers}')" = 4 ] || die "renderjob plan: the plan is gone from the status"
+    rendered=$(events_of "$ns" plan | sed -n 's/^Rendered: //p' | sed -n 1p)
     echo "   planned: $(jp "$ns" plan '{.status.plan.asked.renderSeconds}') s, $(jp "$ns" plan '{.status.plan.asked.wireBytes}') bytes on the wire (render phase);" \
-        "rendered: $(events_of "$ns" plan | sed -n 's/^Rendered: //p' | sed -n 1p) (profiling and render)"
+        "rendered: $rendered (profiling and render)"
+    # The plan's ray transfers against the Rendered Event's count: none for the gallery's
+    # one treelet, within a fifth of the measured count for a scene that sends rays.
+    planned_rays=$(jp "$ns" plan '{.status.plan.asked.rayTransfers}')
+    sent_rays=$(sed -n 's/.*rayTransfers=\([0-9]*\).*/\1/p' <<<"$rendered")
+    [ -n "$planned_rays" ] && [ -n "$sent_rays" ] ||
+        die "renderjob plan: no ray transfers in the plan ($planned_rays) or the Rendered Event ($rendered)"
+    /usr/bin/python3 -c 'import sys; p, m = map(int, sys.argv[1:]); sys.exit(0 if abs(p - m) <= 0.2 * m else 1)' \
+        "$planned_rays" "$sent_rays" ||
+        die "renderjob plan: $planned_rays ray transfers planned, $sent_rays sent"
+    echo "   ray transfers: $planned_rays planned, $sent_rays sent"
 fi
 
 if want 13; then
