@@ -98,6 +98,7 @@ struct Phase {
     paths_total: u64,
     paths_generated: u64,
     paths_done: u64,
+    /// Whether the commit round of the phase's work (or a chunk's) is out.
     committing: bool,
     /// Bags to queue again once their service has a host.
     pending: Vec<BagMeta>,
